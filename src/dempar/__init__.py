@@ -1,0 +1,36 @@
+"""dempar: discrete element spheres with every OpenMP force-accumulation method side by side.
+
+The force loop of a particle method parallelised with action-reaction has write
+races.  dempar implements the ways of handling them (``METHODS``), proves each
+race-free from its real schedule (:mod:`dempar.schedule`), and measures them
+(``python -m dempar.bench``).
+
+Quick start::
+
+    import dempar
+    bed = dempar.settle(nx=10, nz=10)          # 1,000 spheres above a floor
+    bed.step(1000, method="multicolour", threads=2)
+    print(bed.kinetic_energy(), bed.contacts())
+"""
+
+from ._kernels import openmp_enabled, openmp_version
+from .scenes import SIZES, random_dense, settle
+from .system import (
+    METHODS,
+    Box,
+    ContactModel,
+    ParticleSystem,
+    Periodic,
+    SimulationError,
+    Walls,
+    method_name,
+)
+from .threads import resolve_threads
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "METHODS", "Box", "ContactModel", "ParticleSystem", "Periodic", "SimulationError",
+    "Walls", "SIZES", "method_name", "openmp_enabled", "openmp_version", "random_dense",
+    "resolve_threads", "settle", "__version__",
+]

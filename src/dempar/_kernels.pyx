@@ -1,0 +1,1636 @@
+# cython: language_level=3
+"""Compiled core of dempar: neighbour search, contact forces, integration.
+
+How each force-accumulation method avoids write races
+=====================================================
+
+The force loop visits pairs ``(i, j)`` and writes ``F[i] += f`` and, with
+action-reaction, ``F[j] -= f``.  Particles are kept in cell-sorted order and the
+half list stores each pair once, under its lower index ``i < j``.  Work is cut
+into *chunks*: contiguous particle ranges for the row methods, contiguous runs of
+same-colour blocks for multicolour.  Chunks are computed here, balanced by list
+length, and handed to threads round-robin (chunk ``c`` to thread ``c mod
+nthreads``); every argument below is about chunks, so it holds whatever number of
+threads the OpenMP runtime really grants.  ``schedule()`` replays the very same
+chunk functions with a recording sink instead of force arrays, so the race checker
+in ``dempar.schedule`` sees the schedule the kernels execute.
+
+* ``critical``: every update of a pair runs inside the one unnamed OpenMP critical
+  section, so all writes to any particle are mutually exclusive.
+* ``full-list``: a full list (each pair under both particles); a row writes only
+  its own particle, and each particle has exactly one row, so no location has two
+  writers.  Each particle's sum runs in list order, independent of the thread count.
+* ``critical-boundary``: a particle is flagged when writes to it come from more than
+  one chunk.  Any pair touching a flagged particle does all its writes inside the
+  critical section; a flagged row owner never writes outside it.  Unflagged
+  particles are written by a single chunk only.  (Locking only "foreign" partners,
+  as a literal reading of the study suggests, races: see docs/methods.md.)
+* ``hybrid``: a pair inside one chunk uses action-reaction; a pair across chunks is
+  evaluated from both sides (the half list plus a transposed list of cross pairs),
+  each side writing only its own row particle.  Every particle is written by the
+  chunk that owns it only.
+* ``multicolour``: block ``C`` (a cell, as lower corner) handles the cell pairs whose
+  component-wise minimum is ``C``; it writes only cells ``C + {0,1}^3``.  The half
+  list of each particle is grouped by the block offset ``o`` so a block reads its
+  pairs as contiguous segments.  Blocks of one colour (cell coordinates of equal
+  parity, or mod 3 on a 3-cell periodic axis) have disjoint write sets; colours are
+  separated by barriers.  Each particle's sum has a fixed order whatever the thread
+  count.
+* ``atomic``: partner updates and the row owner's final update are ``omp atomic``.
+* ``private``: each chunk writes into its own buffer (no sharing), covering only the
+  band ``[first row, last partner]`` it can touch; a second loop sums the buffers
+  per particle in chunk order.
+* ``unprotected`` (hidden, tests only): action-reaction with plain writes.  It races
+  across chunk boundaries and exists to prove that the race tests can fail.
+
+Friction is a compile-time switch (fused tag types): a frictionless system has no
+angular arrays and its pair loop contains no tangential terms.
+"""
+
+cimport cython
+from cython.parallel cimport parallel, prange
+from libc.math cimport sqrt, fabs, floor
+from libc.stdlib cimport malloc, realloc, free
+from libc.string cimport memcpy, memset
+from libc.stdint cimport int64_t, uint32_t
+import numpy as np
+cimport numpy as cnp
+
+cnp.import_array()
+
+cdef extern from "_omp.h" nogil:
+    int omp_get_thread_num()
+    int omp_get_num_threads()
+    int omp_get_max_threads()
+    int dp_openmp_enabled()
+    int dp_openmp_version()
+    void dp_critical_add3(double *a, double x, double y, double z)
+    void dp_critical_pair3(double *a, double *b, double x, double y, double z)
+    void dp_atomic_add3(double *a, double x, double y, double z)
+    void dp_barrier()
+    double dp_now()
+    void dp_set_error(int *err, int *ea, int *eb, double *ev, int code, int a, int b, double v)
+
+# method codes; the Python layer maps names to these
+M_CRITICAL = 0
+M_FULL = 1
+M_BOUNDARY = 2
+M_HYBRID = 3
+M_COLOUR = 4
+M_ATOMIC = 5
+M_PRIVATE = 6
+M_UNPROTECTED = 7
+
+cdef enum:
+    CRITICAL = 0
+    FULL = 1
+    BOUNDARY = 2
+    HYBRID = 3
+    COLOUR = 4
+    ATOMIC = 5
+    PRIVATE = 6
+    UNPROTECTED = 7
+
+# write modes, as recorded in schedules
+cdef enum:
+    PLAIN = 0
+    ATOM = 1
+    LOCK = 2
+
+# error codes reported by run()
+ERR_NONE = 0
+ERR_OVERLAP = 1
+ERR_ESCAPED = 2
+ERR_NONFINITE = 3
+ERR_NOMEM = 4
+ERR_LISTSIZE = 5
+
+cdef enum:
+    E_NONE = 0
+    E_OVERLAP = 1
+    E_ESCAPED = 2
+    E_NONFINITE = 3
+    E_NOMEM = 4
+    E_LISTSIZE = 5
+
+ctypedef uint32_t entry_t   # (j << 5) | image-shift code (0..26)
+
+cdef struct Frictionless:
+    char unused
+cdef struct Frictional:
+    char unused
+ctypedef fused model_t:
+    Frictionless
+    Frictional
+
+
+cdef struct State:
+    int n
+    int friction
+    # per-particle arrays, cell-sorted order, (n, 3) row-major where 3-wide
+    double *x
+    double *v
+    double *f
+    double *om
+    double *tq
+    double *x0
+    double *rad
+    double *mass
+    int64_t *ids
+    # contact law and integration
+    double kn, gn, xmu, gt, dt
+    double grav[3]
+    # box: per axis periodic, or walls on either side (has_lo/has_hi)
+    int periodic[3]
+    int has_lo[3]
+    int has_hi[3]
+    double lo[3]
+    double hi[3]
+    double L[3]
+    double skin
+    double edge          # minimum cell edge: largest contact distance + skin
+    double max_cells     # cap on cell count for open axes
+    # cell grid
+    int nc[3]
+    int ncell
+    int ccap
+    double clo[3]
+    double cw[3]
+    int *cell_start      # ncell + 1
+    int *cell_next       # ncell (scratch)
+    int *cell_of         # n
+    int *perm            # n
+    double *tmp          # 3n scratch for permutation
+    int64_t *tmpi        # n scratch
+    double shift[81]
+    # half list: seg[8 i + o] .. seg[8 i + o + 1] are i's pairs of block offset o
+    int *seg
+    entry_t *hent
+    Py_ssize_t hcap
+    # full list (built on demand)
+    int *foff
+    entry_t *fent
+    Py_ssize_t fcap
+    int full_version
+    int list_version
+    int nbuild
+    # thread plan (per chunk count T)
+    int pT
+    int plan_version[8]
+    int *pc              # T + 1 half-list particle chunks
+    int *fc              # T + 1 full-list particle chunks
+    unsigned char *flag  # n
+    int *roff            # n + 1, hybrid reverse cross-chunk entries
+    entry_t *rent
+    Py_ssize_t rcap
+    int *band_end        # T
+    double *pbuf         # T * 3n
+    double *ptq          # T * 3n (friction)
+    Py_ssize_t pcap
+    int ncol
+    int *blk             # ncell block cells sorted by colour
+    int *coff            # ncol + 1
+    int *cchunk          # ncol * (T + 1)
+    int bcap
+    int blk_version
+    # errors (first one wins)
+    int err
+    int err_a
+    int err_b
+    double err_val
+    # timings (s)
+    double t_integrate, t_neigh, t_force, t_external
+    int threads_used
+
+
+# ---------------------------------------------------------------- helpers
+
+cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
+    """realloc that records an out-of-memory error instead of losing the pointer."""
+    cdef void* q
+    if nbytes <= 0:
+        nbytes = 8
+    q = realloc(p, nbytes)
+    if q == NULL:
+        err[0] = E_NOMEM
+        return p
+    return q
+
+
+cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept nogil:
+    # several threads may detect errors at once; the first report is kept whole
+    dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, a, b, val)
+
+
+cdef void balanced_chunks(const int* off, int stride, int n, int T, int* out) noexcept nogil:
+    """Cut rows 0..n into T contiguous chunks of near-equal cost.
+
+    Row i costs its list length (off[stride*(i+1)] - off[stride*i]) plus one, so
+    particles without pairs still spread their integration work.
+    """
+    cdef int t = 1, i
+    cdef double total = <double>(off[stride * n] - off[0]) + n
+    out[0] = 0
+    for i in range(n):
+        while t < T and (off[stride * (i + 1)] - off[0]) + (i + 1) >= total * t / T:
+            out[t] = i + 1
+            t += 1
+    while t <= T:
+        out[t] = n
+        t += 1
+    out[T] = n
+
+
+# ---------------------------------------------------------------- pair law
+
+cdef struct Pair:
+    double fx, fy, fz      # force on i (j gets the opposite)
+    double tx, ty, tz      # torque factor: torque_i -= r_i * t, torque_j -= r_j * t
+
+
+cdef inline bint pair_law(model_t* tag, const State* st, int i, int j, entry_t code,
+                          Pair* p) noexcept nogil:
+    """LAMMPS gran/hooke between i and the image of j; False when not touching."""
+    cdef double delx = st.x[3*i] - st.x[3*j] - st.shift[3*code]
+    cdef double dely = st.x[3*i+1] - st.x[3*j+1] - st.shift[3*code+1]
+    cdef double delz = st.x[3*i+2] - st.x[3*j+2] - st.shift[3*code+2]
+    cdef double rsq = delx*delx + dely*dely + delz*delz
+    cdef double radsum = st.rad[i] + st.rad[j]
+    cdef double r, rinv, rsqinv, vr1, vr2, vr3, vnnr, meff, damp, ccel
+    cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
+    cdef double vrel, fn, fs, ft, fs1, fs2, fs3
+    # coincident centres define no normal: no force (the list build reports them)
+    if rsq >= radsum*radsum or rsq == 0.0:
+        return False
+    r = sqrt(rsq)
+    rinv = 1.0 / r
+    rsqinv = 1.0 / rsq
+    # relative translational velocity
+    vr1 = st.v[3*i] - st.v[3*j]
+    vr2 = st.v[3*i+1] - st.v[3*j+1]
+    vr3 = st.v[3*i+2] - st.v[3*j+2]
+    # normal component
+    vnnr = vr1*delx + vr2*dely + vr3*delz
+    meff = st.mass[i] * st.mass[j] / (st.mass[i] + st.mass[j])
+    # normal force = Hookean spring + normal velocity damping
+    damp = meff * st.gn * vnnr * rsqinv
+    ccel = st.kn * (radsum - r) * rinv - damp
+    if model_t is Frictionless:
+        p.fx = delx * ccel
+        p.fy = dely * ccel
+        p.fz = delz * ccel
+    else:
+        vn1 = delx * vnnr * rsqinv
+        vn2 = dely * vnnr * rsqinv
+        vn3 = delz * vnnr * rsqinv
+        # tangential component
+        vt1 = vr1 - vn1
+        vt2 = vr2 - vn2
+        vt3 = vr3 - vn3
+        # relative rotational velocity
+        wr1 = (st.rad[i] * st.om[3*i] + st.rad[j] * st.om[3*j]) * rinv
+        wr2 = (st.rad[i] * st.om[3*i+1] + st.rad[j] * st.om[3*j+1]) * rinv
+        wr3 = (st.rad[i] * st.om[3*i+2] + st.rad[j] * st.om[3*j+2]) * rinv
+        # relative velocity at the contact point
+        vtr1 = vt1 - (delz*wr2 - dely*wr3)
+        vtr2 = vt2 - (delx*wr3 - delz*wr1)
+        vtr3 = vt3 - (dely*wr1 - delx*wr2)
+        vrel = sqrt(vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3)
+        # tangential damping capped by Coulomb friction
+        fn = st.xmu * fabs(ccel * r)
+        fs = meff * st.gt * vrel
+        if vrel != 0.0:
+            ft = (fn if fn < fs else fs) / vrel
+        else:
+            ft = 0.0
+        fs1 = -ft * vtr1
+        fs2 = -ft * vtr2
+        fs3 = -ft * vtr3
+        p.fx = delx * ccel + fs1
+        p.fy = dely * ccel + fs2
+        p.fz = delz * ccel + fs3
+        p.tx = rinv * (dely*fs3 - delz*fs2)
+        p.ty = rinv * (delz*fs1 - delx*fs3)
+        p.tz = rinv * (delx*fs2 - dely*fs1)
+    return True
+
+
+# ---------------------------------------------------------------- sinks
+
+cdef struct Direct:
+    double *F
+    double *TQ
+
+
+cdef struct Recorder:
+    int64_t *loc
+    int *chunk
+    int *phase
+    unsigned char *mode
+    Py_ssize_t len, cap
+    int cur_chunk, cur_phase, buf, n
+    int err
+
+ctypedef fused sink_t:
+    Direct
+    Recorder
+
+
+cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
+    if s.len == s.cap:
+        s.cap = 2 * s.cap + 1024
+        s.loc = <int64_t*>grow(s.loc, s.cap * sizeof(int64_t), &s.err)
+        s.chunk = <int*>grow(s.chunk, s.cap * sizeof(int), &s.err)
+        s.phase = <int*>grow(s.phase, s.cap * sizeof(int), &s.err)
+        s.mode = <unsigned char*>grow(s.mode, s.cap, &s.err)
+        if s.err:
+            s.len = 0
+            return
+    s.loc[s.len] = <int64_t>s.buf * s.n + k
+    s.chunk[s.len] = s.cur_chunk
+    s.phase[s.len] = s.cur_phase
+    s.mode[s.len] = mode
+    s.len += 1
+
+
+cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
+                     double rad, int mode) noexcept nogil:
+    """F[k] += sgn * f and torque[k] -= rad * t, with the given protection."""
+    if sink_t is Recorder:
+        record(s, k, mode)
+    else:
+        if mode == PLAIN:
+            s.F[3*k] += sgn * p.fx
+            s.F[3*k+1] += sgn * p.fy
+            s.F[3*k+2] += sgn * p.fz
+        elif mode == ATOM:
+            dp_atomic_add3(&s.F[3*k], sgn * p.fx, sgn * p.fy, sgn * p.fz)
+        else:
+            dp_critical_add3(&s.F[3*k], sgn * p.fx, sgn * p.fy, sgn * p.fz)
+        if model_t is Frictional:
+            if mode == PLAIN:
+                s.TQ[3*k] -= rad * p.tx
+                s.TQ[3*k+1] -= rad * p.ty
+                s.TQ[3*k+2] -= rad * p.tz
+            elif mode == ATOM:
+                dp_atomic_add3(&s.TQ[3*k], -rad * p.tx, -rad * p.ty, -rad * p.tz)
+            else:
+                dp_critical_add3(&s.TQ[3*k], -rad * p.tx, -rad * p.ty, -rad * p.tz)
+
+
+cdef inline void put_pair_locked(model_t* tag, sink_t* s, int i, int j, const Pair* p,
+                                 double ri, double rj) noexcept nogil:
+    """Both updates of one pair inside one critical section."""
+    if sink_t is Recorder:
+        record(s, i, LOCK)
+        record(s, j, LOCK)
+    else:
+        dp_critical_pair3(&s.F[3*i], &s.F[3*j], p.fx, p.fy, p.fz)
+        if model_t is Frictional:
+            dp_critical_add3(&s.TQ[3*i], -ri * p.tx, -ri * p.ty, -ri * p.tz)
+            dp_critical_add3(&s.TQ[3*j], -rj * p.tx, -rj * p.ty, -rj * p.tz)
+
+
+cdef inline void acc(model_t* tag, Pair* a, const Pair* p, double sgn) noexcept nogil:
+    """Register accumulation of the row owner's force (and torque factor)."""
+    a.fx += sgn * p.fx
+    a.fy += sgn * p.fy
+    a.fz += sgn * p.fz
+    if model_t is Frictional:
+        a.tx += p.tx
+        a.ty += p.ty
+        a.tz += p.tz
+
+
+cdef inline bint touch(model_t* tag, sink_t* s, const State* st, int i, int j,
+                       entry_t code, Pair* p) noexcept nogil:
+    # the recorder treats every list entry as a potential write: race-freedom
+    # must hold for any configuration the list admits, not only today's contacts
+    if sink_t is Recorder:
+        return True
+    return pair_law(tag, st, i, j, code, p)
+
+
+# ---------------------------------------------------------------- chunk loops
+
+cdef void rows_reaction(model_t* tag, sink_t* s, const State* st, int a, int b,
+                        int mode) noexcept nogil:
+    """Half-list rows a..b with action-reaction; `mode` protects every write.
+
+    Used by atomic (ATOM), private (PLAIN into a chunk-own buffer) and the
+    unprotected test variant (PLAIN into shared forces).
+    """
+    cdef int i, j
+    cdef Py_ssize_t e
+    cdef Pair p, fi
+    for i in range(a, b):
+        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+        for e in range(st.seg[8*i], st.seg[8*i + 8]):
+            j = st.hent[e] >> 5
+            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+                acc(tag, &fi, &p, 1.0)
+                put(tag, s, j, -1.0, &p, st.rad[j], mode)
+        put(tag, s, i, 1.0, &fi, st.rad[i], mode)
+
+
+cdef void rows_critical(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
+    """Every pair's updates inside the critical section (the study's method 1)."""
+    cdef int i, j
+    cdef Py_ssize_t e
+    cdef Pair p
+    for i in range(a, b):
+        for e in range(st.seg[8*i], st.seg[8*i + 8]):
+            j = st.hent[e] >> 5
+            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+                put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
+
+
+cdef void rows_boundary(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
+    """Lock a pair when either particle is written by more than one chunk."""
+    cdef int i, j
+    cdef Py_ssize_t e
+    cdef Pair p, fi
+    cdef bint fl_i
+    for i in range(a, b):
+        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+        fl_i = st.flag[i]
+        for e in range(st.seg[8*i], st.seg[8*i + 8]):
+            j = st.hent[e] >> 5
+            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+                if fl_i or st.flag[j]:
+                    put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
+                else:
+                    acc(tag, &fi, &p, 1.0)
+                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
+        if not fl_i:
+            put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+
+
+cdef void rows_hybrid(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
+    """Reaction inside the chunk; cross-chunk pairs from both sides, own writes only."""
+    cdef int i, j
+    cdef Py_ssize_t e
+    cdef Pair p, fi
+    for i in range(a, b):
+        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+        for e in range(st.seg[8*i], st.seg[8*i + 8]):
+            j = st.hent[e] >> 5
+            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+                acc(tag, &fi, &p, 1.0)
+                if j < b:       # j > i >= a: same chunk
+                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
+        for e in range(st.roff[i], st.roff[i + 1]):
+            j = st.rent[e] >> 5
+            if touch(tag, s, st, i, j, st.rent[e] & 31, &p):
+                acc(tag, &fi, &p, 1.0)
+        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+
+
+cdef void rows_full(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
+    """Full-list rows: each particle sums only its own force (the study's method 2)."""
+    cdef int i, j
+    cdef Py_ssize_t e
+    cdef Pair p, fi
+    for i in range(a, b):
+        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+        for e in range(st.foff[i], st.foff[i + 1]):
+            j = st.fent[e] >> 5
+            if touch(tag, s, st, i, j, st.fent[e] & 31, &p):
+                acc(tag, &fi, &p, 1.0)
+        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+
+
+cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
+    """Cell C + o for block corner C and offset o in {0,1}^3, or -1 outside a walled axis."""
+    cdef int cx = c % st.nc[0]
+    cdef int cy = (c // st.nc[0]) % st.nc[1]
+    cdef int cz = c // (st.nc[0] * st.nc[1])
+    cx += o & 1
+    cy += (o >> 1) & 1
+    cz += (o >> 2) & 1
+    if cx >= st.nc[0]:
+        if not st.periodic[0]: return -1
+        cx -= st.nc[0]
+    if cy >= st.nc[1]:
+        if not st.periodic[1]: return -1
+        cy -= st.nc[1]
+    if cz >= st.nc[2]:
+        if not st.periodic[2]: return -1
+        cz -= st.nc[2]
+    return cx + st.nc[0] * (cy + st.nc[1] * cz)
+
+
+cdef void block_pairs(model_t* tag, sink_t* s, const State* st, int c) noexcept nogil:
+    """All pairs of block C: for each cell C + o, the offset-o segment of its rows."""
+    cdef int o, q, i, j
+    cdef Py_ssize_t e
+    cdef Pair p, fi
+    for o in range(8):
+        q = block_cell(st, c, o)
+        if q < 0:
+            continue
+        for i in range(st.cell_start[q], st.cell_start[q + 1]):
+            if st.seg[8*i + o] == st.seg[8*i + o + 1]:
+                continue
+            fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+            for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
+                j = st.hent[e] >> 5
+                if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+                    acc(tag, &fi, &p, 1.0)
+                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
+            put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+
+
+cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
+                         int T) noexcept nogil:
+    """F[k] = sum over chunks t whose band holds k of buffer_t[k], for k in a..b."""
+    cdef int t, k, lo, hi
+    cdef double* B
+    cdef Pair p
+    for t in range(T):
+        lo = st.pc[t] if st.pc[t] > a else a
+        hi = st.band_end[t] if st.band_end[t] < b else b
+        if sink_t is Recorder:
+            for k in range(lo, hi):
+                record(s, k, PLAIN)
+        else:
+            B = st.pbuf + <Py_ssize_t>t * 3 * st.n
+            for k in range(3 * lo, 3 * hi):
+                s.F[k] += B[k]
+            if model_t is Frictional:
+                B = st.ptq + <Py_ssize_t>t * 3 * st.n
+                for k in range(3 * lo, 3 * hi):
+                    s.TQ[k] += B[k]
+
+
+cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int ch,
+                     int T) noexcept nogil:
+    """One chunk of a particle-chunked method: the unit a thread executes."""
+    if method == CRITICAL:
+        rows_critical(tag, s, st, st.pc[ch], st.pc[ch + 1])
+    elif method == FULL:
+        rows_full(tag, s, st, st.fc[ch], st.fc[ch + 1])
+    elif method == BOUNDARY:
+        rows_boundary(tag, s, st, st.pc[ch], st.pc[ch + 1])
+    elif method == HYBRID:
+        rows_hybrid(tag, s, st, st.pc[ch], st.pc[ch + 1])
+    elif method == ATOMIC:
+        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], ATOM)
+    elif method == PRIVATE:
+        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], PLAIN)
+    else:
+        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], PLAIN)
+
+
+# ---------------------------------------------------------------- force phase
+
+cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
+    cdef Py_ssize_t base = <Py_ssize_t>ch * 3 * st.n
+    cdef Py_ssize_t lo = 3 * <Py_ssize_t>st.pc[ch], hi = 3 * <Py_ssize_t>st.band_end[ch]
+    if hi > lo:
+        memset(st.pbuf + base + lo, 0, (hi - lo) * sizeof(double))
+        if model_t is Frictional:
+            memset(st.ptq + base + lo, 0, (hi - lo) * sizeof(double))
+
+
+cdef void pair_forces(model_t* tag, State* st, int method, int T) noexcept nogil:
+    """Zero F (and torque) and accumulate all pair forces with `method` on T chunks."""
+    cdef int tid, nth, ch, k, b, ncolour = st.ncol
+    cdef int* used = &st.threads_used
+    cdef Direct d
+    cdef Py_ssize_t m
+    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
+    for m in prange(n3, schedule='static', num_threads=T):
+        st.f[m] = 0.0
+        if model_t is Frictional:
+            st.tq[m] = 0.0
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        if tid == 0:
+            used[0] = nth
+        d.F = st.f
+        d.TQ = st.tq
+        if method == COLOUR:
+            for k in range(ncolour):
+                ch = tid
+                while ch < T:
+                    for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
+                        block_pairs(tag, &d, st, st.blk[b])
+                    ch = ch + nth
+                dp_barrier()
+        elif method == PRIVATE:
+            ch = tid
+            while ch < T:
+                zero_private_bands(tag, st, ch)
+                d.F = st.pbuf + <Py_ssize_t>ch * n3
+                d.TQ = st.ptq + <Py_ssize_t>ch * n3
+                chunk_work(tag, &d, st, method, ch, T)
+                ch = ch + nth
+            dp_barrier()
+            d.F = st.f
+            d.TQ = st.tq
+            ch = tid
+            while ch < T:
+                reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
+                ch = ch + nth
+        else:
+            ch = tid
+            while ch < T:
+                chunk_work(tag, &d, st, method, ch, T)
+                ch = ch + nth
+
+
+cdef void external_forces(model_t* tag, State* st, int T) noexcept nogil:
+    """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side) then gravity."""
+    cdef Py_ssize_t i
+    cdef int a
+    cdef double d, del1, del2, r, rinv, rsqinv, vn, damp, ccel, m
+    cdef double e0, e1, e2, vt0, vt1, vt2, w0, w1, w2, u0, u1, u2
+    cdef double vrel, fn, fs, ft, s0, s1, s2
+    cdef int any_wall = 0
+    for a in range(3):
+        if st.has_lo[a] or st.has_hi[a]:
+            any_wall = 1
+    for i in prange(st.n, schedule='static', num_threads=T):
+        m = st.mass[i]
+        if any_wall:
+            for a in range(3):
+                if not (st.has_lo[a] or st.has_hi[a]):
+                    continue
+                del1 = st.x[3*i+a] - st.lo[a] if st.has_lo[a] else 1e300
+                del2 = st.hi[a] - st.x[3*i+a] if st.has_hi[a] else 1e300
+                d = del1 if del1 < del2 else -del2
+                if d*d > st.rad[i]*st.rad[i] or d == 0.0:
+                    continue
+                r = fabs(d)
+                rinv = 1.0 / r
+                rsqinv = 1.0 / (d*d)
+                vn = st.v[3*i+a] * d
+                damp = m * st.gn * vn * rsqinv
+                ccel = st.kn * (st.rad[i] - r) * rinv - damp
+                if model_t is Frictionless:
+                    st.f[3*i+a] += d * ccel
+                else:
+                    # wall-to-particle vector along axis a; the wall does not move
+                    e0 = d if a == 0 else 0.0
+                    e1 = d if a == 1 else 0.0
+                    e2 = d if a == 2 else 0.0
+                    vt0 = st.v[3*i] - e0 * vn * rsqinv
+                    vt1 = st.v[3*i+1] - e1 * vn * rsqinv
+                    vt2 = st.v[3*i+2] - e2 * vn * rsqinv
+                    w0 = st.rad[i] * st.om[3*i] * rinv
+                    w1 = st.rad[i] * st.om[3*i+1] * rinv
+                    w2 = st.rad[i] * st.om[3*i+2] * rinv
+                    u0 = vt0 - (e2*w1 - e1*w2)
+                    u1 = vt1 - (e0*w2 - e2*w0)
+                    u2 = vt2 - (e1*w0 - e0*w1)
+                    vrel = sqrt(u0*u0 + u1*u1 + u2*u2)
+                    fn = st.xmu * fabs(ccel * r)
+                    fs = m * st.gt * vrel
+                    ft = 0.0
+                    if vrel != 0.0:
+                        ft = (fn if fn < fs else fs) / vrel
+                    s0 = -ft * u0
+                    s1 = -ft * u1
+                    s2 = -ft * u2
+                    st.f[3*i] += e0 * ccel + s0
+                    st.f[3*i+1] += e1 * ccel + s1
+                    st.f[3*i+2] += e2 * ccel + s2
+                    st.tq[3*i] -= st.rad[i] * rinv * (e1*s2 - e2*s1)
+                    st.tq[3*i+1] -= st.rad[i] * rinv * (e2*s0 - e0*s2)
+                    st.tq[3*i+2] -= st.rad[i] * rinv * (e0*s1 - e1*s0)
+        st.f[3*i] += m * st.grav[0]
+        st.f[3*i+1] += m * st.grav[1]
+        st.f[3*i+2] += m * st.grav[2]
+
+
+# ---------------------------------------------------------------- integration
+
+cdef void integrate_initial(model_t* tag, State* st, int T) noexcept nogil:
+    """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick."""
+    cdef Py_ssize_t i
+    cdef int a
+    cdef double dtf = 0.5 * st.dt, dtfm, dti
+    cdef int walls = 0
+    for a in range(3):
+        if st.has_lo[a] or st.has_hi[a]:
+            walls = 1
+    for i in prange(st.n, schedule='static', num_threads=T):
+        dtfm = dtf / st.mass[i]
+        for a in range(3):
+            st.v[3*i+a] += dtfm * st.f[3*i+a]
+            st.x[3*i+a] += st.dt * st.v[3*i+a]
+        if model_t is Frictional:
+            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
+            for a in range(3):
+                st.om[3*i+a] += dti * st.tq[3*i+a]
+        if walls:
+            for a in range(3):
+                # a centre beyond a wall plane has left the box: the wall law
+                # would push it further out
+                if (st.has_lo[a] and st.x[3*i+a] < st.lo[a]) or (st.has_hi[a] and st.x[3*i+a] > st.hi[a]):
+                    set_err(st, E_ESCAPED, <int>i, a, st.x[3*i+a])
+
+
+cdef void integrate_final(model_t* tag, State* st, int T) noexcept nogil:
+    cdef Py_ssize_t i
+    cdef int a
+    cdef double dtf = 0.5 * st.dt, dtfm, dti, s
+    for i in prange(st.n, schedule='static', num_threads=T):
+        dtfm = dtf / st.mass[i]
+        for a in range(3):
+            st.v[3*i+a] += dtfm * st.f[3*i+a]
+        s = fabs(st.v[3*i]) + fabs(st.v[3*i+1]) + fabs(st.v[3*i+2])
+        if model_t is Frictional:
+            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
+            for a in range(3):
+                st.om[3*i+a] += dti * st.tq[3*i+a]
+            s = s + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
+        if not (s < 1e300):
+            set_err(st, E_NONFINITE, <int>i, 0, s)
+
+
+# ---------------------------------------------------------------- neighbour search
+
+cdef int OFFS[27][3]
+cdef int OSTART[9]
+
+
+cdef void init_offsets():
+    """The 27 cell offsets d grouped by block offset o: o_a = 1 exactly when d_a = -1."""
+    cdef int o, k = 0, dx, dy, dz
+    for o in range(8):
+        OSTART[o] = k
+        for dz in range(-1, 2):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    if ((dx == -1) == ((o & 1) != 0) and (dy == -1) == ((o & 2) != 0)
+                            and (dz == -1) == ((o & 4) != 0)):
+                        OFFS[k][0] = dx; OFFS[k][1] = dy; OFFS[k][2] = dz
+                        k += 1
+    OSTART[8] = k
+
+init_offsets()
+
+
+cdef inline int neighbour_cell(const State* st, int cx, int cy, int cz, int k,
+                               entry_t* code) noexcept nogil:
+    """Cell (cx,cy,cz) + OFFS[k] with its periodic image code, or -1 beyond a wall side."""
+    cdef int q[3]
+    cdef int s[3]
+    cdef int a
+    q[0] = cx + OFFS[k][0]; q[1] = cy + OFFS[k][1]; q[2] = cz + OFFS[k][2]
+    for a in range(3):
+        s[a] = 0
+        if q[a] < 0:
+            if not st.periodic[a]: return -1
+            q[a] += st.nc[a]; s[a] = -1
+        elif q[a] >= st.nc[a]:
+            if not st.periodic[a]: return -1
+            q[a] -= st.nc[a]; s[a] = 1
+    code[0] = <entry_t>((s[0] + 1) * 9 + (s[1] + 1) * 3 + (s[2] + 1))
+    return q[0] + st.nc[0] * (q[1] + st.nc[1] * q[2])
+
+
+cdef int scan_row(State* st, int i, bint half, int* counts, entry_t* out) noexcept nogil:
+    """Partners of i within contact distance + skin, by the 27-cell stencil.
+
+    half: only j > i, grouped by block offset (counts[o] per group); else all j != i.
+    With out == NULL only counts are produced.  Returns the number of entries.
+    """
+    cdef int c = st.cell_of[i]
+    cdef int cx = c % st.nc[0]
+    cdef int cy = (c // st.nc[0]) % st.nc[1]
+    cdef int cz = c // (st.nc[0] * st.nc[1])
+    cdef int o, k, q, j, total = 0
+    cdef entry_t code
+    cdef double xi = st.x[3*i], yi = st.x[3*i+1], zi = st.x[3*i+2], ri = st.rad[i]
+    cdef double dx, dy, dz, rsq, cut, ov
+    for o in range(8):
+        if counts != NULL:
+            counts[o] = 0
+        for k in range(OSTART[o], OSTART[o + 1]):
+            q = neighbour_cell(st, cx, cy, cz, k, &code)
+            if q < 0:
+                continue
+            for j in range(st.cell_start[q], st.cell_start[q + 1]):
+                if (half and j <= i) or j == i:
+                    continue
+                dx = xi - st.x[3*j] - st.shift[3*code]
+                dy = yi - st.x[3*j+1] - st.shift[3*code+1]
+                dz = zi - st.x[3*j+2] - st.shift[3*code+2]
+                rsq = dx*dx + dy*dy + dz*dz
+                cut = ri + st.rad[j] + st.skin
+                if rsq < cut * cut:
+                    if out != NULL:
+                        out[total] = (<entry_t>j << 5) | code
+                    elif half:
+                        ov = ri + st.rad[j] - sqrt(rsq)
+                        if ov > 0.5 * (ri if ri < st.rad[j] else st.rad[j]):
+                            set_err(st, E_OVERLAP, i, j, ov)
+                    total += 1
+                    if counts != NULL:
+                        counts[o] += 1
+    return total
+
+
+cdef int build_grid(State* st) noexcept nogil:
+    """Choose cells (edge >= contact distance + skin) and their image shifts."""
+    cdef int a, i, n = st.n
+    cdef double mn, mx, ext, cells = 1.0
+    cdef int total
+    for a in range(3):
+        if st.periodic[a]:
+            st.clo[a] = st.lo[a]
+            st.nc[a] = <int>floor(st.L[a] / st.edge)
+            # multicolour needs an even count (or exactly 3, coloured mod 3)
+            if st.nc[a] > 3 and st.nc[a] % 2 == 1:
+                st.nc[a] -= 1
+            st.cw[a] = st.L[a] / st.nc[a]
+        else:
+            mn = 1e300; mx = -1e300
+            for i in range(n):
+                if st.x[3*i+a] < mn: mn = st.x[3*i+a]
+                if st.x[3*i+a] > mx: mx = st.x[3*i+a]
+            if n == 0:
+                mn = 0.0; mx = 0.0
+            ext = mx - mn
+            st.clo[a] = mn
+            st.nc[a] = <int>floor(ext / st.edge)
+            if st.nc[a] < 1:
+                st.nc[a] = 1
+            st.cw[a] = ext / st.nc[a] if ext > 0 else st.edge
+        cells = cells * st.nc[a]
+    # a far-flung particle on an open axis must not blow up memory: widen cells
+    for a in range(3):
+        while (not st.periodic[a]) and cells > st.max_cells and st.nc[a] > 1:
+            cells = cells / st.nc[a]
+            st.nc[a] = (st.nc[a] + 1) // 2
+            st.cw[a] = st.cw[a] * 2.0
+            cells = cells * st.nc[a]
+    total = st.nc[0] * st.nc[1] * st.nc[2]
+    if total + 1 > st.ccap:
+        st.ccap = total + 1
+        st.cell_start = <int*>grow(st.cell_start, st.ccap * sizeof(int), &st.err)
+        st.cell_next = <int*>grow(st.cell_next, st.ccap * sizeof(int), &st.err)
+        if st.err:
+            return -1
+    st.ncell = total
+    for a in range(27):
+        st.shift[3*a] = ((a // 9) - 1) * (st.L[0] if st.periodic[0] else 0.0)
+        st.shift[3*a+1] = (((a // 3) % 3) - 1) * (st.L[1] if st.periodic[1] else 0.0)
+        st.shift[3*a+2] = ((a % 3) - 1) * (st.L[2] if st.periodic[2] else 0.0)
+    return 0
+
+
+cdef void permute3(double* a, const int* perm, double* tmp, int n, int T) noexcept nogil:
+    cdef Py_ssize_t k
+    for k in prange(n, schedule='static', num_threads=T):
+        tmp[3*k] = a[3*perm[k]]
+        tmp[3*k+1] = a[3*perm[k]+1]
+        tmp[3*k+2] = a[3*perm[k]+2]
+    memcpy(a, tmp, 3 * n * sizeof(double))
+
+
+cdef void permute1(double* a, const int* perm, double* tmp, int n) noexcept nogil:
+    cdef int k
+    for k in range(n):
+        tmp[k] = a[perm[k]]
+    memcpy(a, tmp, n * sizeof(double))
+
+
+cdef int rebuild(State* st, int T) noexcept nogil:
+    """Wrap, bin by counting sort, reorder every per-particle array by cell, build the half list."""
+    cdef int n = st.n, a, i, c, k, cx, cy, cz
+    cdef double s
+    cdef Py_ssize_t total, e
+    cdef int counts[8]
+    # wrap periodic coordinates (only here, so list image codes stay valid between builds)
+    for i in range(n):
+        for a in range(3):
+            if st.periodic[a]:
+                if st.x[3*i+a] < st.lo[a]:
+                    st.x[3*i+a] += st.L[a]
+                if st.x[3*i+a] >= st.hi[a]:
+                    st.x[3*i+a] -= st.L[a]
+                if st.x[3*i+a] < st.lo[a]:
+                    st.x[3*i+a] = st.lo[a]
+    if build_grid(st) < 0:
+        return -1
+    # counting sort by cell
+    memset(st.cell_start, 0, (st.ncell + 1) * sizeof(int))
+    for i in range(n):
+        cx = <int>floor((st.x[3*i] - st.clo[0]) / st.cw[0])
+        cy = <int>floor((st.x[3*i+1] - st.clo[1]) / st.cw[1])
+        cz = <int>floor((st.x[3*i+2] - st.clo[2]) / st.cw[2])
+        cx = 0 if cx < 0 else (st.nc[0] - 1 if cx >= st.nc[0] else cx)
+        cy = 0 if cy < 0 else (st.nc[1] - 1 if cy >= st.nc[1] else cy)
+        cz = 0 if cz < 0 else (st.nc[2] - 1 if cz >= st.nc[2] else cz)
+        c = cx + st.nc[0] * (cy + st.nc[1] * cz)
+        st.cell_of[i] = c
+        st.cell_start[c + 1] += 1
+    for c in range(st.ncell):
+        st.cell_start[c + 1] += st.cell_start[c]
+    memcpy(st.cell_next, st.cell_start, st.ncell * sizeof(int))
+    for i in range(n):
+        c = st.cell_of[i]
+        st.perm[st.cell_next[c]] = i
+        st.cell_next[c] += 1
+    # reorder so that neighbours are near in memory; ids keep the user's identity
+    permute3(st.x, st.perm, st.tmp, n, T)
+    permute3(st.v, st.perm, st.tmp, n, T)
+    if st.friction:
+        permute3(st.om, st.perm, st.tmp, n, T)
+    permute1(st.rad, st.perm, st.tmp, n)
+    permute1(st.mass, st.perm, st.tmp, n)
+    for k in range(n):
+        st.tmpi[k] = st.ids[st.perm[k]]
+    memcpy(st.ids, st.tmpi, n * sizeof(int64_t))
+    for k in range(st.ncell):
+        for i in range(st.cell_start[k], st.cell_start[k + 1]):
+            st.cell_of[i] = k
+    # half list, two passes: count per block-offset group, then fill
+    st.seg[0] = 0
+    for i in prange(n, schedule='static', num_threads=T):
+        scan_row(st, i, True, &st.seg[8*i + 1], NULL)
+    total = 0
+    for e in range(8 * <Py_ssize_t>n):
+        total = total + st.seg[e + 1]
+        if total > 2147483647:
+            st.err = E_LISTSIZE
+            return -1
+        st.seg[e + 1] = <int>total
+    if total > st.hcap:
+        st.hcap = total + total // 2 + 64
+        st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
+        if st.err:
+            return -1
+    for i in prange(n, schedule='static', num_threads=T):
+        fill_row_half(st, i)
+    memcpy(st.x0, st.x, 3 * n * sizeof(double))
+    st.list_version += 1
+    st.nbuild += 1
+    return 0
+
+
+cdef void fill_row_half(State* st, int i) noexcept nogil:
+    cdef int counts[8]
+    scan_row(st, i, True, counts, st.hent + st.seg[8*i])
+
+
+cdef int build_full(State* st, int T) noexcept nogil:
+    cdef int n = st.n, i
+    cdef Py_ssize_t total = 0
+    if st.full_version == st.list_version:
+        return 0
+    st.foff[0] = 0
+    for i in prange(n, schedule='static', num_threads=T):
+        st.foff[i + 1] = scan_row(st, i, False, NULL, NULL)
+    for i in range(n):
+        total = total + st.foff[i + 1]
+        if total > 2147483647:
+            st.err = E_LISTSIZE
+            return -1
+        st.foff[i + 1] = <int>total
+    if total > st.fcap:
+        st.fcap = total + total // 2 + 64
+        st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
+        if st.err:
+            return -1
+    for i in prange(n, schedule='static', num_threads=T):
+        scan_row(st, i, False, NULL, st.fent + st.foff[i])
+    st.full_version = st.list_version
+    return 0
+
+
+cdef bint needs_rebuild(State* st, int T) noexcept nogil:
+    """True when some particle moved more than half the skin since the last build."""
+    cdef Py_ssize_t i
+    cdef double dx, dy, dz, lim = 0.25 * st.skin * st.skin
+    cdef int moved = 0
+    for i in prange(st.n, schedule='static', num_threads=T):
+        dx = st.x[3*i] - st.x0[3*i]
+        dy = st.x[3*i+1] - st.x0[3*i+1]
+        dz = st.x[3*i+2] - st.x0[3*i+2]
+        if dx*dx + dy*dy + dz*dz > lim:
+            moved |= 1
+    return moved != 0
+
+
+# ---------------------------------------------------------------- thread plans
+
+cdef int plan(State* st, int method, int T) noexcept nogil:
+    """Chunks, flags, transposed cross lists, bands or colour chunks for method on T chunks."""
+    cdef int n = st.n, i, j, t, k, c, o, q, col, ncx, ncy, ncz, cx, cy, cz
+    cdef Py_ssize_t e, total
+    cdef double w
+    cdef int colours[3]
+    cdef int* wt
+    if st.pT != T:
+        st.pT = T
+        for k in range(8):
+            st.plan_version[k] = -1
+        st.pc = <int*>grow(st.pc, (T + 1) * sizeof(int), &st.err)
+        st.fc = <int*>grow(st.fc, (T + 1) * sizeof(int), &st.err)
+        st.band_end = <int*>grow(st.band_end, T * sizeof(int), &st.err)
+        if st.err:
+            return -1
+    if st.plan_version[method] == st.list_version:
+        return 0
+    if method == FULL:
+        if build_full(st, T) < 0:
+            return -1
+        balanced_chunks(st.foff, 1, n, T, st.fc)
+        st.plan_version[method] = st.list_version
+        return 0
+    balanced_chunks(st.seg, 8, n, T, st.pc)
+    if method == BOUNDARY:
+        # flag particles that receive writes from more than one chunk
+        memset(st.flag, 0, n)
+        for t in range(T):
+            for i in range(st.pc[t], st.pc[t + 1]):
+                for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                    j = st.hent[e] >> 5
+                    if j >= st.pc[t + 1]:
+                        st.flag[j] = 1
+    elif method == HYBRID:
+        # transposed list of cross-chunk pairs: (i, j) with j in a later chunk -> row j
+        memset(st.roff, 0, (n + 1) * sizeof(int))
+        for t in range(T):
+            for i in range(st.pc[t], st.pc[t + 1]):
+                for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                    j = st.hent[e] >> 5
+                    if j >= st.pc[t + 1]:
+                        st.roff[j + 1] += 1
+        for i in range(n):
+            st.roff[i + 1] += st.roff[i]
+        total = st.roff[n]
+        if total > st.rcap:
+            st.rcap = total + total // 2 + 64
+            st.rent = <entry_t*>grow(st.rent, st.rcap * sizeof(entry_t), &st.err)
+            if st.err:
+                return -1
+        # fill in row order of i so each reverse row is in a fixed order
+        for t in range(T):
+            for i in range(st.pc[t], st.pc[t + 1]):
+                for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                    j = st.hent[e] >> 5
+                    if j >= st.pc[t + 1]:
+                        st.rent[st.roff[j]] = (<entry_t>i << 5) | (26 - (st.hent[e] & 31))
+                        st.roff[j] += 1
+        for i in range(n, 0, -1):
+            st.roff[i] = st.roff[i - 1]
+        st.roff[0] = 0
+    elif method == PRIVATE:
+        if <Py_ssize_t>T * 3 * n > st.pcap:
+            st.pcap = <Py_ssize_t>T * 3 * n
+            st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
+            if st.friction:
+                st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
+            if st.err:
+                return -1
+        for t in range(T):
+            st.band_end[t] = st.pc[t + 1]
+            for i in range(st.pc[t], st.pc[t + 1]):
+                for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                    j = st.hent[e] >> 5
+                    if j + 1 > st.band_end[t]:
+                        st.band_end[t] = j + 1
+    elif method == COLOUR:
+        if colour_plan(st, T) < 0:
+            return -1
+    st.plan_version[method] = st.list_version
+    return 0
+
+
+cdef int colour_plan(State* st, int T) noexcept nogil:
+    """Blocks sorted by colour, and per colour T chunks balanced by pair count."""
+    cdef int a, c, k, o, q, i, col, idx
+    cdef int nca[3]
+    cdef int cc[3]
+    cdef Py_ssize_t total
+    cdef double acc, goal
+    cdef int t
+    cdef int* work
+    for a in range(3):
+        nca[a] = 3 if (st.periodic[a] and st.nc[a] == 3) else (1 if st.nc[a] == 1 else 2)
+    st.ncol = nca[0] * nca[1] * nca[2]
+    if st.ncell > st.bcap or st.bcap == 0:
+        st.bcap = st.ncell + 1
+        st.blk = <int*>grow(st.blk, st.bcap * sizeof(int), &st.err)
+    st.coff = <int*>grow(st.coff, (st.ncol + 1) * sizeof(int), &st.err)
+    st.cchunk = <int*>grow(st.cchunk, st.ncol * (T + 1) * sizeof(int), &st.err)
+    work = <int*>malloc((st.ncell + 1) * sizeof(int))
+    if work == NULL:
+        st.err = E_NOMEM
+    if st.err:
+        free(work)
+        return -1
+    memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
+    for c in range(st.ncell):
+        st.coff[block_colour(st, c, nca) + 1] += 1
+    for k in range(st.ncol):
+        st.coff[k + 1] += st.coff[k]
+    memcpy(st.cell_next, st.coff, st.ncol * sizeof(int))
+    for c in range(st.ncell):
+        col = block_colour(st, c, nca)
+        st.blk[st.cell_next[col]] = c
+        st.cell_next[col] += 1
+    # work per block (pair entries plus rows), in colour order
+    for idx in range(st.ncell):
+        c = st.blk[idx]
+        work[idx] = 0
+        for o in range(8):
+            q = block_cell(st, c, o)
+            if q < 0:
+                continue
+            for i in range(st.cell_start[q], st.cell_start[q + 1]):
+                work[idx] += 1 + st.seg[8*i + o + 1] - st.seg[8*i + o]
+    for k in range(st.ncol):
+        total = 0
+        for idx in range(st.coff[k], st.coff[k + 1]):
+            total += work[idx]
+        acc = 0.0
+        t = 1
+        st.cchunk[k * (T + 1)] = st.coff[k]
+        for idx in range(st.coff[k], st.coff[k + 1]):
+            acc += work[idx]
+            while t < T and acc >= <double>total * t / T:
+                st.cchunk[k * (T + 1) + t] = idx + 1
+                t += 1
+        while t <= T:
+            st.cchunk[k * (T + 1) + t] = st.coff[k + 1]
+            t += 1
+    free(work)
+    return 0
+
+
+cdef inline int block_colour(const State* st, int c, const int* nca) noexcept nogil:
+    cdef int cx = c % st.nc[0]
+    cdef int cy = (c // st.nc[0]) % st.nc[1]
+    cdef int cz = c // (st.nc[0] * st.nc[1])
+    return (cx % nca[0]) + nca[0] * ((cy % nca[1]) + nca[1] * (cz % nca[2]))
+
+
+# ---------------------------------------------------------------- driver
+
+cdef int forces(model_t* tag, State* st, int method, int T) noexcept nogil:
+    cdef double t0 = dp_now(), t1
+    if plan(st, method, T) < 0:
+        return -1
+    pair_forces(tag, st, method, T)
+    t1 = dp_now()
+    external_forces(tag, st, T)
+    st.t_force += t1 - t0
+    st.t_external += dp_now() - t1
+    return 0
+
+
+cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
+                   int* done) noexcept nogil:
+    """Velocity-Verlet steps in LAMMPS order; stops after the step that raised an error."""
+    cdef int s
+    cdef double t0, t1
+    done[0] = 0
+    for s in range(nsteps):
+        t0 = dp_now()
+        integrate_initial(tag, st, T)
+        t1 = dp_now()
+        st.t_integrate += t1 - t0
+        if needs_rebuild(st, T):
+            rebuild(st, T)
+        st.t_neigh += dp_now() - t1
+        if st.err == E_NOMEM or st.err == E_LISTSIZE:
+            return -1
+        if forces(tag, st, method, T) < 0:
+            return -1
+        t0 = dp_now()
+        integrate_final(tag, st, T)
+        st.t_integrate += dp_now() - t0
+        done[0] = s + 1
+        if st.err != E_NONE:
+            return -1
+    return 0
+
+
+cdef class Engine:
+    """Owner of the compiled state; use it through :class:`dempar.ParticleSystem`.
+
+    All arrays are kept internally in cell-sorted order and are copied in and out in
+    the caller's order (``ids`` maps internal rows to caller rows).
+    """
+    cdef State st
+
+    def __cinit__(self):
+        memset(&self.st, 0, sizeof(State))
+        self.st.pT = -1
+
+    def __dealloc__(self):
+        cdef State* s = &self.st
+        cdef object p
+        for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
+                  <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
+                  <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.cell_of,
+                  <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg,
+                  <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
+                  <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
+                  <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
+                  <size_t>s.coff, <size_t>s.cchunk):
+            free(<void*><size_t>p)
+
+    def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
+                 double[::1] mass, omega, periodic, has_lo, has_hi, lo, hi,
+                 double kn, double gamma_n, double friction, double gamma_t,
+                 gravity, double dt, double skin):
+        cdef State* s = &self.st
+        cdef int n = x.shape[0], a, i
+        cdef double rmax = 0.0
+        cdef double[:, ::1] om
+        cdef Py_ssize_t m
+        s.n = n
+        s.friction = friction > 0.0
+        s.kn = kn; s.gn = gamma_n; s.xmu = friction; s.gt = gamma_t; s.dt = dt
+        s.skin = skin
+        for a in range(3):
+            s.periodic[a] = bool(periodic[a])
+            s.has_lo[a] = bool(has_lo[a])
+            s.has_hi[a] = bool(has_hi[a])
+            s.lo[a] = lo[a]
+            s.hi[a] = hi[a]
+            s.L[a] = hi[a] - lo[a] if s.periodic[a] else 0.0
+            s.grav[a] = gravity[a]
+        for i in range(n):
+            if radius[i] > rmax:
+                rmax = radius[i]
+        s.edge = 2.0 * rmax + skin
+        s.max_cells = 8.0 * n + 4096
+        m = max(n, 1)
+        s.x = <double*>malloc(3 * m * sizeof(double))
+        s.v = <double*>malloc(3 * m * sizeof(double))
+        s.f = <double*>malloc(3 * m * sizeof(double))
+        s.x0 = <double*>malloc(3 * m * sizeof(double))
+        s.tmp = <double*>malloc(3 * m * sizeof(double))
+        s.rad = <double*>malloc(m * sizeof(double))
+        s.mass = <double*>malloc(m * sizeof(double))
+        s.ids = <int64_t*>malloc(m * sizeof(int64_t))
+        s.tmpi = <int64_t*>malloc(m * sizeof(int64_t))
+        s.cell_of = <int*>malloc(m * sizeof(int))
+        s.perm = <int*>malloc(m * sizeof(int))
+        s.seg = <int*>malloc((8 * m + 1) * sizeof(int))
+        s.foff = <int*>malloc((m + 1) * sizeof(int))
+        s.roff = <int*>malloc((m + 1) * sizeof(int))
+        s.flag = <unsigned char*>malloc(m)
+        if s.friction:
+            s.om = <double*>malloc(3 * m * sizeof(double))
+            s.tq = <double*>malloc(3 * m * sizeof(double))
+        if (s.x == NULL or s.v == NULL or s.f == NULL or s.x0 == NULL or s.tmp == NULL
+                or s.rad == NULL or s.mass == NULL or s.ids == NULL or s.tmpi == NULL
+                or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.foff == NULL
+                or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))):
+            raise MemoryError(f"cannot allocate the state of {n} particles")
+        if n:
+            memcpy(s.x, &x[0, 0], 3 * n * sizeof(double))
+            memcpy(s.v, &v[0, 0], 3 * n * sizeof(double))
+            memcpy(s.rad, &radius[0], n * sizeof(double))
+            memcpy(s.mass, &mass[0], n * sizeof(double))
+            memset(s.f, 0, 3 * n * sizeof(double))
+        for i in range(n):
+            s.ids[i] = i
+        if s.friction:
+            om = omega
+            if n:
+                memcpy(s.om, &om[0, 0], 3 * n * sizeof(double))
+                memset(s.tq, 0, 3 * n * sizeof(double))
+        s.full_version = -1
+        s.blk_version = -1
+        with nogil:
+            rebuild(s, 1)
+        self._check_error()
+
+    # ------------------------------------------------------------ internals
+
+    def _check_error(self):
+        """Raise MemoryError for allocation failures; other errors are returned by pop_error()."""
+        if self.st.err == E_NOMEM:
+            self.st.err = E_NONE
+            raise MemoryError("dempar: out of memory while building neighbour lists")
+        if self.st.err == E_LISTSIZE:
+            self.st.err = E_NONE
+            raise MemoryError("dempar: neighbour list exceeds 2**31 entries")
+
+    def pop_error(self):
+        """(code, a, b, value) of the first error since the last call, ids translated, and clear it.
+
+        For overlaps a, b are the caller ids of the pair; for escapes a is the caller
+        id and b the axis; for non-finite states a is the caller id.
+        """
+        cdef State* s = &self.st
+        code = s.err
+        if code == E_NONE:
+            return (0, -1, -1, 0.0)
+        a = s.ids[s.err_a] if 0 <= s.err_a < s.n else -1
+        b = s.err_b
+        if code == E_OVERLAP and 0 <= s.err_b < s.n:
+            b = s.ids[s.err_b]
+        out = (code, int(a), int(b), s.err_val)
+        s.err = E_NONE
+        return out
+
+    cdef object _get3(self, double* p):
+        out = np.empty((self.st.n, 3))
+        cdef double[:, ::1] o = out
+        cdef int i
+        for i in range(self.st.n):
+            o[self.st.ids[i], 0] = p[3*i]
+            o[self.st.ids[i], 1] = p[3*i+1]
+            o[self.st.ids[i], 2] = p[3*i+2]
+        return out
+
+    cdef void _set3(self, double* p, double[:, ::1] val):
+        cdef int i
+        for i in range(self.st.n):
+            p[3*i] = val[self.st.ids[i], 0]
+            p[3*i+1] = val[self.st.ids[i], 1]
+            p[3*i+2] = val[self.st.ids[i], 2]
+
+    # ------------------------------------------------------------ state access
+
+    @property
+    def n(self):
+        return self.st.n
+
+    @property
+    def friction(self):
+        return bool(self.st.friction)
+
+    def positions(self):
+        """(n, 3) positions in caller order, periodic axes wrapped into [lo, hi)."""
+        out = self._get3(self.st.x)
+        for a in range(3):
+            if self.st.periodic[a]:
+                out[:, a] = self.st.lo[a] + np.mod(out[:, a] - self.st.lo[a], self.st.L[a])
+        return out
+
+    def velocities(self):
+        return self._get3(self.st.v)
+
+    def forces(self):
+        return self._get3(self.st.f)
+
+    def angular_velocities(self):
+        return self._get3(self.st.om) if self.st.friction else None
+
+    def torques(self):
+        return self._get3(self.st.tq) if self.st.friction else None
+
+    def set_velocities(self, double[:, ::1] v):
+        self._set3(self.st.v, v)
+
+    def set_angular_velocities(self, double[:, ::1] w):
+        self._set3(self.st.om, w)
+
+    def set_positions(self, double[:, ::1] x):
+        self._set3(self.st.x, x)
+        with nogil:
+            rebuild(&self.st, 1)
+        self._check_error()
+
+    def rotation_state_bytes(self):
+        """Bytes held for angular velocities and torques (0 without friction)."""
+        return 2 * 3 * 8 * self.st.n if self.st.om != NULL else 0
+
+    def state_arrays(self):
+        """Internal-order copies of all per-particle arrays (for checkpoints and tests)."""
+        n = self.st.n
+        d = {}
+        for name, p in (("x", <size_t>self.st.x), ("v", <size_t>self.st.v), ("f", <size_t>self.st.f)):
+            a = np.empty((n, 3))
+            if n:
+                memcpy(<void*>cnp.PyArray_DATA(a), <void*>p, 3 * n * sizeof(double))
+            d[name] = a
+        ids = np.empty(n, dtype=np.int64)
+        if n:
+            memcpy(<void*>cnp.PyArray_DATA(ids), self.st.ids, n * sizeof(int64_t))
+        d["ids"] = ids
+        return d
+
+    # ------------------------------------------------------------ kernels
+
+    def run(self, int nsteps, int method, int threads):
+        """Advance up to nsteps; returns steps done. Errors stop after the failing step."""
+        cdef int done = 0, rc
+        cdef Frictionless* a = NULL
+        cdef Frictional* b = NULL
+        with nogil:
+            if self.st.friction:
+                rc = run_steps(b, &self.st, nsteps, method, threads, &done)
+            else:
+                rc = run_steps(a, &self.st, nsteps, method, threads, &done)
+        self._check_error()
+        return done
+
+    def compute_forces(self, int method, int threads):
+        """Rebuild the list if needed and evaluate all forces for the current state."""
+        cdef Frictionless* a = NULL
+        cdef Frictional* b = NULL
+        with nogil:
+            if needs_rebuild(&self.st, threads):
+                rebuild(&self.st, threads)
+            if self.st.err != E_NOMEM and self.st.err != E_LISTSIZE:
+                if self.st.friction:
+                    forces(b, &self.st, method, threads)
+                else:
+                    forces(a, &self.st, method, threads)
+        self._check_error()
+
+    def rebuild(self, int threads=1):
+        """Force a neighbour-list rebuild now (reorders the internal arrays)."""
+        with nogil:
+            rebuild(&self.st, threads)
+        self._check_error()
+
+    def contacts(self):
+        """(pair contacts, wall contacts) with overlap > 0 in the current state."""
+        cdef State* s = &self.st
+        cdef int i, j, a
+        cdef Py_ssize_t e
+        cdef entry_t code
+        cdef double dx, dy, dz, rs, d, del1, del2
+        cdef long long npair = 0, nwall = 0
+        with nogil:
+            for i in range(s.n):
+                for e in range(s.seg[8*i], s.seg[8*i + 8]):
+                    j = s.hent[e] >> 5
+                    code = s.hent[e] & 31
+                    dx = s.x[3*i] - s.x[3*j] - s.shift[3*code]
+                    dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
+                    dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
+                    rs = s.rad[i] + s.rad[j]
+                    if dx*dx + dy*dy + dz*dz < rs * rs:
+                        npair += 1
+                for a in range(3):
+                    if s.has_lo[a] or s.has_hi[a]:
+                        del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
+                        del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
+                        d = del1 if del1 < del2 else del2
+                        if d * d <= s.rad[i] * s.rad[i]:
+                            nwall += 1
+        return int(npair), int(nwall)
+
+    def timings(self):
+        """Accumulated seconds per phase since construction or reset_timings()."""
+        return {"integrate": self.st.t_integrate, "neighbour": self.st.t_neigh,
+                "force": self.st.t_force, "external": self.st.t_external}
+
+    def reset_timings(self):
+        self.st.t_integrate = 0.0
+        self.st.t_neigh = 0.0
+        self.st.t_force = 0.0
+        self.st.t_external = 0.0
+
+    @property
+    def threads_used(self):
+        """Threads the OpenMP runtime gave the last force region."""
+        return self.st.threads_used
+
+    @property
+    def builds(self):
+        """Neighbour-list builds so far."""
+        return self.st.nbuild
+
+    def grid(self):
+        """Current cell grid: counts per axis, lower corner, cell widths."""
+        return ((self.st.nc[0], self.st.nc[1], self.st.nc[2]),
+                (self.st.clo[0], self.st.clo[1], self.st.clo[2]),
+                (self.st.cw[0], self.st.cw[1], self.st.cw[2]))
+
+    def half_list(self):
+        """(i, j, image code) of every half-list entry, internal indices, plus cell_of."""
+        cdef State* s = &self.st
+        cdef Py_ssize_t total = s.seg[8 * s.n] if s.n else 0, e
+        cdef int i
+        ii = np.empty(total, dtype=np.int64)
+        jj = np.empty(total, dtype=np.int64)
+        cc = np.empty(total, dtype=np.int64)
+        cells = np.empty(s.n, dtype=np.int64)
+        cdef int64_t[::1] iv = ii, jv = jj, cv = cc, ce = cells
+        for i in range(s.n):
+            ce[i] = s.cell_of[i]
+            for e in range(s.seg[8*i], s.seg[8*i + 8]):
+                iv[e] = i
+                jv[e] = s.hent[e] >> 5
+                cv[e] = s.hent[e] & 31
+        return ii, jj, cc, cells
+
+    def schedule(self, int method, int T):
+        """Replay method's chunk loops for T chunks, recording every force write.
+
+        Returns a dict of arrays, one row per write: ``loc`` (buffer * n + internal
+        particle; buffer 0 is the shared force array, 1 + t the private buffer of
+        chunk t), ``chunk``, ``phase`` (colour for multicolour; 0 accumulate and 1
+        reduce for private; else 0), ``mode`` (0 plain, 1 atomic, 2 critical).
+        """
+        cdef Recorder r
+        cdef Frictionless* tag = NULL
+        cdef State* st = &self.st
+        cdef int ch, k, b
+        memset(&r, 0, sizeof(Recorder))
+        r.n = st.n
+        with nogil:
+            if plan(st, method, T) == 0:
+                if method == COLOUR:
+                    for k in range(st.ncol):
+                        r.cur_phase = k
+                        for ch in range(T):
+                            r.cur_chunk = ch
+                            for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
+                                block_pairs(tag, &r, st, st.blk[b])
+                else:
+                    for ch in range(T):
+                        r.cur_chunk = ch
+                        r.buf = 1 + ch if method == PRIVATE else 0
+                        chunk_work(tag, &r, st, method, ch, T)
+                    if method == PRIVATE:
+                        r.cur_phase = 1
+                        r.buf = 0
+                        for ch in range(T):
+                            r.cur_chunk = ch
+                            reduce_private(tag, &r, st, st.pc[ch], st.pc[ch + 1], T)
+        self._check_error()
+        try:
+            if r.err:
+                raise MemoryError("dempar: out of memory while recording a schedule")
+            n = r.len
+            out = {"loc": np.empty(n, np.int64), "chunk": np.empty(n, np.int32),
+                   "phase": np.empty(n, np.int32), "mode": np.empty(n, np.uint8)}
+            if n:
+                memcpy(<void*>cnp.PyArray_DATA(out["loc"]), r.loc, n * sizeof(int64_t))
+                memcpy(<void*>cnp.PyArray_DATA(out["chunk"]), r.chunk, n * sizeof(int))
+                memcpy(<void*>cnp.PyArray_DATA(out["phase"]), r.phase, n * sizeof(int))
+                memcpy(<void*>cnp.PyArray_DATA(out["mode"]), r.mode, n)
+            return out
+        finally:
+            free(r.loc); free(r.chunk); free(r.phase); free(r.mode)
+
+    def chunk_work_counts(self, int method, int T):
+        """Pair entries per chunk (and per colour for multicolour) for the schedule model.
+
+        Returns an array of shape (phases, T): list entries each chunk evaluates.
+        """
+        cdef State* st = &self.st
+        cdef int ch, k, b, o, q, i
+        with nogil:
+            plan(st, method, T)
+        self._check_error()
+        if method == COLOUR:
+            out = np.zeros((st.ncol, T), dtype=np.int64)
+            for k in range(st.ncol):
+                for ch in range(T):
+                    for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
+                        for o in range(8):
+                            q = block_cell(st, st.blk[b], o)
+                            if q >= 0:
+                                for i in range(st.cell_start[q], st.cell_start[q + 1]):
+                                    out[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
+            return out
+        out = np.zeros((1, T), dtype=np.int64)
+        for ch in range(T):
+            if method == FULL:
+                out[0, ch] = st.foff[st.fc[ch + 1]] - st.foff[st.fc[ch]]
+            else:
+                out[0, ch] = st.seg[8 * st.pc[ch + 1]] - st.seg[8 * st.pc[ch]]
+                if method == HYBRID:
+                    out[0, ch] += st.roff[st.pc[ch + 1]] - st.roff[st.pc[ch]]
+        return out
+
+    def locked_fraction(self, int T):
+        """Share of half-list pairs that critical-boundary evaluates inside the lock."""
+        cdef State* st = &self.st
+        cdef int i, j
+        cdef Py_ssize_t e, locked = 0
+        with nogil:
+            plan(st, BOUNDARY, T)
+        self._check_error()
+        for i in range(st.n):
+            for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                j = st.hent[e] >> 5
+                if st.flag[i] or st.flag[j]:
+                    locked += 1
+        total = st.seg[8 * st.n] if st.n else 0
+        return locked / total if total else 0.0
+
+
+def openmp_enabled():
+    """Whether the kernels were compiled with OpenMP."""
+    return bool(dp_openmp_enabled())
+
+
+def openmp_version():
+    """The _OPENMP date macro of the build (e.g. 201511), 0 without OpenMP."""
+    return dp_openmp_version()
+
+
+def max_threads():
+    """omp_get_max_threads() of the runtime (1 without OpenMP)."""
+    return omp_get_max_threads()

@@ -1,0 +1,498 @@
+"""Run a dempar scene in LAMMPS, the reference DEM engine, for side-by-side checks.
+
+This module drives the PyPI ``lammps`` wheel (GRANULAR + OPENMP packages) in a
+subprocess.  It imports nothing from the rest of dempar, nor ``lammps`` itself,
+so it can be loaded on its own (``importlib`` on this file) and used where
+dempar's compiled kernels are not built.
+
+Install the peer with ``pip install 'dempar[peers]'``, i.e. ``pip install
+lammps mpich``.  The wheel links against ``libmpi.so.12``, which ``mpich``
+installs into ``<prefix>/lib``; the dynamic loader only sees it if it is on
+``LD_LIBRARY_PATH`` when the process starts, which is why LAMMPS always runs
+in a child process whose environment is prepared here.
+
+Scene dict
+----------
+All quantities are in reduced units (LAMMPS ``units lj``).
+
+``positions``  (N, 3) float, sphere centres.  Row ``i`` is LAMMPS atom id ``i + 1``,
+               and every per-particle result comes back in row order.
+``velocities`` (N, 3) float or None (zeros).
+``omega``      (N, 3) float or None (zeros); initial angular velocities.  Optional.
+``radii``      (N,) float.
+``masses``     (N,) float.
+``axes``       three dicts, x, y, z, each
+               ``{"kind": "periodic", "lo": float, "hi": float}`` or
+               ``{"kind": "walls", "lo": float | None, "hi": float | None}``
+               (a None side is open: no wall there).
+``kn``         normal spring stiffness (force / length).
+``gamma_n``    normal damping rate (1 / time); the dashpot force is
+               ``m_eff * gamma_n * v_n`` with ``m_eff = m_i m_j / (m_i + m_j)``
+               for a pair and ``m_i`` for a wall.
+``friction``   Coulomb coefficient (LAMMPS ``xmu``); 0 means frictionless.  Optional, 0.
+``gamma_t``    tangential damping rate; optional, None means ``gamma_n / 2``
+               (what LAMMPS takes NULL to mean).  Unused when frictionless.
+``gravity``    3-vector, acceleration; optional, zeros.
+``dt``         time step.
+``skin``       neighbour-list skin distance.
+
+The contact law is LAMMPS ``pair_style gran/hooke`` (no shear history: the
+tangential force is a dashpot ``m_eff * gamma_t * v_t`` capped at ``xmu * |F_n|``)
+and the walls are ``fix wall/gran hooke`` with the same parameters.
+
+Boundaries
+----------
+A periodic axis is ``p`` with the given box.  Every non-periodic side is ``m``
+(shrink-wrap with a minimum): the box starts at the particles' extent (and
+the wall, if any) plus a margin, and only ever grows, so a particle that leaves
+through an open side is followed instead of being lost (``f`` would abort the
+run with "Lost atoms").  Walls are ``fix wall/gran`` planes, independent of the
+box faces.  While no particle passes the initial box the box, and so the
+binning, stays fixed.
+
+Functions
+---------
+``find_lammps()``  -> (usable, reason)
+``write_inputs(scene, outdir, warmup_steps, measured_steps, threads=1, dump=None)``
+                   -> Path of the input deck
+``run(scene, warmup_steps, measured_steps, threads=1, workdir=None,
+      trajectory_every=None)`` -> dict of results (see ``run``)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["find_lammps", "write_inputs", "run", "INSTALL_HINT"]
+
+INSTALL_HINT = "pip install 'dempar[peers]'  (that is: pip install lammps mpich)"
+
+DATA_NAME = "scene.data"
+DECK_NAME = "in.dempar"
+LOG_NAME = "log.lammps"
+SCREEN_NAME = "screen.txt"
+FINAL_NAME = "final.dump"
+TRAJ_NAME = "traj.dump"
+MASS_NAME = "masses.atomfile"
+RESULT_TAG = "DEMPAR_RESULT"
+
+
+# --------------------------------------------------------------------------
+# locating the peer without importing it
+
+
+def _dist_files(dist: str) -> list[Path]:
+    try:
+        files = metadata.files(dist)
+    except metadata.PackageNotFoundError:
+        return []
+    return [Path(f.locate()).resolve() for f in (files or [])]
+
+
+def _mpi_libdir() -> Path | None:
+    """Folder holding mpich's libmpi.so.12 (pip puts it in <prefix>/lib)."""
+    for f in _dist_files("mpich"):
+        if f.name == "libmpi.so.12" and f.exists():
+            return f.parent
+    for cand in (Path(sys.prefix) / "lib", Path(sys.base_prefix) / "lib"):
+        if (cand / "libmpi.so.12").exists():
+            return cand
+    return None
+
+
+def _lmp_binary() -> Path | None:
+    """The native ``lmp`` inside the wheel (not the bin/ Python wrapper)."""
+    for f in _dist_files("lammps"):
+        if f.name == "lmp" and f.parent.name == "lammps" and f.exists():
+            return f
+    return None
+
+
+def _env(libdir: Path | None, threads: int) -> dict[str, str]:
+    env = dict(os.environ)
+    if libdir is not None:
+        old = env.get("LD_LIBRARY_PATH", "")
+        env["LD_LIBRARY_PATH"] = str(libdir) + (os.pathsep + old if old else "")
+    env["OMP_NUM_THREADS"] = str(max(1, threads))
+    return env
+
+
+# The lammps Python module, for a wheel without a native lmp: runs one deck.
+_PY_RUNNER = (
+    "import sys\n"
+    "from lammps import lammps\n"
+    "l = lammps(cmdargs=sys.argv[1:])\n"
+    "l.file(sys.argv[sys.argv.index('-in') + 1])\n"
+    "l.close()\n"
+)
+
+
+def _launcher() -> list[str]:
+    lmp = _lmp_binary()
+    if lmp is not None:
+        return [str(lmp)]
+    return [sys.executable, "-c", _PY_RUNNER]
+
+
+@functools.lru_cache(maxsize=1)
+def find_lammps() -> tuple[bool, str]:
+    """Whether LAMMPS (PyPI ``lammps`` + ``mpich``) can run here, and why not.
+
+    Probes in a child process with LD_LIBRARY_PATH prepared; never imports
+    ``lammps`` into this one.  The second item names the engine when usable,
+    or says what is missing and how to install it.
+    """
+    try:
+        version = metadata.version("lammps")
+    except metadata.PackageNotFoundError:
+        return False, f"the PyPI package 'lammps' is not installed; {INSTALL_HINT}"
+    libdir = _mpi_libdir()
+    if libdir is None:
+        return False, (f"lammps {version} is installed but mpich's libmpi.so.12 "
+                       f"was not found; {INSTALL_HINT}")
+    lmp = _lmp_binary()
+    if lmp is not None:
+        cmd = [str(lmp), "-h"]
+    else:
+        cmd = [sys.executable, "-c",
+               "from lammps import lammps\n"
+               "l = lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite'])\n"
+               "print('GRANULAR' if l.has_package('GRANULAR') else '')\n"
+               "print('OPENMP' if l.has_package('OPENMP') else '')\n"
+               "l.close()\n"]
+    try:
+        proc = subprocess.run(cmd, env=_env(libdir, 1), capture_output=True,
+                              text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return False, f"could not start LAMMPS ({exc}); {INSTALL_HINT}"
+    out = proc.stdout + proc.stderr
+    if proc.returncode != 0:
+        tail = "\n".join(out.strip().splitlines()[-5:])
+        return False, f"LAMMPS failed to start (rc={proc.returncode}): {tail}; {INSTALL_HINT}"
+    missing = [p for p in ("GRANULAR", "OPENMP") if p not in out]
+    if missing:
+        return False, f"this LAMMPS build lacks the {', '.join(missing)} package(s)"
+    where = lmp if lmp is not None else "python module"
+    return True, f"LAMMPS {version} ({where}; libmpi from {libdir})"
+
+
+# --------------------------------------------------------------------------
+# scene -> data file + input deck
+
+
+def _num(x: float) -> str:
+    """Shortest text that LAMMPS's strtod reads back as exactly ``x``."""
+    return repr(float(x))
+
+
+def _check_scene(scene: dict) -> dict:
+    pos = np.ascontiguousarray(scene["positions"], dtype=float)
+    if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0:
+        raise ValueError(f"positions must be (N, 3) with N >= 1, got {pos.shape}")
+    n = len(pos)
+
+    def per_atom(key, shape, default=None):
+        val = scene.get(key, default)
+        if val is None:
+            return np.zeros(shape)
+        arr = np.ascontiguousarray(val, dtype=float)
+        if arr.shape != shape:
+            raise ValueError(f"{key} must have shape {shape}, got {arr.shape}")
+        return arr
+
+    radii = per_atom("radii", (n,))
+    masses = per_atom("masses", (n,))
+    if np.any(radii <= 0) or np.any(masses <= 0):
+        raise ValueError("radii and masses must be positive")
+    axes = scene["axes"]
+    if len(axes) != 3:
+        raise ValueError("axes must hold three dicts (x, y, z)")
+    for ax in axes:
+        if ax["kind"] == "periodic":
+            if not ax["hi"] > ax["lo"]:
+                raise ValueError(f"periodic axis needs hi > lo: {ax}")
+        elif ax["kind"] != "walls":
+            raise ValueError(f"axis kind must be 'periodic' or 'walls': {ax}")
+    friction = float(scene.get("friction", 0.0) or 0.0)
+    if friction < 0:
+        raise ValueError("friction must be >= 0")
+    gravity = scene.get("gravity")
+    gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float)
+    if gravity.shape != (3,):
+        raise ValueError("gravity must be a 3-vector")
+    return dict(
+        positions=pos, velocities=per_atom("velocities", (n, 3)),
+        omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
+        kn=float(scene["kn"]), gamma_n=float(scene["gamma_n"]), friction=friction,
+        gamma_t=scene.get("gamma_t"), gravity=gravity, dt=float(scene["dt"]),
+        skin=float(scene["skin"]),
+    )
+
+
+def _box(sc: dict) -> tuple[list[tuple[float, float]], str]:
+    """Box bounds per axis and the ``boundary`` string (see module docstring)."""
+    pos, rad = sc["positions"], sc["radii"]
+    margin = 2.0 * float(rad.max()) + sc["skin"]
+    bounds, styles = [], []
+    for d, ax in enumerate(sc["axes"]):
+        if ax["kind"] == "periodic":
+            bounds.append((float(ax["lo"]), float(ax["hi"])))
+            styles.append("p")
+            continue
+        lo = float(np.min(pos[:, d] - rad))
+        hi = float(np.max(pos[:, d] + rad))
+        if ax.get("lo") is not None:
+            lo = min(lo, float(ax["lo"]))
+        if ax.get("hi") is not None:
+            hi = max(hi, float(ax["hi"]))
+        bounds.append((lo - margin, hi + margin))
+        styles.append("mm")
+    return bounds, " ".join(styles)
+
+
+def _write_data(sc: dict, path: Path, bounds) -> None:
+    n = len(sc["positions"])
+    diam = 2.0 * sc["radii"]
+    density = sc["masses"] / (math.pi / 6.0 * diam**3)
+    ids = np.arange(1, n + 1)
+    with open(path, "w") as fh:
+        fh.write("LAMMPS data file written by dempar.lammps\n\n")
+        fh.write(f"{n} atoms\n1 atom types\n\n")
+        for (lo, hi), name in zip(bounds, "xyz"):
+            fh.write(f"{_num(lo)} {_num(hi)} {name}lo {name}hi\n")
+        fh.write("\nAtoms # sphere\n\n")
+        atoms = np.column_stack([ids, np.ones(n), diam, density, sc["positions"]])
+        np.savetxt(fh, atoms, fmt=["%d", "%d"] + ["%.17g"] * 5)
+        fh.write("\nVelocities\n\n")
+        vel = np.column_stack([ids, sc["velocities"], sc["omega"]])
+        np.savetxt(fh, vel, fmt=["%d"] + ["%.17g"] * 6)
+
+
+def _granular_args(sc: dict) -> str:
+    """``Kn Kt gamma_n gamma_t xmu dampflag`` shared by the pair style and walls.
+
+    Kt is NULL: gran/hooke keeps no shear history, so it never uses it.
+    dampflag 0 makes LAMMPS zero gamma_t, which (with xmu = 0) turns the
+    tangential force off entirely, as a frictionless scene wants.
+    """
+    fric = sc["friction"]
+    gt = sc["gamma_t"]
+    gamma_t = "NULL" if (gt is None or fric == 0.0) else _num(gt)
+    damp = 1 if fric > 0.0 else 0
+    return f"{_num(sc['kn'])} NULL {_num(sc['gamma_n'])} {gamma_t} {_num(fric)} {damp}"
+
+
+def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
+                 threads: int = 1, dump: int | None = None) -> Path:
+    """Write ``scene.data`` and the input deck ``in.dempar`` into ``outdir``.
+
+    threads >= 1 runs the OPENMP styles (``package omp T`` + ``suffix omp``);
+    threads == 0 runs LAMMPS's plain serial styles.  ``dump`` = k also writes
+    ``traj.dump`` every k steps of the whole run (step 0 included).
+    Returns the deck's path.
+    """
+    if warmup_steps < 0 or measured_steps < 1:
+        raise ValueError("need warmup_steps >= 0 and measured_steps >= 1")
+    if threads < 0:
+        raise ValueError("threads must be >= 0")
+    if dump is not None and dump < 1:
+        raise ValueError("dump interval must be >= 1")
+    sc = _check_scene(scene)
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    bounds, boundary = _box(sc)
+    _write_data(sc, outdir / DATA_NAME, bounds)
+
+    masses = sc["masses"]
+    friction = sc["friction"] > 0.0
+    granular = _granular_args(sc)
+    L = [f"# dempar.lammps: {len(masses)} spheres, "
+         f"{warmup_steps} warm-up + {measured_steps} measured steps",
+         "units lj", "dimension 3", "atom_style sphere", f"boundary {boundary}"]
+    if threads >= 1:
+        L += [f"package omp {threads}", "suffix omp"]
+    uniform = bool(np.all(masses == masses[0]))
+    if not uniform:
+        L += ["atom_modify map yes"]  # an atomfile variable needs the id map
+    L += [f"read_data {DATA_NAME}"]
+    # read_data derives mass from density, which rounds; set it exactly.
+    if uniform:
+        L += [f"set group all mass {_num(masses[0])}"]
+    else:
+        with open(outdir / MASS_NAME, "w") as fh:
+            fh.write(f"# per-atom masses\n{len(masses)}\n")
+            np.savetxt(fh, np.column_stack([np.arange(1, len(masses) + 1), masses]),
+                       fmt=["%d", "%.17g"])
+        L += [f"variable mass atomfile {MASS_NAME}", "set group all mass v_mass"]
+    L += ["comm_modify vel yes",
+          f"neighbor {_num(sc['skin'])} bin",
+          "neigh_modify delay 0 every 1 check yes",
+          f"pair_style gran/hooke {granular}",
+          "pair_coeff * *",
+          "fix integrate all nve/sphere"]
+    for ax, name in zip(sc["axes"], "xyz"):
+        if ax["kind"] != "walls" or (ax.get("lo") is None and ax.get("hi") is None):
+            continue
+        lo = "NULL" if ax.get("lo") is None else _num(ax["lo"])
+        hi = "NULL" if ax.get("hi") is None else _num(ax["hi"])
+        L += [f"fix wall_{name} all wall/gran hooke {granular} {name}plane {lo} {hi}"]
+    g = sc["gravity"]
+    gmag = float(np.linalg.norm(g))
+    if gmag > 0.0:
+        L += [f"fix gravity all gravity {_num(gmag)} vector "
+              + " ".join(_num(c) for c in g)]
+    L += [f"timestep {_num(sc['dt'])}",
+          "compute ke all ke",
+          "compute erot all erotate/sphere",
+          "compute contact all contact/atom",
+          "compute contacts all reduce sum c_contact",
+          "compute mean_z all reduce ave z",
+          # every quantity printed at the end must be evaluated on the last step
+          "thermo_style custom step ke c_ke c_erot c_contacts c_mean_z",
+          "thermo_modify norm no format float %.17g",
+          "thermo 0"]
+    if dump is not None:
+        L += [f"dump traj all custom {dump} {TRAJ_NAME} id x y z vx vy vz ix iy iz",
+              "dump_modify traj sort id format float %.17g"]
+    if warmup_steps > 0:
+        L += [f"run {warmup_steps}",
+              # pre no: a plain second run redoes setup and shifts the trajectory
+              f"run {measured_steps} pre no"]
+    else:
+        L += [f"run {measured_steps}"]
+    L += [f'print "{RESULT_TAG} ke $(c_ke:%.17g) erot $(c_erot:%.17g) '
+          f'contacts $(c_contacts:%.17g) mean_z $(c_mean_z:%.17g)"']
+    cols = "id x y z vx vy vz ix iy iz"
+    if friction:
+        cols += " omegax omegay omegaz"
+    L += [f"write_dump all custom {FINAL_NAME} {cols} "
+          "modify sort id format float %.17g"]
+    deck = outdir / DECK_NAME
+    deck.write_text("\n".join(L) + "\n")
+    return deck
+
+
+# --------------------------------------------------------------------------
+# running and reading back
+
+
+def _read_dump(path: Path, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, frames) of a custom text dump sorted by id: frames is (T, n, cols)."""
+    steps, blocks = [], []
+    with open(path) as fh:
+        lines = fh.read().splitlines()
+    i = 0
+    while i < len(lines):
+        if not lines[i].startswith("ITEM: TIMESTEP"):
+            i += 1
+            continue
+        step = int(lines[i + 1])
+        count = int(lines[i + 3])
+        if count != n:
+            raise RuntimeError(f"{path}: frame at step {step} has {count} atoms, expected {n}")
+        # header: TIMESTEP, step, NUMBER, n, BOX BOUNDS + 3 lines, ATOMS
+        body = lines[i + 9:i + 9 + n]
+        if not steps or steps[-1] != step:
+            steps.append(step)
+            blocks.append(np.array([ln.split() for ln in body], dtype=float))
+        i += 9 + n
+    return np.array(steps, dtype=int), np.array(blocks)
+
+
+def _tail(path: Path, lines: int = 40) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no output)"
+
+
+def run(scene: dict, warmup_steps: int, measured_steps: int, threads: int = 1,
+        workdir=None, trajectory_every: int | None = None) -> dict:
+    """Run ``scene`` in LAMMPS: a warm-up, then a timed segment.
+
+    Returns a dict:
+      n, threads (asked), threads_reported (from the log), warmup_steps,
+      measured_steps, loop_seconds (LAMMPS "Loop time" of the measured run),
+      ns_per_particle_step, wall_seconds (whole subprocess, setup included),
+      ke (translational, total), ke_rotational, contacts (pair contacts:
+      compute contact/atom summed / 2), mean_z, positions (N, 3), velocities
+      (N, 3), images (N, 3) int, omega (N, 3) if friction, lammps_version,
+      lammps_package, log_path, workdir; with trajectory_every = k also
+      trajectory_steps (T,), trajectory_positions and trajectory_velocities
+      (T, N, 3), frames every k steps from step 0 to the end.
+    Positions on periodic axes are wrapped into the box (see ``images``).
+    Everything per particle is in scene row order (atom id = row + 1).
+    Raises RuntimeError with the log's tail if LAMMPS fails.
+    """
+    ok, why = find_lammps()
+    if not ok:
+        raise RuntimeError(f"LAMMPS is not usable: {why}")
+    n = len(scene["positions"])
+    friction = float(scene.get("friction", 0.0) or 0.0) > 0.0
+    if workdir is None:
+        workdir = tempfile.mkdtemp(prefix="dempar-lammps-")
+    workdir = Path(workdir).resolve()
+    deck = write_inputs(scene, workdir, warmup_steps, measured_steps, threads,
+                        dump=trajectory_every)
+    for stale in (LOG_NAME, FINAL_NAME, TRAJ_NAME):
+        (workdir / stale).unlink(missing_ok=True)
+    log = workdir / LOG_NAME
+    cmd = _launcher() + ["-in", deck.name, "-log", LOG_NAME, "-nocite"]
+    t0 = time.perf_counter()
+    with open(workdir / SCREEN_NAME, "w") as screen:
+        proc = subprocess.run(cmd, cwd=workdir, env=_env(_mpi_libdir(), threads),
+                              stdout=screen, stderr=subprocess.STDOUT)
+    wall = time.perf_counter() - t0
+    text = log.read_text(errors="replace") if log.exists() else ""
+    if proc.returncode != 0 or RESULT_TAG + " " not in text or not (workdir / FINAL_NAME).exists():
+        src = log if "ERROR" in text else workdir / SCREEN_NAME
+        raise RuntimeError(f"LAMMPS failed (rc={proc.returncode}) in {workdir}; "
+                           f"tail of {src.name}:\n{_tail(src)}")
+
+    loops = re.findall(r"^Loop time of (\S+) on \d+ procs for (\d+) steps", text, re.M)
+    loop_seconds, loop_steps = float(loops[-1][0]), int(loops[-1][1])
+    if loop_steps != measured_steps:
+        raise RuntimeError(f"last run did {loop_steps} steps, expected {measured_steps}")
+    thr = re.findall(r"(\d+) MPI tasks x (\d+) OpenMP threads", text)
+    version = re.search(r"^LAMMPS \((.+?)\)", text, re.M)
+    vals = re.search(rf"^{RESULT_TAG} ke (\S+) erot (\S+) contacts (\S+) mean_z (\S+)",
+                     text, re.M)
+    _, final = _read_dump(workdir / FINAL_NAME, n)
+    final = final[-1]
+    if not np.array_equal(final[:, 0], np.arange(1, n + 1)):
+        raise RuntimeError("final dump is not one row per atom id 1..N")
+    out = dict(
+        n=n, threads=threads, threads_reported=int(thr[-1][1]) if thr else None,
+        warmup_steps=warmup_steps, measured_steps=measured_steps,
+        loop_seconds=loop_seconds,
+        ns_per_particle_step=loop_seconds / (n * measured_steps) * 1e9,
+        wall_seconds=wall,
+        ke=float(vals.group(1)), ke_rotational=float(vals.group(2)),
+        contacts=float(vals.group(3)) / 2.0, mean_z=float(vals.group(4)),
+        positions=final[:, 1:4].copy(), velocities=final[:, 4:7].copy(),
+        images=final[:, 7:10].astype(int),
+        lammps_version=version.group(1) if version else None,
+        lammps_package=metadata.version("lammps"),
+        log_path=str(log), workdir=str(workdir),
+    )
+    if out["contacts"] == int(out["contacts"]):
+        out["contacts"] = int(out["contacts"])
+    if friction:
+        out["omega"] = final[:, 10:13].copy()
+    if trajectory_every is not None:
+        steps, frames = _read_dump(workdir / TRAJ_NAME, n)
+        out["trajectory_steps"] = steps
+        out["trajectory_positions"] = frames[:, :, 1:4].copy()
+        out["trajectory_velocities"] = frames[:, :, 4:7].copy()
+    return out

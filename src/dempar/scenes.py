@@ -1,0 +1,99 @@
+"""Reference scenes (../shared/scenes.md) and small verification set-ups."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .system import Box, ContactModel, ParticleSystem, Periodic, Walls
+
+#: settle sizes: name -> (nx, nz); N = nx * nx * nz
+SIZES: dict[str, tuple[int, int]] = {"small": (25, 10), "large": (40, 40), "huge": (80, 80)}
+
+#: the settle contact law: LAMMPS ``gran/hooke 2000.0 NULL 50.0 NULL 0.0 0``
+SETTLE_CONTACT = ContactModel(kn=2000.0, gamma_n=50.0)
+#: the friction variant: ``gran/hooke 2000.0 NULL 50.0 NULL 0.5 1``
+SETTLE_FRICTION = ContactModel(kn=2000.0, gamma_n=50.0, friction=0.5, gamma_t=25.0)
+
+
+def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
+                     jitter: float = 0.01) -> np.ndarray:
+    """Jittered simple-cubic lattice of the settle scene, (nx*nx*nz, 3).
+
+    Row ``ix + nx * (iy + nx * iz)`` sits at ``0.55 + 1.1 * (ix, iy, iz)`` plus a
+    uniform jitter in ``[-jitter, jitter)`` per coordinate from
+    ``numpy.random.default_rng(seed)``.
+    """
+    if nx < 1 or nz < 1:
+        raise ValueError(f"settle: nx and nz must be >= 1, got nx={nx}, nz={nz}")
+    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(nx), indexing="ij")
+    lattice = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1) * spacing + 0.5 * spacing
+    rng = np.random.default_rng(seed)
+    return lattice + rng.uniform(-jitter, jitter, size=lattice.shape)
+
+
+def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0,
+           friction: bool = False, dt: float = 0.001, skin: float | None = None) -> ParticleSystem:
+    """The ``settle`` bed: unit spheres falling onto a floor in an x-y periodic box.
+
+    ``size`` ("small", "large", "huge") overrides nx and nz.
+    """
+    if size is not None:
+        if size not in SIZES:
+            raise ValueError(f"size: unknown settle size {size!r}; choose one of {', '.join(SIZES)}")
+        nx, nz = SIZES[size]
+    x = settle_positions(nx, nz, seed)
+    n = x.shape[0]
+    length = 1.1 * nx
+    box = Box(x=Periodic(0.0, length), y=Periodic(0.0, length), z=Walls(lo=0.0))
+    contact = SETTLE_FRICTION if friction else SETTLE_CONTACT
+    return ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact,
+                          gravity=(0.0, 0.0, -1.0), dt=dt, skin=skin)
+
+
+def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
+                 radius_range: tuple[float, float] = (0.3, 0.6), periodic=(True, True, True),
+                 friction: float = 0.0, velocity_scale: float = 0.5, fill: float = 0.45,
+                 skin: float = 0.2) -> ParticleSystem:
+    """Random polydisperse spheres with many contacts (overlaps kept below 50%).
+
+    Used to compare every method with the serial reference.  Placement is
+    sequential: a candidate is rejected when it would overlap an earlier sphere by
+    more than a third of the smaller radius.
+    """
+    rng = np.random.default_rng(seed)
+    rmin, rmax = radius_range
+    radii = rng.uniform(rmin, rmax, size=n)
+    if box_length is None:
+        vol = (4.0 / 3.0) * np.pi * np.sum(radii**3) / fill
+        box_length = max(vol ** (1.0 / 3.0), 3.2 * (2 * rmax + skin))
+    L = float(box_length)
+    pos = np.empty((n, 3))
+    placed = 0
+    tries = 0
+    while placed < n:
+        tries += 1
+        if tries > 200 * n + 1000:
+            raise RuntimeError("random_dense: could not place the spheres; lower fill")
+        c = rng.uniform(0.0, L, size=3)
+        if placed:
+            d = pos[:placed] - c
+            for a in range(3):
+                if periodic[a]:
+                    d[:, a] -= L * np.round(d[:, a] / L)
+            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            ov = radii[:placed] + radii[placed] - dist
+            if np.any(ov > np.minimum(radii[:placed], radii[placed]) / 3.0):
+                continue
+        if not periodic[0] or not periodic[1] or not periodic[2]:
+            ok = all(periodic[a] or (radii[placed] * 0.5 < c[a] < L - radii[placed] * 0.5) for a in range(3))
+            if not ok:
+                continue
+        pos[placed] = c
+        placed += 1
+    axes = [Periodic(0.0, L) if p else Walls(0.0, L) for p in periodic]
+    contact = ContactModel(kn=2000.0, gamma_n=50.0, friction=friction)
+    vel = rng.normal(scale=velocity_scale, size=(n, 3))
+    masses = rng.uniform(0.5, 2.0, size=n)
+    omega = rng.normal(scale=velocity_scale, size=(n, 3)) if friction > 0 else None
+    return ParticleSystem(pos, radii, masses, vel, omega, box=Box(*axes), contact=contact,
+                          gravity=(0.1, -0.2, -1.0), dt=0.0005, skin=skin)

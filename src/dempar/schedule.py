@@ -1,0 +1,133 @@
+"""Race-freedom from the real schedule, and the speed-up bound it allows.
+
+The kernels cut the force loop into chunks (see the head of ``_kernels.pyx``).
+``Engine.schedule`` replays a method's own chunk functions with a recording sink
+and returns every force write: which location, from which chunk, in which phase
+(colour), with which protection.  A schedule is race-free when, within a phase,
+every location written from two or more chunks is written under one common kind
+of mutual exclusion (all inside the critical section, or all atomic).  Chunks are
+a finer unit than threads (several chunks may share a thread, never the reverse),
+so a race-free chunk schedule is race-free for any thread count the runtime grants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .system import METHODS, ParticleSystem, _method_code
+
+PLAIN, ATOMIC, LOCKED = 0, 1, 2
+
+
+@dataclass
+class Conflicts:
+    """Locations written by several chunks in one phase without common exclusion."""
+
+    phase: np.ndarray
+    loc: np.ndarray
+    chunks: np.ndarray  # number of distinct chunks writing each conflicting location
+
+    def __len__(self) -> int:
+        return int(self.loc.size)
+
+    def __bool__(self) -> bool:
+        return self.loc.size > 0
+
+
+def record(system: ParticleSystem, method: str, chunks: int) -> dict[str, np.ndarray]:
+    """Every force write of ``method`` on ``chunks`` chunks for the current neighbour list."""
+    return system.engine.schedule(_method_code(method), int(chunks))
+
+
+def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
+    """Check a write schedule (arrays ``loc``, ``chunk``, ``phase``, ``mode``)."""
+    loc = np.asarray(events["loc"], dtype=np.int64)
+    if loc.size == 0:
+        e = np.empty(0, dtype=np.int64)
+        return Conflicts(e, e, e)
+    phase = np.asarray(events["phase"], dtype=np.int64)
+    chunk = np.asarray(events["chunk"], dtype=np.int64)
+    mode = np.asarray(events["mode"], dtype=np.int64)
+    key = phase * (int(loc.max()) + 1) + loc
+    order = np.lexsort((chunk, key))
+    key, chunk, mode = key[order], chunk[order], mode[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    cmin = np.minimum.reduceat(chunk, starts)
+    cmax = np.maximum.reduceat(chunk, starts)
+    mmin = np.minimum.reduceat(mode, starts)
+    mmax = np.maximum.reduceat(mode, starts)
+    # distinct chunks per group: count chunk changes inside the sorted group
+    newchunk = np.r_[1, (chunk[1:] != chunk[:-1]).astype(np.int64)]
+    newchunk[starts] = 1
+    nchunks = np.add.reduceat(newchunk, starts)
+    shared = cmin != cmax
+    excluded = (mmin == mmax) & (mmin != PLAIN)
+    bad = shared & ~excluded
+    k = key[starts][bad]
+    width = int(np.asarray(events["loc"]).max()) + 1
+    return Conflicts(phase=k // width, loc=k % width, chunks=nchunks[bad])
+
+
+def check(system: ParticleSystem, method: str, chunks: int) -> Conflicts:
+    """Conflicts of ``method`` on ``chunks`` chunks (empty when race-free)."""
+    return find_conflicts(record(system, method, chunks))
+
+
+def naive_colouring(system: ParticleSystem) -> dict[str, np.ndarray]:
+    """Schedule of the scheme that races: 8 cell colours with the 13-neighbour half stencil.
+
+    Each cell, run as its own chunk, handles its pairs with the 13 "upper" neighbour
+    cells and itself, with action-reaction; cells of one parity colour run
+    together.  ``find_conflicts`` must flag it (see docs/methods.md for why).
+    """
+    eng = system.engine
+    i, j, _, cell_of = eng.half_list()
+    (nx, ny, nz), _, _ = eng.grid()
+    nc = np.array([nx, ny, nz])
+    p, q = cell_of[i], cell_of[j]
+
+    def coords(c):
+        return np.stack([c % nx, (c // nx) % ny, c // (nx * ny)], axis=1)
+
+    pc, qc = coords(p), coords(q)
+    d = qc - pc
+    d = np.where(d > 1, d - nc, d)
+    d = np.where(d < -1, d + nc, d)
+    upper = (d[:, 2] > 0) | ((d[:, 2] == 0) & (d[:, 1] > 0)) | \
+        ((d[:, 2] == 0) & (d[:, 1] == 0) & (d[:, 0] >= 0))
+    handler = np.where(upper, p, q)
+    hc = coords(handler)
+    colour = (hc[:, 0] % 2) + 2 * (hc[:, 1] % 2) + 4 * (hc[:, 2] % 2)
+    loc = np.concatenate([i, j])
+    return {"loc": loc, "chunk": np.concatenate([handler, handler]),
+            "phase": np.concatenate([colour, colour]),
+            "mode": np.zeros(loc.size, dtype=np.uint8)}
+
+
+def speedup_bound(system: ParticleSystem, method: str, threads: int,
+                  lock_cost: float = 0.5) -> float:
+    """Model: the pair-loop speed-up that load balance and serialised locks allow.
+
+    Work is counted in list entries from the kernels' own chunks.  Per phase the
+    slowest chunk sets the time; a method's time is the sum over phases (colours
+    are separated by barriers).  Locked pair updates are serialised: they cost
+    ``lock_cost`` entry-units each and cannot overlap, so the time is at least
+    their total.  The bound is the method's 1-thread work over that time.  It
+    ignores memory bandwidth, lock latency and fork/join costs: it is a model of
+    the schedule, not a prediction of seconds.
+    """
+    code = _method_code(method)
+    eng = system.engine
+    one = eng.chunk_work_counts(code, 1).sum()
+    if one == 0:
+        return 1.0
+    work = eng.chunk_work_counts(code, int(threads))
+    span = float(work.max(axis=1).sum())
+    name = method if method in METHODS else method
+    if name == "critical":
+        span = max(span, lock_cost * float(work.sum()))
+    elif name == "critical-boundary":
+        span = max(span, lock_cost * eng.locked_fraction(int(threads)) * float(work.sum()))
+    return float(one) / span if span > 0 else float(threads)

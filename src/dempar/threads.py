@@ -1,0 +1,69 @@
+"""The one place that decides how many threads a call uses."""
+
+from __future__ import annotations
+
+import os
+
+from . import _kernels
+
+
+def usable_cores() -> int:
+    """CPUs this process may run on (affinity mask), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def physical_cores() -> int:
+    """Physical cores of the machine (falls back to logical CPUs when unknown)."""
+    try:
+        seen = set()
+        with open("/proc/cpuinfo") as fh:
+            phys = core = None
+            for line in fh:
+                if line.startswith("physical id"):
+                    phys = line.split(":")[1].strip()
+                elif line.startswith("core id"):
+                    core = line.split(":")[1].strip()
+                elif not line.strip():
+                    if core is not None:
+                        seen.add((phys, core))
+                    phys = core = None
+            if core is not None:
+                seen.add((phys, core))
+        if seen:
+            return min(len(seen), usable_cores())
+    except OSError:
+        pass
+    return usable_cores()
+
+
+def resolve_threads(threads: int | None) -> int:
+    """Effective thread count for a kernel call.
+
+    An explicit ``threads`` wins; else ``OMP_NUM_THREADS`` (first entry of a list);
+    else the usable cores.  Zero or negative counts are an error.  Without OpenMP
+    the answer is always 1.
+    """
+    if threads is None:
+        env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+        if env:
+            try:
+                threads = int(env)
+            except ValueError:
+                raise ValueError(f"OMP_NUM_THREADS={env!r} is not an integer") from None
+            if threads < 1:
+                raise ValueError(f"OMP_NUM_THREADS must be >= 1, got {threads}")
+        else:
+            threads = usable_cores()
+    if isinstance(threads, bool) or not isinstance(threads, (int,)) and not hasattr(threads, "__index__"):
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    if threads > 1024:
+        raise ValueError(f"threads must be <= 1024, got {threads}")
+    if not _kernels.openmp_enabled():
+        return 1
+    return threads

@@ -1,0 +1,145 @@
+"""Tests of dempar.lammps, the LAMMPS side-by-side driver.
+
+The module is loaded from its file, so these run without dempar's compiled
+kernels.  Tests that run LAMMPS skip, saying why, when it is not installed.
+"""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_PATH = Path(__file__).resolve().parents[1] / "src" / "dempar" / "lammps.py"
+_spec = importlib.util.spec_from_file_location("dempar_lammps_standalone", _PATH)
+lammps = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(lammps)
+
+OPEN = {"kind": "walls", "lo": None, "hi": None}
+
+
+def needs_lammps():
+    ok, why = lammps.find_lammps()
+    if not ok:
+        pytest.skip(f"LAMMPS not usable: {why}")
+
+
+def pair_scene(gap=0.1, dt=1e-4):
+    """Two unit-mass spheres of radius 0.5 closing head-on at relative speed 1."""
+    return dict(
+        positions=[[0.0, 0.0, 0.0], [1.0 + gap, 0.0, 0.0]],
+        velocities=[[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]],
+        radii=[0.5, 0.5], masses=[1.0, 1.0], axes=[OPEN] * 3,
+        kn=2000.0, gamma_n=50.0, friction=0.0, gravity=None, dt=dt, skin=0.1,
+    )
+
+
+def settle_scene(nx=3, nz=3, friction=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij")
+    pos = 0.55 + 1.1 * np.column_stack([i.ravel(), j.ravel(), k.ravel()])
+    pos += rng.uniform(-0.01, 0.01, pos.shape)
+    n = len(pos)
+    periodic = {"kind": "periodic", "lo": 0.0, "hi": 1.1 * nx}
+    return dict(
+        positions=pos, velocities=None, radii=np.full(n, 0.5), masses=np.ones(n),
+        axes=[periodic, periodic, {"kind": "walls", "lo": 0.0, "hi": None}],
+        kn=2000.0, gamma_n=50.0, friction=friction,
+        gamma_t=25.0 if friction else None, gravity=(0.0, 0.0, -1.0),
+        dt=0.001, skin=0.1,
+    )
+
+
+def test_find_lammps_answers_without_importing_lammps():
+    import sys
+
+    ok, why = lammps.find_lammps()
+    assert isinstance(ok, bool) and isinstance(why, str) and why
+    if not ok:
+        assert "pip install" in why
+    assert "lammps" not in sys.modules
+
+
+def deck_lines(tmp_path, scene, **kw):
+    deck = lammps.write_inputs(scene, tmp_path, 50, 20, **kw)
+    return [ln.strip() for ln in deck.read_text().splitlines()]
+
+
+def test_deck_settle(tmp_path):
+    lines = deck_lines(tmp_path, settle_scene(), threads=2)
+    assert "atom_style sphere" in lines
+    assert "boundary p p mm" in lines
+    assert "comm_modify vel yes" in lines
+    assert "neighbor 0.1 bin" in lines
+    assert "neigh_modify delay 0 every 1 check yes" in lines
+    assert "package omp 2" in lines and "suffix omp" in lines
+    assert "pair_style gran/hooke 2000.0 NULL 50.0 NULL 0.0 0" in lines
+    assert "pair_coeff * *" in lines
+    wall = "fix wall_z all wall/gran hooke 2000.0 NULL 50.0 NULL 0.0 0 zplane 0.0 NULL"
+    order = [lines.index(s) for s in (
+        "fix integrate all nve/sphere", wall,
+        "fix gravity all gravity 1.0 vector 0.0 0.0 -1.0", "timestep 0.001")]
+    assert order == sorted(order)
+    assert not any("wall_x" in ln or "wall_y" in ln for ln in lines)
+    assert lines.index("run 50") < lines.index("run 20 pre no")
+
+
+def test_deck_friction_and_serial(tmp_path):
+    lines = deck_lines(tmp_path, settle_scene(friction=0.5), threads=0)
+    assert "pair_style gran/hooke 2000.0 NULL 50.0 25.0 0.5 1" in lines
+    assert any(ln.startswith("fix wall_z all wall/gran hooke 2000.0 NULL 50.0 25.0 0.5 1 zplane")
+               for ln in lines)
+    assert not any(ln.startswith(("package", "suffix")) for ln in lines)
+    assert any("omegax" in ln for ln in lines if ln.startswith("write_dump"))
+
+
+def test_data_file_rows_are_atom_ids(tmp_path):
+    scene = settle_scene()
+    lammps.write_inputs(scene, tmp_path, 0, 1)
+    text = (tmp_path / "scene.data").read_text()
+    atoms = text.split("Atoms # sphere")[1].split("Velocities")[0]
+    rows = np.array([ln.split() for ln in atoms.strip().splitlines()], dtype=float)
+    np.testing.assert_array_equal(rows[:, 0], np.arange(1, len(rows) + 1))
+    np.testing.assert_array_equal(rows[:, 4:7], scene["positions"])
+    np.testing.assert_allclose(rows[:, 3] * math.pi / 6 * rows[:, 2] ** 3, 1.0, rtol=1e-15)
+
+
+def test_bad_scene_is_refused(tmp_path):
+    scene = pair_scene()
+    scene["radii"] = [0.5, -0.5]
+    with pytest.raises(ValueError):
+        lammps.write_inputs(scene, tmp_path, 0, 1)
+    with pytest.raises(ValueError):
+        lammps.write_inputs(pair_scene(), tmp_path, 0, 0)
+
+
+def test_head_on_restitution(tmp_path):
+    needs_lammps()
+    res = lammps.run(pair_scene(), 0, 2000, threads=1, workdir=tmp_path,
+                     trajectory_every=1)
+    v = res["trajectory_velocities"]
+    assert v.shape == (2001, 2, 3)
+    np.testing.assert_array_equal(res["trajectory_steps"], np.arange(2001))
+    # row order is atom order: sphere 0 started on the left, so it bounces back left
+    assert res["velocities"][0, 0] < 0 < res["velocities"][1, 0]
+    gap = np.diff(res["trajectory_positions"][:, :, 0], axis=1)[:, 0] - 1.0
+    assert gap[-1] > 0 and gap.min() < 0, "the spheres must have collided and separated"
+    e = -(v[-1, 1, 0] - v[-1, 0, 0]) / (v[0, 1, 0] - v[0, 0, 0])
+    beta = 50.0 / 2
+    omega_d = math.sqrt(2000.0 / 0.5 - beta**2)
+    assert e == pytest.approx(math.exp(-math.pi * beta / omega_d), rel=0.01)
+    # momentum is conserved by the pair force
+    np.testing.assert_allclose(v.sum(axis=1), 0.0, atol=1e-12)
+    assert res["measured_steps"] == 2000 and res["threads_reported"] == 1
+    assert res["contacts"] == 0
+
+
+def test_warmup_then_pre_no_matches_one_run(tmp_path):
+    needs_lammps()
+    scene = settle_scene()
+    split = lammps.run(scene, 150, 150, workdir=tmp_path / "split")
+    whole = lammps.run(scene, 0, 300, workdir=tmp_path / "whole")
+    np.testing.assert_array_equal(split["positions"], whole["positions"])
+    assert split["ke"] == whole["ke"]
+    assert split["loop_seconds"] > 0 and split["ns_per_particle_step"] > 0
