@@ -1401,19 +1401,52 @@ cdef class Engine:
         return 2 * 3 * 8 * self.st.n if self.st.om != NULL else 0
 
     def state_arrays(self):
-        """Internal-order copies of all per-particle arrays (for checkpoints and tests)."""
-        n = self.st.n
+        """Internal-order copies of every per-particle array, for exact checkpoints.
+
+        Keys: x, v, f, x0 (positions at the last list build), radius, mass, ids, and
+        omega, torque with friction.
+        """
+        cdef State* s = &self.st
+        n = s.n
         d = {}
-        for name, p in (("x", <size_t>self.st.x), ("v", <size_t>self.st.v), ("f", <size_t>self.st.f)):
-            a = np.empty((n, 3))
+        fields = [("x", <size_t>s.x, 3), ("v", <size_t>s.v, 3), ("f", <size_t>s.f, 3),
+                  ("x0", <size_t>s.x0, 3), ("radius", <size_t>s.rad, 1), ("mass", <size_t>s.mass, 1)]
+        if s.friction:
+            fields += [("omega", <size_t>s.om, 3), ("torque", <size_t>s.tq, 3)]
+        for name, p, w in fields:
+            a = np.empty((n, 3)) if w == 3 else np.empty(n)
             if n:
-                memcpy(<void*>cnp.PyArray_DATA(a), <void*>p, 3 * n * sizeof(double))
+                memcpy(<void*>cnp.PyArray_DATA(a), <void*><size_t>p, w * n * sizeof(double))
             d[name] = a
         ids = np.empty(n, dtype=np.int64)
         if n:
-            memcpy(<void*>cnp.PyArray_DATA(ids), self.st.ids, n * sizeof(int64_t))
+            memcpy(<void*>cnp.PyArray_DATA(ids), s.ids, n * sizeof(int64_t))
         d["ids"] = ids
         return d
+
+    def load_state_arrays(self, d):
+        """Overwrite the dynamic state with arrays from state_arrays() (internal order).
+
+        The engine must have been built from ``d["x0"]`` in the same order, so that
+        its cell order and neighbour list are those of the saved run.
+        """
+        cdef State* s = &self.st
+        cdef int n = s.n
+        cdef double[:, ::1] a
+        cdef int64_t[::1] ids = np.ascontiguousarray(d["ids"], dtype=np.int64)
+        names = [("x", <size_t>s.x), ("v", <size_t>s.v), ("f", <size_t>s.f)]
+        if s.friction:
+            names += [("omega", <size_t>s.om), ("torque", <size_t>s.tq)]
+        for name, p in names:
+            a = np.ascontiguousarray(d[name], dtype=np.float64)
+            if a.shape[0] != n or a.shape[1] != 3:
+                raise ValueError(f"state {name}: expected shape ({n}, 3), got {tuple(a.shape)}")
+            if n:
+                memcpy(<void*><size_t>p, &a[0, 0], 3 * n * sizeof(double))
+        if ids.shape[0] != n or (n and (np.sort(np.asarray(ids)) != np.arange(n)).any()):
+            raise ValueError("state ids: not a permutation of the particle indices")
+        if n:
+            memcpy(s.ids, &ids[0], n * sizeof(int64_t))
 
     # ------------------------------------------------------------ kernels
 

@@ -524,6 +524,67 @@ class ParticleSystem:
         new._time = self._time
         return new
 
+    def get_state(self) -> dict:
+        """Everything needed to continue this run bit for bit (see :meth:`from_state`).
+
+        Arrays are in the kernels' internal (cell-sorted) order with ``ids`` mapping
+        rows to caller indices; forces and the positions at the last list build are
+        included, so a restored system neither recomputes forces nor rebuilds its
+        list at a different step than the original would.
+        """
+        st = self._engine.state_arrays()
+        axes = np.array([[1 if isinstance(a, Periodic) else 0,
+                          np.nan if isinstance(a, Walls) and a.lo is None else a.lo,
+                          np.nan if isinstance(a, Walls) and a.hi is None else a.hi]
+                         for a in self._box.axes], dtype=float)
+        st.update(axes=axes, gravity=self._gravity.copy(),
+                  contact=np.array([self._contact.kn, self._contact.gamma_n,
+                                    self._contact.friction, self._contact.tangential_damping]),
+                  dt=np.float64(self._dt), skin=np.float64(self._skin),
+                  steps=np.int64(self._steps), time=np.float64(self._time),
+                  forces_valid=np.bool_(self._forces_valid))
+        return st
+
+    @classmethod
+    def from_state(cls, state: dict) -> "ParticleSystem":
+        """Rebuild a system from :meth:`get_state`; the continuation is bitwise identical."""
+        required = ["x", "v", "f", "x0", "radius", "mass", "ids", "axes", "gravity", "contact",
+                    "dt", "skin", "steps", "time", "forces_valid"]
+        missing = [k for k in required if k not in state]
+        if missing:
+            raise ValueError(f"state: missing fields {', '.join(missing)}")
+        ax = np.asarray(state["axes"], dtype=float)
+        if ax.shape != (3, 3):
+            raise ValueError(f"state axes: expected shape (3, 3), got {ax.shape}")
+        axes = []
+        for p_, lo, hi in ax:
+            if p_:
+                axes.append(Periodic(float(lo), float(hi)))
+            else:
+                axes.append(Walls(None if np.isnan(lo) else float(lo),
+                                  None if np.isnan(hi) else float(hi)))
+        kn, gn, mu, gt = (float(v) for v in np.asarray(state["contact"], dtype=float))
+        contact = ContactModel(kn, gn, mu, gt if mu > 0 else None)
+        ids = np.asarray(state["ids"], dtype=np.int64)
+        n = ids.shape[0]
+        if contact.has_friction and ("omega" not in state or "torque" not in state):
+            raise ValueError("state: a frictional state needs omega and torque")
+        # build from the saved list positions in the saved order: the stable counting
+        # sort then keeps that order and reproduces the saved neighbour list
+        new = cls(state["x0"], state["radius"], state["mass"],
+                  angular_velocities=state.get("omega") if contact.has_friction else None,
+                  box=Box(*axes), contact=contact, gravity=state["gravity"],
+                  dt=float(state["dt"]), skin=float(state["skin"]))
+        if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
+            raise ValueError("state: x0 is not in cell order; the state is corrupt")
+        for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
+            _array(f"state {name}", state[name], (3,), n)
+        new._engine.load_state_arrays(state)
+        new._steps = int(state["steps"])
+        new._time = float(state["time"])
+        new._forces_valid = bool(state["forces_valid"])
+        return new
+
     # ---------------------------------------------------------------- views for tools
 
     @property

@@ -1,0 +1,69 @@
+"""``python -m dempar``: a small default simulation that shows the package works.
+
+Sub-commands added by other modules (``run``, ``plot``, ``export-lammps``) are
+dispatched from here when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+
+import dempar
+
+_SUBCOMMANDS = {"run": "dempar.cli", "plot": "dempar.cli", "export-lammps": "dempar.cli"}
+
+
+def demo(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m dempar",
+        description="Settle a small bed of spheres onto a floor and report what happened.")
+    p.add_argument("--nx", type=int, default=10, help="particles per side of the bed (default 10)")
+    p.add_argument("--nz", type=int, default=10, help="layers (default 10)")
+    p.add_argument("--steps", type=int, default=5000, help="time steps of 0.001 (default 5000)")
+    p.add_argument("--method", default="multicolour",
+                   help=f"force method: {', '.join(dempar.METHODS)} (default multicolour)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="OpenMP threads (default OMP_NUM_THREADS or all usable cores)")
+    args = p.parse_args(argv)
+    try:
+        threads = dempar.resolve_threads(args.threads)
+        method = dempar.method_name(args.method)
+        bed = dempar.settle(args.nx, args.nz)
+    except ValueError as e:
+        p.error(str(e))
+    print(f"dempar {dempar.__version__}: settle bed of {bed.n} spheres, dt={bed.dt}, "
+          f"method={method}, threads={threads} (OpenMP {'on' if dempar.openmp_enabled() else 'OFF'})")
+    print(f"{'step':>7} {'time':>7} {'kinetic energy':>15} {'contacts':>9} {'wall':>6} {'mean z':>8}")
+    chunk = max(1, args.steps // 5)
+    done = 0
+    t0 = time.perf_counter()
+    while done < args.steps:
+        k = min(chunk, args.steps - done)
+        bed.step(k, method, threads)
+        done += k
+        print(f"{bed.steps_done:>7} {bed.time:>7.3f} {bed.kinetic_energy():>15.6g} "
+              f"{bed.contacts():>9} {bed.wall_contacts():>6} {bed.positions[:, 2].mean():>8.4f}")
+    wall = time.perf_counter() - t0
+    print(f"{args.steps} steps in {wall:.3f} s: {1e6 * wall / max(args.steps, 1):.1f} us per step, "
+          f"{1e9 * wall / max(args.steps * bed.n, 1):.1f} ns per particle-step, "
+          f"{bed.threads_used} threads used, {bed.neighbour_builds} neighbour-list builds")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in _SUBCOMMANDS:
+        try:
+            mod = importlib.import_module(_SUBCOMMANDS[argv[0]])
+        except ImportError:
+            print(f"python -m dempar {argv[0]}: not available in this build", file=sys.stderr)
+            return 2
+        return mod.main(argv)
+    return demo(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

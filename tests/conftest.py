@@ -1,0 +1,26 @@
+import numpy as np
+import pytest
+
+import dempar
+
+
+@pytest.fixture(scope="module")
+def dense():
+    """Polydisperse, periodic, many contacts."""
+    return dempar.random_dense(700, seed=3)
+
+
+@pytest.fixture(scope="module")
+def dense_friction():
+    return dempar.random_dense(500, seed=4, friction=0.5)
+
+
+@pytest.fixture(scope="module")
+def dense_walled():
+    """Walls on every axis, odd and even cell counts."""
+    return dempar.random_dense(500, seed=5, periodic=(False, True, False), box_length=9.9)
+
+
+def max_rel_err(a, b):
+    scale = max(np.abs(b).max(), 1e-300)
+    return np.abs(a - b).max() / scale

@@ -1,0 +1,138 @@
+"""Race-freedom from the kernels' recorded schedules, for thread counts beyond this machine."""
+
+import numpy as np
+import pytest
+
+import dempar
+import dempar.reference
+from dempar import schedule
+from dempar.system import Box, ContactModel, ParticleSystem, Periodic, Walls
+
+CHUNKS = [2, 3, 4, 8, 16, 64]
+
+
+def _grid_scene(ncells, periodic, seed=0, per_cell=3):
+    """Random spheres sized so the grid has exactly `ncells` cells per axis (before evening)."""
+    rng = np.random.default_rng(seed)
+    r, skin = 0.5, 0.3
+    edge = 2 * r + skin
+    L = edge * np.array(ncells) + 1e-9
+    n = int(per_cell * np.prod(ncells))
+    pos = rng.uniform(0.05, 1.0, size=(n, 3)) * (L - 0.1)
+    # thin out overlaps above 40% of the radius (distance 0.8 = 40% overlap) so the scene is legal
+    keep = []
+    for k in range(n):
+        d = pos[keep] - pos[k]
+        for a in range(3):
+            if periodic[a]:
+                d[:, a] -= L[a] * np.round(d[:, a] / L[a])
+        if not keep or np.min(np.sqrt((d * d).sum(1))) > 0.8:
+            keep.append(k)
+    pos = pos[keep]
+    axes = [Periodic(0.0, L[a]) if periodic[a] else Walls(0.0, L[a]) for a in range(3)]
+    return ParticleSystem(pos, np.full(len(pos), r), np.ones(len(pos)), box=Box(*axes),
+                          contact=ContactModel(2000.0, 50.0), dt=0.001, skin=skin)
+
+
+SCENES = {
+    "dense-periodic": lambda: dempar.random_dense(700, seed=3),
+    "walled-odd": lambda: _grid_scene((5, 3, 7), (False, False, False)),
+    "mixed-even": lambda: _grid_scene((6, 4, 5), (True, True, False)),
+    "periodic-3cells": lambda: _grid_scene((3, 4, 3), (True, True, True), per_cell=2),
+    "periodic-odd": lambda: _grid_scene((7, 5, 9), (True, True, True), per_cell=2),
+}
+
+
+@pytest.fixture(scope="module", params=list(SCENES))
+def scene(request):
+    return SCENES[request.param]()
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("chunks", CHUNKS)
+def test_methods_are_race_free(scene, method, chunks):
+    events = schedule.record(scene, method, chunks)
+    assert events["loc"].size > 0
+    assert not schedule.find_conflicts(events)
+
+
+@pytest.mark.parametrize("chunks", CHUNKS)
+def test_checker_flags_the_unprotected_variant(scene, chunks):
+    assert schedule.check(scene, "unprotected", chunks)
+
+
+def test_checker_flags_naive_half_stencil_colouring():
+    s = _grid_scene((6, 6, 6), (True, True, True), per_cell=4)
+    assert schedule.find_conflicts(schedule.naive_colouring(s))
+    # the block scheme on the same grid is clean
+    assert not schedule.check(s, "multicolour", 64)
+
+
+def test_unprotected_variant_loses_updates():
+    """The unprotected kernel really races: forces differ from the reference.
+
+    Sixteen chunks give fifteen boundaries where two threads write one particle;
+    oversubscription preempts threads mid-update.  Skipped on a single-CPU
+    machine, where two threads never run at once.
+    """
+    if dempar.threads.usable_cores() < 2:
+        pytest.skip("needs two CPUs to run two threads at once")
+    s = dempar.random_dense(3000, seed=7, skin=0.05)
+    ref = s.compute_forces("private", 1)
+    for _ in range(1000):
+        f = s.compute_forces("unprotected", 16)
+        if np.abs(f - ref).max() > 1e-9 * np.abs(ref).max():
+            return
+    pytest.fail("1000 racy evaluations all matched the reference")
+
+
+def test_literal_method3_would_race(scene):
+    """Locking only pairs whose partner is in another chunk (a literal reading) races.
+
+    Rebuild that schedule from the correct one: row owners' writes become plain
+    unless the pair itself crosses chunks.  The checker must flag it.
+    """
+    ev = schedule.record(scene, "critical-boundary", 4)
+    i, j, _, _ = scene.engine.half_list()
+    assert not schedule.find_conflicts(ev)
+    # synthesise the literal version: rows write F[i] plain, cross partners locked
+    chunk_of = np.zeros(scene.n, dtype=np.int64)
+    ev_hybrid = schedule.record(scene, "full-list", 4)
+    loc, ch = ev_hybrid["loc"], ev_hybrid["chunk"]
+    chunk_of[loc] = ch
+    cross = chunk_of[i] != chunk_of[j]
+    lit = {"loc": np.concatenate([i, j]), "chunk": np.concatenate([chunk_of[i], chunk_of[i]]),
+           "phase": np.zeros(2 * i.size, dtype=np.int64),
+           "mode": np.concatenate([np.zeros(i.size), np.where(cross, 2, 0)]).astype(np.uint8)}
+    if cross.any():
+        assert schedule.find_conflicts(lit)
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+def test_model_bound_is_sane(method):
+    s = dempar.settle(12, 6)
+    assert schedule.speedup_bound(s, method, 1) == pytest.approx(1.0)
+    b16 = schedule.speedup_bound(s, method, 16)
+    assert 0 < b16 <= 16.0 + 1e-9
+
+
+def test_clump_degrades_multicolour_bound():
+    """All particles in one cell: a single block holds all work, so no speed-up."""
+    g = np.arange(3) * 0.8
+    pos = np.stack(np.meshgrid(g, g, g), axis=-1).reshape(-1, 3) + 5.0
+    s = ParticleSystem(pos, np.full(27, 0.5), np.ones(27), box=Box(),
+                       contact=ContactModel(2000.0, 50.0), dt=1e-4, skin=1.0)
+    assert s.engine.grid()[0] == (1, 1, 1)
+    assert schedule.speedup_bound(s, "multicolour", 16) == pytest.approx(1.0)
+    ref = dempar.reference.forces(s)[0]
+    for m in dempar.METHODS:
+        for t in (1, 4, 16):
+            f = s.compute_forces(m, t)
+            assert np.abs(f - ref).max() < 1e-12 * np.abs(ref).max()
+
+
+def test_multicolour_sweep_visits_every_list_entry_once(scene):
+    total = scene.engine.half_list()[0].size
+    for t in (1, 5, 64):
+        code = dempar.system._method_code("multicolour")
+        assert scene.engine.chunk_work_counts(code, t).sum() == total

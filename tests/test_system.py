@@ -1,0 +1,146 @@
+"""Forces of every method against the numpy reference; physics invariants; determinism."""
+
+import numpy as np
+import pytest
+
+import dempar
+from dempar import reference
+from conftest import max_rel_err
+
+THREADS = [1, 2, 3, 4, 8, 16]   # 8 and 16 are oversubscribed on a 2-core machine
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("threads", THREADS)
+def test_forces_match_reference(dense, method, threads):
+    ref, _ = reference.forces(dense)
+    f = dense.compute_forces(method, threads)
+    assert max_rel_err(f, ref) < 1e-12
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("threads", [1, 2, 5, 16])
+def test_friction_forces_and_torques_match_reference(dense_friction, method, threads):
+    ref, tref = reference.forces(dense_friction)
+    f = dense_friction.compute_forces(method, threads)
+    assert max_rel_err(f, ref) < 1e-12
+    assert max_rel_err(dense_friction.torques, tref) < 1e-12
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("threads", [1, 3, 16])
+def test_walled_forces_match_reference(dense_walled, method, threads):
+    ref, _ = reference.forces(dense_walled)
+    assert max_rel_err(dense_walled.compute_forces(method, threads), ref) < 1e-12
+
+
+def test_reference_sees_contacts(dense):
+    # guard against a vacuous comparison: the scene must be dense
+    assert dense.contacts() > dense.n
+
+
+def test_pair_forces_sum_to_zero():
+    s = dempar.random_dense(400, seed=9)
+    f = s.compute_forces("multicolour", 2)
+    external = s.masses[:, None] * s.gravity[None, :]
+    assert np.abs((f - external).sum(axis=0)).max() < 1e-9 * np.abs(f).max()
+
+
+def test_momentum_conserved_in_periodic_box_without_gravity():
+    s0 = dempar.random_dense(300, seed=2)
+    s = dempar.ParticleSystem(s0.positions, s0.radii, s0.masses, s0.velocities,
+                              box=s0.box, contact=s0.contact, dt=0.0005, skin=0.2)
+    p0 = (s.masses[:, None] * s.velocities).sum(axis=0)
+    s.step(500, "hybrid", 2)
+    p1 = (s.masses[:, None] * s.velocities).sum(axis=0)
+    assert np.abs(p1 - p0).max() < 1e-11 * np.abs(s.masses[:, None] * s.velocities).sum()
+
+
+@pytest.mark.parametrize("method", ["full-list", "multicolour"])
+def test_bitwise_identical_across_thread_counts(method):
+    runs = []
+    for t in (1, 2, 3, 8):
+        s = dempar.random_dense(400, seed=11, skin=0.1)
+        s.step(200, method, t)
+        runs.append((s.positions, s.velocities))
+    for x, v in runs[1:]:
+        assert np.array_equal(x, runs[0][0]) and np.array_equal(v, runs[0][1])
+
+
+@pytest.mark.parametrize("method", ["full-list", "hybrid", "multicolour", "private"])
+def test_lock_free_methods_reproducible_at_fixed_threads(method):
+    out = []
+    for _ in range(2):
+        s = dempar.random_dense(400, seed=12, skin=0.1)
+        s.step(200, method, 3)
+        out.append(s.positions)
+    assert np.array_equal(out[0], out[1])
+
+
+def test_methods_agree_over_a_run():
+    """All methods follow the same trajectory to round-off over a short run."""
+    base = dempar.settle(10, 6)
+    base.step(300, "full-list", 1)
+    ref = None
+    for m in dempar.METHODS:
+        s = base.copy()
+        s.step(200, m, 2)
+        if ref is None:
+            ref = s.positions
+        assert np.abs(s.positions - ref).max() < 1e-9
+
+
+def test_frictionless_system_allocates_no_rotation_state():
+    s = dempar.settle(5, 2)
+    assert s.rotation_state_bytes == 0
+    assert s.angular_velocities is None and s.torques is None
+    f = dempar.settle(5, 2, friction=True)
+    assert f.rotation_state_bytes == 2 * 3 * 8 * f.n
+    assert f.angular_velocities.shape == (f.n, 3)
+
+
+def test_threads_used_is_reported():
+    s = dempar.settle(6, 3)
+    s.compute_forces("private", 2)
+    assert s.threads_used == 2
+    s.compute_forces("private", 1)
+    assert s.threads_used == 1
+
+
+def test_neighbour_list_is_reused_and_rebuilt():
+    s = dempar.settle(8, 4)
+    b0 = s.neighbour_builds
+    s.step(1000)
+    builds = s.neighbour_builds - b0
+    assert 1 <= builds < 1000
+
+
+def test_user_order_is_kept_through_reordering():
+    s = dempar.settle(6, 3)
+    r = np.linspace(0.45, 0.5, s.n)
+    x = s.positions
+    t = dempar.ParticleSystem(x, r, np.ones(s.n), box=s.box, contact=s.contact,
+                              gravity=(0, 0, -1), dt=0.001)
+    t.step(50)
+    assert np.array_equal(t.radii, r)
+    # the particle with the smallest radius stays where it started, within the motion bound
+    assert np.abs(t.positions - x).max() < 0.2
+
+
+def test_method_aliases():
+    assert dempar.method_name(5) == "multicolour"
+    assert dempar.method_name("3") == "critical-boundary"
+    assert dempar.METHODS == ("critical", "full-list", "critical-boundary", "hybrid",
+                              "multicolour", "atomic", "private")
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_state_round_trip_continues_bitwise(friction):
+    a = dempar.settle(8, 4, friction=friction)
+    a.step(700, "multicolour", 2)
+    b = dempar.ParticleSystem.from_state(a.get_state())
+    a.step(700, "multicolour", 2)
+    b.step(700, "multicolour", 1)
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.velocities, b.velocities)
+    assert a.steps_done == b.steps_done == 1400
