@@ -124,6 +124,11 @@ ctypedef fused model_t:
     Frictional
 
 
+cdef struct EntryBuf:
+    entry_t *p
+    Py_ssize_t len, cap
+
+
 cdef struct State:
     int n
     int friction
@@ -147,6 +152,9 @@ cdef struct State:
     double lo[3]
     double hi[3]
     double L[3]
+    int nwall            # walled axes, in x, y, z order (LAMMPS applies one fix per axis)
+    int wall_axis[3]
+    int moved[1024]      # per-thread displacement flags (threads <= 1024)
     double skin
     double edge          # minimum cell edge: largest contact distance + skin
     double max_cells     # cap on cell count for open axes
@@ -172,6 +180,8 @@ cdef struct State:
     entry_t *fent
     Py_ssize_t fcap
     int full_version
+    EntryBuf *bufs       # per-chunk scratch of the list build
+    int nbuf
     int list_version
     int nbuild
     # thread plan (per chunk count T)
@@ -190,7 +200,9 @@ cdef struct State:
     int ncol
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
-    int *cchunk          # ncol * (T + 1)
+    int *cchunk          # ncol * (T + 1), indices into mrow
+    int *mrow            # colour-sweep rows: (i << 3) | o, block by block in colour order
+    Py_ssize_t mcap
     int bcap
     int blk_version
     # errors (first one wins)
@@ -199,7 +211,7 @@ cdef struct State:
     int err_b
     double err_val
     # timings (s)
-    double t_integrate, t_neigh, t_force, t_external
+    double t_integrate, t_neigh, t_force
     int threads_used
 
 
@@ -248,14 +260,46 @@ cdef struct Pair:
     double tx, ty, tz      # torque factor: torque_i -= r_i * t, torque_j -= r_j * t
 
 
-cdef inline bint pair_law(model_t* tag, const State* st, int i, int j, entry_t code,
+cdef struct Ctx:
+    # what the pair law reads, copied into a local per chunk: the compiler can
+    # then keep it in registers, since force stores cannot alias a local
+    const double *x
+    const double *v
+    const double *om
+    const double *rad
+    const double *mass
+    double kn, gn, xmu, gt
+    double shift[81]
+
+
+cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
+    c.x = st.x; c.v = st.v; c.om = st.om; c.rad = st.rad; c.mass = st.mass
+    c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
+    memcpy(c.shift, st.shift, sizeof(c.shift))
+
+
+cdef struct Row:
+    # the row owner's data, loaded once per row: force stores through double
+    # pointers could alias the state arrays, so the compiler would reload them
+    double x, y, z, vx, vy, vz, r, m, wx, wy, wz
+
+
+cdef inline void load_row(model_t* tag, const Ctx* st, int i, Row* a) noexcept nogil:
+    a.x = st.x[3*i]; a.y = st.x[3*i+1]; a.z = st.x[3*i+2]
+    a.vx = st.v[3*i]; a.vy = st.v[3*i+1]; a.vz = st.v[3*i+2]
+    a.r = st.rad[i]; a.m = st.mass[i]
+    if model_t is Frictional:
+        a.wx = st.om[3*i]; a.wy = st.om[3*i+1]; a.wz = st.om[3*i+2]
+
+
+cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entry_t code,
                           Pair* p) noexcept nogil:
-    """LAMMPS gran/hooke between i and the image of j; False when not touching."""
-    cdef double delx = st.x[3*i] - st.x[3*j] - st.shift[3*code]
-    cdef double dely = st.x[3*i+1] - st.x[3*j+1] - st.shift[3*code+1]
-    cdef double delz = st.x[3*i+2] - st.x[3*j+2] - st.shift[3*code+2]
+    """LAMMPS gran/hooke between row particle a and the image of j; False when not touching."""
+    cdef double delx = a.x - st.x[3*j] - st.shift[3*code]
+    cdef double dely = a.y - st.x[3*j+1] - st.shift[3*code+1]
+    cdef double delz = a.z - st.x[3*j+2] - st.shift[3*code+2]
     cdef double rsq = delx*delx + dely*dely + delz*delz
-    cdef double radsum = st.rad[i] + st.rad[j]
+    cdef double radsum = a.r + st.rad[j]
     cdef double r, rinv, rsqinv, vr1, vr2, vr3, vnnr, meff, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
     cdef double vrel, fn, fs, ft, fs1, fs2, fs3
@@ -266,12 +310,12 @@ cdef inline bint pair_law(model_t* tag, const State* st, int i, int j, entry_t c
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
     # relative translational velocity
-    vr1 = st.v[3*i] - st.v[3*j]
-    vr2 = st.v[3*i+1] - st.v[3*j+1]
-    vr3 = st.v[3*i+2] - st.v[3*j+2]
+    vr1 = a.vx - st.v[3*j]
+    vr2 = a.vy - st.v[3*j+1]
+    vr3 = a.vz - st.v[3*j+2]
     # normal component
     vnnr = vr1*delx + vr2*dely + vr3*delz
-    meff = st.mass[i] * st.mass[j] / (st.mass[i] + st.mass[j])
+    meff = a.m * st.mass[j] / (a.m + st.mass[j])
     # normal force = Hookean spring + normal velocity damping
     damp = meff * st.gn * vnnr * rsqinv
     ccel = st.kn * (radsum - r) * rinv - damp
@@ -288,9 +332,9 @@ cdef inline bint pair_law(model_t* tag, const State* st, int i, int j, entry_t c
         vt2 = vr2 - vn2
         vt3 = vr3 - vn3
         # relative rotational velocity
-        wr1 = (st.rad[i] * st.om[3*i] + st.rad[j] * st.om[3*j]) * rinv
-        wr2 = (st.rad[i] * st.om[3*i+1] + st.rad[j] * st.om[3*j+1]) * rinv
-        wr3 = (st.rad[i] * st.om[3*i+2] + st.rad[j] * st.om[3*j+2]) * rinv
+        wr1 = (a.r * a.wx + st.rad[j] * st.om[3*j]) * rinv
+        wr2 = (a.r * a.wy + st.rad[j] * st.om[3*j+1]) * rinv
+        wr3 = (a.r * a.wz + st.rad[j] * st.om[3*j+2]) * rinv
         # relative velocity at the contact point
         vtr1 = vt1 - (delz*wr2 - dely*wr3)
         vtr2 = vt2 - (delx*wr3 - delz*wr1)
@@ -402,13 +446,13 @@ cdef inline void acc(model_t* tag, Pair* a, const Pair* p, double sgn) noexcept 
         a.tz += p.tz
 
 
-cdef inline bint touch(model_t* tag, sink_t* s, const State* st, int i, int j,
+cdef inline bint touch(model_t* tag, sink_t* s, const Ctx* st, const Row* a, int j,
                        entry_t code, Pair* p) noexcept nogil:
     # the recorder treats every list entry as a potential write: race-freedom
     # must hold for any configuration the list admits, not only today's contacts
     if sink_t is Recorder:
         return True
-    return pair_law(tag, st, i, j, code, p)
+    return pair_law(tag, st, a, j, code, p)
 
 
 # ---------------------------------------------------------------- chunk loops
@@ -423,11 +467,15 @@ cdef void rows_reaction(model_t* tag, sink_t* s, const State* st, int a, int b,
     cdef int i, j
     cdef Py_ssize_t e
     cdef Pair p, fi
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
     for i in range(a, b):
+        load_row(tag, &cx, i, &ai)
         fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
         for e in range(st.seg[8*i], st.seg[8*i + 8]):
             j = st.hent[e] >> 5
-            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
                 acc(tag, &fi, &p, 1.0)
                 put(tag, s, j, -1.0, &p, st.rad[j], mode)
         put(tag, s, i, 1.0, &fi, st.rad[i], mode)
@@ -438,10 +486,14 @@ cdef void rows_critical(model_t* tag, sink_t* s, const State* st, int a, int b) 
     cdef int i, j
     cdef Py_ssize_t e
     cdef Pair p
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
     for i in range(a, b):
+        load_row(tag, &cx, i, &ai)
         for e in range(st.seg[8*i], st.seg[8*i + 8]):
             j = st.hent[e] >> 5
-            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
                 put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
 
 
@@ -450,13 +502,17 @@ cdef void rows_boundary(model_t* tag, sink_t* s, const State* st, int a, int b) 
     cdef int i, j
     cdef Py_ssize_t e
     cdef Pair p, fi
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
     cdef bint fl_i
     for i in range(a, b):
+        load_row(tag, &cx, i, &ai)
         fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
         fl_i = st.flag[i]
         for e in range(st.seg[8*i], st.seg[8*i + 8]):
             j = st.hent[e] >> 5
-            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
                 if fl_i or st.flag[j]:
                     put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
                 else:
@@ -471,17 +527,21 @@ cdef void rows_hybrid(model_t* tag, sink_t* s, const State* st, int a, int b) no
     cdef int i, j
     cdef Py_ssize_t e
     cdef Pair p, fi
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
     for i in range(a, b):
+        load_row(tag, &cx, i, &ai)
         fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
         for e in range(st.seg[8*i], st.seg[8*i + 8]):
             j = st.hent[e] >> 5
-            if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
                 acc(tag, &fi, &p, 1.0)
                 if j < b:       # j > i >= a: same chunk
                     put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
         for e in range(st.roff[i], st.roff[i + 1]):
             j = st.rent[e] >> 5
-            if touch(tag, s, st, i, j, st.rent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.rent[e] & 31, &p):
                 acc(tag, &fi, &p, 1.0)
         put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
 
@@ -491,11 +551,15 @@ cdef void rows_full(model_t* tag, sink_t* s, const State* st, int a, int b) noex
     cdef int i, j
     cdef Py_ssize_t e
     cdef Pair p, fi
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
     for i in range(a, b):
+        load_row(tag, &cx, i, &ai)
         fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
         for e in range(st.foff[i], st.foff[i + 1]):
             j = st.fent[e] >> 5
-            if touch(tag, s, st, i, j, st.fent[e] & 31, &p):
+            if touch(tag, s, &cx, &ai, j, st.fent[e] & 31, &p):
                 acc(tag, &fi, &p, 1.0)
         put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
 
@@ -520,25 +584,29 @@ cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
     return cx + st.nc[0] * (cy + st.nc[1] * cz)
 
 
-cdef void block_pairs(model_t* tag, sink_t* s, const State* st, int c) noexcept nogil:
-    """All pairs of block C: for each cell C + o, the offset-o segment of its rows."""
-    cdef int o, q, i, j
+cdef void colour_rows(model_t* tag, sink_t* s, const State* st, int r0, int r1) noexcept nogil:
+    """Rows r0..r1 of the colour sweep: row r is particle mrow[r] >> 3, segment o = mrow[r] & 7.
+
+    Rows of one block are consecutive; the segment holds the pairs of block
+    C = cell(i) - o, so the rows of a block write only cells C + {0,1}^3.
+    """
+    cdef int r, i, o, j
     cdef Py_ssize_t e
     cdef Pair p, fi
-    for o in range(8):
-        q = block_cell(st, c, o)
-        if q < 0:
-            continue
-        for i in range(st.cell_start[q], st.cell_start[q + 1]):
-            if st.seg[8*i + o] == st.seg[8*i + o + 1]:
-                continue
-            fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-            for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
-                j = st.hent[e] >> 5
-                if touch(tag, s, st, i, j, st.hent[e] & 31, &p):
-                    acc(tag, &fi, &p, 1.0)
-                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
-            put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+    cdef Row ai
+    cdef Ctx cx
+    make_ctx(st, &cx)
+    for r in range(r0, r1):
+        i = st.mrow[r] >> 3
+        o = st.mrow[r] & 7
+        load_row(tag, &cx, i, &ai)
+        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
+        for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
+            j = st.hent[e] >> 5
+            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
+                acc(tag, &fi, &p, 1.0)
+                put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
+        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
 
 
 cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
@@ -593,162 +661,197 @@ cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
             memset(st.ptq + base + lo, 0, (hi - lo) * sizeof(double))
 
 
+cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int nth) noexcept nogil:
+    """One thread's share of the force phase.
+
+    Runs as a function so that every local is private to the calling thread
+    (Cython does not privatise structs or variables written through pointers).
+    """
+    cdef int ch, k
+    cdef Direct d
+    cdef Py_ssize_t lo, hi
+    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
+    thread_range(st.n, tid, nth, &lo, &hi)
+    if hi > lo:
+        memset(st.f + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
+        if model_t is Frictional:
+            memset(st.tq + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
+    dp_barrier()
+    d.F = st.f
+    d.TQ = st.tq
+    if method == COLOUR:
+        for k in range(st.ncol):
+            ch = tid
+            while ch < T:
+                colour_rows(tag, &d, st, st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1])
+                ch = ch + nth
+            dp_barrier()
+    elif method == PRIVATE:
+        ch = tid
+        while ch < T:
+            zero_private_bands(tag, st, ch)
+            d.F = st.pbuf + <Py_ssize_t>ch * n3
+            d.TQ = st.ptq + <Py_ssize_t>ch * n3
+            chunk_work(tag, &d, st, method, ch, T)
+            ch = ch + nth
+        dp_barrier()
+        d.F = st.f
+        d.TQ = st.tq
+        ch = tid
+        while ch < T:
+            reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
+            ch = ch + nth
+    else:
+        ch = tid
+        while ch < T:
+            chunk_work(tag, &d, st, method, ch, T)
+            ch = ch + nth
+
+
 cdef void pair_forces(model_t* tag, State* st, int method, int T) noexcept nogil:
     """Zero F (and torque) and accumulate all pair forces with `method` on T chunks."""
-    cdef int tid, nth, ch, k, b, ncolour = st.ncol
-    cdef int* used = &st.threads_used
-    cdef Direct d
-    cdef Py_ssize_t m
-    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
-    for m in prange(n3, schedule='static', num_threads=T):
-        st.f[m] = 0.0
-        if model_t is Frictional:
-            st.tq[m] = 0.0
+    cdef int tid, nth
     with parallel(num_threads=T):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         if tid == 0:
-            used[0] = nth
-        d.F = st.f
-        d.TQ = st.tq
-        if method == COLOUR:
-            for k in range(ncolour):
-                ch = tid
-                while ch < T:
-                    for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
-                        block_pairs(tag, &d, st, st.blk[b])
-                    ch = ch + nth
-                dp_barrier()
-        elif method == PRIVATE:
-            ch = tid
-            while ch < T:
-                zero_private_bands(tag, st, ch)
-                d.F = st.pbuf + <Py_ssize_t>ch * n3
-                d.TQ = st.ptq + <Py_ssize_t>ch * n3
-                chunk_work(tag, &d, st, method, ch, T)
-                ch = ch + nth
-            dp_barrier()
-            d.F = st.f
-            d.TQ = st.tq
-            ch = tid
-            while ch < T:
-                reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
-                ch = ch + nth
-        else:
-            ch = tid
-            while ch < T:
-                chunk_work(tag, &d, st, method, ch, T)
-                ch = ch + nth
+            st.threads_used = nth
+        pair_worker(tag, st, method, T, tid, nth)
 
 
-cdef void external_forces(model_t* tag, State* st, int T) noexcept nogil:
-    """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side) then gravity."""
-    cdef Py_ssize_t i
-    cdef int a
+cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
+                              Py_ssize_t* hi) noexcept nogil:
+    """Static block of 0..n for thread tid of nth (plain loops, no prange bookkeeping)."""
+    cdef Py_ssize_t chunk = (n + nth - 1) // nth
+    lo[0] = tid * chunk if tid * chunk < n else n
+    hi[0] = lo[0] + chunk if lo[0] + chunk < n else n
+
+
+cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
+    """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick.
+
+    Also reports a centre that crossed a wall plane: the wall law would push it
+    further out, so it has left the box.
+    """
+    cdef Py_ssize_t i, lo, hi
+    cdef int w, a
+    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
+    thread_range(st.n, tid, nth, &lo, &hi)
+    cdef double* x = st.x
+    cdef double* v = st.v
+    cdef const double* f = st.f
+    for i in range(lo, hi):
+        dtfm = dtf / st.mass[i]
+        v[3*i] += dtfm * f[3*i]
+        v[3*i+1] += dtfm * f[3*i+1]
+        v[3*i+2] += dtfm * f[3*i+2]
+        x[3*i] += dt * v[3*i]
+        x[3*i+1] += dt * v[3*i+1]
+        x[3*i+2] += dt * v[3*i+2]
+        if model_t is Frictional:
+            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
+            st.om[3*i] += dti * st.tq[3*i]
+            st.om[3*i+1] += dti * st.tq[3*i+1]
+            st.om[3*i+2] += dti * st.tq[3*i+2]
+    for w in range(st.nwall):
+        a = st.wall_axis[w]
+        for i in range(lo, hi):
+            if (st.has_lo[a] and x[3*i+a] < st.lo[a]) or (st.has_hi[a] and x[3*i+a] > st.hi[a]):
+                set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
+
+
+cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:
+    """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side), gravity,
+    then (kick) LAMMPS final_integrate with a check for non-finite velocities."""
+    cdef Py_ssize_t i, lo, hi
+    cdef int w, a
     cdef double d, del1, del2, r, rinv, rsqinv, vn, damp, ccel, m
     cdef double e0, e1, e2, vt0, vt1, vt2, w0, w1, w2, u0, u1, u2
-    cdef double vrel, fn, fs, ft, s0, s1, s2
-    cdef int any_wall = 0
-    for a in range(3):
-        if st.has_lo[a] or st.has_hi[a]:
-            any_wall = 1
-    for i in prange(st.n, schedule='static', num_threads=T):
+    cdef double vrel, fn, fs, ft, s0, s1, s2, dtfm, dti, sv
+    cdef double dtf = 0.5 * st.dt
+    cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
+    cdef double* f = st.f
+    cdef double* v = st.v
+    thread_range(st.n, tid, nth, &lo, &hi)
+    for i in range(lo, hi):
         m = st.mass[i]
-        if any_wall:
-            for a in range(3):
-                if not (st.has_lo[a] or st.has_hi[a]):
-                    continue
-                del1 = st.x[3*i+a] - st.lo[a] if st.has_lo[a] else 1e300
-                del2 = st.hi[a] - st.x[3*i+a] if st.has_hi[a] else 1e300
-                d = del1 if del1 < del2 else -del2
-                if d*d > st.rad[i]*st.rad[i] or d == 0.0:
-                    continue
-                r = fabs(d)
-                rinv = 1.0 / r
-                rsqinv = 1.0 / (d*d)
-                vn = st.v[3*i+a] * d
-                damp = m * st.gn * vn * rsqinv
-                ccel = st.kn * (st.rad[i] - r) * rinv - damp
-                if model_t is Frictionless:
-                    st.f[3*i+a] += d * ccel
-                else:
-                    # wall-to-particle vector along axis a; the wall does not move
-                    e0 = d if a == 0 else 0.0
-                    e1 = d if a == 1 else 0.0
-                    e2 = d if a == 2 else 0.0
-                    vt0 = st.v[3*i] - e0 * vn * rsqinv
-                    vt1 = st.v[3*i+1] - e1 * vn * rsqinv
-                    vt2 = st.v[3*i+2] - e2 * vn * rsqinv
-                    w0 = st.rad[i] * st.om[3*i] * rinv
-                    w1 = st.rad[i] * st.om[3*i+1] * rinv
-                    w2 = st.rad[i] * st.om[3*i+2] * rinv
-                    u0 = vt0 - (e2*w1 - e1*w2)
-                    u1 = vt1 - (e0*w2 - e2*w0)
-                    u2 = vt2 - (e1*w0 - e0*w1)
-                    vrel = sqrt(u0*u0 + u1*u1 + u2*u2)
-                    fn = st.xmu * fabs(ccel * r)
-                    fs = m * st.gt * vrel
-                    ft = 0.0
-                    if vrel != 0.0:
-                        ft = (fn if fn < fs else fs) / vrel
-                    s0 = -ft * u0
-                    s1 = -ft * u1
-                    s2 = -ft * u2
-                    st.f[3*i] += e0 * ccel + s0
-                    st.f[3*i+1] += e1 * ccel + s1
-                    st.f[3*i+2] += e2 * ccel + s2
-                    st.tq[3*i] -= st.rad[i] * rinv * (e1*s2 - e2*s1)
-                    st.tq[3*i+1] -= st.rad[i] * rinv * (e2*s0 - e0*s2)
-                    st.tq[3*i+2] -= st.rad[i] * rinv * (e0*s1 - e1*s0)
-        st.f[3*i] += m * st.grav[0]
-        st.f[3*i+1] += m * st.grav[1]
-        st.f[3*i+2] += m * st.grav[2]
+        for w in range(st.nwall):
+            a = st.wall_axis[w]
+            del1 = st.x[3*i+a] - st.lo[a] if st.has_lo[a] else 1e300
+            del2 = st.hi[a] - st.x[3*i+a] if st.has_hi[a] else 1e300
+            d = del1 if del1 < del2 else -del2
+            if d*d > st.rad[i]*st.rad[i] or d == 0.0:
+                continue
+            r = fabs(d)
+            rinv = 1.0 / r
+            rsqinv = 1.0 / (d*d)
+            vn = v[3*i+a] * d
+            damp = m * st.gn * vn * rsqinv
+            ccel = st.kn * (st.rad[i] - r) * rinv - damp
+            if model_t is Frictionless:
+                f[3*i+a] += d * ccel
+            else:
+                # wall-to-particle vector along axis a; the wall does not move
+                e0 = d if a == 0 else 0.0
+                e1 = d if a == 1 else 0.0
+                e2 = d if a == 2 else 0.0
+                vt0 = v[3*i] - e0 * vn * rsqinv
+                vt1 = v[3*i+1] - e1 * vn * rsqinv
+                vt2 = v[3*i+2] - e2 * vn * rsqinv
+                w0 = st.rad[i] * st.om[3*i] * rinv
+                w1 = st.rad[i] * st.om[3*i+1] * rinv
+                w2 = st.rad[i] * st.om[3*i+2] * rinv
+                u0 = vt0 - (e2*w1 - e1*w2)
+                u1 = vt1 - (e0*w2 - e2*w0)
+                u2 = vt2 - (e1*w0 - e0*w1)
+                vrel = sqrt(u0*u0 + u1*u1 + u2*u2)
+                fn = st.xmu * fabs(ccel * r)
+                fs = m * st.gt * vrel
+                ft = 0.0
+                if vrel != 0.0:
+                    ft = (fn if fn < fs else fs) / vrel
+                s0 = -ft * u0
+                s1 = -ft * u1
+                s2 = -ft * u2
+                f[3*i] += e0 * ccel + s0
+                f[3*i+1] += e1 * ccel + s1
+                f[3*i+2] += e2 * ccel + s2
+                st.tq[3*i] -= st.rad[i] * rinv * (e1*s2 - e2*s1)
+                st.tq[3*i+1] -= st.rad[i] * rinv * (e2*s0 - e0*s2)
+                st.tq[3*i+2] -= st.rad[i] * rinv * (e0*s1 - e1*s0)
+        f[3*i] += m * gx
+        f[3*i+1] += m * gy
+        f[3*i+2] += m * gz
+        if kick:
+            dtfm = dtf / m
+            v[3*i] += dtfm * f[3*i]
+            v[3*i+1] += dtfm * f[3*i+1]
+            v[3*i+2] += dtfm * f[3*i+2]
+            sv = fabs(v[3*i]) + fabs(v[3*i+1]) + fabs(v[3*i+2])
+            if model_t is Frictional:
+                dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * m)
+                st.om[3*i] += dti * st.tq[3*i]
+                st.om[3*i+1] += dti * st.tq[3*i+1]
+                st.om[3*i+2] += dti * st.tq[3*i+2]
+                sv = sv + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
+            if not (sv < 1e300):
+                set_err(st, E_NONFINITE, <int>i, 0, sv)
 
-
-# ---------------------------------------------------------------- integration
 
 cdef void integrate_initial(model_t* tag, State* st, int T) noexcept nogil:
-    """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick."""
-    cdef Py_ssize_t i
-    cdef int a
-    cdef double dtf = 0.5 * st.dt, dtfm, dti
-    cdef int walls = 0
-    for a in range(3):
-        if st.has_lo[a] or st.has_hi[a]:
-            walls = 1
-    for i in prange(st.n, schedule='static', num_threads=T):
-        dtfm = dtf / st.mass[i]
-        for a in range(3):
-            st.v[3*i+a] += dtfm * st.f[3*i+a]
-            st.x[3*i+a] += st.dt * st.v[3*i+a]
-        if model_t is Frictional:
-            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
-            for a in range(3):
-                st.om[3*i+a] += dti * st.tq[3*i+a]
-        if walls:
-            for a in range(3):
-                # a centre beyond a wall plane has left the box: the wall law
-                # would push it further out
-                if (st.has_lo[a] and st.x[3*i+a] < st.lo[a]) or (st.has_hi[a] and st.x[3*i+a] > st.hi[a]):
-                    set_err(st, E_ESCAPED, <int>i, a, st.x[3*i+a])
+    cdef int tid, nth
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        kick_drift(tag, st, tid, nth)
 
 
-cdef void integrate_final(model_t* tag, State* st, int T) noexcept nogil:
-    cdef Py_ssize_t i
-    cdef int a
-    cdef double dtf = 0.5 * st.dt, dtfm, dti, s
-    for i in prange(st.n, schedule='static', num_threads=T):
-        dtfm = dtf / st.mass[i]
-        for a in range(3):
-            st.v[3*i+a] += dtfm * st.f[3*i+a]
-        s = fabs(st.v[3*i]) + fabs(st.v[3*i+1]) + fabs(st.v[3*i+2])
-        if model_t is Frictional:
-            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
-            for a in range(3):
-                st.om[3*i+a] += dti * st.tq[3*i+a]
-            s = s + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
-        if not (s < 1e300):
-            set_err(st, E_NONFINITE, <int>i, 0, s)
+cdef void external_forces(model_t* tag, State* st, int T, bint kick) noexcept nogil:
+    cdef int tid, nth
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        external_kick(tag, st, tid, nth, kick)
 
 
 # ---------------------------------------------------------------- neighbour search
@@ -793,46 +896,132 @@ cdef inline int neighbour_cell(const State* st, int cx, int cy, int cz, int k,
     return q[0] + st.nc[0] * (q[1] + st.nc[1] * q[2])
 
 
-cdef int scan_row(State* st, int i, bint half, int* counts, entry_t* out) noexcept nogil:
-    """Partners of i within contact distance + skin, by the 27-cell stencil.
+cdef inline void buf_push(EntryBuf* b, entry_t e, int* err) noexcept nogil:
+    if b.len == b.cap:
+        b.cap = 2 * b.cap + 4096
+        b.p = <entry_t*>grow(b.p, b.cap * sizeof(entry_t), err)
+        if err[0]:
+            b.len = 0
+            return
+    b.p[b.len] = e
+    b.len += 1
 
-    half: only j > i, grouped by block offset (counts[o] per group); else all j != i.
-    With out == NULL only counts are produced.  Returns the number of entries.
+
+cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryBuf* out,
+                     int* err) noexcept nogil:
+    """Partners within contact distance + skin for the particles of cells c0..c1, one pass.
+
+    half: pairs j > i only, grouped per row by block offset o (rowcount[8 i + o + 1]
+    gets the group sizes); full: every j != i (rowcount[i + 1] gets the row size).
+    Entries are appended to `out` in row order.  In cell-sorted order every j > i
+    lies in the row's own cell or a higher one, so the half scan visits 14 cells.
     """
-    cdef int c = st.cell_of[i]
-    cdef int cx = c % st.nc[0]
-    cdef int cy = (c // st.nc[0]) % st.nc[1]
-    cdef int cz = c // (st.nc[0] * st.nc[1])
-    cdef int o, k, q, j, total = 0
+    cdef int c, cx, cy, cz, k, nq, i, j, jlo, o, q
+    cdef int qs[27]
+    cdef int qcell[27]
+    cdef int qo[27]
+    cdef entry_t qcode[27]
     cdef entry_t code
-    cdef double xi = st.x[3*i], yi = st.x[3*i+1], zi = st.x[3*i+2], ri = st.rad[i]
-    cdef double dx, dy, dz, rsq, cut, ov
-    for o in range(8):
-        if counts != NULL:
-            counts[o] = 0
-        for k in range(OSTART[o], OSTART[o + 1]):
-            q = neighbour_cell(st, cx, cy, cz, k, &code)
-            if q < 0:
-                continue
-            for j in range(st.cell_start[q], st.cell_start[q + 1]):
-                if (half and j <= i) or j == i:
+    cdef double xi, yi, zi, ri, rj, dx, dy, dz, rsq, cut, deep
+    cdef Py_ssize_t before
+    for c in range(c0, c1):
+        if st.cell_start[c] == st.cell_start[c + 1]:
+            continue
+        cx = c % st.nc[0]
+        cy = (c // st.nc[0]) % st.nc[1]
+        cz = c // (st.nc[0] * st.nc[1])
+        nq = 0
+        for o in range(8):
+            for k in range(OSTART[o], OSTART[o + 1]):
+                q = neighbour_cell(st, cx, cy, cz, k, &code)
+                if q < 0 or (half and q < c) or st.cell_start[q] == st.cell_start[q + 1]:
                     continue
-                dx = xi - st.x[3*j] - st.shift[3*code]
-                dy = yi - st.x[3*j+1] - st.shift[3*code+1]
-                dz = zi - st.x[3*j+2] - st.shift[3*code+2]
-                rsq = dx*dx + dy*dy + dz*dz
-                cut = ri + st.rad[j] + st.skin
-                if rsq < cut * cut:
-                    if out != NULL:
-                        out[total] = (<entry_t>j << 5) | code
-                    elif half:
-                        ov = ri + st.rad[j] - sqrt(rsq)
-                        if ov > 0.5 * (ri if ri < st.rad[j] else st.rad[j]):
-                            set_err(st, E_OVERLAP, i, j, ov)
-                    total += 1
-                    if counts != NULL:
-                        counts[o] += 1
-    return total
+                qcell[nq] = q; qcode[nq] = code; qo[nq] = o
+                nq += 1
+        for i in range(st.cell_start[c], st.cell_start[c + 1]):
+            xi = st.x[3*i]; yi = st.x[3*i+1]; zi = st.x[3*i+2]; ri = st.rad[i]
+            before = out.len
+            for k in range(nq):
+                q = qcell[k]
+                code = qcode[k]
+                jlo = st.cell_start[q]
+                if half and q == c:
+                    jlo = i + 1
+                for j in range(jlo, st.cell_start[q + 1]):
+                    if j == i:
+                        continue
+                    dx = xi - st.x[3*j] - st.shift[3*code]
+                    dy = yi - st.x[3*j+1] - st.shift[3*code+1]
+                    dz = zi - st.x[3*j+2] - st.shift[3*code+2]
+                    rsq = dx*dx + dy*dy + dz*dz
+                    rj = st.rad[j]
+                    cut = ri + rj + st.skin
+                    if rsq < cut * cut:
+                        buf_push(out, (<entry_t>j << 5) | code, err)
+                        if half:
+                            rowcount[8*i + qo[k] + 1] += 1
+                            # overlap beyond half the smaller radius: centres closer than
+                            # ri + rj - min(ri, rj) / 2
+                            deep = ri + rj - 0.5 * (ri if ri < rj else rj)
+                            if rsq < deep * deep:
+                                set_err(st, E_OVERLAP, i, j, ri + rj - sqrt(rsq))
+            if not half:
+                rowcount[i + 1] = <int>(out.len - before)
+
+
+cdef int build_list(State* st, int T, bint half) noexcept nogil:
+    """Build the half list (seg/hent) or the full list (foff/fent) on T cell chunks."""
+    cdef int t, c, n = st.n
+    cdef int* off = st.seg if half else st.foff
+    cdef Py_ssize_t noff = 8 * <Py_ssize_t>n if half else n
+    cdef Py_ssize_t e, total, pos
+    cdef int* cchunks
+    cdef entry_t** dest
+    if T > st.nbuf:
+        st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
+        if st.err:
+            return -1
+        memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBuf))
+        st.nbuf = T
+    cchunks = <int*>malloc((T + 1) * sizeof(int))
+    if cchunks == NULL:
+        st.err = E_NOMEM
+        return -1
+    balanced_chunks(st.cell_start, 1, st.ncell, T, cchunks)
+    memset(off, 0, (noff + 1) * sizeof(int))
+    for t in prange(T, schedule='static', chunksize=1, num_threads=T):
+        st.bufs[t].len = 0
+        scan_cells(st, cchunks[t], cchunks[t + 1], half, off, &st.bufs[t], &st.err)
+    if st.err:
+        free(cchunks)
+        return -1
+    total = 0
+    for e in range(noff):
+        total = total + off[e + 1]
+        if total > 2147483647:
+            st.err = E_LISTSIZE
+            free(cchunks)
+            return -1
+        off[e + 1] = <int>total
+    if half:
+        if total > st.hcap:
+            st.hcap = total + total // 2 + 64
+            st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
+    else:
+        if total > st.fcap:
+            st.fcap = total + total // 2 + 64
+            st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
+    if st.err:
+        free(cchunks)
+        return -1
+    for t in prange(T, schedule='static', chunksize=1, num_threads=T):
+        # the chunk's rows start at its first cell's first particle
+        pos = off[(8 if half else 1) * st.cell_start[cchunks[t]]]
+        if st.bufs[t].len:
+            memcpy((st.hent if half else st.fent) + pos, st.bufs[t].p,
+                   st.bufs[t].len * sizeof(entry_t))
+    free(cchunks)
+    return 0
 
 
 cdef int build_grid(State* st) noexcept nogil:
@@ -950,71 +1139,47 @@ cdef int rebuild(State* st, int T) noexcept nogil:
     for k in range(st.ncell):
         for i in range(st.cell_start[k], st.cell_start[k + 1]):
             st.cell_of[i] = k
-    # half list, two passes: count per block-offset group, then fill
-    st.seg[0] = 0
-    for i in prange(n, schedule='static', num_threads=T):
-        scan_row(st, i, True, &st.seg[8*i + 1], NULL)
-    total = 0
-    for e in range(8 * <Py_ssize_t>n):
-        total = total + st.seg[e + 1]
-        if total > 2147483647:
-            st.err = E_LISTSIZE
-            return -1
-        st.seg[e + 1] = <int>total
-    if total > st.hcap:
-        st.hcap = total + total // 2 + 64
-        st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
-        if st.err:
-            return -1
-    for i in prange(n, schedule='static', num_threads=T):
-        fill_row_half(st, i)
+    if build_list(st, T, True) < 0:
+        return -1
     memcpy(st.x0, st.x, 3 * n * sizeof(double))
     st.list_version += 1
     st.nbuild += 1
     return 0
 
 
-cdef void fill_row_half(State* st, int i) noexcept nogil:
-    cdef int counts[8]
-    scan_row(st, i, True, counts, st.hent + st.seg[8*i])
-
-
 cdef int build_full(State* st, int T) noexcept nogil:
-    cdef int n = st.n, i
-    cdef Py_ssize_t total = 0
     if st.full_version == st.list_version:
         return 0
-    st.foff[0] = 0
-    for i in prange(n, schedule='static', num_threads=T):
-        st.foff[i + 1] = scan_row(st, i, False, NULL, NULL)
-    for i in range(n):
-        total = total + st.foff[i + 1]
-        if total > 2147483647:
-            st.err = E_LISTSIZE
-            return -1
-        st.foff[i + 1] = <int>total
-    if total > st.fcap:
-        st.fcap = total + total // 2 + 64
-        st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
-        if st.err:
-            return -1
-    for i in prange(n, schedule='static', num_threads=T):
-        scan_row(st, i, False, NULL, st.fent + st.foff[i])
+    if build_list(st, T, False) < 0:
+        return -1
     st.full_version = st.list_version
     return 0
 
 
-cdef bint needs_rebuild(State* st, int T) noexcept nogil:
-    """True when some particle moved more than half the skin since the last build."""
-    cdef Py_ssize_t i
+cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
+    cdef Py_ssize_t i, lo, hi
     cdef double dx, dy, dz, lim = 0.25 * st.skin * st.skin
-    cdef int moved = 0
-    for i in prange(st.n, schedule='static', num_threads=T):
+    thread_range(st.n, tid, nth, &lo, &hi)
+    for i in range(lo, hi):
         dx = st.x[3*i] - st.x0[3*i]
         dy = st.x[3*i+1] - st.x0[3*i+1]
         dz = st.x[3*i+2] - st.x0[3*i+2]
         if dx*dx + dy*dy + dz*dz > lim:
-            moved |= 1
+            st.moved[tid] = 1
+            return
+
+
+cdef bint needs_rebuild(State* st, int T) noexcept nogil:
+    """True when some particle moved more than half the skin since the last build."""
+    cdef int tid, nth, t, moved = 0
+    for t in range(T):
+        st.moved[t] = 0
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        moved_worker(st, tid, nth)
+    for t in range(T):
+        moved |= st.moved[t]
     return moved != 0
 
 
@@ -1105,14 +1270,14 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
 
 
 cdef int colour_plan(State* st, int T) noexcept nogil:
-    """Blocks sorted by colour, and per colour T chunks balanced by pair count."""
-    cdef int a, c, k, o, q, i, col, idx
+    """Blocks sorted by colour, their non-empty rows, and per colour T chunks of rows.
+
+    Chunks split a colour's blocks (never a block) and are balanced by pair count.
+    """
+    cdef int a, c, k, o, q, i, col, idx, t
     cdef int nca[3]
-    cdef int cc[3]
-    cdef Py_ssize_t total
-    cdef double acc, goal
-    cdef int t
-    cdef int* work
+    cdef Py_ssize_t nrow = 0, total, acc
+    cdef int* bstart
     for a in range(3):
         nca[a] = 3 if (st.periodic[a] and st.nc[a] == 3) else (1 if st.nc[a] == 1 else 2)
     st.ncol = nca[0] * nca[1] * nca[2]
@@ -1121,11 +1286,14 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         st.blk = <int*>grow(st.blk, st.bcap * sizeof(int), &st.err)
     st.coff = <int*>grow(st.coff, (st.ncol + 1) * sizeof(int), &st.err)
     st.cchunk = <int*>grow(st.cchunk, st.ncol * (T + 1) * sizeof(int), &st.err)
-    work = <int*>malloc((st.ncell + 1) * sizeof(int))
-    if work == NULL:
+    if st.seg[8 * st.n] + 1 > st.mcap:
+        st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
+        st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
+    bstart = <int*>malloc((st.ncell + 1) * sizeof(int))
+    if bstart == NULL:
         st.err = E_NOMEM
     if st.err:
-        free(work)
+        free(bstart)
         return -1
     memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
     for c in range(st.ncell):
@@ -1137,32 +1305,37 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         col = block_colour(st, c, nca)
         st.blk[st.cell_next[col]] = c
         st.cell_next[col] += 1
-    # work per block (pair entries plus rows), in colour order
+    # rows with pairs, block by block (each (i, o) segment belongs to one block)
     for idx in range(st.ncell):
+        bstart[idx] = <int>nrow
         c = st.blk[idx]
-        work[idx] = 0
         for o in range(8):
             q = block_cell(st, c, o)
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
-                work[idx] += 1 + st.seg[8*i + o + 1] - st.seg[8*i + o]
+                if st.seg[8*i + o + 1] > st.seg[8*i + o]:
+                    st.mrow[nrow] = (i << 3) | o
+                    nrow += 1
+    bstart[st.ncell] = <int>nrow
     for k in range(st.ncol):
+        # balance by pairs plus rows over the colour's blocks, cut only between blocks
         total = 0
-        for idx in range(st.coff[k], st.coff[k + 1]):
-            total += work[idx]
-        acc = 0.0
+        for idx in range(bstart[st.coff[k]], bstart[st.coff[k + 1]]):
+            total += 1 + st.seg[8*(st.mrow[idx] >> 3) + (st.mrow[idx] & 7) + 1] - st.seg[8*(st.mrow[idx] >> 3) + (st.mrow[idx] & 7)]
+        acc = 0
         t = 1
-        st.cchunk[k * (T + 1)] = st.coff[k]
+        st.cchunk[k * (T + 1)] = bstart[st.coff[k]]
         for idx in range(st.coff[k], st.coff[k + 1]):
-            acc += work[idx]
-            while t < T and acc >= <double>total * t / T:
-                st.cchunk[k * (T + 1) + t] = idx + 1
+            for q in range(bstart[idx], bstart[idx + 1]):
+                acc += 1 + st.seg[8*(st.mrow[q] >> 3) + (st.mrow[q] & 7) + 1] - st.seg[8*(st.mrow[q] >> 3) + (st.mrow[q] & 7)]
+            while t < T and acc * T >= total * t:
+                st.cchunk[k * (T + 1) + t] = bstart[idx + 1]
                 t += 1
         while t <= T:
-            st.cchunk[k * (T + 1) + t] = st.coff[k + 1]
+            st.cchunk[k * (T + 1) + t] = bstart[st.coff[k + 1]]
             t += 1
-    free(work)
+    free(bstart)
     return 0
 
 
@@ -1175,15 +1348,16 @@ cdef inline int block_colour(const State* st, int c, const int* nca) noexcept no
 
 # ---------------------------------------------------------------- driver
 
-cdef int forces(model_t* tag, State* st, int method, int T) noexcept nogil:
+cdef int forces(model_t* tag, State* st, int method, int T, bint kick) noexcept nogil:
+    """Pair forces, then walls and gravity (and with kick the final half kick)."""
     cdef double t0 = dp_now(), t1
     if plan(st, method, T) < 0:
         return -1
     pair_forces(tag, st, method, T)
     t1 = dp_now()
-    external_forces(tag, st, T)
+    external_forces(tag, st, T, kick)
     st.t_force += t1 - t0
-    st.t_external += dp_now() - t1
+    st.t_integrate += dp_now() - t1
     return 0
 
 
@@ -1203,11 +1377,8 @@ cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
         st.t_neigh += dp_now() - t1
         if st.err == E_NOMEM or st.err == E_LISTSIZE:
             return -1
-        if forces(tag, st, method, T) < 0:
+        if forces(tag, st, method, T, True) < 0:
             return -1
-        t0 = dp_now()
-        integrate_final(tag, st, T)
-        st.t_integrate += dp_now() - t0
         done[0] = s + 1
         if st.err != E_NONE:
             return -1
@@ -1228,6 +1399,10 @@ cdef class Engine:
 
     def __dealloc__(self):
         cdef State* s = &self.st
+        cdef int t
+        for t in range(s.nbuf):
+            free(s.bufs[t].p)
+        free(s.bufs)
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
                   <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
@@ -1236,7 +1411,7 @@ cdef class Engine:
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
-                  <size_t>s.coff, <size_t>s.cchunk):
+                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow):
             free(<void*><size_t>p)
 
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
@@ -1260,6 +1435,11 @@ cdef class Engine:
             s.hi[a] = hi[a]
             s.L[a] = hi[a] - lo[a] if s.periodic[a] else 0.0
             s.grav[a] = gravity[a]
+        s.nwall = 0
+        for a in range(3):
+            if s.has_lo[a] or s.has_hi[a]:
+                s.wall_axis[s.nwall] = a
+                s.nwall += 1
         for i in range(n):
             if radius[i] > rmax:
                 rmax = radius[i]
@@ -1472,9 +1652,9 @@ cdef class Engine:
                 rebuild(&self.st, threads)
             if self.st.err != E_NOMEM and self.st.err != E_LISTSIZE:
                 if self.st.friction:
-                    forces(b, &self.st, method, threads)
+                    forces(b, &self.st, method, threads, False)
                 else:
-                    forces(a, &self.st, method, threads)
+                    forces(a, &self.st, method, threads, False)
         self._check_error()
 
     def rebuild(self, int threads=1):
@@ -1514,13 +1694,12 @@ cdef class Engine:
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""
         return {"integrate": self.st.t_integrate, "neighbour": self.st.t_neigh,
-                "force": self.st.t_force, "external": self.st.t_external}
+                "force": self.st.t_force}
 
     def reset_timings(self):
         self.st.t_integrate = 0.0
         self.st.t_neigh = 0.0
         self.st.t_force = 0.0
-        self.st.t_external = 0.0
 
     @property
     def threads_used(self):
@@ -1577,8 +1756,7 @@ cdef class Engine:
                         r.cur_phase = k
                         for ch in range(T):
                             r.cur_chunk = ch
-                            for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
-                                block_pairs(tag, &r, st, st.blk[b])
+                            colour_rows(tag, &r, st, st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1])
                 else:
                     for ch in range(T):
                         r.cur_chunk = ch
@@ -1621,11 +1799,9 @@ cdef class Engine:
             for k in range(st.ncol):
                 for ch in range(T):
                     for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
-                        for o in range(8):
-                            q = block_cell(st, st.blk[b], o)
-                            if q >= 0:
-                                for i in range(st.cell_start[q], st.cell_start[q + 1]):
-                                    out[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
+                        i = st.mrow[b] >> 3
+                        o = st.mrow[b] & 7
+                        out[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
             return out
         out = np.zeros((1, T), dtype=np.int64)
         for ch in range(T):

@@ -434,7 +434,7 @@ class ParticleSystem:
 
     @property
     def timings(self) -> dict[str, float]:
-        """Seconds spent per phase (integrate, neighbour, force, external)."""
+        """Seconds spent per phase: integrate (kicks, drift, walls, gravity), neighbour (check and rebuilds), force (pair loop and accumulation)."""
         return self._engine.timings()
 
     def reset_timings(self) -> None:
