@@ -169,6 +169,7 @@ cdef struct State:
     int *cell_of         # n
     int *perm            # n
     double *tmp          # 3n scratch for permutation
+    double *ext          # 6 (T + 1) per-thread extents during a rebuild
     int64_t *tmpi        # n scratch
     double shift[81]
     # half list: seg[8 i + o] .. seg[8 i + o + 1] are i's pairs of block offset o
@@ -1024,10 +1025,13 @@ cdef int build_list(State* st, int T, bint half) noexcept nogil:
     return 0
 
 
-cdef int build_grid(State* st) noexcept nogil:
-    """Choose cells (edge >= contact distance + skin) and their image shifts."""
+cdef int build_grid(State* st, const double* ext) noexcept nogil:
+    """Choose cells (edge >= contact distance + skin) and their image shifts.
+
+    ext holds the particles' lower (0..2) and upper (3..5) extent per axis.
+    """
     cdef int a, i, n = st.n
-    cdef double mn, mx, ext, cells = 1.0
+    cdef double mn, mx, extent, cells = 1.0
     cdef int total
     for a in range(3):
         if st.periodic[a]:
@@ -1038,18 +1042,15 @@ cdef int build_grid(State* st) noexcept nogil:
                 st.nc[a] -= 1
             st.cw[a] = st.L[a] / st.nc[a]
         else:
-            mn = 1e300; mx = -1e300
-            for i in range(n):
-                if st.x[3*i+a] < mn: mn = st.x[3*i+a]
-                if st.x[3*i+a] > mx: mx = st.x[3*i+a]
+            mn = ext[a]; mx = ext[3 + a]
             if n == 0:
                 mn = 0.0; mx = 0.0
-            ext = mx - mn
+            extent = mx - mn
             st.clo[a] = mn
-            st.nc[a] = <int>floor(ext / st.edge)
+            st.nc[a] = <int>floor(extent / st.edge)
             if st.nc[a] < 1:
                 st.nc[a] = 1
-            st.cw[a] = ext / st.nc[a] if ext > 0 else st.edge
+            st.cw[a] = extent / st.nc[a] if extent > 0 else st.edge
         cells = cells * st.nc[a]
     # a far-flung particle on an open axis must not blow up memory: widen cells
     for a in range(3):
@@ -1073,30 +1074,31 @@ cdef int build_grid(State* st) noexcept nogil:
     return 0
 
 
-cdef void permute3(double* a, const int* perm, double* tmp, int n, int T) noexcept nogil:
+cdef inline void gather3(double* a, const int* perm, double* tmp, Py_ssize_t lo,
+                         Py_ssize_t hi) noexcept nogil:
     cdef Py_ssize_t k
-    for k in prange(n, schedule='static', num_threads=T):
+    for k in range(lo, hi):
         tmp[3*k] = a[3*perm[k]]
         tmp[3*k+1] = a[3*perm[k]+1]
         tmp[3*k+2] = a[3*perm[k]+2]
-    memcpy(a, tmp, 3 * n * sizeof(double))
 
 
-cdef void permute1(double* a, const int* perm, double* tmp, int n) noexcept nogil:
-    cdef int k
-    for k in range(n):
-        tmp[k] = a[perm[k]]
-    memcpy(a, tmp, n * sizeof(double))
+cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
+    """One thread's share of binning and reordering; tid 0 also does the serial sort.
 
-
-cdef int rebuild(State* st, int T) noexcept nogil:
-    """Wrap, bin by counting sort, reorder every per-particle array by cell, build the half list."""
-    cdef int n = st.n, a, i, c, k, cx, cy, cz
-    cdef double s
-    cdef Py_ssize_t total, e
-    cdef int counts[8]
+    Phases are separated by barriers: wrap and extent, (serial) grid, cell index,
+    (serial) counting sort, gather of every per-particle array by the new order.
+    """
+    cdef Py_ssize_t i, k, lo, hi
+    cdef int a, c, cx, cy, cz, t, n = st.n
+    cdef double mn[3]
+    cdef double mx[3]
+    cdef double* ext = st.ext
+    thread_range(n, tid, nth, &lo, &hi)
+    for a in range(3):
+        mn[a] = 1e300; mx[a] = -1e300
     # wrap periodic coordinates (only here, so list image codes stay valid between builds)
-    for i in range(n):
+    for i in range(lo, hi):
         for a in range(3):
             if st.periodic[a]:
                 if st.x[3*i+a] < st.lo[a]:
@@ -1105,43 +1107,93 @@ cdef int rebuild(State* st, int T) noexcept nogil:
                     st.x[3*i+a] -= st.L[a]
                 if st.x[3*i+a] < st.lo[a]:
                     st.x[3*i+a] = st.lo[a]
-    if build_grid(st) < 0:
-        return -1
-    # counting sort by cell
-    memset(st.cell_start, 0, (st.ncell + 1) * sizeof(int))
-    for i in range(n):
+            else:
+                if st.x[3*i+a] < mn[a]: mn[a] = st.x[3*i+a]
+                if st.x[3*i+a] > mx[a]: mx[a] = st.x[3*i+a]
+    for a in range(3):
+        ext[6*tid + a] = mn[a]
+        ext[6*tid + 3 + a] = mx[a]
+    dp_barrier()
+    if tid == 0:
+        for t in range(1, nth):
+            for a in range(3):
+                if ext[6*t + a] < ext[a]: ext[a] = ext[6*t + a]
+                if ext[6*t + 3 + a] > ext[3 + a]: ext[3 + a] = ext[6*t + 3 + a]
+        build_grid(st, ext)
+    dp_barrier()
+    if st.err:
+        return
+    for i in range(lo, hi):
         cx = <int>floor((st.x[3*i] - st.clo[0]) / st.cw[0])
         cy = <int>floor((st.x[3*i+1] - st.clo[1]) / st.cw[1])
         cz = <int>floor((st.x[3*i+2] - st.clo[2]) / st.cw[2])
         cx = 0 if cx < 0 else (st.nc[0] - 1 if cx >= st.nc[0] else cx)
         cy = 0 if cy < 0 else (st.nc[1] - 1 if cy >= st.nc[1] else cy)
         cz = 0 if cz < 0 else (st.nc[2] - 1 if cz >= st.nc[2] else cz)
-        c = cx + st.nc[0] * (cy + st.nc[1] * cz)
-        st.cell_of[i] = c
-        st.cell_start[c + 1] += 1
-    for c in range(st.ncell):
-        st.cell_start[c + 1] += st.cell_start[c]
-    memcpy(st.cell_next, st.cell_start, st.ncell * sizeof(int))
-    for i in range(n):
-        c = st.cell_of[i]
-        st.perm[st.cell_next[c]] = i
-        st.cell_next[c] += 1
+        st.cell_of[i] = cx + st.nc[0] * (cy + st.nc[1] * cz)
+    dp_barrier()
+    if tid == 0:
+        # stable counting sort: equal cells keep their current relative order
+        memset(st.cell_start, 0, (st.ncell + 1) * sizeof(int))
+        for i in range(n):
+            st.cell_start[st.cell_of[i] + 1] += 1
+        for c in range(st.ncell):
+            st.cell_start[c + 1] += st.cell_start[c]
+        memcpy(st.cell_next, st.cell_start, st.ncell * sizeof(int))
+        for i in range(n):
+            c = st.cell_of[i]
+            st.perm[st.cell_next[c]] = <int>i
+            st.cell_next[c] += 1
+    dp_barrier()
     # reorder so that neighbours are near in memory; ids keep the user's identity
-    permute3(st.x, st.perm, st.tmp, n, T)
-    permute3(st.v, st.perm, st.tmp, n, T)
+    permute_range(st.x, st, lo, hi, 3)
+    permute_range(st.v, st, lo, hi, 3)
     if st.friction:
-        permute3(st.om, st.perm, st.tmp, n, T)
-    permute1(st.rad, st.perm, st.tmp, n)
-    permute1(st.mass, st.perm, st.tmp, n)
-    for k in range(n):
+        permute_range(st.om, st, lo, hi, 3)
+    permute_range(st.rad, st, lo, hi, 1)
+    permute_range(st.mass, st, lo, hi, 1)
+    for k in range(lo, hi):
         st.tmpi[k] = st.ids[st.perm[k]]
-    memcpy(st.ids, st.tmpi, n * sizeof(int64_t))
-    for k in range(st.ncell):
+    dp_barrier()
+    for k in range(lo, hi):
+        st.ids[k] = st.tmpi[k]
+    # cell of each sorted particle, from the cell ranges (cells split by thread)
+    thread_range(st.ncell, tid, nth, &lo, &hi)
+    for k in range(lo, hi):
         for i in range(st.cell_start[k], st.cell_start[k + 1]):
-            st.cell_of[i] = k
+            st.cell_of[i] = <int>k
+
+
+cdef inline void permute_range(double* a, State* st, Py_ssize_t lo, Py_ssize_t hi,
+                               int w) noexcept nogil:
+    """a[k] = a[perm[k]] for this thread's k, through the scratch array (two barriers)."""
+    cdef Py_ssize_t k
+    if w == 3:
+        gather3(a, st.perm, st.tmp, lo, hi)
+    else:
+        for k in range(lo, hi):
+            st.tmp[k] = a[st.perm[k]]
+    dp_barrier()
+    if hi > lo:
+        memcpy(a + w * lo, st.tmp + w * lo, w * (hi - lo) * sizeof(double))
+    dp_barrier()
+
+
+cdef int rebuild(State* st, int T) noexcept nogil:
+    """Wrap, bin by counting sort, reorder every per-particle array by cell, build the half list."""
+    cdef int tid, nth
+    st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
+    if st.err:
+        return -1
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        sort_worker(st, tid, nth)
+    if st.err == E_NOMEM:
+        return -1
     if build_list(st, T, True) < 0:
         return -1
-    memcpy(st.x0, st.x, 3 * n * sizeof(double))
+    memcpy(st.x0, st.x, 3 * st.n * sizeof(double))
     st.list_version += 1
     st.nbuild += 1
     return 0
@@ -1411,7 +1463,7 @@ cdef class Engine:
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
-                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow):
+                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow, <size_t>s.ext):
             free(<void*><size_t>p)
 
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
