@@ -69,21 +69,27 @@ def test_checker_flags_naive_half_stencil_colouring():
 
 
 def test_unprotected_variant_loses_updates():
-    """The unprotected kernel really races: forces differ from the reference.
+    """The unprotected kernel really races: some evaluation differs from the reference.
 
-    Sixteen chunks give fifteen boundaries where two threads write one particle;
-    oversubscription preempts threads mid-update.  Skipped on a single-CPU
-    machine, where two threads never run at once.
+    Chunk boundaries are where two threads write one particle, so many chunks
+    (and oversubscription, which preempts threads mid-update) make lost updates
+    likely; evaluations repeat until one is seen or a time budget runs out.
+    Skipped on a single-CPU machine, where two threads never run at once.
     """
+    import time
+
     if dempar.threads.usable_cores() < 2:
         pytest.skip("needs two CPUs to run two threads at once")
     s = dempar.random_dense(3000, seed=7, skin=0.05)
     ref = s.compute_forces("private", 1)
-    for _ in range(1000):
-        f = s.compute_forces("unprotected", 16)
-        if np.abs(f - ref).max() > 1e-9 * np.abs(ref).max():
-            return
-    pytest.fail("1000 racy evaluations all matched the reference")
+    start, tries = time.perf_counter(), 0
+    while time.perf_counter() - start < 30.0:
+        for t in (4, 16, 3, 8):
+            tries += 1
+            f = s.compute_forces("unprotected", t)
+            if np.abs(f - ref).max() > 1e-9 * np.abs(ref).max():
+                return
+    pytest.fail(f"{tries} racy evaluations in 30 s all matched the reference")
 
 
 def test_literal_method3_would_race(scene):

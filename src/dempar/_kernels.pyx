@@ -269,12 +269,14 @@ cdef struct Ctx:
     const double *om
     const double *rad
     const double *mass
+    State *owner         # for error reports only
     double kn, gn, xmu, gt
     double shift[81]
 
 
 cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.x = st.x; c.v = st.v; c.om = st.om; c.rad = st.rad; c.mass = st.mass
+    c.owner = <State*>st
     c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
@@ -283,12 +285,13 @@ cdef struct Row:
     # the row owner's data, loaded once per row: force stores through double
     # pointers could alias the state arrays, so the compiler would reload them
     double x, y, z, vx, vy, vz, r, m, wx, wy, wz
+    int i
 
 
 cdef inline void load_row(model_t* tag, const Ctx* st, int i, Row* a) noexcept nogil:
     a.x = st.x[3*i]; a.y = st.x[3*i+1]; a.z = st.x[3*i+2]
     a.vx = st.v[3*i]; a.vy = st.v[3*i+1]; a.vz = st.v[3*i+2]
-    a.r = st.rad[i]; a.m = st.mass[i]
+    a.r = st.rad[i]; a.m = st.mass[i]; a.i = i
     if model_t is Frictional:
         a.wx = st.om[3*i]; a.wy = st.om[3*i+1]; a.wz = st.om[3*i+2]
 
@@ -308,6 +311,9 @@ cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entr
     if rsq >= radsum*radsum or rsq == 0.0:
         return False
     r = sqrt(rsq)
+    # deeper than half the smaller radius: the time step cannot resolve this impact
+    if radsum - r > 0.5 * (a.r if a.r < st.rad[j] else st.rad[j]):
+        set_err(st.owner, E_OVERLAP, a.i, j, radsum - r)
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
     # relative translational velocity

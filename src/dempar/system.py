@@ -299,24 +299,25 @@ class ParticleSystem:
                 "smaller radius (coincident or nearly coincident centres)")
         self._forces_valid = False
         self._steps = 0
-        self._time = 0.0
 
     # ---------------------------------------------------------------- checks
 
     def max_stable_dt(self) -> float:
-        """Largest accepted time step: min(t_c / 10, 1 / gamma_n).
+        """Largest accepted time step: min(t_c / 10, 0.25 / gamma_n).
 
         ``t_c`` is the contact time of the stiffest contact (the smallest effective
         mass, half the lightest particle's), so every collision is resolved by at
-        least 10 steps and the explicit dashpot stays stable.  Accuracy wants more:
-        see docs/accuracy.md for the recommended ``t_c / 50``.
+        least 10 steps.  The dashpot is explicit: a sphere with z contacts damps at
+        a rate up to ~z gamma_n / 2 (about 4 gamma_n in a 12-contact crystal), and
+        ``0.25 / gamma_n`` keeps that rate times dt well inside velocity-Verlet's
+        stable range.  Accuracy wants more: see docs/accuracy.md.
         """
         if self._masses.size == 0:
             return math.inf
         t_c = self._contact.contact_time(0.5 * float(self._masses.min()))
         limit = t_c / 10.0
         if self._contact.gamma_n > 0:
-            limit = min(limit, 1.0 / self._contact.gamma_n)
+            limit = min(limit, 0.25 / self._contact.gamma_n)
         return limit
 
     def _check_dt(self, dt) -> float:
@@ -326,7 +327,7 @@ class ParticleSystem:
         if dt > limit:
             raise ValueError(
                 f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time / 10 of the "
-                "stiffest contact, or 1 / gamma_n); use a smaller time step")
+                "stiffest contact, or 0.25 / gamma_n); use a smaller time step")
         return float(dt)
 
     # ---------------------------------------------------------------- state
@@ -358,8 +359,8 @@ class ParticleSystem:
 
     @property
     def time(self) -> float:
-        """Simulated time advanced so far."""
-        return self._time
+        """Simulated time advanced so far (steps x dt, whatever the split into calls)."""
+        return self._steps * self._dt
 
     @property
     def steps_done(self) -> int:
@@ -469,6 +470,9 @@ class ParticleSystem:
         t = resolve_threads(threads)
         self._engine.compute_forces(code, t)
         self._forces_valid = True
+        err = self._engine.pop_error()
+        if err[0] != _kernels.ERR_NONE:
+            raise self._error(err)
         return self._engine.forces()
 
     def step(self, steps: int = 1, method: str | int = "multicolour", threads: int | None = None) -> "ParticleSystem":
@@ -489,7 +493,6 @@ class ParticleSystem:
             self._forces_valid = True
         done = self._engine.run(int(steps), code, t)
         self._steps += done
-        self._time += done * self._dt
         err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
             raise self._error(err)
@@ -521,7 +524,6 @@ class ParticleSystem:
                              self.angular_velocities, box=self._box, contact=self._contact,
                              gravity=self._gravity, dt=self._dt, skin=self._skin)
         new._steps = self._steps
-        new._time = self._time
         return new
 
     def get_state(self) -> dict:
@@ -541,7 +543,7 @@ class ParticleSystem:
                   contact=np.array([self._contact.kn, self._contact.gamma_n,
                                     self._contact.friction, self._contact.tangential_damping]),
                   dt=np.float64(self._dt), skin=np.float64(self._skin),
-                  steps=np.int64(self._steps), time=np.float64(self._time),
+                  steps=np.int64(self._steps), time=np.float64(self.time),
                   forces_valid=np.bool_(self._forces_valid))
         return st
 
@@ -580,8 +582,12 @@ class ParticleSystem:
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
             _array(f"state {name}", state[name], (3,), n)
         new._engine.load_state_arrays(state)
+        # the Python-side copies are kept in caller order
+        new._radii = np.empty(n)
+        new._radii[ids] = np.asarray(state["radius"], dtype=float)
+        new._masses = np.empty(n)
+        new._masses[ids] = np.asarray(state["mass"], dtype=float)
         new._steps = int(state["steps"])
-        new._time = float(state["time"])
         new._forces_valid = bool(state["forces_valid"])
         return new
 

@@ -1,0 +1,617 @@
+"""Command line: ``python -m dempar run | plot | export-lammps``.
+
+``run SCENE.toml``
+    Runs a scene file (see :mod:`dempar.scenefile`): a progress bar with steps/s
+    and an ETA, the time series ``series.csv``, ParaView frames (``.vtp`` + a
+    ``.pvd`` index), checkpoints, and a one-line summary at the end.  Ctrl-C
+    stops after the step in progress, writes a checkpoint and says how to go on.
+``run --restart OUT/checkpoint.npz``
+    Continues a run from its checkpoint, bit for bit with ``full-list`` or
+    ``multicolour`` (any thread count) or any method on one thread.
+``plot OUT/`` (or a checkpoint, or a scene file)
+    A picture of the bed (3D scatter sized by radius, coloured by speed) beside
+    the kinetic energy and contact count over time.
+``export-lammps SCENE.toml OUT/``
+    A LAMMPS input deck and data file for the same scene (``gran/hooke``,
+    ``fix wall/gran``, gravity, dt, ``fix nve/sphere``), to run under
+    ``mpirun`` elsewhere.
+
+From Python: :func:`run_scene`, :func:`plot_run`, :func:`export_lammps`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, VTKSeries, _series_line,
+                     load_checkpoint, save_checkpoint, write_series)
+from .scenefile import RunSettings, Scene, SceneError, load_scene
+from .system import ParticleSystem, SimulationError, method_name
+
+__all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]
+
+CHECKPOINT_NAME = "checkpoint.npz"
+SERIES_NAME = "series.csv"
+SNAPSHOT_NAME = "snapshot.png"
+#: exit status after Ctrl-C (128 + SIGINT), as shells report it
+EXIT_INTERRUPTED = 130
+
+
+class CLIError(Exception):
+    """A user error worth one line on stderr and exit status 2."""
+
+
+@dataclass
+class RunResult:
+    """What :func:`run_scene` did.  ``system`` is the system at the end."""
+
+    name: str
+    system: ParticleSystem
+    start_step: int
+    steps: int
+    wall_seconds: float
+    step_seconds: float
+    kinetic_energy: float
+    contacts: int
+    wall_contacts: int
+    method: str
+    threads: int
+    out_dir: Path
+    checkpoint: Path
+    interrupted: bool = False
+    snapshot: Path | None = None
+
+    @property
+    def steps_run(self) -> int:
+        return self.steps - self.start_step
+
+    @property
+    def ns_per_particle_step(self) -> float:
+        work = self.steps_run * self.system.n
+        return 1e9 * self.step_seconds / work if work else float("nan")
+
+    def summary(self) -> str:
+        """The one-line summary printed at the end of a run."""
+        state = "interrupted at" if self.interrupted else "done:"
+        return (f"{self.name} {state} step {self.steps} (t = {self.system.time:.6g}); "
+                f"{self.steps_run} steps in {self.wall_seconds:.2f} s, "
+                f"{self.ns_per_particle_step:.1f} ns per particle-step "
+                f"({self.system.n} particles, {self.method}, {self.threads} threads); "
+                f"{self.contacts} contacts, {self.wall_contacts} wall contacts, "
+                f"kinetic energy {self.kinetic_energy:.6g}")
+
+
+# --------------------------------------------------------------------------
+# progress
+
+
+class _Progress:
+    """tqdm when installed, else a one-line meter; nothing when quiet."""
+
+    def __init__(self, total: int, initial: int, quiet: bool, label: str):
+        self.total, self.done, self.quiet = total, initial, quiet
+        self.start_done = initial
+        self.t0 = time.perf_counter()
+        self.last = self.t0
+        self.shown = False
+        self.bar = None
+        self.tty = sys.stderr.isatty()
+        if quiet:
+            return
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            tqdm = None
+        if tqdm is not None:
+            self.bar = tqdm(total=total, initial=initial, unit="step", desc=label,
+                            dynamic_ncols=True, mininterval=0.5, file=sys.stderr, leave=False)
+
+    def update(self, done: int, postfix: str = "") -> None:
+        step = done - self.done
+        self.done = done
+        if self.quiet:
+            return
+        if self.bar is not None:
+            self.bar.update(step)
+            if postfix:
+                self.bar.set_postfix_str(postfix, refresh=False)
+            return
+        now = time.perf_counter()
+        interval = 0.5 if self.tty else 10.0
+        if now - self.last < interval and not (done >= self.total and self.shown):
+            return
+        self.last = now
+        self.shown = True
+        el = now - self.t0
+        rate = (done - self.start_done) / el if el > 0 else 0.0
+        eta = (self.total - done) / rate if rate > 0 else float("nan")
+        pct = 100.0 * done / self.total if self.total else 100.0
+        line = (f"{pct:5.1f}% {done}/{self.total} steps  {rate:,.0f} steps/s  "
+                f"ETA {_hms(eta)}  {postfix}")
+        if self.tty:
+            sys.stderr.write("\r" + line[:120].ljust(120))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif not self.quiet and self.tty:
+            sys.stderr.write("\r" + " " * 120 + "\r")
+            sys.stderr.flush()
+
+
+def _hms(sec: float) -> str:
+    if not math.isfinite(sec):
+        return "--:--"
+    sec = int(round(sec))
+    h, rem = divmod(sec, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+
+
+def _chunk(n: int) -> int:
+    """Steps per call into the kernels: about 2e6 particle-steps, 1/2/5 x 10^k, <= 1000.
+
+    Depends on N only, so a restarted run cuts its steps where the original did.
+    """
+    raw = max(1, 2_000_000 // max(n, 1))
+    best = 1
+    for k in range(4):
+        for m in (1, 2, 5):
+            if m * 10**k <= raw:
+                best = m * 10**k
+    return min(best, 1000)
+
+
+class _Interrupt:
+    """SIGINT sets a flag (the loop stops at the next chunk); a second one aborts."""
+
+    def __init__(self, quiet: bool):
+        self.hit = False
+        self.quiet = quiet
+        self.old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.hit:
+            raise KeyboardInterrupt
+        self.hit = True
+        sys.stderr.write("\ninterrupt: stopping after the current steps and writing a "
+                         "checkpoint (Ctrl-C again to abort without one)\n")
+        sys.stderr.flush()
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+        return False
+
+
+# --------------------------------------------------------------------------
+# run
+
+
+def _energies(system: ParticleSystem, masses: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
+    v = system.velocities
+    ke = 0.5 * float(np.dot(masses, np.einsum("ij,ij->i", v, v)))
+    w = system.angular_velocities
+    er = 0.0 if w is None else 0.5 * float(np.dot(0.4 * masses * radii**2,
+                                                   np.einsum("ij,ij->i", w, w)))
+    return ke, er
+
+
+def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | None = None,
+              steps: int | None = None, method: str | None = None, threads: int | None = None,
+              out_dir: str | Path | None = None, quiet: bool = True, plot: bool | None = None,
+              vtk_every: int | None = None, checkpoint_every: int | None = None,
+              series_every: int | None = None) -> RunResult:
+    """Run a scene (a :class:`Scene` or a path to a TOML file) or continue a checkpoint.
+
+    ``steps`` is the step number to stop at (the scene's own by default), so
+    ``run_scene(restart=ck, steps=2 * n)`` after a run to ``n`` steps ends where a
+    single run of ``2 * n`` steps ends, with a bitwise identical state.  The other
+    keywords override the scene's ``[run]``/``[output]`` settings.  The output
+    folder defaults to the scene's ``output.dir``, or on restart to the
+    checkpoint's folder.  Raises :class:`~dempar.scenefile.SceneError`,
+    :class:`~dempar.output.CheckpointError` or
+    :class:`~dempar.system.SimulationError` (after writing the series so far).
+    """
+    if (scene is None) == (restart is None):
+        raise CLIError("give a scene file or --restart CHECKPOINT (not both: a checkpoint "
+                       "holds its scene)")
+    t_start = time.perf_counter()
+    if restart is not None:
+        ck = load_checkpoint(restart)
+        system = ck.system()
+        settings = RunSettings.from_dict(ck.meta.get("settings", {}))
+        masses, radii = ck.caller_order("mass"), ck.caller_order("radius")
+        settings.out_dir = str(Path(restart).resolve().parent)
+        scene_text, scene_path = ck.meta.get("scene_text", ""), ck.meta.get("scene_path", "")
+        rows = [list(r) for r in np.asarray(ck.series) if r[0] <= system.steps_done]
+        frames = ck.meta.get("frames", [])
+    else:
+        if not isinstance(scene, Scene):
+            scene = load_scene(scene)
+        system = scene.build()
+        settings = RunSettings.from_dict(scene.settings.to_dict())
+        masses, radii = system.masses, system.radii
+        scene_text, scene_path = scene.text, scene.path
+        rows, frames = [], []
+    for key, val in (("steps", steps), ("vtk_every", vtk_every),
+                     ("checkpoint_every", checkpoint_every), ("series_every", series_every)):
+        if val is not None:
+            if isinstance(val, bool) or not isinstance(val, int) or val < (1 if key == "series_every" else 0):
+                raise CLIError(f"--{key.replace('_', '-')}: expected an integer >= "
+                               f"{1 if key == 'series_every' else 0}, got {val!r}")
+            setattr(settings, key, val)
+    if method is not None:
+        try:
+            settings.method = method_name(method)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from None
+    if threads is not None:
+        settings.threads = threads
+    if plot is not None:
+        settings.plot = plot
+    if out_dir is not None:
+        settings.out_dir = str(out_dir)
+    out = Path(settings.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    target = settings.steps
+    if system.steps_done > target:
+        raise CLIError(f"the checkpoint is at step {system.steps_done}, past the end step "
+                       f"{target}; give --steps above {system.steps_done} to go on")
+    start = system.steps_done
+    name = settings.name
+    ckpath = out / CHECKPOINT_NAME
+    series_path = out / SERIES_NAME
+    vtk = VTKSeries(out, name, frames, keep_until=start)
+
+    def record():
+        ke, er = _energies(system, masses, radii)
+        row = [system.steps_done, system.time, ke, er, system.contacts(), system.wall_contacts()]
+        rows.append(row)
+        with open(series_path, "a") as fh:
+            fh.write(_series_line(row))
+        return row
+
+    def checkpoint():
+        return save_checkpoint(ckpath, system, settings=settings.to_dict(), series=rows,
+                               frames=vtk.entries, scene_text=scene_text, scene_path=scene_path)
+
+    write_series(series_path, rows)
+    if not rows or rows[-1][0] != start:
+        record()
+    if settings.vtk_every and not any(int(e[0]) == start for e in vtk.entries):
+        vtk.add(start, system.time, system, radii, masses)
+
+    chunk = _chunk(system.n)
+    intervals = [chunk] + [k for k in (settings.series_every, settings.vtk_every,
+                                        settings.checkpoint_every) if k]
+    threads_used = 0
+    if not quiet:
+        print(f"dempar run {name}: {system.n} particles, dt = {system.dt:.6g}, "
+              f"steps {start} -> {target}, method {settings.method}, threads "
+              f"{settings.threads or 'auto'}; output in {out}", file=sys.stderr)
+    progress = _Progress(target, start, quiet, name)
+    step_seconds = 0.0
+    interrupted = False
+    last = rows[-1]
+    try:
+        with _Interrupt(quiet) as stop:
+            while system.steps_done < target and not stop.hit:
+                s = system.steps_done
+                nxt = min([target] + [(s // k + 1) * k for k in intervals])
+                t0 = time.perf_counter()
+                try:
+                    system.step(nxt - s, settings.method, settings.threads)
+                finally:
+                    step_seconds += time.perf_counter() - t0
+                threads_used = system.threads_used
+                s = system.steps_done
+                if s % settings.series_every == 0 or s == target:
+                    last = record()
+                if settings.vtk_every and (s % settings.vtk_every == 0 or s == target):
+                    vtk.add(s, system.time, system, radii, masses)
+                if settings.checkpoint_every and s % settings.checkpoint_every == 0 and s < target:
+                    checkpoint()
+                progress.update(s, f"KE {last[2]:.3g}, {int(last[4])} contacts")
+            interrupted = stop.hit and system.steps_done < target
+            if interrupted and rows[-1][0] != system.steps_done:
+                last = record()
+    except SimulationError:
+        progress.close()
+        if settings.vtk_every:
+            vtk.add(system.steps_done, system.time, system, radii, masses)
+        raise
+    progress.close()
+    ck_written = checkpoint()
+    result = RunResult(
+        name=name, system=system, start_step=start, steps=system.steps_done,
+        wall_seconds=time.perf_counter() - t_start, step_seconds=step_seconds,
+        kinetic_energy=float(last[2]), contacts=int(last[4]), wall_contacts=int(last[5]),
+        method=settings.method, threads=threads_used or (settings.threads or 0),
+        out_dir=out, checkpoint=ck_written, interrupted=interrupted)
+    if settings.plot and not interrupted:
+        result.snapshot = plot_run(ck_written, out / SNAPSHOT_NAME)
+    return result
+
+
+# --------------------------------------------------------------------------
+# plot
+
+
+def _snapshot_data(source: str | Path):
+    """(title, positions, radii, speeds, series) from a folder, checkpoint or scene."""
+    p = Path(source)
+    if p.is_dir():
+        p = p / CHECKPOINT_NAME
+        if not p.exists():
+            raise CLIError(f"{source}: no {CHECKPOINT_NAME} here; give a run's output folder, "
+                           "a checkpoint .npz or a scene .toml")
+    if p.suffix.lower() == ".toml":
+        scene = load_scene(p)
+        system = scene.build()
+        radii = system.radii
+        series = np.zeros((0, len(SERIES_COLUMNS)))
+        name = scene.name
+    else:
+        ck: Checkpoint = load_checkpoint(p)
+        system = ck.system()
+        radii = ck.caller_order("radius")
+        series = np.asarray(ck.series).reshape(-1, len(SERIES_COLUMNS))
+        name = ck.meta.get("settings", {}).get("name", p.stem)
+    v = system.velocities
+    title = f"{name}: {system.n} spheres, step {system.steps_done}, t = {system.time:.4g}"
+    return title, system.positions, radii, np.sqrt(np.einsum("ij,ij->i", v, v)), series
+
+
+def plot_run(source: str | Path, output: str | Path | None = None, *, max_points: int = 30000,
+             dpi: int = 110) -> Path:
+    """Draw the bed and its time series from a run folder, checkpoint or scene file.
+
+    Left: 3D scatter of the spheres, marker size from the radius, colour = speed.
+    Right: kinetic energy and contact count over time (from ``series``).  Writes
+    ``output`` (default ``snapshot.png`` beside the checkpoint) and returns it;
+    the format follows the suffix (.png, .svg, .pdf).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    title, x, r, speed, series = _snapshot_data(source)
+    if output is None:
+        src = Path(source)
+        output = (src if src.is_dir() else src.parent) / SNAPSHOT_NAME
+    output = Path(output)
+    n = len(x)
+    if n > max_points:  # a deterministic subset keeps big beds drawable
+        keep = np.random.default_rng(0).choice(n, max_points, replace=False)
+        x, r, speed = x[keep], r[keep], speed[keep]
+        title += f" ({max_points} shown)"
+    fig = Figure(figsize=(11.5, 5.2), dpi=dpi)
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(2, 2, width_ratios=(1.4, 1.0), hspace=0.08, wspace=0.12,
+                          left=0.02, right=0.93, top=0.9, bottom=0.11)
+    ax = fig.add_subplot(gs[:, 0], projection="3d")
+    lo, hi = x.min(axis=0) - r.max(), x.max(axis=0) + r.max()
+    ext = np.maximum(hi - lo, 0.2 * float(max(hi - lo)))  # keep thin beds visible
+    mid = 0.5 * (lo + hi)
+    for set_lim, c, e in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), mid, ext):
+        set_lim(c - 0.5 * e, c + 0.5 * e)
+    ax.set_box_aspect(tuple(ext), zoom=1.1)  # true proportions
+    span = float(max(ext))
+    # marker diameter in points: axis width (points) over the data span, shrunk for 3D
+    pts_per_unit = 0.55 * fig.get_figwidth() * 72 * 0.5 / span
+    sizes = (2.0 * r * pts_per_unit) ** 2
+    order = np.argsort(x[:, 1] - x[:, 0])  # paint back to front for the default view
+    sc = ax.scatter(x[order, 0], x[order, 1], x[order, 2], s=sizes[order], c=speed[order],
+                    cmap="viridis", depthshade=False, edgecolors="none", alpha=0.95)
+    cb = fig.colorbar(sc, ax=ax, orientation="horizontal", shrink=0.45, pad=0.0, aspect=30)
+    cb.set_label("speed")
+    from matplotlib.ticker import MaxNLocator
+
+    for axis, e in zip((ax.xaxis, ax.yaxis, ax.zaxis), ext):
+        axis.set_major_locator(MaxNLocator(nbins=max(2, min(6, int(6 * e / span)))))
+    ax.set_xlabel("x"); ax.set_ylabel("y"); ax.set_zlabel("z")
+    ax.set_title(title, fontsize=10)
+    a1 = fig.add_subplot(gs[0, 1])
+    a2 = fig.add_subplot(gs[1, 1], sharex=a1)
+    if len(series):
+        t, ke, con = series[:, 1], series[:, 2], series[:, 4]
+        a1.plot(t, ke, color="C0")
+        pos = ke[ke > 0]
+        if pos.size and pos.max() / max(pos.min(), 1e-300) > 100:
+            a1.set_yscale("log")
+        a2.plot(t, con, color="C1", label="pairs")
+        if series[:, 5].any():
+            a2.plot(t, series[:, 5], color="C2", label="wall")
+            a2.legend(frameon=False, fontsize=8)
+    else:
+        a1.text(0.5, 0.5, "no time series (initial state)", ha="center", va="center",
+                transform=a1.transAxes)
+    a1.set_ylabel("kinetic energy")
+    a1.tick_params(labelbottom=False)
+    a2.set_ylabel("contacts")
+    a2.set_xlabel("time")
+    for a in (a1, a2):
+        a.yaxis.set_label_position("right")
+        a.yaxis.tick_right()
+        a.grid(alpha=0.3)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output)
+    return output
+
+
+# --------------------------------------------------------------------------
+# export-lammps
+
+_LAMMPS_README = """\
+LAMMPS input for the dempar scene {name!r} ({n} spheres, {steps} steps of dt = {dt!r}).
+
+  {deck}     input deck: units lj, atom_style sphere, pair_style gran/hooke,
+                 fix wall/gran hooke per wall, fix gravity, fix nve/sphere
+  {data}    data file: one atom per sphere (id = dempar particle index + 1),
+                 diameter, density, position; velocities
+  masses.atomfile  exact per-atom masses (only when the masses differ)
+
+Run it (LAMMPS with the GRANULAR package; the PyPI wheel `pip install lammps mpich`
+ships one):
+
+  lmp -in {deck}                       # one process
+  mpirun -np 16 lmp -in {deck}         # a node of a cluster
+
+At the end the deck prints a line `DEMPAR_RESULT ke ... contacts ...`: the kinetic
+energy and the contacts summed per atom (twice the pair contacts that
+`python -m dempar run` reports for the same scene), and writes final.dump with
+every particle's position and velocity.
+"""
+
+
+def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int | None = None,
+                  threads: int = 0) -> Path:
+    """Write a LAMMPS deck + data file reproducing ``scene``; returns the deck's path.
+
+    ``threads`` >= 1 adds ``package omp T`` and ``suffix omp`` (OPENMP styles);
+    0 (the default) uses the plain styles, the usual choice under ``mpirun``.
+    """
+    from . import lammps
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    system = scene.build()
+    nsteps = scene.settings.steps if steps is None else steps
+    if nsteps < 1:
+        raise CLIError(f"export-lammps needs at least 1 step, got {nsteps}")
+    out = Path(out_dir)
+    deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
+    (out / "README.txt").write_text(_LAMMPS_README.format(
+        name=scene.name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
+        data=lammps.DATA_NAME))
+    return deck
+
+
+# --------------------------------------------------------------------------
+# argument parsing
+
+
+def _parser_run() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m dempar run",
+        description="Run a scene file, or continue a run from its checkpoint.",
+        epilog="Writes OUT/series.csv, OUT/checkpoint.npz, and with output.vtk_every "
+               "OUT/NAME.pvd + OUT/frames/*.vtp for ParaView. Ctrl-C stops cleanly after "
+               "writing a checkpoint; continue with --restart OUT/checkpoint.npz.")
+    p.add_argument("scene", nargs="?", help="scene file (.toml); omit with --restart")
+    p.add_argument("--restart", metavar="CHECKPOINT", help="continue from this checkpoint .npz")
+    p.add_argument("--steps", type=int, help="stop at this step number (default: the scene's)")
+    p.add_argument("--method", help="force method (default: the scene's run.method)")
+    p.add_argument("--threads", type=int, help="OpenMP threads (default: the scene's, or all)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: the scene's output.dir)")
+    p.add_argument("--vtk-every", type=int, metavar="K", help="ParaView frame every K steps (0: none)")
+    p.add_argument("--checkpoint-every", type=int, metavar="K",
+                   help="checkpoint every K steps (0: only at the end)")
+    p.add_argument("--series-every", type=int, metavar="K", help="series.csv row every K steps")
+    p.add_argument("--plot", action="store_true", help="also draw OUT/snapshot.png at the end")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bar or messages; only the one-line summary")
+    return p
+
+
+def _cmd_run(argv: list[str]) -> int:
+    p = _parser_run()
+    a = p.parse_args(argv)
+    if a.scene is None and a.restart is None:
+        p.error("give a scene file, or --restart CHECKPOINT")
+    try:
+        res = run_scene(a.scene, restart=a.restart,
+                        steps=a.steps, method=a.method, threads=a.threads, out_dir=a.out,
+                        quiet=a.quiet, plot=True if a.plot else None, vtk_every=a.vtk_every,
+                        checkpoint_every=a.checkpoint_every, series_every=a.series_every)
+    except SimulationError as exc:
+        print(f"dempar run: simulation stopped: {exc}", file=sys.stderr)
+        return 1
+    print(res.summary())
+    if not a.quiet:
+        print(f"  output: {res.out_dir}  (checkpoint {res.checkpoint.name}"
+              + (f", picture {res.snapshot.name}" if res.snapshot else "") + ")",
+              file=sys.stderr)
+    if res.interrupted:
+        print(f"interrupted: checkpoint at step {res.steps} written to {res.checkpoint}; "
+              f"continue with: python -m dempar run --restart {res.checkpoint}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def _cmd_plot(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m dempar plot",
+        description="Picture of a bed (3D scatter sized by radius, coloured by speed) and "
+                    "its kinetic energy and contact count over time.")
+    p.add_argument("source", help="a run's output folder, a checkpoint .npz, or a scene .toml "
+                                  "(its initial state)")
+    p.add_argument("-o", "--output", help="image file (.png, .svg, .pdf); default "
+                                          "snapshot.png beside the source")
+    a = p.parse_args(argv)
+    path = plot_run(a.source, a.output)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_export(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m dempar export-lammps",
+        description="Write a LAMMPS input deck and data file reproducing a scene "
+                    "(gran/hooke, walls, gravity, dt, fix nve/sphere).")
+    p.add_argument("scene", help="scene file (.toml)")
+    p.add_argument("out", help="output folder (created)")
+    p.add_argument("--steps", type=int, help="steps to run (default: the scene's)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="OpenMP threads per MPI rank in the deck (package omp); 0 = plain styles")
+    a = p.parse_args(argv)
+    if a.threads < 0:
+        p.error("--threads must be >= 0")
+    deck = export_lammps(a.scene, a.out, steps=a.steps, threads=a.threads)
+    print(f"wrote {deck} and {deck.parent / 'scene.data'}; run with: "
+          f"cd {deck.parent} && mpirun -np 4 lmp -in {deck.name}")
+    return 0
+
+
+_COMMANDS = {"run": _cmd_run, "plot": _cmd_plot, "export-lammps": _cmd_export}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: ``argv[0]`` is the sub-command (run, plot, export-lammps)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in _COMMANDS:
+        print("usage: python -m dempar {run,plot,export-lammps} ... (see --help of each)",
+              file=sys.stderr)
+        return 2
+    try:
+        return _COMMANDS[argv[0]](argv[1:])
+    except (SceneError, CheckpointError, CLIError) as exc:
+        print(f"dempar {argv[0]}: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:  # bad --threads reaching the core, unwritable dirs
+        print(f"dempar {argv[0]}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # before the run loop, or a second Ctrl-C inside it
+        print(f"dempar {argv[0]}: interrupted (no checkpoint written)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,435 @@
+"""Files people look at and files a run continues from.
+
+* ParaView particle frames: VTK XML PolyData (``.vtp``), one vertex per sphere,
+  with point arrays ``id``, ``radius``, ``mass``, ``velocity``, ``speed``,
+  ``force`` (and ``angular_velocity`` with friction), collected in a ``.pvd``
+  index that carries each frame's time.  The writer is the small XML format
+  itself (no VTK needed to write): appended raw binary data with UInt64 block
+  headers, or ASCII.  :func:`read_vtp` / :func:`read_pvd` read them back.
+  In ParaView: open the ``.pvd``, apply *Glyph* with glyph type *Sphere*,
+  scale array ``radius``, scale factor 2 (the sphere glyph has diameter 1).
+* Time series: ``series.csv`` with :data:`SERIES_COLUMNS`.
+* Checkpoints: ``.npz`` written atomically (a temporary file in the same folder,
+  flushed, fsynced, then renamed over the target), holding
+  :meth:`ParticleSystem.get_state` (so a restart continues bit for bit), the run
+  settings, the time series so far, the frames written so far, and a SHA-256
+  over every array so that a truncated or altered file is refused
+  (:class:`CheckpointError`) instead of giving a wrong state.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+__all__ = [
+    "SERIES_COLUMNS", "CheckpointError", "Checkpoint", "VTKSeries", "atomic_write",
+    "write_vtp", "read_vtp", "write_pvd", "read_pvd", "frame_arrays", "write_series",
+    "read_series", "save_checkpoint", "load_checkpoint",
+]
+
+#: columns of ``series.csv`` and of a checkpoint's ``series`` array
+SERIES_COLUMNS = ("step", "time", "kinetic_energy", "rotational_energy", "contacts",
+                  "wall_contacts")
+
+CHECKPOINT_FORMAT = "dempar-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+# --------------------------------------------------------------------------
+# atomic files
+
+
+def atomic_write(path: str | Path, write: Callable, mode: str = "wb") -> Path:
+    """Write ``path`` by calling ``write(fileobj)`` on a temporary file, then renaming.
+
+    A reader (or a crash) never sees a half-written ``path``: either the old file
+    or the complete new one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, mode) as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --------------------------------------------------------------------------
+# VTK XML PolyData
+
+_VTK_TYPES = {
+    np.dtype("<f8"): "Float64", np.dtype("<f4"): "Float32", np.dtype("<i8"): "Int64",
+    np.dtype("<i4"): "Int32", np.dtype("<u1"): "UInt8", np.dtype("<u8"): "UInt64",
+}
+_NP_TYPES = {v: k for k, v in _VTK_TYPES.items()}
+
+
+def _le(arr) -> np.ndarray:
+    a = np.asarray(arr)
+    if a.dtype.kind == "b":
+        a = a.astype(np.uint8)
+    a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+    if a.dtype not in _VTK_TYPES:
+        a = a.astype("<f8") if a.dtype.kind == "f" else a.astype("<i8")
+    return a
+
+
+def write_vtp(path: str | Path, points, point_data: dict | None = None,
+              field_data: dict | None = None, *, binary: bool = True) -> Path:
+    """Write points (N, 3) with per-point arrays as a VTK XML PolyData file.
+
+    ``point_data`` maps names to (N,) or (N, k) arrays; ``field_data`` to small
+    arrays for the whole frame (e.g. ``TimeValue``).  One vertex cell per point so
+    ParaView shows them without a filter.  ``binary=False`` writes ASCII.
+    """
+    pts = _le(np.asarray(points, dtype=float))
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    n = pts.shape[0]
+    point_data = {k: _le(v) for k, v in (point_data or {}).items()}
+    field_data = {k: _le(np.atleast_1d(v)) for k, v in (field_data or {}).items()}
+    for k, v in point_data.items():
+        if v.shape[0] != n or v.ndim > 2:
+            raise ValueError(f"point array {k!r}: expected {n} rows, got shape {v.shape}")
+    blobs: list[bytes] = []
+    offset = [0]
+
+    def array_xml(name, a, extra=""):
+        comps = a.shape[1] if a.ndim == 2 else 1
+        attrs = (f'type="{_VTK_TYPES[a.dtype]}" Name="{name}" NumberOfComponents="{comps}"'
+                 f'{extra}')
+        if binary:
+            raw = a.tobytes()
+            blob = np.array(len(raw), dtype="<u8").tobytes() + raw
+            xml = f'<DataArray {attrs} format="appended" offset="{offset[0]}"/>'
+            blobs.append(blob)
+            offset[0] += len(blob)
+            return xml
+        if a.dtype.kind == "f":
+            body = " ".join(repr(float(x)) for x in a.ravel())
+        else:
+            body = " ".join(str(int(x)) for x in a.ravel())
+        return f'<DataArray {attrs} format="ascii">{body}</DataArray>'
+
+    # the arrays ParaView shows first: radius and velocity when present
+    scal = "radius" if "radius" in point_data else next(
+        iter(k for k, v in point_data.items() if v.ndim == 1), None)
+    vec = "velocity" if "velocity" in point_data else next(
+        iter(k for k, v in point_data.items() if v.ndim == 2 and v.shape[1] == 3), None)
+    head = ['<?xml version="1.0"?>',
+            '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
+            "<PolyData>"]
+    if field_data:
+        head.append("<FieldData>")
+        for k, v in field_data.items():
+            head.append(array_xml(k, v, f' NumberOfTuples="{v.shape[0]}"'))
+        head.append("</FieldData>")
+    head.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" '
+                'NumberOfStrips="0" NumberOfPolys="0">')
+    pd_attrs = (f' Scalars="{scal}"' if scal else "") + (f' Vectors="{vec}"' if vec else "")
+    head.append(f"<PointData{pd_attrs}>")
+    for k, v in point_data.items():
+        head.append(array_xml(k, v))
+    head += ["</PointData>", "<Points>", array_xml("Points", pts), "</Points>", "<Verts>",
+             array_xml("connectivity", np.arange(n, dtype="<i8")),
+             array_xml("offsets", np.arange(1, n + 1, dtype="<i8")),
+             "</Verts>", "</Piece>", "</PolyData>"]
+    text = "\n".join(head) + "\n"
+
+    def write(fh):
+        fh.write(text.encode())
+        if binary:
+            fh.write(b'<AppendedData encoding="raw">\n_')
+            for b in blobs:
+                fh.write(b)
+            fh.write(b"\n</AppendedData>\n")
+        fh.write(b"</VTKFile>\n")
+
+    return atomic_write(path, write)
+
+
+def read_vtp(path: str | Path) -> dict:
+    """Read a PolyData ``.vtp`` written by :func:`write_vtp` (appended raw or ASCII).
+
+    Returns ``{"points": (N, 3), "point_data": {...}, "field_data": {...},
+    "connectivity": ..., "offsets": ...}``.  Raises ValueError on a malformed file.
+    """
+    data = Path(path).read_bytes()
+    raw = b""
+    i = data.find(b"<AppendedData")
+    if i >= 0:
+        j = data.find(b">", i)
+        u = data.find(b"_", j)
+        if j < 0 or u < 0:
+            raise ValueError(f"{path}: malformed AppendedData section")
+        raw = data[u + 1:]
+        xml = data[:i] + b"</VTKFile>"
+    else:
+        xml = data
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise ValueError(f"{path}: not VTK XML: {exc}") from None
+    if root.tag != "VTKFile" or root.get("type") != "PolyData":
+        raise ValueError(f"{path}: not a VTK PolyData file")
+    big = root.get("byte_order", "LittleEndian") == "BigEndian"
+    htype = np.dtype(">u8" if big else "<u8") if root.get("header_type") == "UInt64" else \
+        np.dtype(">u4" if big else "<u4")
+
+    def values(el) -> np.ndarray:
+        dt = _NP_TYPES[el.get("type")]
+        if big:
+            dt = dt.newbyteorder(">")
+        comps = int(el.get("NumberOfComponents", "1"))
+        fmt = el.get("format")
+        if fmt == "appended":
+            off = int(el.get("offset"))
+            nbytes = int(np.frombuffer(raw, htype, 1, off)[0])
+            start = off + htype.itemsize
+            if start + nbytes > len(raw):
+                raise ValueError(f"{path}: array {el.get('Name')!r} runs past the end of the file")
+            a = np.frombuffer(raw, dt, nbytes // dt.itemsize, start).copy()
+        elif fmt == "ascii":
+            a = np.array((el.text or "").split(), dtype=dt)
+        else:
+            raise ValueError(f"{path}: unsupported DataArray format {fmt!r}")
+        return a.reshape(-1, comps) if comps > 1 else a
+
+    out: dict = {"point_data": {}, "field_data": {}}
+    fd = root.find("PolyData/FieldData")
+    if fd is not None:
+        for el in fd.findall("DataArray"):
+            out["field_data"][el.get("Name")] = values(el)
+    piece = root.find("PolyData/Piece")
+    if piece is None:
+        raise ValueError(f"{path}: no Piece")
+    n = int(piece.get("NumberOfPoints"))
+    pts = values(piece.find("Points/DataArray"))
+    if pts.shape != (n, 3):
+        raise ValueError(f"{path}: Points has shape {pts.shape}, expected ({n}, 3)")
+    out["points"] = pts
+    for el in piece.findall("PointData/DataArray"):
+        out["point_data"][el.get("Name")] = values(el)
+    for el in piece.findall("Verts/DataArray"):
+        out[el.get("Name")] = values(el)
+    return out
+
+
+def write_pvd(path: str | Path, entries: Iterable[tuple[float, str]]) -> Path:
+    """Write a ParaView collection: ``entries`` are (time, file relative to the .pvd)."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="1.0" byte_order="LittleEndian">',
+             "<Collection>"]
+    for t, f in entries:
+        lines.append(f'<DataSet timestep="{float(t)!r}" part="0" file="{f}"/>')
+    lines += ["</Collection>", "</VTKFile>", ""]
+    return atomic_write(path, lambda fh: fh.write("\n".join(lines)), mode="w")
+
+
+def read_pvd(path: str | Path) -> list[tuple[float, Path]]:
+    """(time, absolute path of the frame) per entry of a ``.pvd`` index."""
+    path = Path(path)
+    root = ET.parse(path).getroot()
+    return [(float(d.get("timestep")), path.parent / d.get("file"))
+            for d in root.iter("DataSet")]
+
+
+def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
+    """Points and point arrays of a system for :func:`write_vtp`, caller order.
+
+    ``radii`` / ``masses`` override the system's (pass caller-ordered arrays).
+    """
+    v = system.velocities
+    data = {
+        "id": np.arange(system.n, dtype=np.int64),
+        "radius": np.asarray(system.radii if radii is None else radii, dtype=float),
+        "mass": np.asarray(system.masses if masses is None else masses, dtype=float),
+        "velocity": v,
+        "speed": np.sqrt(np.einsum("ij,ij->i", v, v)),
+        "force": system.forces,
+    }
+    w = system.angular_velocities
+    if w is not None:
+        data["angular_velocity"] = w
+    return system.positions, data
+
+
+class VTKSeries:
+    """Frames ``<dir>/frames/<name>_<step>.vtp`` indexed by ``<dir>/<name>.pvd``.
+
+    ``entries`` (step, time, relative file) restores a series on restart; frames
+    after ``keep_until`` are dropped from the index.
+    """
+
+    def __init__(self, out_dir: str | Path, name: str, entries=(), keep_until: int | None = None,
+                 binary: bool = True):
+        self.dir = Path(out_dir)
+        self.name = name
+        self.binary = binary
+        self.entries: list[list] = [list(e) for e in entries
+                                    if keep_until is None or int(e[0]) <= keep_until]
+
+    @property
+    def pvd(self) -> Path:
+        return self.dir / f"{self.name}.pvd"
+
+    def add(self, step: int, time: float, system, radii=None, masses=None) -> Path:
+        rel = f"frames/{self.name}_{step:09d}.vtp"
+        pts, data = frame_arrays(system, radii, masses)
+        write_vtp(self.dir / rel, pts, data,
+                  {"TimeValue": np.array([time]), "step": np.array([step], dtype=np.int64)},
+                  binary=self.binary)
+        self.entries = [e for e in self.entries if int(e[0]) != step] + [[int(step), float(time), rel]]
+        write_pvd(self.pvd, [(e[1], e[2]) for e in self.entries])
+        return self.dir / rel
+
+
+# --------------------------------------------------------------------------
+# time series
+
+
+def write_series(path: str | Path, rows) -> Path:
+    """Write ``series.csv`` (header :data:`SERIES_COLUMNS`) atomically."""
+    rows = np.asarray(rows, dtype=float).reshape(-1, len(SERIES_COLUMNS))
+
+    def write(fh):
+        fh.write(",".join(SERIES_COLUMNS) + "\n")
+        for r in rows:
+            fh.write(_series_line(r))
+
+    return atomic_write(path, write, mode="w")
+
+
+def _series_line(r) -> str:
+    return (f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r},"
+            f"{int(r[4])},{int(r[5])}\n")
+
+
+def read_series(path: str | Path) -> np.ndarray:
+    """The rows of a ``series.csv`` as an (k, 6) float array."""
+    a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return a.reshape(-1, len(SERIES_COLUMNS))
+
+
+# --------------------------------------------------------------------------
+# checkpoints
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: unreadable, truncated, altered or foreign."""
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: ``state`` for :meth:`ParticleSystem.from_state`, ``meta``
+    (settings, scene text, frames...), ``series`` (k, 6)."""
+
+    path: Path
+    state: dict
+    meta: dict
+    series: np.ndarray = field(default_factory=lambda: np.zeros((0, len(SERIES_COLUMNS))))
+
+    @property
+    def steps(self) -> int:
+        return int(self.state["steps"])
+
+    def caller_order(self, key: str) -> np.ndarray:
+        """A per-particle state array (internal order) put in caller order."""
+        ids = np.asarray(self.state["ids"], dtype=np.int64)
+        a = np.asarray(self.state[key])
+        out = np.empty_like(a)
+        out[ids] = a
+        return out
+
+    def system(self):
+        """The restored :class:`~dempar.system.ParticleSystem` (bitwise continuation)."""
+        from .system import ParticleSystem
+
+        try:
+            return ParticleSystem.from_state(self.state)
+        except ValueError as exc:
+            raise CheckpointError(f"{self.path}: the stored state is not usable: {exc}") from None
+
+
+def _digest(arrays: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
+                    series=None, frames=None, scene_text: str = "", scene_path: str = "",
+                    extra: dict | None = None) -> Path:
+    """Write ``system``'s exact state and the run's bookkeeping to ``path`` atomically."""
+    from . import __version__
+
+    state = system.get_state()
+    arrays = {f"state.{k}": np.asarray(v) for k, v in state.items()}
+    arrays["series"] = np.asarray(series if series is not None else
+                                  np.zeros((0, len(SERIES_COLUMNS))), dtype=float
+                                  ).reshape(-1, len(SERIES_COLUMNS))
+    meta = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "dempar": __version__,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "n": int(system.n), "steps": int(system.steps_done), "time": float(system.time),
+        "settings": settings or {}, "frames": list(frames or []),
+        "scene_path": str(scene_path), "scene_text": scene_text,
+    }
+    if extra:
+        meta.update(extra)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
+    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Read and verify a checkpoint; :class:`CheckpointError` says what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt "
+                              f"file: {exc})") from None
+    except Exception as exc:  # noqa: BLE001 - zlib errors and the like
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: "
+                              f"{exc})") from None
+    if "checksum" not in arrays or "meta" not in arrays:
+        raise CheckpointError(f"{path}: not a dempar checkpoint (no checksum/meta)")
+    stored = arrays.pop("checksum").tobytes().decode("ascii", "replace")
+    if _digest(arrays) != stored:
+        raise CheckpointError(f"{path}: checksum mismatch: the file was altered or damaged "
+                              "after it was written; use an earlier checkpoint")
+    try:
+        meta = json.loads(arrays.pop("meta").tobytes().decode())
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: unreadable metadata: {exc}") from None
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a dempar checkpoint")
+    if meta.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')} is not "
+                              f"supported (this dempar reads version {CHECKPOINT_VERSION})")
+    state = {k[len("state."):]: v for k, v in arrays.items() if k.startswith("state.")}
+    series = arrays.get("series", np.zeros((0, len(SERIES_COLUMNS))))
+    return Checkpoint(path=path, state=state, meta=meta, series=series)

@@ -1,0 +1,835 @@
+"""Scene files: a TOML description of a simulation, parsed into a ParticleSystem.
+
+A scene file declares the particles, the contact law, the box, gravity, the time
+step, how long to run, the force method and thread count, and what to write out.
+It is read with the standard library's :mod:`tomllib`; every table is checked
+for unknown keys and bad values, and errors name the file, the line (where it
+can be found) and the key::
+
+    scene.toml:14: particles.counts: expected 3 integers >= 1, got [10, 10]
+
+Layout (every key shown; ``#`` marks the default or an alternative)::
+
+    name = "settle"                 # default: the file's stem
+    description = "..."             # free text
+    gravity = [0.0, 0.0, -1.0]      # default [0, 0, 0]
+
+    [particles]                     # or several [[particles]] groups, concatenated
+    kind = "lattice"                # "lattice" | "random" | "file" | "list"
+    radius = 0.5                    # lattice, random (or radius_range); list (or radii)
+    mass = 1.0                      # or density = ...; file/list may give masses per row
+    velocity = [0.0, 0.0, 0.0]      # initial velocity of every particle of the group
+    # lattice: simple cubic, row ix + nx*(iy + ny*iz), then a uniform jitter
+    counts = [10, 10, 10]
+    spacing = 1.1                   # a number or [sx, sy, sz]
+    origin = [0.55, 0.55, 0.55]     # centre of the first sphere; default spacing / 2
+    jitter = 0.01                   # default 0; uniform in [-jitter, jitter)
+    seed = 0
+    # random: random sequential placement without overlap in a region
+    count = 500
+    lo = [0.0, 0.0, 0.0]            # region that holds the whole spheres
+    hi = [10.0, 10.0, 10.0]         # (on a periodic axis: the box's extent)
+    radius_range = [0.4, 0.5]       # uniform radii instead of one radius
+    min_gap = 0.0                   # smallest surface gap between spheres
+    # file: .npz (positions, radii, optional masses, velocities) or .csv with a
+    # header row x,y,z,radius[,mass][,vx,vy,vz]; path relative to the scene file
+    path = "bed.npz"
+    # list: positions = [[x, y, z], ...], radii = [...] (or radius),
+    # optional velocities = [[...], ...] and masses = [...]
+
+    [contact]                       # LAMMPS gran/hooke
+    kn = 2000.0
+    gamma_n = 50.0
+    friction = 0.0                  # Coulomb coefficient; > 0 turns rotation on
+    gamma_t = 25.0                  # default gamma_n / 2
+
+    [box]                           # an axis left out is open on both sides
+    x = { kind = "periodic", lo = 0.0, hi = 11.0 }
+    y = { kind = "periodic", lo = 0.0, hi = 11.0 }
+    z = { kind = "walls", lo = 0.0 }   # a side left out is open
+
+    [run]
+    dt = 0.001                      # or steps_per_contact = 50 (dt = t_c / 50)
+    duration = 5.0                  # or steps = 5000
+    method = "multicolour"          # dempar.METHODS or the study's number 1-5
+    threads = "auto"                # or an integer
+    skin = 0.3                      # neighbour-list skin; default 0.3 x mean diameter
+
+    [output]
+    dir = "out/settle"              # default out/<name>; relative to the working folder
+    series_every = 50               # kinetic energy and contacts -> series.csv
+    vtk_every = 500                 # ParaView frames (0: none)
+    checkpoint_every = 2000         # restart files (0: only at the end)
+    plot = true                     # snapshot.png at the end
+
+``steps_per_contact`` sets ``dt`` from the contact time of the stiffest contact
+(the smallest effective mass, half the lightest particle's), as
+:meth:`ParticleSystem.max_stable_dt` does; it must be at least 10.
+
+Use :func:`load_scene` (a path) or :func:`parse_scene` (text); ``Scene.build()``
+makes the :class:`~dempar.system.ParticleSystem`, ``Scene.settings`` holds the run
+settings (:class:`RunSettings`).
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, method_name
+
+__all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message names file, line and key."""
+
+    def __init__(self, message: str, *, file: str | None = None, line: int | None = None,
+                 key: str | None = None):
+        super().__init__(message)
+        self.file = file
+        self.line = line
+        self.key = key
+
+
+@dataclass
+class RunSettings:
+    """How to run a scene and what to write; plain data, stored in checkpoints."""
+
+    name: str
+    steps: int
+    method: str = "multicolour"
+    threads: int | None = None
+    out_dir: str = "out"
+    series_every: int = 1
+    vtk_every: int = 0
+    checkpoint_every: int = 0
+    plot: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunSettings":
+        known = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+@dataclass
+class Scene:
+    """A parsed scene: particle arrays, physics, and :class:`RunSettings`."""
+
+    name: str
+    positions: np.ndarray
+    radii: np.ndarray
+    masses: np.ndarray
+    velocities: np.ndarray
+    box: Box
+    contact: ContactModel
+    gravity: tuple[float, float, float]
+    dt: float
+    skin: float | None
+    settings: RunSettings
+    description: str = ""
+    path: str = "<string>"
+    text: str = ""
+    groups: list[tuple[tuple, int]] = field(default_factory=list, repr=False)
+    key_lines: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    def build(self) -> ParticleSystem:
+        """A fresh :class:`ParticleSystem` at step 0 (errors name the scene's keys)."""
+        try:
+            return ParticleSystem(self.positions, self.radii, self.masses, self.velocities,
+                                  box=self.box, contact=self.contact, gravity=self.gravity,
+                                  dt=self.dt, skin=self.skin)
+        except ValueError as exc:
+            msg = str(exc)
+            key: tuple = ("particles",)
+            m = re.match(r"box\.([xyz])", msg)
+            if m:
+                key = ("box", m.group(1))
+            elif msg.startswith("dt"):
+                key = ("run", "dt")
+            elif msg.startswith("skin"):
+                key = ("run", "skin")
+            m = re.match(r"positions\[(\d+)", msg)
+            if m:
+                key, index = self._group_of(int(m.group(1)))
+                msg += f" (particle {index} of {_dotted(key)})"
+            line = _line_in(self.key_lines, key)
+            where = f"{self.path}:{line}" if line else self.path
+            dotted = _dotted(key)
+            text = msg if msg.startswith(dotted) else f"{dotted}: {msg}"
+            raise SceneError(f"{where}: {text}", file=self.path, line=line, key=dotted) from None
+
+    def _group_of(self, index: int) -> tuple[tuple, int]:
+        start = 0
+        for key, count in self.groups:
+            if index < start + count:
+                return key, index - start
+            start += count
+        return ("particles",), index
+
+
+# --------------------------------------------------------------------------
+# where keys are: a light line scan of the TOML text
+
+
+def _strip_comment(line: str) -> str:
+    out, quote = [], None
+    i = 0
+    while i < len(line):
+        c = line[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                out.append(line[i:i + 2]); i += 2; continue
+            if c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c == "#":
+            break
+        out.append(c)
+        i += 1
+    return "".join(out)
+
+
+def _key_lines(text: str) -> dict[tuple, int]:
+    """Map key paths (tuples; array-of-table indices as ints) to 1-based lines."""
+    lines: dict[tuple, int] = {}
+    table: tuple = ()
+    counts: dict[tuple, int] = {}
+    depth = 0
+    key_re = re.compile(r"""\s*((?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_-]+|"[^"]*"|'[^']*'))*)\s*=""")
+
+    def split_key(k: str) -> tuple:
+        parts = re.findall(r"""[A-Za-z0-9_-]+|"[^"]*"|'[^']*'""", k)
+        return tuple(p.strip("\"'") for p in parts)
+
+    for no, raw in enumerate(text.splitlines(), 1):
+        line = _strip_comment(raw)
+        s = line.strip()
+        if depth == 0 and s.startswith("[["):
+            name = split_key(s.strip("[] "))
+            idx = counts.get(name, 0)
+            counts[name] = idx + 1
+            table = name + (idx,)
+            lines.setdefault(table, no)
+            lines.setdefault(name, no)
+            continue
+        if depth == 0 and s.startswith("["):
+            table = split_key(s.strip("[] "))
+            lines.setdefault(table, no)
+            continue
+        if depth == 0:
+            m = key_re.match(line)
+            if m:
+                path = table + split_key(m.group(1))
+                lines.setdefault(path, no)
+                rest = line[m.end():]
+                # keys of an inline table on the same line
+                if rest.strip().startswith("{"):
+                    for km in re.finditer(r"([A-Za-z0-9_-]+)\s*=", rest):
+                        lines.setdefault(path + (km.group(1),), no)
+        for c in re.sub(r'"[^"]*"|\'[^\']*\'', "", line):
+            if c in "[{":
+                depth += 1
+            elif c in "]}":
+                depth = max(0, depth - 1)
+    return lines
+
+
+def _line_in(lines: dict, key: tuple) -> int | None:
+    """Line of ``key``, or of the closest enclosing table that has one."""
+    k = tuple(key)
+    while k:
+        if k in lines:
+            return lines[k]
+        k = k[:-1]
+    return None
+
+
+class _Ctx:
+    def __init__(self, path: str, text: str, base_dir: Path):
+        self.path = path
+        self.base_dir = base_dir
+        self.lines = _key_lines(text)
+
+    def line_of(self, key: tuple) -> int | None:
+        return _line_in(self.lines, key)
+
+    def error(self, key: tuple, msg: str) -> SceneError:
+        dotted = _dotted(key)
+        line = self.line_of(key)
+        where = f"{self.path}:{line}" if line else self.path
+        return SceneError(f"{where}: {dotted}: {msg}" if dotted else f"{where}: {msg}",
+                          file=self.path, line=line, key=dotted)
+
+
+def _dotted(key: tuple) -> str:
+    out = ""
+    for k in key:
+        if isinstance(k, int):
+            out += f"[{k}]"
+        else:
+            out += ("." if out else "") + str(k)
+    return out
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class _Table:
+    """A TOML table whose keys are checked as they are read; leftovers are errors."""
+
+    def __init__(self, ctx: _Ctx, key: tuple, data: Any):
+        if not isinstance(data, dict):
+            raise ctx.error(key, f"expected a table, got {_show(data)}")
+        self.ctx, self.key, self.data = ctx, key, data
+        self.seen: set[str] = set()
+
+    def has(self, name: str) -> bool:
+        self.seen.add(name)
+        return name in self.data
+
+    def err(self, name: str | None, msg: str) -> SceneError:
+        return self.ctx.error(self.key + ((name,) if name else ()), msg)
+
+    def exactly_one(self, a: str, b: str, what: str = "") -> str:
+        """Which of keys ``a`` / ``b`` is given; an error unless exactly one is."""
+        ha, hb = self.has(a), self.has(b)
+        if ha and hb:
+            later = max((a, b), key=lambda k: self.ctx.line_of(self.key + (k,)) or 0)
+            raise self.err(later, f"give '{a}' or '{b}'{what}, not both")
+        if not (ha or hb):
+            raise self.err(None, f"give exactly one of '{a}' or '{b}'{what}")
+        return a if ha else b
+
+    def get(self, name: str, default=None):
+        self.seen.add(name)
+        return self.data.get(name, default)
+
+    def number(self, name, default=None, *, required=False, lo=None, lo_open=False):
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing key '{name}'")
+            return default
+        v = self.data[name]
+        if not _is_num(v) or not math.isfinite(v):
+            raise self.err(name, f"expected a finite number, got {_show(v)}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise self.err(name, f"must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
+        return float(v)
+
+    def integer(self, name, default=None, *, required=False, lo=None):
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing key '{name}'")
+            return default
+        v = self.data[name]
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.err(name, f"expected an integer, got {_show(v)}")
+        if lo is not None and v < lo:
+            raise self.err(name, f"must be >= {lo}, got {v}")
+        return int(v)
+
+    def string(self, name, default=None, *, required=False, choices=None):
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing key '{name}'"
+                               + (f" (one of {', '.join(map(repr, choices))})" if choices else ""))
+            return default
+        v = self.data[name]
+        if not isinstance(v, str):
+            raise self.err(name, f"expected a string, got {_show(v)}")
+        if choices is not None and v not in choices:
+            raise self.err(name, f"unknown value {v!r}; choose one of {', '.join(map(repr, choices))}")
+        return v
+
+    def boolean(self, name, default=False):
+        self.seen.add(name)
+        if name not in self.data:
+            return default
+        v = self.data[name]
+        if not isinstance(v, bool):
+            raise self.err(name, f"expected true or false, got {_show(v)}")
+        return v
+
+    def vector(self, name, default=None, *, required=False, length=3, integer=False, lo=None,
+               lo_open=False):
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing key '{name}'")
+            return default
+        v = self.data[name]
+        kind = "integers" if integer else "numbers"
+        bound = "" if lo is None else f" {'>' if lo_open else '>='} {lo:g}"
+        ok = isinstance(v, list) and len(v) == length and all(
+            (isinstance(c, int) and not isinstance(c, bool)) if integer else
+            (_is_num(c) and math.isfinite(c)) for c in v)
+        if ok and lo is not None:
+            ok = all((c > lo) if lo_open else (c >= lo) for c in v)
+        if not ok:
+            raise self.err(name, f"expected {length} {kind}{bound}, got {_show(v)}")
+        return [int(c) for c in v] if integer else [float(c) for c in v]
+
+    def array(self, name, shape_tail, *, required=False):
+        """A list (of lists) of numbers as a float array of shape (N,) + shape_tail."""
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing key '{name}'")
+            return None
+        v = self.data[name]
+        try:
+            arr = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if (arr is None or not isinstance(v, list) or arr.ndim != 1 + len(shape_tail)
+                or arr.shape[1:] != shape_tail or any(isinstance(c, bool) for c in _flat(v))):
+            want = "a list of [x, y, z] triples" if shape_tail else "a list of numbers"
+            raise self.err(name, f"expected {want}, got {_show(v)}")
+        if not np.all(np.isfinite(arr)):
+            raise self.err(name, "values must be finite")
+        return arr
+
+    def table(self, name, *, required=False) -> "_Table | None":
+        self.seen.add(name)
+        if name not in self.data:
+            if required:
+                raise self.err(None, f"missing table [{_dotted(self.key + (name,))}]")
+            return None
+        return _Table(self.ctx, self.key + (name,), self.data[name])
+
+    def finish(self) -> None:
+        extra = [k for k in self.data if k not in self.seen]
+        if extra:
+            k = extra[0]
+            hint = difflib.get_close_matches(k, sorted(self.seen), n=1)
+            msg = f"unknown key '{k}'"
+            if hint:
+                msg += f" (did you mean '{hint[0]}'?)"
+            else:
+                msg += f"; allowed here: {', '.join(sorted(self.seen))}"
+            raise self.err(k, msg)
+
+
+def _flat(v):
+    if isinstance(v, list):
+        for c in v:
+            yield from _flat(c)
+    else:
+        yield v
+
+
+def _show(v) -> str:
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+# --------------------------------------------------------------------------
+# particles
+
+
+def _masses_for(t: _Table, radii: np.ndarray, given: np.ndarray | None) -> np.ndarray:
+    if given is not None:
+        has_m, has_d = t.has("mass"), t.has("density")
+        if has_m or has_d:
+            raise t.err("mass" if has_m else "density",
+                        "masses are given per particle already; remove this key")
+        if np.any(given <= 0):
+            raise t.err("masses", "masses must be > 0")
+        return given
+    if t.exactly_one("mass", "density") == "mass":
+        return np.full(radii.shape, t.number("mass", lo=0, lo_open=True))
+    rho = t.number("density", lo=0, lo_open=True)
+    return rho * (4.0 / 3.0) * math.pi * radii**3
+
+
+def _lattice(t: _Table):
+    counts = t.vector("counts", required=True, integer=True, lo=1)
+    radius = t.number("radius", required=True, lo=0, lo_open=True)
+    sp = t.get("spacing")
+    if sp is None:
+        raise t.err(None, "missing key 'spacing'")
+    spacing = (t.vector("spacing", lo=0, lo_open=True) if isinstance(sp, list)
+               else t.number("spacing", lo=0, lo_open=True))
+    half = 0.5 * np.asarray(spacing, dtype=float) * np.ones(3)
+    origin = np.asarray(t.vector("origin", default=list(half)))
+    jitter = t.number("jitter", 0.0, lo=0)
+    seed = t.integer("seed", 0, lo=0)
+    nx, ny, nz = counts
+    if nx * ny * nz >= 2**27:
+        raise t.err("counts", f"{nx * ny * nz} particles is more than dempar supports")
+    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+    idx = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1)
+    if isinstance(spacing, float) and np.all(origin == half):
+        # exactly the arithmetic of dempar.scenes.settle_positions
+        pos = idx * spacing + 0.5 * spacing
+    else:
+        pos = idx * np.asarray(spacing) + origin
+    rng = np.random.default_rng(seed)
+    pos = pos + rng.uniform(-jitter, jitter, size=pos.shape)
+    return pos, np.full(len(pos), radius), None, None
+
+
+def _random(t: _Table, box: Box):
+    count = t.integer("count", required=True, lo=1)
+    if t.exactly_one("radius", "radius_range") == "radius":
+        rmin = rmax = t.number("radius", lo=0, lo_open=True)
+    else:
+        rmin, rmax = t.vector("radius_range", length=2, lo=0, lo_open=True)
+        if rmax < rmin:
+            raise t.err("radius_range", f"expected [min, max] with min <= max, got {[rmin, rmax]}")
+    lo = np.array(t.vector("lo", required=True))
+    hi = np.array(t.vector("hi", required=True))
+    gap = t.number("min_gap", 0.0, lo=0)
+    seed = t.integer("seed", 0, lo=0)
+    periodic = [isinstance(a, Periodic) for a in box.axes]
+    period = np.zeros(3)
+    for d, ax in enumerate(box.axes):
+        if isinstance(ax, Periodic):
+            if not (math.isclose(lo[d], ax.lo) and math.isclose(hi[d], ax.hi)):
+                raise t.err("lo" if not math.isclose(lo[d], ax.lo) else "hi",
+                            f"on the periodic {'xyz'[d]} axis the region must span the box "
+                            f"[{ax.lo:g}, {ax.hi:g}], got [{lo[d]:g}, {hi[d]:g}]")
+            period[d] = ax.hi - ax.lo
+        elif hi[d] - lo[d] < 2 * rmax:
+            raise t.err("hi", f"the region is thinner than a sphere along {'xyz'[d]}")
+    rng = np.random.default_rng(seed)
+    radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
+    cell = 2.0 * rmax + gap
+    ext = hi - lo
+    ncell = np.maximum(1, np.floor(ext / cell)).astype(int)
+    csize = ext / ncell
+    # a cell of side c holds at most this many centres 2 rmin apart (packing bound)
+    cap = int(math.ceil(0.7405 * float(np.max(csize) + 2 * rmin) ** 3
+                        / (4.0 / 3.0 * math.pi * rmin**3))) + 1
+    if int(np.prod(ncell)) * cap > 50_000_000:
+        raise t.err("hi", "the region is too large for the random generator's grid")
+    occ = np.full(tuple(ncell) + (cap,), -1, dtype=np.int64)
+    fill = np.zeros(tuple(ncell), dtype=np.int64)
+    offs = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
+    batch = 32
+    pos = np.empty((count, 3))
+    placed, batches, max_batches = 0, 0, 50 * count + 200
+    per = np.asarray(periodic)
+    while placed < count:
+        batches += 1
+        if batches > max_batches:
+            raise t.err("count", f"placed only {placed} of {count} spheres in the region "
+                        "(random sequential placement reaches a volume fraction of about "
+                        "0.3); enlarge the region or use a lattice")
+        r = radii[placed]
+        margin = np.where(per, 0.0, r)
+        c = lo + margin + rng.random((batch, 3)) * (ext - 2 * margin)
+        ci = np.minimum(((c - lo) // csize).astype(np.int64), ncell - 1)
+        nb = ci[:, None, :] + offs[None, :, :]
+        valid = np.ones(nb.shape[:2], dtype=bool)
+        for d in range(3):
+            if periodic[d]:
+                nb[..., d] %= ncell[d]
+            else:
+                valid &= (nb[..., d] >= 0) & (nb[..., d] < ncell[d])
+                np.clip(nb[..., d], 0, ncell[d] - 1, out=nb[..., d])
+        idx = occ[nb[..., 0], nb[..., 1], nb[..., 2]]
+        idx[~valid] = -1
+        cand = np.nonzero(idx >= 0)[0]
+        other = idx[idx >= 0]
+        dv = pos[other] - c[cand]
+        for d in range(3):
+            if periodic[d]:
+                dv[:, d] -= period[d] * np.round(dv[:, d] / period[d])
+        close = np.einsum("ij,ij->i", dv, dv) < (radii[other] + r + gap) ** 2
+        ok = np.ones(batch, dtype=bool)
+        ok[cand[close]] = False
+        if not ok.any():
+            continue
+        k = int(np.argmax(ok))
+        pos[placed] = c[k]
+        cell_k = tuple(int(q) for q in ci[k])
+        occ[cell_k + (int(fill[cell_k]),)] = placed
+        fill[cell_k] += 1
+        placed += 1
+    return pos, radii, None, None
+
+
+def _read_file(t: _Table):
+    name = t.string("path", required=True)
+    p = Path(name)
+    if not p.is_absolute():
+        p = t.ctx.base_dir / p
+    if not p.exists():
+        raise t.err("path", f"file not found: {p}")
+    vel = mass = None
+    if p.suffix.lower() == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:  # noqa: BLE001 - any unreadable file
+            raise t.err("path", f"cannot read {p} as .npz: {exc}") from None
+        for k in ("positions", "radii"):
+            if k not in data:
+                raise t.err("path", f"{p} has no array '{k}' (found: {', '.join(data) or 'none'})")
+        pos, rad = np.asarray(data["positions"], float), np.asarray(data["radii"], float)
+        mass = np.asarray(data["masses"], float) if "masses" in data else None
+        vel = np.asarray(data["velocities"], float) if "velocities" in data else None
+    elif p.suffix.lower() == ".csv":
+        with open(p, newline="") as fh:
+            rows = list(csv.reader(fh))
+        rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
+        if not rows:
+            raise t.err("path", f"{p} is empty")
+        head = [h.strip().lower() for h in rows[0]]
+        if "r" in head and "radius" not in head:
+            head[head.index("r")] = "radius"
+        missing = [h for h in ("x", "y", "z", "radius") if h not in head]
+        if missing:
+            raise t.err("path", f"{p}: the header row must name x, y, z, radius "
+                        f"(and optionally mass, vx, vy, vz); missing {', '.join(missing)}")
+        unknown = [h for h in head if h not in ("x", "y", "z", "radius", "mass", "vx", "vy", "vz")]
+        if unknown:
+            raise t.err("path", f"{p}: unknown column '{unknown[0]}'")
+        try:
+            body = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
+        except ValueError as exc:
+            raise t.err("path", f"{p}: not a number: {exc}") from None
+        if body.ndim != 2 or body.shape[0] == 0 or body.shape[1] != len(head):
+            raise t.err("path", f"{p}: expected rows of {len(head)} numbers after the header")
+        col = {h: body[:, i] for i, h in enumerate(head)}
+        pos = np.column_stack([col["x"], col["y"], col["z"]])
+        rad = col["radius"]
+        mass = col.get("mass")
+        if any(h in col for h in ("vx", "vy", "vz")):
+            if not all(h in col for h in ("vx", "vy", "vz")):
+                raise t.err("path", f"{p}: give all of vx, vy, vz or none")
+            vel = np.column_stack([col["vx"], col["vy"], col["vz"]])
+    else:
+        raise t.err("path", f"expected a .npz or .csv file, got {p.name}")
+    n = len(pos) if pos.ndim == 2 else 0
+    if pos.ndim != 2 or pos.shape[1] != 3 or n == 0:
+        raise t.err("path", f"{p}: positions must be (N, 3) with N >= 1, got {pos.shape}")
+    for label, arr, shape in (("radii", rad, (n,)), ("masses", mass, (n,)), ("velocities", vel, (n, 3))):
+        if arr is not None and arr.shape != shape:
+            raise t.err("path", f"{p}: {label} must have shape {shape}, got {arr.shape}")
+        if arr is not None and not np.all(np.isfinite(arr)):
+            raise t.err("path", f"{p}: {label} has non-finite values")
+    if not np.all(np.isfinite(pos)):
+        raise t.err("path", f"{p}: positions has non-finite values")
+    if np.any(rad <= 0):
+        raise t.err("path", f"{p}: radii must be > 0")
+    return pos, rad, mass, vel
+
+
+def _listed(t: _Table):
+    pos = t.array("positions", (3,), required=True)
+    n = len(pos)
+    if n == 0:
+        raise t.err("positions", "expected at least one particle")
+    if t.exactly_one("radii", "radius", " (per particle / for all)") == "radii":
+        rad = t.array("radii", ())
+        if rad.shape != (n,):
+            raise t.err("radii", f"expected {n} radii (one per position), got {len(rad)}")
+        if np.any(rad <= 0):
+            raise t.err("radii", "radii must be > 0")
+    else:
+        rad = np.full(n, t.number("radius", lo=0, lo_open=True))
+    mass = t.array("masses", ())
+    if mass is not None and mass.shape != (n,):
+        raise t.err("masses", f"expected {n} masses, got {len(mass)}")
+    vel = t.array("velocities", (3,))
+    if vel is not None and vel.shape != (n, 3):
+        raise t.err("velocities", f"expected {n} velocities, got {len(vel)}")
+    return pos, rad, mass, vel
+
+
+_KINDS = ("lattice", "random", "file", "list")
+
+
+def _particles(t: _Table, box: Box):
+    kind = t.string("kind", required=True, choices=_KINDS)
+    if kind == "lattice":
+        pos, rad, mass, vel = _lattice(t)
+    elif kind == "random":
+        pos, rad, mass, vel = _random(t, box)
+    elif kind == "file":
+        pos, rad, mass, vel = _read_file(t)
+    else:
+        pos, rad, mass, vel = _listed(t)
+    mass = _masses_for(t, rad, mass)
+    if vel is None:
+        vel = np.tile(np.array(t.vector("velocity", default=[0.0, 0.0, 0.0])), (len(pos), 1))
+    elif t.has("velocity"):
+        raise t.err("velocity", "velocities are given per particle already; remove this key")
+    t.finish()
+    return pos, rad, mass, vel
+
+
+# --------------------------------------------------------------------------
+# the rest
+
+
+def _box(t: _Table | None) -> Box:
+    if t is None:
+        return Box()
+    axes = []
+    for name in "xyz":
+        a = t.table(name)
+        if a is None:
+            axes.append(Walls())
+            continue
+        kind = a.string("kind", required=True, choices=("periodic", "walls", "open"))
+        if kind == "periodic":
+            lo = a.number("lo", required=True)
+            hi = a.number("hi", required=True)
+            if hi <= lo:
+                raise a.err("hi", f"must be above lo = {lo:g}, got {hi:g}")
+            axes.append(Periodic(lo, hi))
+        elif kind == "walls":
+            lo = a.number("lo")
+            hi = a.number("hi")
+            if lo is None and hi is None:
+                raise a.err(None, "a 'walls' axis needs lo and/or hi (use kind = \"open\" for none)")
+            if lo is not None and hi is not None and hi <= lo:
+                raise a.err("hi", f"must be above lo = {lo:g}, got {hi:g}")
+            axes.append(Walls(lo, hi))
+        else:
+            axes.append(Walls())
+        a.finish()
+    t.finish()
+    return Box(*axes)
+
+
+def _contact(t: _Table) -> ContactModel:
+    kn = t.number("kn", required=True, lo=0, lo_open=True)
+    gn = t.number("gamma_n", required=True, lo=0)
+    mu = t.number("friction", 0.0, lo=0)
+    gt = t.number("gamma_t", None, lo=0)
+    if gt is not None and mu == 0.0:
+        raise t.err("gamma_t", "only used with friction > 0")
+    t.finish()
+    return ContactModel(kn=kn, gamma_n=gn, friction=mu, gamma_t=gt)
+
+
+def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None = None) -> Scene:
+    """Parse scene TOML ``text``; ``path`` is used in messages, ``base_dir`` for files."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise SceneError(f"{path}:{m.group(1) if m else '?'}: not valid TOML: {exc}",
+                         file=path, line=int(m.group(1)) if m else None) from None
+    base = Path(base_dir) if base_dir is not None else (
+        Path(path).parent if path != "<string>" else Path.cwd())
+    ctx = _Ctx(path, text, base)
+    top = _Table(ctx, (), data)
+    stem = Path(path).stem if path != "<string>" else "scene"
+    name = top.string("name", stem)
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+        raise top.err("name", f"use letters, digits and _ . + - only (it names files), got {name!r}")
+    description = top.string("description", "")
+    gravity = tuple(top.vector("gravity", [0.0, 0.0, 0.0]))
+
+    box = _box(top.table("box"))
+    contact = _contact(top.table("contact", required=True))
+
+    if "particles" not in data:
+        raise top.err(None, "missing table [particles] (or [[particles]] groups)")
+    top.seen.add("particles")
+    raw = data["particles"]
+    groups = ([(("particles", i), g) for i, g in enumerate(raw)] if isinstance(raw, list)
+              else [(("particles",), raw)])
+    if not groups:
+        raise top.err("particles", "no particle groups")
+    parts, counts = [], []
+    for key, g in groups:
+        p = _particles(_Table(ctx, key, g), box)
+        parts.append(p)
+        counts.append((key, len(p[0])))
+    pos = np.concatenate([p[0] for p in parts])
+    rad = np.concatenate([p[1] for p in parts])
+    mass = np.concatenate([p[2] for p in parts])
+    vel = np.concatenate([p[3] for p in parts])
+
+    run = top.table("run") or _Table(ctx, ("run",), {})
+    t_c = contact.contact_time(0.5 * float(mass.min()))
+    limit = t_c / 10.0
+    if contact.gamma_n > 0:
+        limit = min(limit, 1.0 / contact.gamma_n)
+    if run.has("dt") and run.has("steps_per_contact"):
+        run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
+    if run.has("dt"):
+        dt = run.number("dt", lo=0, lo_open=True)
+        if dt > limit:
+            raise run.err("dt", f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time "
+                          f"{t_c:.4g} / 10 of the stiffest contact, or 1 / gamma_n)")
+    else:
+        spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
+        dt = t_c / spc
+        if dt > limit:
+            raise run.err("steps_per_contact", f"gives dt = {dt:.4g}, above the stable limit "
+                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 1/gamma_n)")
+    if run.exactly_one("steps", "duration") == "steps":
+        steps = run.integer("steps", lo=0)
+    else:
+        duration = run.number("duration", lo=0)
+        steps = int(math.ceil(duration / dt - 1e-9))
+    method = run.string("method", "multicolour")
+    try:
+        method = method_name(method)
+    except ValueError as exc:
+        raise run.err("method", str(exc).removeprefix("method: ")) from None
+    threads = run.get("threads", "auto")
+    if threads == "auto":
+        threads = None
+    elif isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise run.err("threads", f"expected \"auto\" or an integer >= 1, got {_show(threads)}")
+    skin = run.number("skin", None, lo=0, lo_open=True)
+    run.finish()
+
+    out = top.table("output") or _Table(ctx, ("output",), {})
+    settings = RunSettings(
+        name=name, steps=steps, method=method, threads=threads,
+        out_dir=out.string("dir", f"out/{name}"),
+        series_every=out.integer("series_every", max(1, steps // 200), lo=1),
+        vtk_every=out.integer("vtk_every", 0, lo=0),
+        checkpoint_every=out.integer("checkpoint_every", 0, lo=0),
+        plot=out.boolean("plot", False),
+    )
+    out.finish()
+    top.finish()
+    return Scene(name=name, description=description, positions=pos, radii=rad, masses=mass,
+                 velocities=vel, box=box, contact=contact, gravity=gravity, dt=float(dt),
+                 skin=skin, settings=settings, path=path, text=text, groups=counts,
+                 key_lines=ctx.lines)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and parse a scene file (relative particle files resolve beside it)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SceneError(f"{p}: cannot read the scene file: {exc.strerror or exc}", file=str(p)) from None
+    return parse_scene(text, str(p), p.parent)

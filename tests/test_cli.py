@@ -1,0 +1,267 @@
+"""python -m dempar run / plot / export-lammps: examples, restarts, Ctrl-C, LAMMPS."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dempar
+from dempar import cli, lammps
+from dempar.output import load_checkpoint, read_pvd, read_series, read_vtp
+from dempar.scenefile import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+SMALL = """\
+name = "small"
+gravity = [0.0, 0.0, -1.0]
+
+[particles]
+kind = "lattice"
+counts = [{nx}, {nx}, {nz}]
+spacing = 1.1
+jitter = 0.01
+radius = 0.5
+mass = 1.0
+
+[contact]
+kn = 2000.0
+gamma_n = 50.0
+
+[box]
+x = {{ kind = "periodic", lo = 0.0, hi = {L} }}
+y = {{ kind = "periodic", lo = 0.0, hi = {L} }}
+z = {{ kind = "walls", lo = 0.0 }}
+
+[run]
+dt = 0.001
+steps = {steps}
+method = "{method}"
+threads = {threads}
+
+[output]
+series_every = 10
+vtk_every = {vtk}
+checkpoint_every = 0
+"""
+
+
+def small_scene(tmp_path, nx=5, nz=4, steps=200, method="multicolour", threads=1, vtk=50,
+                name="small.toml"):
+    p = tmp_path / name
+    p.write_text(SMALL.format(nx=nx, nz=nz, L=1.1 * nx, steps=steps, method=method,
+                              threads=threads, vtk=vtk))
+    return p
+
+
+@pytest.mark.parametrize("name", ["settle", "column_collapse", "collision"])
+def test_examples_run_a_few_steps(tmp_path, name, capsys):
+    out = tmp_path / name
+    rc = cli.main(["run", str(EXAMPLES / f"{name}.toml"), "--steps", "20", "--out", str(out),
+                   "--quiet", "--vtk-every", "10"] + (["--threads", "1"] if name != "settle" else []))
+    assert rc == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "ns per particle-step" in lines[0]
+    sc = load_scene(EXAMPLES / f"{name}.toml")
+    ck = load_checkpoint(out / "checkpoint.npz")
+    assert ck.steps == 20 and ck.meta["settings"]["name"] == sc.name
+    frames = read_pvd(out / f"{sc.name}.pvd")
+    assert len(frames) == 3
+    f = read_vtp(frames[-1][1])
+    assert f["points"].shape == (sc.n, 3)
+    assert {"id", "radius", "velocity", "force"} <= set(f["point_data"])
+    s = read_series(out / "series.csv")
+    assert s[0, 0] == 0 and s[-1, 0] == 20
+
+
+def test_summary_and_progress_messages(tmp_path, capsys):
+    scene = small_scene(tmp_path, steps=30)
+    rc = cli.main(["run", str(scene), "--out", str(tmp_path / "o")])
+    assert rc == 0
+    cap = capsys.readouterr()
+    out = cap.out.strip().splitlines()
+    assert len(out) == 1
+    assert re.search(r"small done: step 30 \(t = 0\.03\); 30 steps in [\d.]+ s, [\d.]+ ns per "
+                     r"particle-step \(100 particles, multicolour, \d+ threads\); \d+ contacts, "
+                     r"\d+ wall contacts, kinetic energy [\d.e+-]+", out[0]), out[0]
+    assert "dempar run small: 100 particles" in cap.err and "output:" in cap.err
+
+
+def test_progress_fallback_meter(monkeypatch, capsys):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_tqdm(name, *a, **k):
+        if name == "tqdm":
+            raise ImportError
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_tqdm)
+    p = cli._Progress(1000, 0, False, "x")
+    p.last -= 100  # pretend the interval has passed
+    p.update(500, "KE 1")
+    p.update(1000, "KE 2")
+    p.close()
+    err = capsys.readouterr().err
+    assert "50.0% 500/1000 steps" in err and "steps/s" in err and "ETA" in err
+    assert "100.0% 1000/1000" in err
+
+
+def state_equal(a, b):
+    sa, sb = a.get_state(), b.get_state()
+    assert sa.keys() == sb.keys()
+    # equal_nan: an open wall side is stored as NaN in "axes"
+    return all(np.array_equal(sa[k], sb[k], equal_nan=sa[k].dtype.kind == "f") for k in sa)
+
+
+@pytest.mark.parametrize("method", ["multicolour", "full-list"])
+def test_restart_is_bitwise(tmp_path, method):
+    scene = small_scene(tmp_path, steps=200, method=method, threads=2)
+    whole = cli.run_scene(scene, out_dir=tmp_path / "whole")
+    half = cli.run_scene(scene, steps=100, out_dir=tmp_path / "split")
+    assert half.steps == 100
+    ck = tmp_path / "split" / "checkpoint.npz"
+    rest = cli.run_scene(restart=ck, steps=200)
+    assert rest.start_step == 100 and rest.steps == 200 and rest.out_dir == ck.parent
+    assert state_equal(whole.system, rest.system)
+    assert whole.system.time == rest.system.time
+    # the bookkeeping continues too: same series and frame index as the single run
+    assert np.array_equal(read_series(tmp_path / "whole" / "series.csv"),
+                          read_series(tmp_path / "split" / "series.csv"))
+    names = lambda d: [(t, p.name) for t, p in read_pvd(d / "small.pvd")]  # noqa: E731
+    assert names(tmp_path / "whole") == names(tmp_path / "split")
+    # and through the command line, from the restart's own final checkpoint
+    rc = cli.main(["run", "--restart", str(ck), "--steps", "220", "--quiet"])
+    assert rc == 0 and load_checkpoint(ck).steps == 220
+
+
+def test_restart_errors(tmp_path, capsys):
+    scene = small_scene(tmp_path, steps=10, vtk=0)
+    cli.run_scene(scene, out_dir=tmp_path / "o")
+    ck = tmp_path / "o" / "checkpoint.npz"
+    assert cli.main(["run", "--restart", str(ck), "--steps", "5"]) == 2
+    assert "past the end step 5" in capsys.readouterr().err
+    raw = ck.read_bytes()
+    ck.write_bytes(raw[: len(raw) // 3])
+    assert cli.main(["run", "--restart", str(ck)]) == 2
+    err = capsys.readouterr().err
+    assert "truncated or corrupt" in err and "Traceback" not in err
+    assert cli.main(["run", str(scene), "--restart", str(ck)]) == 2
+    assert "not both" in capsys.readouterr().err
+
+
+def test_bad_scene_is_one_clear_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(small_scene(tmp_path).read_text().replace("jitter", "jiter"))
+    assert cli.main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"dempar run: error: {bad}:8: particles.jiter: unknown key 'jiter' "
+                   "(did you mean 'jitter'?)")
+
+
+def test_ctrl_c_writes_a_checkpoint(tmp_path):
+    scene = small_scene(tmp_path, nx=8, nz=6, steps=10**7, vtk=0)
+    out = tmp_path / "o"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "dempar", "run", str(scene), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    series = out / "series.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        if series.exists() and len(series.read_text().splitlines()) > 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, stderr
+    assert "interrupted at step" in stdout
+    assert "python -m dempar run --restart" in stderr and "Traceback" not in stderr
+    ck = load_checkpoint(out / "checkpoint.npz")
+    assert 0 < ck.steps < 10**7
+    res = cli.run_scene(restart=out / "checkpoint.npz", steps=ck.steps + 10)
+    assert res.steps == ck.steps + 10
+
+
+def test_plot_writes_a_picture(tmp_path, capsys):
+    scene = small_scene(tmp_path, steps=40, vtk=0)
+    cli.run_scene(scene, out_dir=tmp_path / "o")
+    assert cli.main(["plot", str(tmp_path / "o")]) == 0
+    png = tmp_path / "o" / "snapshot.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    svg = cli.plot_run(scene, tmp_path / "initial.svg")  # a scene file: its initial state
+    assert b"<svg" in svg.read_bytes()[:500]
+
+
+def test_export_lammps_deck(tmp_path, capsys):
+    scene = small_scene(tmp_path, steps=300)
+    out = tmp_path / "lmp"
+    assert cli.main(["export-lammps", str(scene), str(out)]) == 0
+    deck = (out / "in.dempar").read_text().splitlines()
+    assert "pair_style gran/hooke 2000.0 NULL 50.0 NULL 0.0 0" in deck
+    assert "fix wall_z all wall/gran hooke 2000.0 NULL 50.0 NULL 0.0 0 zplane 0.0 NULL" in deck
+    assert "fix integrate all nve/sphere" in deck and "timestep 0.001" in deck
+    assert "boundary p p mm" in deck and "run 300" in deck
+    assert not any(ln.startswith("package omp") for ln in deck)
+    assert any(ln.startswith("fix gravity all gravity 1.0 vector") for ln in deck)
+    assert (out / "scene.data").exists() and "mpirun" in (out / "README.txt").read_text()
+
+
+def test_exported_deck_matches_dempar_in_lammps(tmp_path):
+    ok, why = lammps.find_lammps()
+    if not ok:
+        pytest.skip(f"LAMMPS not usable: {why}")
+    scene = small_scene(tmp_path, nx=6, nz=4, steps=1000, vtk=0)
+    out = tmp_path / "lmp"
+    cli.export_lammps(scene, out)
+    # run the exported files as they are, as one would on a cluster
+    proc = subprocess.run(lammps._launcher() + ["-in", "in.dempar", "-log", "log.lammps",
+                                                "-nocite", "-screen", "none"],
+                          cwd=out, env=lammps._env(lammps._mpi_libdir(), 1),
+                          capture_output=True, text=True, timeout=120)
+    log = (out / "log.lammps").read_text()
+    assert proc.returncode == 0, log[-2000:]
+    m = re.search(r"^DEMPAR_RESULT ke (\S+) erot \S+ contacts (\S+)", log, re.M)
+    ke_l, contacts_l = float(m.group(1)), float(m.group(2)) / 2
+    res = cli.run_scene(scene, out_dir=tmp_path / "own")
+    assert res.steps == 1000 and res.contacts > 50 and res.kinetic_energy > 0
+    assert abs(res.kinetic_energy - ke_l) <= 0.01 * ke_l
+    assert abs(res.contacts - contacts_l) <= 0.01 * contacts_l
+
+
+def test_python_api_matches_a_plain_system(tmp_path):
+    """run_scene is ParticleSystem.step with bookkeeping: same physics bit for bit."""
+    scene = small_scene(tmp_path, steps=50, threads=1, vtk=0)
+    res = cli.run_scene(scene, out_dir=tmp_path / "o")
+    plain = dempar.settle(5, 4)
+    plain.step(50, "multicolour", 1)
+    assert np.array_equal(res.system.positions, plain.positions)
+    assert res.kinetic_energy == pytest.approx(plain.kinetic_energy(), rel=1e-13)
+    assert res.contacts == plain.contacts()
+
+
+def test_unphysical_run_stops_with_a_message(tmp_path, capsys):
+    text = (EXAMPLES / "collision.toml").read_text()
+    text = text.replace("[[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]]", "[[40.0, 0.0, 0.0], [-40.0, 0.0, 0.0]]")
+    scene = tmp_path / "fast.toml"
+    scene.write_text(text)
+    assert cli.main(["run", str(scene), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "simulation stopped: step" in err and "overlap" in err and "Traceback" not in err
+    assert read_series(tmp_path / "o" / "series.csv")[0, 0] == 0
+
+
+def test_help_and_usage(capsys):
+    for cmd in ("run", "plot", "export-lammps"):
+        with pytest.raises(SystemExit) as e:
+            cli.main([cmd, "--help"])
+        assert e.value.code == 0
+    assert "--restart" in capsys.readouterr().out
+    assert cli.main([]) == 2 and cli.main(["nope"]) == 2

@@ -1,0 +1,70 @@
+"""The docs stay true: the API page matches the docstrings, the figures and links exist,
+and the block-sweep facts docs/methods.md states hold."""
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+#: pages other issues write; a link to one that has not landed yet is reported, not failed
+OTHERS = {"docs/benchmarks.md", "docs/accuracy.md", "docs/results"}
+
+
+def _load(path: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_api_page_is_current():
+    gen = _load(DOCS / "gen_api.py", "dempar_gen_api")
+    current = (DOCS / "api.md").read_text()
+    assert current == gen.render(), ("docs/api.md is out of date with the docstrings: "
+                                     "run python docs/gen_api.py")
+
+
+def test_block_sweep_facts_and_figure():
+    bs = _load(DOCS / "figures" / "block_sweep.py", "dempar_block_sweep")
+    # every neighbour cell pair exactly once, disjoint same-colour write sets
+    assert bs.check_block_rule((5, 4, 3)) == (True, 0)               # walled, odd sizes
+    assert bs.check_block_rule((4, 6, 4), (True, True, True)) == (True, 0)
+    # odd periodic counts and 2-cell periodic axes fail (why the grid avoids them)
+    assert bs.check_block_rule((5, 4, 4), (True, False, False))[1] > 0
+    assert bs.check_block_rule((2, 4, 4), (True, False, False))[0] is False
+    # the 13-neighbour half stencil with 8 colours races: hundreds of conflicts
+    assert bs.check_half_stencil((6, 6, 6)) >= 100
+    for ext in ("png", "svg"):
+        f = DOCS / "figures" / f"block_sweep.{ext}"
+        assert f.exists() and f.stat().st_size > 10_000, f
+    assert "figures/block_sweep.png" in (DOCS / "methods.md").read_text()
+
+
+def _links(md: Path):
+    text = md.read_text()
+    text = re.sub(r"```.*?```", "", text, flags=re.S)
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target) or target.startswith("#"):
+            continue
+        yield target.split("#")[0]
+
+
+@pytest.mark.parametrize("md", ["README.md", "docs/index.md", "docs/getting-started.md",
+                                "docs/methods.md"])
+def test_links_resolve(md):
+    page = ROOT / md
+    missing, pending = [], []
+    for target in _links(page):
+        path = (page.parent / target).resolve()
+        if not path.exists():
+            rel = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else target
+            (pending if rel in OTHERS else missing).append(rel)
+    assert not missing, f"{md}: broken links {missing}"
+    if pending:
+        pytest.skip(f"{md}: pages from other issues not written yet: "
+                    f"{', '.join(sorted(set(pending)))}")

@@ -1,0 +1,175 @@
+"""ParaView output read back, and checkpoints: exact, atomic, and refused when damaged."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import dempar
+from dempar.output import (CheckpointError, VTKSeries, atomic_write, load_checkpoint, read_pvd,
+                           read_series, read_vtp, save_checkpoint, write_pvd, write_series,
+                           write_vtp)
+
+
+@pytest.fixture(scope="module")
+def bed():
+    b = dempar.random_dense(120, seed=2, friction=0.5)
+    b.step(30, threads=1)
+    return b
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_vtp_round_trip(tmp_path, binary):
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3))
+    data = {"id": np.arange(50, dtype=np.int64), "radius": rng.uniform(0.3, 0.6, 50),
+            "velocity": rng.normal(size=(50, 3)), "flag": np.arange(50) % 2 == 0,
+            "small": np.arange(50, dtype=np.int32)}
+    path = write_vtp(tmp_path / "f.vtp", pts, data, {"TimeValue": 1.25}, binary=binary)
+    back = read_vtp(path)
+    assert np.array_equal(back["points"], pts)
+    for k, v in data.items():
+        assert np.array_equal(back["point_data"][k], v), k
+    assert back["point_data"]["small"].dtype == np.int32
+    assert back["field_data"]["TimeValue"].tolist() == [1.25]
+    assert np.array_equal(back["connectivity"], np.arange(50))
+    assert np.array_equal(back["offsets"], np.arange(1, 51))
+    head = path.read_bytes()[:300].decode(errors="replace")
+    assert 'type="PolyData"' in head and 'header_type="UInt64"' in head
+
+
+def test_vtp_rejects_truncated_file(tmp_path):
+    path = write_vtp(tmp_path / "f.vtp", np.zeros((20, 3)), {"r": np.ones(20)})
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) - 200])
+    with pytest.raises(ValueError, match="past the end|malformed"):
+        read_vtp(path)
+
+
+def test_frames_and_pvd_of_a_system(tmp_path, bed):
+    series = VTKSeries(tmp_path, "bed")
+    series.add(0, 0.0, bed)
+    series.add(30, 0.015, bed)
+    entries = read_pvd(series.pvd)
+    assert [t for t, _ in entries] == [0.0, 0.015]
+    frame = read_vtp(entries[-1][1])
+    pd = frame["point_data"]
+    assert set(pd) == {"id", "radius", "mass", "velocity", "speed", "force", "angular_velocity"}
+    assert np.array_equal(frame["points"], bed.positions)
+    assert np.array_equal(pd["radius"], bed.radii)
+    assert np.array_equal(pd["velocity"], bed.velocities)
+    assert np.array_equal(pd["force"], bed.forces)
+    assert np.array_equal(pd["angular_velocity"], bed.angular_velocities)
+    assert np.array_equal(pd["id"], np.arange(bed.n))
+    # a restart index drops frames past the checkpoint
+    again = VTKSeries(tmp_path, "bed", series.entries, keep_until=10)
+    assert [e[0] for e in again.entries] == [0]
+
+
+def test_vtk_library_reads_the_files(tmp_path, bed):
+    vtk = pytest.importorskip("vtk", reason="the vtk package is not installed; the files are "
+                              "checked with dempar's own reader above")
+    series = VTKSeries(tmp_path, "bed")
+    series.add(0, 0.0, bed)
+    r = vtk.vtkXMLPolyDataReader()
+    r.SetFileName(str(tmp_path / "frames" / "bed_000000000.vtp"))
+    r.Update()
+    out = r.GetOutput()
+    assert out.GetNumberOfPoints() == bed.n
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    assert np.array_equal(vtk_to_numpy(out.GetPointData().GetArray("radius")), bed.radii)
+    assert np.array_equal(vtk_to_numpy(out.GetPoints().GetData()), bed.positions)
+    p = vtk.vtkPVDReader() if hasattr(vtk, "vtkPVDReader") else None
+    if p is not None:  # only in ParaView's VTK
+        p.SetFileName(str(series.pvd))
+        p.Update()
+
+
+def test_pvd_and_series_files(tmp_path):
+    write_pvd(tmp_path / "a.pvd", [(0.0, "frames/a_0.vtp"), (0.5, "frames/a_1.vtp")])
+    assert [(t, p.name) for t, p in read_pvd(tmp_path / "a.pvd")] == [(0.0, "a_0.vtp"),
+                                                                      (0.5, "a_1.vtp")]
+    rows = [[0, 0.0, 1.5, 0.0, 3, 1], [10, 0.1, 0.25, 0.125, 7, 2]]
+    write_series(tmp_path / "s.csv", rows)
+    assert np.array_equal(read_series(tmp_path / "s.csv"), np.array(rows, dtype=float))
+
+
+def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
+    ref = dempar.ParticleSystem.from_state(bed.get_state())
+    path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
+                           series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]],
+                           scene_text="# scene\n")
+    ck = load_checkpoint(path)
+    assert ck.steps == 30 and ck.meta["settings"]["steps"] == 60
+    assert ck.meta["scene_text"] == "# scene\n" and ck.meta["frames"] == [[0, 0.0, "x.vtp"]]
+    assert ck.series.shape == (1, 6)
+    assert np.array_equal(ck.caller_order("radius"), bed.radii)
+    assert np.array_equal(ck.caller_order("mass"), bed.masses)
+    restored = ck.system()
+    ref.step(25, threads=1)
+    restored.step(25, threads=1)
+    a, b = ref.get_state(), restored.get_state()
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+    assert not [p for p in os.listdir(tmp_path) if ".tmp" in p]
+
+
+def test_damaged_checkpoints_are_refused(tmp_path, bed):
+    path = save_checkpoint(tmp_path / "ck.npz", bed)
+    raw = path.read_bytes()
+    bad = tmp_path / "bad.npz"
+    for cut in (len(raw) // 2, len(raw) - 10, 100):
+        bad.write_bytes(raw[:cut])
+        with pytest.raises(CheckpointError, match="truncated or corrupt"):
+            load_checkpoint(bad)
+    # a flipped byte inside the array data (zip CRC or checksum catches it)
+    flip = bytearray(raw)
+    flip[len(raw) // 2] ^= 0xFF
+    bad.write_bytes(bytes(flip))
+    with pytest.raises(CheckpointError):
+        load_checkpoint(bad)
+    # a well-formed file whose arrays no longer match their checksum
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["state.v"] = arrays["state.v"].copy()
+    arrays["state.v"][0, 0] += 1e-12
+    np.savez(bad, **arrays)
+    with pytest.raises(CheckpointError, match="checksum mismatch"):
+        load_checkpoint(bad)
+    # not a checkpoint at all
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(CheckpointError, match="not a dempar checkpoint"):
+        load_checkpoint(bad)
+    bad.write_text("hello")
+    with pytest.raises(CheckpointError):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.npz")
+    # a newer format version
+    arrays = {k: v for k, v in np.load(path).items()}
+    meta = json.loads(arrays["meta"].tobytes())
+    meta["version"] = 99
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    from dempar.output import _digest
+
+    arrays.pop("checksum")
+    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
+    np.savez(bad, **arrays)
+    with pytest.raises(CheckpointError, match="version 99"):
+        load_checkpoint(bad)
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    target = tmp_path / "x.txt"
+    target.write_text("old")
+
+    def boom(fh):
+        fh.write("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, boom, mode="w")
+    assert target.read_text() == "old"
+    assert os.listdir(tmp_path) == ["x.txt"]

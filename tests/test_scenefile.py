@@ -1,0 +1,194 @@
+"""Scene files: parsing, generators, and errors that name file, line and key."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dempar
+from dempar.scenefile import SceneError, load_scene, parse_scene
+from dempar.scenes import settle_positions
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+BASE = """\
+gravity = [0.0, 0.0, -1.0]
+
+[particles]
+kind = "lattice"
+counts = [4, 4, 3]
+spacing = 1.1
+jitter = 0.01
+radius = 0.5
+mass = 1.0
+
+[contact]
+kn = 2000.0
+gamma_n = 50.0
+
+[box]
+x = { kind = "periodic", lo = 0.0, hi = 4.4 }
+y = { kind = "periodic", lo = 0.0, hi = 4.4 }
+z = { kind = "walls", lo = 0.0 }
+
+[run]
+dt = 0.001
+steps = 20
+"""
+
+
+def parse(text, **kw):
+    return parse_scene(text, "scene.toml", **kw)
+
+
+def test_lattice_is_the_settle_bed_bit_for_bit():
+    sc = parse(BASE)
+    assert sc.n == 48
+    assert np.array_equal(sc.positions, settle_positions(4, 3))
+    a = sc.build()
+    b = dempar.settle(4, 3)
+    a.step(20, threads=1)
+    b.step(20, threads=1)
+    assert np.array_equal(a.positions, b.positions)
+    assert sc.settings.steps == 20 and sc.settings.method == "multicolour"
+    assert sc.settings.threads is None and sc.settings.out_dir == "out/scene"
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)
+def test_examples_parse(path):
+    sc = load_scene(path)
+    assert sc.n >= 2 and sc.settings.steps > 0
+    sc.build()
+
+
+def test_dt_rule_and_duration():
+    text = BASE.replace("dt = 0.001\nsteps = 20", "steps_per_contact = 50\nduration = 0.3")
+    sc = parse(text)
+    t_c = dempar.ContactModel(2000.0, 50.0).contact_time(0.5)
+    assert sc.dt == pytest.approx(t_c / 50, rel=1e-15)
+    assert sc.settings.steps == int(np.ceil(0.3 / sc.dt))
+
+
+def test_random_generator_no_overlap_and_periodic():
+    text = """\
+[[particles]]
+kind = "random"
+count = 200
+lo = [0.0, 0.0, 0.0]
+hi = [6.0, 6.0, 8.0]
+radius_range = [0.3, 0.5]
+density = 1.0
+seed = 7
+velocity = [0.0, 0.0, -0.5]
+
+[[particles]]
+kind = "list"
+positions = [[3.0, 3.0, 9.0]]
+radii = [0.5]
+masses = [2.0]
+
+[contact]
+kn = 2000.0
+gamma_n = 50.0
+
+[box]
+x = { kind = "periodic", lo = 0.0, hi = 6.0 }
+y = { kind = "walls", lo = 0.0, hi = 6.0 }
+z = { kind = "walls", lo = 0.0 }
+
+[run]
+steps = 1
+"""
+    sc = parse(text)
+    assert sc.n == 201
+    p, r = sc.positions[:200], sc.radii[:200]
+    assert r.min() >= 0.3 and r.max() <= 0.5
+    d = p[:, None, :] - p[None, :, :]
+    d[..., 0] -= 6.0 * np.round(d[..., 0] / 6.0)
+    dist = np.sqrt((d**2).sum(-1)) + np.eye(200) * 10
+    assert np.all(dist >= r[:, None] + r[None, :])
+    assert np.all(p[:, 1] - r >= 0) and np.all(p[:, 1] + r <= 6.0)
+    assert np.all(p[:, 2] - r >= 0) and np.all(p[:, 2] + r <= 8.0)
+    assert np.allclose(sc.masses[:200], 4 / 3 * np.pi * r**3)
+    assert sc.masses[200] == 2.0
+    assert np.all(sc.velocities[:200, 2] == -0.5) and np.all(sc.velocities[200] == 0)
+    assert parse(text).positions.tobytes() == sc.positions.tobytes()  # seeded
+
+
+def test_file_particles_npz_and_csv(tmp_path):
+    pos = np.array([[0.0, 0.0, 0.5], [1.5, 0.0, 0.5], [0.0, 1.5, 0.6]])
+    np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.6],
+             velocities=[[1.0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    (tmp_path / "bed.csv").write_text("x,y,z,radius,mass\n# comment\n0,0,0.5,0.5,1\n"
+                                      "1.5,0,0.5,0.5,2\n0,1.5,0.6,0.6,3\n")
+    common = """
+[contact]
+kn = 2000.0
+gamma_n = 50.0
+[box]
+z = { kind = "walls", lo = 0.0 }
+[run]
+steps = 5
+"""
+    a = parse_scene('[particles]\nkind = "file"\npath = "bed.npz"\ndensity = 1.0\n' + common,
+                    str(tmp_path / "a.toml"))
+    assert np.array_equal(a.positions, pos) and a.velocities[0, 0] == 1.0
+    b = parse_scene('[particles]\nkind = "file"\npath = "bed.csv"\n' + common,
+                    str(tmp_path / "b.toml"))
+    assert np.array_equal(b.positions, pos) and list(b.masses) == [1.0, 2.0, 3.0]
+    b.build().step(5)
+
+
+def where(text, **kw):
+    with pytest.raises(SceneError) as e:
+        parse(text, **kw).build()
+    return e.value
+
+
+def test_unknown_key_names_file_line_and_key():
+    err = where(BASE.replace("jitter = 0.01", "jiter = 0.01"))
+    assert str(err).startswith("scene.toml:7: particles.jiter: unknown key 'jiter'")
+    assert "did you mean 'jitter'" in str(err)
+    assert err.line == 7 and err.key == "particles.jiter"
+
+
+@pytest.mark.parametrize("old,new,line,key,words", [
+    ("counts = [4, 4, 3]", "counts = [4, 4]", 5, "particles.counts", "3 integers"),
+    ("kn = 2000.0", "kn = -1.0", 12, "contact.kn", "> 0"),
+    ("kn = 2000.0", 'kn = "stiff"', 12, "contact.kn", "finite number"),
+    ('kind = "lattice"', 'kind = "hexagonal"', 4, "particles.kind", "'lattice'"),
+    ("dt = 0.001", "dt = 0.05", 21, "run.dt", "stable limit"),
+    ("steps = 20", "steps = 20\nmethod = \"fastest\"", 23, "run.method", "multicolour"),
+    ("steps = 20", "steps = 20\nthreads = 0", 23, "run.threads", "auto"),
+    ('y = { kind = "periodic", lo = 0.0, hi = 4.4 }',
+     'y = { kind = "periodic", lo = 0.0, hi = 4.4, high = 2 }', 17, "box.y.high", "unknown key"),
+    ('z = { kind = "walls", lo = 0.0 }', 'z = { kind = "walls", lo = 1.0 }', None,
+     "particles", "below the z wall"),
+    ('z = { kind = "walls", lo = 0.0 }', 'z = { kind = "walls", lo = 0.0 }\nw = 1', 19,
+     "box.w", "unknown key"),
+    ("gravity = [0.0, 0.0, -1.0]", "gravity = [0.0, -1.0]", 1, "gravity", "3 numbers"),
+    ("mass = 1.0", "mass = 1.0\ndensity = 2.0", 10, "particles.density", "not both"),
+    ("dt = 0.001", "dt = 0.001\nsteps_per_contact = 40", 22, "run.steps_per_contact", "not both"),
+    ("steps = 20", "steps = 20.5", 22, "run.steps", "integer"),
+    ("[run]", "[output]\nvtk_every = -1\n[run]", 21, "output.vtk_every", ">= 0"),
+])
+def test_bad_values_name_line_and_key(old, new, line, key, words):
+    assert old in BASE
+    err = where(BASE.replace(old, new, 1))
+    msg = str(err)
+    assert key in msg and words in msg, msg
+    if line is not None:
+        assert msg.startswith(f"scene.toml:{line}: "), msg
+
+
+def test_missing_tables_and_bad_toml():
+    assert "missing table [contact]" in str(where(BASE.replace("[contact]", "[contactx]")))
+    e = where(BASE.replace("mass = 1.0", "mass = = 1.0"))
+    assert str(e).startswith("scene.toml:9: not valid TOML")
+    e = where(BASE.replace("steps = 20", ""))
+    assert "exactly one of 'steps' or 'duration'" in str(e)
+
+
+def test_load_scene_missing_file(tmp_path):
+    with pytest.raises(SceneError, match="cannot read the scene file"):
+        load_scene(tmp_path / "nope.toml")
