@@ -150,10 +150,11 @@ def test_dt_above_the_limit_is_refused(contact):
 
 
 def test_settle_bed_at_the_limit_stays_bounded():
-    """settle law, dt = 0.99 x limit (t_c/10 = 5.4e-3): 3,000 steps, energy never rises.
+    """settle law, dt = 0.99 x limit (0.25/gamma_n = 5e-3): 3,000 steps, energy never rises.
 
-    Observed: mechanical energy falls from 316.8 to 209.1; the largest rise
-    between checkpoints is 1e-13 (round-off).
+    Observed: mechanical energy falls from 316.8 to 209.4 and falls between every
+    pair of checkpoints (before the limit change, at 0.99 x t_c/10 = 5.35e-3: to
+    209.1, the largest rise 1e-13, round-off).
     """
     limit = dempar.settle(6, 4).max_stable_dt()
     s = dempar.settle(6, 4, dt=0.99 * limit)
@@ -178,10 +179,11 @@ def test_crystal_at_the_limit_stays_bounded_settle_law():
 def test_strongly_damped_crystal_at_the_limit_stays_bounded(gamma_n):
     """Physically the energy of a damped crystal without gravity can only fall.
 
-    Today at 0.99 x max_stable_dt: gamma_n = 200 (limit t_c/10 = 4.97e-3) overlaps
-    blow up within 24 steps; gamma_n = 1000 (limit 1/gamma_n) by step 153; the
-    energy of gamma_n = 400 rises from 2.5 to 397.  With 0.25/gamma_n (or 0.5)
-    every case from gamma_n = 100 to 10,000 falls to the crystal's static 1.536.
+    With the old limit min(t_c/10, 1/gamma_n), 0.99 x the limit diverged:
+    gamma_n = 200 (t_c/10 = 4.97e-3 bound) blew up to a 50% overlap in 24 steps,
+    gamma_n = 1000 (1/gamma_n) by step 153, and the energy of gamma_n = 400 rose
+    from 2.5 to 397.  With 0.25/gamma_n every case from gamma_n = 100 to 10,000
+    falls to the crystal's static 1.536.
     """
     s = fcc_crystal(ContactModel(2000.0, gamma_n), 0.99)
     e0 = mechanical_energy(s)
@@ -225,8 +227,9 @@ def test_violent_impact_is_a_clear_error(speed, skin):
 
 @pytest.mark.parametrize("speed,skin", [(20.0, 0.3), (15.0, 0.3), (30.0, 2.0), (60.0, 2.0)])
 def test_overlap_beyond_half_radius_never_passes_silently(speed, skin):
-    """Observed today: worst overlap 0.367 (20, 0.3), 0.280 (15, 0.3), 0.57 (30, 2.0);
-    at (60, 2.0) the spheres cross (final x0 = 3.69 > x1 = -2.49) with no error."""
+    """Before the check moved into the force loop (it ran at list rebuilds only) these
+    passed unreported: worst overlap 0.367 (20, 0.3), 0.280 (15, 0.3), 0.57 (30, 2.0);
+    at (60, 2.0) the spheres crossed (final x0 = 3.69 > x1 = -2.49)."""
     s, exc, worst = run_head_on(speed, skin)
     if exc is None:
         assert worst <= 0.25, f"overlap {worst:.3f} (> half the radius) was never reported"
@@ -254,31 +257,44 @@ def test_construction_refuses_coincident_and_deep_overlaps():
         s.positions = [[0, 0, 0], [0, 0, 0]]
 
 
-def test_pair_law_gives_zero_force_at_zero_distance():
-    """Reach exactly coincident centres inside the kernels (no list rebuild between).
+def coincident_pair():
+    """Two spheres whose centres coincide exactly after 2 steps, with no list rebuild.
 
     dt = 2**-8 and speed 128 move each sphere by exactly 0.5 per step: distance 2,
-    1 (touching: no force), 0 (coincident), then apart.  With a skin of 3 no rebuild
-    happens, so the overlap check never sees it; the pair law must give zero force
-    (no NaN) at zero distance.  (The overlap check in the force loop may report it as an overlap error
-    instead; both are accepted.)
+    1 (touching: no force), 0 (coincident), then apart.  A skin of 3 means no
+    rebuild happens in between, so only a check in the force loop can see it.
     """
-    dt = 2.0**-8
-    s = ParticleSystem([[-1.0, 0, 0], [1.0, 0, 0]], [0.5, 0.5], [1.0, 1.0],
-                       [[128.0, 0, 0], [-128.0, 0, 0]], contact=SETTLE_CONTACT, dt=dt, skin=3.0)
+    return ParticleSystem([[-1.0, 0, 0], [1.0, 0, 0]], [0.5, 0.5], [1.0, 1.0],
+                          [[128.0, 0, 0], [-128.0, 0, 0]], contact=SETTLE_CONTACT,
+                          dt=2.0**-8, skin=3.0)
+
+
+def test_pair_law_gives_zero_force_at_zero_distance():
+    """At exactly zero distance no normal is defined: the pair law gives zero force.
+
+    Whether or not the step also reports the overlap (see the next test), the force
+    evaluated at the coincident state is exactly zero and nothing is NaN.
+    """
+    s = coincident_pair()
     try:
         s.step(2, "full-list", 1)
     except SimulationError as exc:
         assert exc.reason == "overlap" and set(exc.particles) == {0, 1}
-        assert np.isfinite(s.positions).all() and np.isfinite(s.velocities).all()
-        return
     x = s.positions
     assert np.array_equal(x[0], x[1])                  # exactly coincident
-    for m in METHODS:
-        assert np.array_equal(s.compute_forces(m, 2), np.zeros((2, 3)))
+    assert np.array_equal(s.forces, np.zeros((2, 3)))  # the evaluation at that state
     f_ref, _ = reference.forces(s)
     assert np.array_equal(f_ref, np.zeros((2, 3)))
     np.testing.assert_array_equal(s.velocities, [[128.0, 0, 0], [-128.0, 0, 0]])
+    assert np.isfinite(s.positions).all() and np.isfinite(s.velocities).all()
+
+
+def test_coincident_centres_between_rebuilds_are_an_overlap_error():
+    s = coincident_pair()
+    with pytest.raises(SimulationError) as e:
+        s.step(4, "full-list", 1)
+    assert e.value.reason == "overlap" and set(e.value.particles) == {0, 1}
+    assert e.value.step == 2
 
 
 # --------------------------------------------------------------- a clump in one cell

@@ -307,8 +307,11 @@ cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entr
     cdef double r, rinv, rsqinv, vr1, vr2, vr3, vnnr, meff, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
     cdef double vrel, fn, fs, ft, fs1, fs2, fs3
-    # coincident centres define no normal: no force (the list build reports them)
-    if rsq >= radsum*radsum or rsq == 0.0:
+    if rsq >= radsum*radsum:
+        return False
+    # coincident centres define no normal: no force, and an overlap error
+    if rsq == 0.0:
+        set_err(st.owner, E_OVERLAP, a.i, j, radsum)
         return False
     r = sqrt(rsq)
     # deeper than half the smaller radius: the time step cannot resolve this impact

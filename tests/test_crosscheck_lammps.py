@@ -1,0 +1,85 @@
+"""Trajectory comparison with LAMMPS (gran/hooke, fix wall/gran hooke, fix nve/sphere).
+
+The scenes and the comparison are ``dempar.bench.accuracy.crosscheck`` — the same
+code ``python -m dempar.bench accuracy --lammps`` runs.  Every test skips, with
+the reason shown by ``pytest -rs``, when the optional ``lammps`` + ``mpich``
+packages are not usable here; none passes without running LAMMPS.
+
+Observed when written (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
+pair, wall and oblique-friction agree to 0 (positions) and 5e-17 (velocities)
+relative over every step of the collision; settle1000 to 1.2e-14 relative
+(1.3e-13 absolute) in positions after 2,000 steps with KE, mean height and the
+contact count equal to 12 digits.
+"""
+
+import numpy as np
+import pytest
+
+from dempar import lammps
+from dempar.bench import accuracy
+
+
+@pytest.fixture(scope="module")
+def lammps_ok():
+    ok, why = lammps.find_lammps()
+    if not ok:
+        pytest.skip(f"LAMMPS not usable, cross-check not run: {why}")
+    return why
+
+
+@pytest.fixture(scope="module")
+def results(lammps_ok, tmp_path_factory):
+    cache = {}
+
+    def get(name, **kw):
+        key = (name, tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = accuracy.crosscheck(name, workdir=tmp_path_factory.mktemp(name), **kw)
+        return cache[key]
+
+    return get
+
+
+@pytest.mark.parametrize("name", ["pair", "wall", "oblique-friction"])
+def test_collision_trajectories_match_lammps(results, name):
+    r = results(name)
+    assert r["frames"] == r["steps"] + 1            # every step of the collision
+    assert r["max_rel_dx"] < 1e-8, r
+    assert r["max_rel_dv"] < 1e-8, r
+    # the collision happened and dissipated energy in both codes
+    assert r["ke_dempar"] < 0.9 * r["ke_initial"] or name == "wall"
+    assert r["ke_rel_diff"] < 1e-8
+    if name == "oblique-friction":
+        assert r["final_max_abs_domega"] < 1e-8
+
+
+@pytest.mark.parametrize("name", ["settle1000", "settle1000-friction"])
+def test_settle_bed_matches_lammps_particle_by_particle(results, name):
+    """1,000 spheres, 2,000 steps (LAMMPS: 1,000, then ``run 1000 pre no``)."""
+    r = results(name)
+    assert r["n"] == 1000 and r["steps"] == 2000 and r["warmup_then_pre_no"] == 1000
+    assert r["frames"] == 5                         # steps 0, 500, ..., 2000
+    assert r["max_abs_dx"] < 1e-6, r                # each particle, each frame
+    assert r["max_rel_dv"] < 1e-6, r
+    assert r["ke_rel_diff"] < 1e-8
+    assert r["mean_z_diff"] < 1e-8
+    assert r["contacts_dempar"] == r["contacts_lammps"] > 100
+    if name.endswith("friction"):
+        assert r["final_max_abs_domega"] < 1e-6
+
+
+def test_other_methods_and_threads_match_lammps_too(results):
+    """The comparison is not special to one method: full-list, and atomic on 2 threads."""
+    for method, threads in (("full-list", 1), ("atomic", 2)):
+        r = results("settle1000", method=method, threads=threads)
+        assert r["max_abs_dx"] < 1e-6 and r["contacts_dempar"] == r["contacts_lammps"]
+
+
+def test_crosscheck_scenes_are_the_documented_ones():
+    scenes = accuracy.crosscheck_scenes()
+    assert set(scenes) == {"pair", "wall", "oblique-friction", "settle1000",
+                           "settle1000-friction"}
+    s = scenes["settle1000"][0]()
+    assert s.n == 1000 and s.dt == 0.001
+    assert s.contact.kn == 2000.0 and s.contact.gamma_n == 50.0
+    np.testing.assert_array_equal(s.gravity, [0, 0, -1])
