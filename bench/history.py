@@ -1,0 +1,112 @@
+"""What each optimisation bought: build several commits side by side and time them in one run.
+
+    python bench/history.py --out docs/results/<machine>/history [--size small] [--commits A B ...]
+
+Each commit is checked out into a temporary git worktree, compiled in place with
+the same compiler flags, and timed on the same warmed ``settle`` state in the same
+invocation, repeats interleaved across commits (A B C A B C ...) so that machine
+noise hits all of them alike.  Medians and min-max are reported in ns per
+particle-step.  The default commits are the optimisation steps of the kernels
+(see docs/performance.md for what each one changed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: (commit, what it changed), oldest first; HEAD is the working tree's commit
+DEFAULT_COMMITS = [
+    ("84a0f6b", "first correct version: two-pass list build over 27 cells, multicolour by blocks, prange loops"),
+    ("1b7cc0e", "single-pass list build over the 14 higher cells, flat multicolour rows, fused walls+gravity+kick, per-thread workers"),
+    ("HEAD", "parallel wrap/binning/reorder at rebuilds, overlap check in the pair law"),
+]
+
+TIMER = textwrap.dedent('''
+    import json, sys, time, dempar
+    size, steps, warmup, methods, threads, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), [int(t) for t in sys.argv[5].split(",")], int(sys.argv[6])
+    bed = dempar.settle(size=size)
+    bed.step(warmup, "multicolour", 1)
+    out = {}
+    for m in methods:
+        for t in threads:
+            c = bed.copy(); c.step(1, m, t)
+            t0 = time.perf_counter(); c.step(steps, m, t); dt = time.perf_counter() - t0
+            out[f"{m}@{t}"] = 1e9 * dt / (steps * bed.n)
+    print(json.dumps(out))
+''')
+
+
+def build(commit: str, workdir: Path) -> Path:
+    sha = subprocess.check_output(["git", "-C", str(ROOT), "rev-parse", "--short", commit], text=True).strip()
+    tree = workdir / sha
+    if not tree.exists():
+        subprocess.check_call(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), sha],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.check_call([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=tree,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return tree
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
+    p.add_argument("--size", default="small", help="settle size (default small)")
+    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
+    p.add_argument("--warmup", type=int, default=3000, help="warm-up steps (default 3000)")
+    p.add_argument("--methods", default="multicolour,private", help="comma-separated methods")
+    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default 5)")
+    p.add_argument("--commits", nargs="*", help="commits to compare (default: the optimisation steps)")
+    args = p.parse_args(argv)
+    commits = [(c, "") for c in args.commits] if args.commits else DEFAULT_COMMITS
+    samples: dict[str, dict[str, list[float]]] = {}
+    with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
+        trees = []
+        try:
+            for c, _ in commits:
+                print(f"building {c} ...", file=sys.stderr)
+                trees.append(build(c, Path(tmp)))
+            for r in range(args.repeats):
+                for (c, _), tree in zip(commits, trees):
+                    env = dict(os.environ, PYTHONPATH=str(tree / "src"))
+                    res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
+                                          str(args.warmup), args.methods, args.threads, "1"],
+                                         env=env, capture_output=True, text=True, check=True, cwd=tmp)
+                    for k, v in json.loads(res.stdout).items():
+                        samples.setdefault(c, {}).setdefault(k, []).append(v)
+                print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)
+        finally:
+            for tree in trees:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    keys = list(next(iter(samples.values())))
+    result = {"size": args.size, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+              "commits": [{"commit": c, "change": d,
+                           "ns_per_particle_step": {k: {"median": statistics.median(samples[c][k]),
+                                                        "min": min(samples[c][k]), "max": max(samples[c][k])}
+                                                    for k in keys}} for c, d in commits]}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+    lines = [f"ns per particle-step, settle {args.size}, median of {args.repeats} interleaved repeats "
+             f"(min-max), {args.steps} steps after {args.warmup} warm-up steps", "",
+             "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
+    for row in result["commits"]:
+        cells = [f"{v['median']:.1f} ({v['min']:.1f}-{v['max']:.1f})" for v in row["ns_per_particle_step"].values()]
+        lines.append(f"| {row['commit']} | {row['change']} | " + " | ".join(cells) + " |")
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
