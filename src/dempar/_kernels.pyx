@@ -296,39 +296,26 @@ cdef inline void load_row(model_t* tag, const Ctx* st, int i, Row* a) noexcept n
         a.wx = st.om[3*i]; a.wy = st.om[3*i+1]; a.wz = st.om[3*i+2]
 
 
-cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entry_t code,
-                          Pair* p) noexcept nogil:
-    """LAMMPS gran/hooke between row particle a and the image of j; False when not touching."""
-    cdef double delx = a.x - st.x[3*j] - st.shift[3*code]
-    cdef double dely = a.y - st.x[3*j+1] - st.shift[3*code+1]
-    cdef double delz = a.z - st.x[3*j+2] - st.shift[3*code+2]
-    cdef double rsq = delx*delx + dely*dely + delz*delz
-    cdef double radsum = a.r + st.rad[j]
-    cdef double r, rinv, rsqinv, vr1, vr2, vr3, vnnr, meff, damp, ccel
+cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, double delz,
+                       double rsq, double r, double radsum, double meff,
+                       double vr1, double vr2, double vr3,
+                       double sw1, double sw2, double sw3, Pair* p) noexcept nogil:
+    """The contact law, LAMMPS gran/hooke, for a touching pair or a wall contact.
+
+    del: centre-to-centre vector (wall to centre for a wall), r = |del|, radsum the
+    contact distance, vr the relative velocity, sw = r_i w_i + r_j w_j (friction only).
+    Writes the force on the first body and the torque factor into p.
+    """
+    cdef double rinv, rsqinv, vnnr, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
     cdef double vrel, fn, fs, ft, fs1, fs2, fs3
-    if rsq >= radsum*radsum:
-        return False
-    # coincident centres define no normal: no force, and an overlap error
-    if rsq == 0.0:
-        set_err(st.owner, E_OVERLAP, a.i, j, radsum)
-        return False
-    r = sqrt(rsq)
-    # deeper than half the smaller radius: the time step cannot resolve this impact
-    if radsum - r > 0.5 * (a.r if a.r < st.rad[j] else st.rad[j]):
-        set_err(st.owner, E_OVERLAP, a.i, j, radsum - r)
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
-    # relative translational velocity
-    vr1 = a.vx - st.v[3*j]
-    vr2 = a.vy - st.v[3*j+1]
-    vr3 = a.vz - st.v[3*j+2]
     # normal component
     vnnr = vr1*delx + vr2*dely + vr3*delz
-    meff = a.m * st.mass[j] / (a.m + st.mass[j])
     # normal force = Hookean spring + normal velocity damping
-    damp = meff * st.gn * vnnr * rsqinv
-    ccel = st.kn * (radsum - r) * rinv - damp
+    damp = meff * c.gn * vnnr * rsqinv
+    ccel = c.kn * (radsum - r) * rinv - damp
     if model_t is Frictionless:
         p.fx = delx * ccel
         p.fy = dely * ccel
@@ -342,17 +329,17 @@ cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entr
         vt2 = vr2 - vn2
         vt3 = vr3 - vn3
         # relative rotational velocity
-        wr1 = (a.r * a.wx + st.rad[j] * st.om[3*j]) * rinv
-        wr2 = (a.r * a.wy + st.rad[j] * st.om[3*j+1]) * rinv
-        wr3 = (a.r * a.wz + st.rad[j] * st.om[3*j+2]) * rinv
+        wr1 = sw1 * rinv
+        wr2 = sw2 * rinv
+        wr3 = sw3 * rinv
         # relative velocity at the contact point
         vtr1 = vt1 - (delz*wr2 - dely*wr3)
         vtr2 = vt2 - (delx*wr3 - delz*wr1)
         vtr3 = vt3 - (dely*wr1 - delx*wr2)
         vrel = sqrt(vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3)
         # tangential damping capped by Coulomb friction
-        fn = st.xmu * fabs(ccel * r)
-        fs = meff * st.gt * vrel
+        fn = c.xmu * fabs(ccel * r)
+        fs = meff * c.gt * vrel
         if vrel != 0.0:
             ft = (fn if fn < fs else fs) / vrel
         else:
@@ -366,6 +353,34 @@ cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entr
         p.tx = rinv * (dely*fs3 - delz*fs2)
         p.ty = rinv * (delz*fs1 - delx*fs3)
         p.tz = rinv * (delx*fs2 - dely*fs1)
+
+
+cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entry_t code,
+                          Pair* p) noexcept nogil:
+    """The contact law between row particle a and the image of j; False when not touching."""
+    cdef double delx = a.x - st.x[3*j] - st.shift[3*code]
+    cdef double dely = a.y - st.x[3*j+1] - st.shift[3*code+1]
+    cdef double delz = a.z - st.x[3*j+2] - st.shift[3*code+2]
+    cdef double rsq = delx*delx + dely*dely + delz*delz
+    cdef double radsum = a.r + st.rad[j]
+    cdef double r, sw1 = 0.0, sw2 = 0.0, sw3 = 0.0
+    if rsq >= radsum*radsum:
+        return False
+    # coincident centres define no normal: no force, and an overlap error
+    if rsq == 0.0:
+        set_err(st.owner, E_OVERLAP, a.i, j, radsum)
+        return False
+    r = sqrt(rsq)
+    # deeper than half the smaller radius: the time step cannot resolve this impact
+    if radsum - r > 0.5 * (a.r if a.r < st.rad[j] else st.rad[j]):
+        set_err(st.owner, E_OVERLAP, a.i, j, radsum - r)
+    if model_t is Frictional:
+        sw1 = a.r * a.wx + st.rad[j] * st.om[3*j]
+        sw2 = a.r * a.wy + st.rad[j] * st.om[3*j+1]
+        sw3 = a.r * a.wz + st.rad[j] * st.om[3*j+2]
+    hooke(tag, st, delx, dely, delz, rsq, r, radsum,
+          a.m * st.mass[j] / (a.m + st.mass[j]),
+          a.vx - st.v[3*j], a.vy - st.v[3*j+1], a.vz - st.v[3*j+2], sw1, sw2, sw3, p)
     return True
 
 
@@ -775,13 +790,14 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     then (kick) LAMMPS final_integrate with a check for non-finite velocities."""
     cdef Py_ssize_t i, lo, hi
     cdef int w, a
-    cdef double d, del1, del2, r, rinv, rsqinv, vn, damp, ccel, m
-    cdef double e0, e1, e2, vt0, vt1, vt2, w0, w1, w2, u0, u1, u2
-    cdef double vrel, fn, fs, ft, s0, s1, s2, dtfm, dti, sv
+    cdef double d, del1, del2, m, dtfm, dti, sv, e[3]
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
     cdef double* f = st.f
     cdef double* v = st.v
+    cdef Pair p
+    cdef Ctx cx
+    make_ctx(st, &cx)
     thread_range(st.n, tid, nth, &lo, &hi)
     for i in range(lo, hi):
         m = st.mass[i]
@@ -792,43 +808,22 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
             d = del1 if del1 < del2 else -del2
             if d*d > st.rad[i]*st.rad[i] or d == 0.0:
                 continue
-            r = fabs(d)
-            rinv = 1.0 / r
-            rsqinv = 1.0 / (d*d)
-            vn = v[3*i+a] * d
-            damp = m * st.gn * vn * rsqinv
-            ccel = st.kn * (st.rad[i] - r) * rinv - damp
+            # the wall is a body of infinite mass at rest: m_eff = m, no spin
+            e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
+            e[a] = d
             if model_t is Frictionless:
-                f[3*i+a] += d * ccel
+                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), st.rad[i], m,
+                      v[3*i], v[3*i+1], v[3*i+2], 0.0, 0.0, 0.0, &p)
             else:
-                # wall-to-particle vector along axis a; the wall does not move
-                e0 = d if a == 0 else 0.0
-                e1 = d if a == 1 else 0.0
-                e2 = d if a == 2 else 0.0
-                vt0 = v[3*i] - e0 * vn * rsqinv
-                vt1 = v[3*i+1] - e1 * vn * rsqinv
-                vt2 = v[3*i+2] - e2 * vn * rsqinv
-                w0 = st.rad[i] * st.om[3*i] * rinv
-                w1 = st.rad[i] * st.om[3*i+1] * rinv
-                w2 = st.rad[i] * st.om[3*i+2] * rinv
-                u0 = vt0 - (e2*w1 - e1*w2)
-                u1 = vt1 - (e0*w2 - e2*w0)
-                u2 = vt2 - (e1*w0 - e0*w1)
-                vrel = sqrt(u0*u0 + u1*u1 + u2*u2)
-                fn = st.xmu * fabs(ccel * r)
-                fs = m * st.gt * vrel
-                ft = 0.0
-                if vrel != 0.0:
-                    ft = (fn if fn < fs else fs) / vrel
-                s0 = -ft * u0
-                s1 = -ft * u1
-                s2 = -ft * u2
-                f[3*i] += e0 * ccel + s0
-                f[3*i+1] += e1 * ccel + s1
-                f[3*i+2] += e2 * ccel + s2
-                st.tq[3*i] -= st.rad[i] * rinv * (e1*s2 - e2*s1)
-                st.tq[3*i+1] -= st.rad[i] * rinv * (e2*s0 - e0*s2)
-                st.tq[3*i+2] -= st.rad[i] * rinv * (e0*s1 - e1*s0)
+                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), st.rad[i], m,
+                      v[3*i], v[3*i+1], v[3*i+2], st.rad[i] * st.om[3*i],
+                      st.rad[i] * st.om[3*i+1], st.rad[i] * st.om[3*i+2], &p)
+                st.tq[3*i] -= st.rad[i] * p.tx
+                st.tq[3*i+1] -= st.rad[i] * p.ty
+                st.tq[3*i+2] -= st.rad[i] * p.tz
+            f[3*i] += p.fx
+            f[3*i+1] += p.fy
+            f[3*i+2] += p.fz
         f[3*i] += m * gx
         f[3*i+1] += m * gy
         f[3*i+2] += m * gz
