@@ -1847,17 +1847,19 @@ cdef class Engine:
         """
         cdef State* st = &self.st
         cdef int ch, k, b, o, q, i
+        cdef int64_t[:, ::1] w
         with nogil:
             plan(st, method, T)
         self._check_error()
         if method == COLOUR:
             out = np.zeros((st.ncol, T), dtype=np.int64)
+            w = out
             for k in range(st.ncol):
                 for ch in range(T):
                     for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
                         i = st.mrow[b] >> 3
                         o = st.mrow[b] & 7
-                        out[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
+                        w[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
             return out
         out = np.zeros((1, T), dtype=np.int64)
         for ch in range(T):

@@ -515,16 +515,12 @@ class ParticleSystem:
             "for this scene", s, (a,), "nonfinite")
 
     def copy(self) -> "ParticleSystem":
-        """An independent system with the same state, parameters, time and step count.
+        """An independent system with the same state, forces, time and step count.
 
-        Forces are recomputed on the first step of the copy, as after any state
-        change, so a copy continues exactly like a LAMMPS ``run`` with setup.
+        The copy continues bit for bit like the original would (forces, list and
+        internal order are carried over), like LAMMPS ``run N pre no``.
         """
-        new = ParticleSystem(self.positions, self._radii, self._masses, self.velocities,
-                             self.angular_velocities, box=self._box, contact=self._contact,
-                             gravity=self._gravity, dt=self._dt, skin=self._skin)
-        new._steps = self._steps
-        return new
+        return ParticleSystem.from_state(self.get_state())
 
     def get_state(self) -> dict:
         """Everything needed to continue this run bit for bit (see :meth:`from_state`).

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Build dempar and run the full scaling table (all seven methods, 1-16 threads) at
+# size large (64,000 spheres) into docs/results/<machine-slug>/.
+#
+# Meant for a machine with 16 physical cores; on fewer, the rows above the core
+# count are run but marked oversubscribed.  About 2-4 minutes on 16 cores
+# (warm-up 5,000 steps once, then 7 x 5 x 3 timed segments of 200 steps, the
+# schedule model for 1..64 threads, peak memory of every method).
+#
+#   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/
+#   PEER=lammps bench/run_scaling.sh     # also LAMMPS at 1 and 2 threads (+3 min)
+#   SKIP_BUILD=1 STEPS=100 bench/run_scaling.sh
+#
+# Environment (all optional): PYTHON, SIZE (large), STEPS (200), WARMUP (5000),
+# REPEATS (3), THREADS (1,2,4,8,16), PEER (empty or lammps), OUT (folder),
+# SKIP_BUILD (1 = use the installed build), OMP_PROC_BIND (close), OMP_PLACES (cores).
+set -euo pipefail
+
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+SIZE=${SIZE:-large}
+STEPS=${STEPS:-200}
+WARMUP=${WARMUP:-5000}
+REPEATS=${REPEATS:-3}
+THREADS=${THREADS:-1,2,4,8,16}
+
+if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
+    echo "== building dempar (pip install -e . --no-build-isolation)" >&2
+    "$PY" -m pip install -e . --no-build-isolation -q
+fi
+"$PY" -c 'import dempar, sys; sys.exit(0 if dempar.openmp_enabled() else
+          "dempar was built without OpenMP: a scaling table would be meaningless")'
+
+# One thread per core, threads kept where they start: the usual set-up of a
+# scaling study.  Both are recorded in the JSON; override to compare.
+export OMP_PROC_BIND=${OMP_PROC_BIND:-close}
+export OMP_PLACES=${OMP_PLACES:-cores}
+unset OMP_NUM_THREADS   # the bench sets threads per call
+
+SLUG=$("$PY" -c 'from dempar.bench.machine import machine_slug; print(machine_slug())')
+OUT=${OUT:-docs/results/$SLUG}
+CORES=$("$PY" -c 'import dempar.threads as t; print(t.physical_cores())')
+MAXT=${THREADS##*,}
+if (( CORES < MAXT )); then
+    echo "== note: $CORES physical cores < $MAXT threads: those rows will be marked oversubscribed" >&2
+fi
+
+ARGS=(--size "$SIZE" --steps "$STEPS" --warmup "$WARMUP" --repeats "$REPEATS"
+      --threads "$THREADS" --memory all --paper --out "$OUT")
+if [[ -n "${PEER:-}" ]]; then
+    ARGS+=(--peer "$PEER")
+fi
+
+echo "== python -m dempar.bench ${ARGS[*]}  (OMP_PROC_BIND=$OMP_PROC_BIND OMP_PLACES=$OMP_PLACES)" >&2
+mkdir -p "$OUT"
+start=$(date +%s)
+"$PY" -m dempar.bench "${ARGS[@]}" | tee "$OUT/stdout.md"
+echo "== done in $(( $(date +%s) - start )) s; results in $OUT/" >&2

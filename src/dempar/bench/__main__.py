@@ -1,0 +1,280 @@
+"""``python -m dempar.bench [scaling|accuracy|plot|memory] [options]``; see ``--help``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+SUBCOMMANDS = {
+    "scaling": "the scaling benchmark, Table 3/4 of the study (the default)",
+    "accuracy": "the accuracy benchmark (dempar.bench.accuracy, when present)",
+    "plot": "redraw the figures from a results JSON",
+    "memory": "peak-RSS worker: one run in this process (the scaling benchmark starts it)",
+}
+
+EPILOG = """\
+sub-commands (give one first; without one, 'scaling' runs):
+{cmds}
+
+Every row times the same work: one warm-up packs the bed, then each method and
+thread count runs the same measured segment from that packed state; the
+contacts per particle and kinetic energy at the end are checked to agree.
+Thread counts above the physical cores are marked oversubscribed and are not
+scaling.  Outputs in DIR: scaling.json (everything; the plots read only it),
+scaling.md, scaling.csv, table3_seconds.csv, table4_speedup.csv,
+ns_per_particle_step.csv, model_speedup_bound.csv, lammps.csv (--peer),
+paper_comparison.md (--paper), fig7_time, fig8_speedup, fig9_model (.png, .svg).
+
+examples:
+  python -m dempar.bench --size small --peer lammps --paper --out docs/results/my-machine
+  python -m dempar.bench --n 2000 --methods multicolour,atomic --threads 1,2 --steps 200
+  python -m dempar.bench --paper --from-json docs/results/my-machine/scaling.json
+  python -m dempar.bench plot docs/results/my-machine/scaling.json
+"""
+
+
+def _methods(text: str) -> tuple[str, ...]:
+    import dempar
+
+    if text.strip().lower() == "all":
+        return tuple(dempar.METHODS)
+    try:
+        return tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _memory_methods(text: str) -> tuple[str, ...]:
+    if text.strip().lower() in ("none", "off", "no", ""):
+        return ()
+    return _methods(text)
+
+
+def _threads(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(sorted(set(int(t) for t in text.split(",") if t.strip())))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"thread counts must be integers, got {text!r}") from None
+    if not vals or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"thread counts must be >= 1, got {text!r}")
+    return vals
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def _nonneg(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+    return v
+
+
+def scaling_parser() -> argparse.ArgumentParser:
+    from dempar.scenes import SIZES
+
+    cmds = "\n".join(f"  {k:<9} {v}" for k, v in SUBCOMMANDS.items())
+    p = argparse.ArgumentParser(
+        prog="python -m dempar.bench",
+        description=textwrap.fill(
+            "Scaling benchmark of dempar's force-accumulation methods on the settle scene: "
+            "seconds per method x threads (the study's Table 3), speed-up against each "
+            "method's own 1-thread time (Table 4), ns per particle-step, the force and "
+            "neighbour phases, a schedule model, optionally LAMMPS beside it.", 79),
+        epilog=EPILOG.format(cmds=cmds), formatter_class=argparse.RawDescriptionHelpFormatter)
+    scene = p.add_argument_group("scene")
+    which = scene.add_mutually_exclusive_group()
+    which.add_argument("--size", choices=list(SIZES), default=None,
+                       help="settle size: " + ", ".join(
+                           f"{k} = {nx}x{nx}x{nz} ({nx * nx * nz:,})" for k, (nx, nz) in SIZES.items())
+                       + " (default: small, the study's size)")
+    which.add_argument("--n", type=_positive, metavar="N",
+                       help="about N particles instead of a named size: a roughly cubic bed, "
+                            "nx = nz = N^(1/3) (at least 4)")
+    scene.add_argument("--nx", type=_positive, help="columns per horizontal axis (with --nz; "
+                       "overrides --size/--n)")
+    scene.add_argument("--nz", type=_positive, help="layers (with --nx)")
+    scene.add_argument("--friction", action="store_true",
+                       help="the friction variant of settle (Coulomb 0.5, rotation on)")
+    scene.add_argument("--skin", type=float, default=None,
+                       help="neighbour-list skin (default: dempar's, 0.3 diameters)")
+    run = p.add_argument_group("what to time")
+    run.add_argument("--methods", type=_methods, default=None, metavar="LIST",
+                     help="comma-separated methods, names or the study's numbers 1-5, or 'all' "
+                          "(default: all seven)")
+    run.add_argument("--threads", type=_threads, default=(1, 2, 4, 8, 16), metavar="LIST",
+                     help="comma-separated thread counts (default: 1,2,4,8,16); counts above "
+                          "the physical cores are run but marked oversubscribed")
+    run.add_argument("--steps", type=_positive, default=None,
+                     help="measured steps per row (default: about 6e6 particle-steps, "
+                          "1000 at small, 100 at large, 20 at huge)")
+    run.add_argument("--warmup", type=_nonneg, default=5000,
+                     help="warm-up steps that pack the bed before any timing, done once "
+                          "(default: 5000, as scenes.md)")
+    run.add_argument("--repeats", type=_positive, default=3,
+                     help="timings per method and thread count; the median is reported and "
+                          "min-max kept (default: 3)")
+    run.add_argument("--max-foreign-load", type=float, default=0.25, metavar="CORES",
+                     help="a sample during which other processes used more than this many "
+                          "cores (from /proc/stat) is retaken (default: 0.25)")
+    run.add_argument("--retries", type=_nonneg, default=3,
+                     help="retakes of a sample taken on a busy machine; the last one is kept "
+                          "and marked contended (default: 3)")
+    run.add_argument("--retry-wait", type=float, default=1.0, metavar="SECONDS",
+                     help="pause before a retake, to let a burst of other work pass (default: 1)")
+    run.add_argument("--wait-quiet", type=float, default=0.0, metavar="SECONDS",
+                     help="before starting, wait up to this long for other processes to use at "
+                          "most --max-foreign-load cores (default: 0, do not wait)")
+    run.add_argument("--model-max-threads", type=_nonneg, default=64, metavar="T",
+                     help="compute the schedule model's speed-up bound for 1..T threads "
+                          "(default: 64; 0 skips it)")
+    extra = p.add_argument_group("beside the measurement")
+    extra.add_argument("--peer", choices=["lammps"], default=None,
+                       help="also run the same scene in LAMMPS (1 and 2 threads, same warm-up and "
+                            "measured steps) and print ns per particle-step side by side")
+    extra.add_argument("--peer-threads", type=_threads, default=(1, 2), metavar="LIST",
+                       help="LAMMPS thread counts (default: 1,2)")
+    extra.add_argument("--paper", action="store_true",
+                       help="print the study's Table 3/4 beside the measured ones and answer "
+                            "its qualitative checks (fastest at 1 thread, from 2 threads on, "
+                            "which methods stop scaling) yes/no")
+    extra.add_argument("--memory", type=_memory_methods, default=("multicolour",),
+                       metavar="LIST",
+                       help="methods whose peak memory per particle is measured, each in a "
+                            "fresh subprocess (ru_maxrss is a process-wide peak); 'all', or "
+                            "'none' to skip (default: multicolour)")
+    out = p.add_argument_group("output")
+    out.add_argument("--out", metavar="DIR", default=None,
+                     help="folder for the JSON, Markdown, CSV and figures (default: "
+                          "bench-out/<machine-slug>)")
+    out.add_argument("--from-json", metavar="FILE", default=None,
+                     help="do not measure: re-print and re-write tables and figures from an "
+                          "earlier scaling.json (with --paper: add the study's comparison)")
+    out.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    out.add_argument("--quiet", action="store_true",
+                     help="no progress bar and no status lines on stderr (the tables still go "
+                          "to stdout); the bar is also off when stderr is not a terminal")
+    return p
+
+
+def _log(quiet: bool):
+    def say(text: str) -> None:
+        if not quiet:
+            print(text, file=sys.stderr, flush=True)
+    return say
+
+
+def scaling_main(argv) -> int:
+    from . import report
+    from .machine import machine_slug
+    from .scaling import ScalingConfig, grid_for, run_scaling
+
+    p = scaling_parser()
+    args = p.parse_args(argv)
+    say = _log(args.quiet)
+    t0 = time.perf_counter()
+    if args.from_json:
+        result = report.load(args.from_json)
+        outdir = Path(args.out) if args.out else Path(args.from_json).resolve().parent
+    else:
+        if (args.nx is None) != (args.nz is None):
+            p.error("--nx and --nz go together")
+        size, nx, nz = args.size, args.nx, args.nz
+        if nx is not None:
+            size = None
+        elif args.n is not None:
+            size = None
+            nx, nz = grid_for(args.n)
+        elif size is None:
+            size = "small"
+        outdir = Path(args.out) if args.out else Path("bench-out") / machine_slug()
+        import dempar
+        cfg = ScalingConfig(
+            size=size, nx=nx, nz=nz, methods=args.methods or tuple(dempar.METHODS),
+            threads=args.threads, steps=args.steps, warmup=args.warmup, repeats=args.repeats,
+            friction=args.friction, skin=args.skin, peer=args.peer,
+            peer_threads=args.peer_threads, memory=args.memory,
+            model_max_threads=args.model_max_threads, progress=not args.quiet,
+            max_foreign_load=args.max_foreign_load, retries=args.retries,
+            retry_wait=args.retry_wait, wait_quiet=args.wait_quiet,
+            workdir=str(outdir) if args.peer else None, log=say)
+        try:
+            result = run_scaling(cfg)
+        except (ValueError, RuntimeError) as exc:
+            print(f"dempar.bench: error: {exc}", file=sys.stderr)
+            return 2
+        result["command"] = "python -m dempar.bench " + " ".join(argv)
+        result["run"]["total_seconds"] = time.perf_counter() - t0
+    files = report.write_outputs(result, outdir, paper=args.paper)
+    print(report.markdown(result))
+    if args.paper:
+        print()
+        print(report.paper_markdown(result))
+    if not args.no_plots:
+        from .plots import plots
+        figs = plots(files[report.JSON_NAME], outdir)
+        files.update({f.name: f for f in figs})
+    say(f"wrote {len(files)} files to {outdir}/: " + ", ".join(sorted(files)))
+    say(f"total {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def plot_main(argv) -> int:
+    p = argparse.ArgumentParser(prog="python -m dempar.bench plot",
+                                description="Draw the figures (PNG and SVG) from a results JSON.")
+    p.add_argument("json", help="scaling.json, or the folder holding it")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="folder for the figures (default: the JSON's folder)")
+    args = p.parse_args(argv)
+    from .plots import plots
+
+    src = Path(args.json)
+    out = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
+    for f in plots(src, out):
+        print(f)
+    return 0
+
+
+def accuracy_main(argv) -> int:
+    if importlib.util.find_spec("dempar.bench.accuracy") is None:
+        print("dempar.bench: error: the 'accuracy' sub-command is not available in this "
+              "installation (the module dempar.bench.accuracy, src/dempar/bench/accuracy.py, "
+              "does not exist yet)", file=sys.stderr)
+        return 2
+    from . import accuracy
+
+    rc = accuracy.main(argv)
+    return 0 if rc is None else int(rc)
+
+
+def memory_main(argv) -> int:
+    from . import memory
+
+    return memory.main(argv)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cmd = "scaling"
+    if argv and argv[0] in SUBCOMMANDS:
+        cmd = argv.pop(0)
+    return {"scaling": scaling_main, "accuracy": accuracy_main, "plot": plot_main,
+            "memory": memory_main}[cmd](argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,617 @@
+"""The scaling measurement: every method x thread count on one packed ``settle`` bed.
+
+Protocol (the same for every row, so every row is the same work):
+
+* the bed is built once and warmed up (``warmup`` steps) so it is packed;
+* per (repeat, method, threads): ``c = warmed.copy()``; ``c.compute_forces(method,
+  threads)`` evaluates the start state's forces outside the timer (a copy
+  recomputes them on its first step, which would add one force evaluation to
+  the timed segment); ``c.reset_timings()``; then ``perf_counter`` around
+  ``c.step(steps, method, threads)``.  The kernels' phase clocks split that time
+  into force (pair loop + accumulation, including the method's plan), neighbour
+  (rebuild checks and rebuilds) and whatever else they clock (integrate, and
+  external where walls and gravity are not fused into the final kick);
+* repeats are the outer loop, so slow drifts of a shared machine spread over
+  all rows instead of hitting one method;
+* around every sample /proc/stat and this process's CPU time say how many cores
+  other processes used meanwhile; a sample on a busy machine is retaken
+  (``retries``) and, if kept anyway, marked contended;
+* every run's end state (contacts, kinetic energy) is compared with the others':
+  the same work, or a named run that is not.
+
+:func:`run_scaling` returns one JSON-ready dict; :mod:`dempar.bench.report`
+turns it into tables and :mod:`dempar.bench.plots` into figures.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import pickle
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import dempar
+from dempar import schedule, threads as _threads
+from dempar.scenes import SIZES
+
+from . import machine
+from .progress import Progress
+
+SCHEMA = "dempar-bench-scaling/1"
+
+#: a row's end state must match every other row's to this relative spread
+SAME_WORK_KE_RTOL = 1e-6
+SAME_WORK_CONTACTS_RTOL = 1e-3
+#: dempar and LAMMPS must agree to this relative difference (independent codes,
+#: and dempar's copy re-evaluates forces at the start of the measured segment)
+PEER_RTOL = 0.03
+
+
+def default_steps(n: int) -> int:
+    """Measured steps for N particles: about 6e6 particle-steps, 20..1000 steps.
+
+    At small (6,250) that is 1,000 steps, long enough for several neighbour
+    rebuilds; at large (64,000) 100; at huge (512,000) 20.
+    """
+    return int(max(20, min(1000, round(6.25e6 / max(n, 1), -1))))
+
+
+def grid_for(n: int) -> tuple[int, int]:
+    """(nx, nz) of a roughly cubic settle bed with about ``n`` particles (nx >= 4)."""
+    side = max(4, int(round(n ** (1.0 / 3.0))))
+    nz = max(1, int(round(n / side**2)))
+    return side, nz
+
+
+@dataclass
+class ScalingConfig:
+    """What to measure.  ``size`` wins over ``nx``/``nz`` when given."""
+
+    size: str | None = "small"
+    nx: int | None = None
+    nz: int | None = None
+    methods: tuple[str, ...] = dempar.METHODS
+    threads: tuple[int, ...] = (1, 2, 4, 8, 16)
+    steps: int | None = None          # None: default_steps(N)
+    warmup: int = 5000
+    repeats: int = 3
+    friction: bool = False
+    skin: float | None = None
+    seed: int = 0
+    peer: str | None = None           # "lammps" or None
+    peer_threads: tuple[int, ...] = (1, 2)
+    memory: tuple[str, ...] = ("multicolour",)
+    model_max_threads: int = 64
+    max_foreign_load: float = 0.25    # cores other processes may use during a sample
+    retries: int = 3                  # retakes of a sample taken on a busy machine
+    retry_wait: float = 1.0           # seconds to wait before a retake
+    wait_quiet: float = 0.0           # wait up to this long for a quiet machine first
+    progress: bool = True
+    workdir: str | None = None        # where to keep the LAMMPS decks and logs
+    log: Callable[[str], None] | None = field(default=None, repr=False)
+
+    def grid(self) -> tuple[int, int]:
+        if self.size is not None:
+            return SIZES[self.size]
+        if self.nx is None or self.nz is None:
+            raise ValueError("give a size or both nx and nz")
+        return int(self.nx), int(self.nz)
+
+    def validate(self) -> None:
+        if self.size is not None and self.size not in SIZES:
+            raise ValueError(f"size: choose one of {', '.join(SIZES)}, got {self.size!r}")
+        nx, nz = self.grid()
+        if nx < 4 or nz < 1:
+            raise ValueError(f"settle needs nx >= 4 (a periodic axis of 3+ cells) and nz >= 1, "
+                             f"got nx={nx}, nz={nz}")
+        if not self.methods:
+            raise ValueError("methods: give at least one method")
+        if not self.threads or min(self.threads) < 1:
+            raise ValueError(f"threads: give thread counts >= 1, got {self.threads}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        if self.warmup < 0:
+            raise ValueError(f"warmup must be >= 0, got {self.warmup}")
+        if self.repeats < 1:
+            raise ValueError(f"repeats must be >= 1, got {self.repeats}")
+        if self.model_max_threads < 0:
+            raise ValueError("model_max_threads must be >= 0")
+        if self.peer not in (None, "lammps"):
+            raise ValueError(f"peer: only 'lammps' is known, got {self.peer!r}")
+
+
+def _say(cfg: ScalingConfig, text: str) -> None:
+    if cfg.log is not None:
+        cfg.log(text)
+
+
+def _stats(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values),
+            "all": list(values)}
+
+
+def _end_state(system) -> dict:
+    return {"contacts": int(system.contacts()),
+            "contacts_per_particle": system.contacts() / system.n,
+            "ke": float(system.kinetic_energy()),
+            "mean_z": float(system.positions[:, 2].mean())}
+
+
+def cpu_snapshot() -> tuple[float, float | None, float]:
+    """(wall clock, machine-wide busy CPU seconds from /proc/stat, this process's CPU seconds)."""
+    busy = None
+    try:
+        with open("/proc/stat") as fh:
+            vals = [int(v) for v in fh.readline().split()[1:9]]
+        # user nice system idle iowait irq softirq steal: busy = all but idle and iowait
+        busy = (sum(vals) - vals[3] - vals[4]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        pass
+    own = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        ru = resource.getrusage(who)
+        own += ru.ru_utime + ru.ru_stime
+    return time.perf_counter(), busy, own
+
+
+def foreign_load(a, b) -> dict:
+    """CPU time other processes used between two snapshots (a shared machine's noise)."""
+    wall = b[0] - a[0]
+    if a[1] is None or b[1] is None or wall <= 0:
+        return {"wall_seconds": wall, "foreign_cpu_seconds": None, "foreign_cores": None}
+    foreign = max(0.0, (b[1] - a[1]) - (b[2] - a[2]))
+    return {"wall_seconds": wall, "machine_busy_cpu_seconds": b[1] - a[1],
+            "own_cpu_seconds": b[2] - a[2], "foreign_cpu_seconds": foreign,
+            "foreign_cores": foreign / wall}
+
+
+def wait_for_quiet(limit: float, timeout: float, say=None, window: float = 2.0) -> dict:
+    """Wait (up to ``timeout`` s) until other processes use at most ``limit`` cores."""
+    t0 = time.perf_counter()
+    load = None
+    while True:
+        a = cpu_snapshot()
+        time.sleep(window)
+        load = foreign_load(a, cpu_snapshot())["foreign_cores"]
+        waited = time.perf_counter() - t0
+        if load is None or load <= limit:
+            return {"waited_seconds": waited, "foreign_cores": load, "quiet": True}
+        if waited >= timeout:
+            return {"waited_seconds": waited, "foreign_cores": load, "quiet": False}
+        if say is not None:
+            say(f"machine busy ({load:.2f} cores used by other processes); waiting "
+                f"({waited:.0f} of {timeout:.0f} s)")
+
+
+def _rel_spread(values) -> float:
+    values = [float(v) for v in values]
+    mean = sum(values) / len(values)
+    if mean == 0:
+        return 0.0 if max(values) == min(values) else math.inf
+    return (max(values) - min(values)) / abs(mean)
+
+
+def build_bed(cfg: ScalingConfig):
+    nx, nz = cfg.grid()
+    return dempar.settle(nx, nz, seed=cfg.seed, friction=cfg.friction, skin=cfg.skin)
+
+
+def scene_info(bed, cfg: ScalingConfig) -> dict:
+    nx, nz = cfg.grid()
+    c = bed.contact
+    return {"name": "settle" + ("-friction" if cfg.friction else ""), "size": cfg.size,
+            "nx": nx, "nz": nz, "n": bed.n, "seed": cfg.seed, "dt": bed.dt, "skin": bed.skin,
+            "diameter": 1.0, "mass": 1.0, "gravity": list(map(float, bed.gravity)),
+            "kn": c.kn, "gamma_n": c.gamma_n, "friction": c.friction,
+            "gamma_t": c.tangential_damping if c.has_friction else None,
+            "box": {"x": f"periodic [0, {1.1 * nx:g})", "y": f"periodic [0, {1.1 * nx:g})",
+                    "z": "floor wall at 0, open top"}}
+
+
+def warm_up(bed, cfg: ScalingConfig, method: str, threads: int) -> float:
+    """Advance the warm-up in slices (for the progress bar); returns seconds."""
+    if cfg.warmup == 0:
+        return 0.0
+    slice_ = max(1, cfg.warmup // 50)
+    t0 = time.perf_counter()
+    with Progress(cfg.warmup, "warm-up", cfg.progress) as bar:
+        left = cfg.warmup
+        while left > 0:
+            k = min(slice_, left)
+            bed.step(k, method=method, threads=threads)
+            left -= k
+            bar.advance(k, f"step {cfg.warmup - left}")
+    return time.perf_counter() - t0
+
+
+def _time_one(warmed, method: str, t: int, steps: int) -> dict:
+    c = warmed.copy()
+    c.compute_forces(method, t)
+    c.reset_timings()
+    builds0 = c.neighbour_builds
+    snap = cpu_snapshot()
+    t0 = time.perf_counter()
+    c.step(steps, method=method, threads=t)
+    wall = time.perf_counter() - t0
+    load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
+    s = {"seconds": wall, "threads_used": int(c.threads_used),
+         "neighbour_builds": c.neighbour_builds - builds0, "foreign_cores": load,
+         **_end_state(c)}
+    s.update({f"{k}_seconds": float(v) for k, v in c.timings.items()})
+    return s
+
+
+def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int) -> tuple[list[dict], list[dict]]:
+    """Time every (method, threads) ``cfg.repeats`` times from copies of ``warmed``.
+
+    A sample during which other processes used more than ``cfg.max_foreign_load``
+    cores (from /proc/stat) is set aside and retaken, up to ``cfg.retries`` times;
+    the last try is kept either way and marked ``contended``.  Returns the rows and
+    the samples set aside.
+    """
+    n = warmed.n
+    samples = {(m, t): [] for m in cfg.methods for t in cfg.threads}
+    discarded = []
+    total = cfg.repeats * len(samples)
+    with Progress(total, "timing", cfg.progress) as bar:
+        for rep in range(cfg.repeats):
+            for method in cfg.methods:
+                for t in cfg.threads:
+                    for attempt in range(cfg.retries + 1):
+                        s = _time_one(warmed, method, t, steps)
+                        busy = s["foreign_cores"] is not None and s["foreign_cores"] > cfg.max_foreign_load
+                        s["contended"] = bool(busy)
+                        if not busy or attempt == cfg.retries:
+                            break
+                        discarded.append({"method": method, "threads": t, "repeat": rep,
+                                          "seconds": s["seconds"], "foreign_cores": s["foreign_cores"]})
+                        bar.advance(0, f"{method} T={t}: machine busy "
+                                       f"({s['foreign_cores']:.2f} cores), retrying")
+                        time.sleep(cfg.retry_wait)
+                    samples[(method, t)].append(s)
+                    bar.advance(1, f"rep {rep + 1} {method} T={t} "
+                                   f"{s['seconds'] / (n * steps) * 1e9:.0f} ns/ps")
+    rows = []
+    for (method, t), ss in samples.items():
+        sec = _stats([s["seconds"] for s in ss])
+        row = {
+            "method": method, "threads": t, "oversubscribed": t > physical,
+            "threads_used": min(s["threads_used"] for s in ss),
+            "seconds": sec,
+            "ns_per_particle_step": {k: v / (n * steps) * 1e9 for k, v in sec.items() if k != "all"},
+        }
+        # whatever phases the kernels clock (force and neighbour always; integrate,
+        # external where the build keeps them apart)
+        for key in sorted(k for k in ss[0] if k.endswith("_seconds")):
+            row[key] = _stats([s[key] for s in ss])
+        last = ss[0]
+        row.update({k: last[k] for k in ("contacts", "contacts_per_particle", "ke", "mean_z",
+                                         "neighbour_builds")})
+        row["end_states"] = [{k: s[k] for k in ("contacts", "ke", "mean_z", "neighbour_builds")}
+                             for s in ss]
+        row["foreign_cores"] = [s["foreign_cores"] for s in ss]
+        row["contended_samples"] = sum(s["contended"] for s in ss)
+        rows.append(row)
+    return rows, discarded
+
+
+def add_speedups(rows: list[dict], baseline_threads: int) -> None:
+    """Speed-up of each row against its own method's ``baseline_threads`` median."""
+    base = {r["method"]: r["seconds"]["median"] for r in rows if r["threads"] == baseline_threads}
+    for r in rows:
+        b = base.get(r["method"])
+        r["speedup"] = b / r["seconds"]["median"] if b else None
+
+
+def same_work(rows: list[dict]) -> dict:
+    """Do all rows (every repeat) end in the same state?  Names the runs that do not.
+
+    The reference is the end state most runs share (exactly); a run deviates when
+    its kinetic energy or contact count differs from it by more than the tolerance.
+    """
+    ends = [(r["method"], r["threads"], k, e) for r in rows for k, e in enumerate(r["end_states"])]
+    contacts = [e["contacts"] for *_, e in ends]
+    ke = [e["ke"] for *_, e in ends]
+    builds = sorted({e["neighbour_builds"] for *_, e in ends})
+    counts: dict[tuple, int] = {}
+    for *_, e in ends:
+        key = (e["contacts"], e["ke"])
+        counts[key] = counts.get(key, 0) + 1
+    ref_contacts, ref_ke = max(counts, key=counts.get)
+    deviating = []
+    for method, t, k, e in ends:
+        dc = abs(e["contacts"] - ref_contacts) / max(1, ref_contacts)
+        dk = abs(e["ke"] - ref_ke) / abs(ref_ke) if ref_ke else abs(e["ke"])
+        if dc > SAME_WORK_CONTACTS_RTOL or dk > SAME_WORK_KE_RTOL:
+            deviating.append({"method": method, "threads": t, "repeat": k,
+                              "contacts": e["contacts"], "ke": e["ke"], "ke_rel_diff": dk})
+    bitwise = sorted({(m, t) for m, t, _, e in ends
+                      if e["contacts"] == ref_contacts and e["ke"] == ref_ke})
+    return {
+        "ok": not deviating,
+        "runs": len(ends),
+        "reference": {"contacts": ref_contacts, "ke": ref_ke, "runs_equal_bitwise": counts[(ref_contacts, ref_ke)]},
+        "deviating": deviating,
+        "contacts": {"min": min(contacts), "max": max(contacts),
+                     "rel_spread": _rel_spread(contacts), "tolerance": SAME_WORK_CONTACTS_RTOL},
+        "ke": {"min": min(ke), "max": max(ke), "rel_spread": _rel_spread(ke),
+               "tolerance": SAME_WORK_KE_RTOL},
+        "neighbour_builds": builds,
+        "rows_bitwise_equal_to_reference": len(bitwise),
+    }
+
+
+def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
+    """:func:`dempar.schedule.speedup_bound` for every method and T = 1..max."""
+    if cfg.model_max_threads == 0:
+        return None
+    ts = list(range(1, cfg.model_max_threads + 1))
+    probe = warmed.copy()
+    bound = {}
+    with Progress(len(cfg.methods) * len(ts), "model", cfg.progress) as bar:
+        for method in cfg.methods:
+            bound[method] = []
+            for t in ts:
+                bound[method].append(float(schedule.speedup_bound(probe, method, t)))
+                bar.advance(1, f"{method} T={t}")
+    return {
+        "label": "schedule model (upper bound, not a measurement)",
+        "description": ("dempar.schedule.speedup_bound on the packed start state: per colour "
+                        "phase the slowest chunk's list entries set the time, locked updates "
+                        "are serialised at lock_cost entry-units each; it ignores memory "
+                        "bandwidth, lock latency and fork/join costs"),
+        "lock_cost": 0.5, "threads": ts, "bound": bound,
+    }
+
+
+def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
+             dempar_end: dict, rows: list[dict]) -> dict:
+    """LAMMPS on the initial bed with the same warm-up and measured steps."""
+    from dempar import lammps
+
+    ok, why = lammps.find_lammps()
+    out = {"name": "lammps", "available": ok, "reason": why}
+    if not ok:
+        out["how_to_get"] = lammps.INSTALL_HINT
+        return out
+    runs = []
+    keep = Path(cfg.workdir) if cfg.workdir else None
+    n = len(scene0["positions"])
+    with Progress(len(cfg.peer_threads) * cfg.repeats, "lammps", cfg.progress) as bar:
+        for t in cfg.peer_threads:
+            samples = []
+            for rep in range(cfg.repeats):
+                with tempfile.TemporaryDirectory(prefix="dempar-bench-lammps-") as tmp:
+                    for attempt in range(cfg.retries + 1):
+                        snap = cpu_snapshot()
+                        res = lammps.run(scene0, cfg.warmup, steps, threads=t, workdir=tmp)
+                        load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
+                        busy = load is not None and load > cfg.max_foreign_load
+                        if not busy or attempt == cfg.retries:
+                            break
+                        bar.advance(0, f"T={t}: machine busy ({load:.2f} cores), retrying")
+                        time.sleep(cfg.retry_wait)
+                    res["foreign_cores"], res["contended"] = load, busy
+                    if keep is not None and rep == 0:
+                        dest = keep / f"lammps-T{t}"
+                        dest.mkdir(parents=True, exist_ok=True)
+                        for name in ("in.dempar", "log.lammps"):
+                            src = Path(tmp) / name
+                            if src.exists():
+                                (dest / name).write_text(src.read_text(errors="replace"))
+                samples.append({k: res[k] for k in ("loop_seconds", "ns_per_particle_step",
+                                                    "wall_seconds", "ke", "contacts", "mean_z",
+                                                    "threads_reported", "foreign_cores",
+                                                    "contended")})
+                bar.advance(1, f"T={t} {res['ns_per_particle_step']:.0f} ns/ps")
+            first = samples[0]
+            runs.append({
+                "threads": t, "oversubscribed": t > physical,
+                "threads_reported": first["threads_reported"],
+                "loop_seconds": _stats([s["loop_seconds"] for s in samples]),
+                "ns_per_particle_step": _stats([s["ns_per_particle_step"] for s in samples]),
+                "ke": first["ke"], "contacts": first["contacts"],
+                "contacts_per_particle": first["contacts"] / n, "mean_z": first["mean_z"],
+                "end_states": [{k: s[k] for k in ("ke", "contacts", "mean_z")} for s in samples],
+                "foreign_cores": [s["foreign_cores"] for s in samples],
+                "contended_samples": sum(s["contended"] for s in samples),
+            })
+    out["lammps_version"] = res.get("lammps_version")
+    out["lammps_package"] = res.get("lammps_package")
+    out["runs"] = runs
+    # the same work: both codes' end states
+    checks = {}
+    for key in ("contacts_per_particle", "ke", "mean_z"):
+        vals = [r[key] for r in runs]
+        worst = max(abs(v - dempar_end[key]) / abs(dempar_end[key]) for v in vals)
+        checks[key] = {"dempar": dempar_end[key], "lammps": vals, "max_rel_diff": worst,
+                       "ok": worst <= PEER_RTOL}
+    out["same_work"] = {"tolerance": PEER_RTOL, "ok": all(c["ok"] for c in checks.values()),
+                        **checks}
+    # side by side: ns per particle-step and dempar / LAMMPS
+    by = {(r["method"], r["threads"]): r for r in rows}
+    comparison = []
+    for run in runs:
+        t = run["threads"]
+        lam = run["ns_per_particle_step"]["median"]
+        entry = {"threads": t, "oversubscribed": run["oversubscribed"], "lammps_ns": lam,
+                 "dempar": {}}
+        for method in cfg.methods:
+            r = by.get((method, t))
+            if r is not None:
+                ns = r["ns_per_particle_step"]["median"]
+                entry["dempar"][method] = {"ns": ns, "ratio": ns / lam}
+        comparison.append(entry)
+    out["comparison"] = comparison
+    out["protocol"] = ("dempar.lammps.run on the initial (unwarmed) bed, the same warm-up and "
+                       "measured steps (run W, then run S pre no); LAMMPS 'Loop time' of the "
+                       "measured run; median over repeats")
+    return out
+
+
+def system_state(system) -> dict:
+    """Everything :class:`dempar.ParticleSystem` needs to rebuild ``system`` (picklable)."""
+    return {"positions": system.positions, "radii": system.radii, "masses": system.masses,
+            "velocities": system.velocities, "angular_velocities": system.angular_velocities,
+            "box": system.box, "contact": system.contact, "gravity": system.gravity,
+            "dt": system.dt, "skin": system.skin}
+
+
+def measure_memory(warmed, methods, threads: int, steps: int) -> dict:
+    """Peak RSS of a fresh process per method, minus that process's baseline."""
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="dempar-bench-mem-") as tmp:
+        state = Path(tmp) / "state.pkl"
+        with open(state, "wb") as fh:
+            pickle.dump(system_state(warmed), fh)
+        for method in methods:
+            cmd = [sys.executable, "-m", "dempar.bench", "memory", "--state", str(state),
+                   "--method", method, "--threads", str(threads), "--steps", str(steps)]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+            if proc.returncode != 0:
+                runs.append({"method": method, "error": proc.stderr.strip()[-2000:]})
+                continue
+            runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    return {
+        "description": ("peak resident set size (the process-wide high-water mark that "
+                        "getrusage ru_maxrss reports, read as VmHWM on Linux) of a fresh Python "
+                        "process that loads the packed state, builds the system and runs the "
+                        "given steps, minus its resident size after importing numpy and dempar "
+                        "(the high-water mark is reset there); it includes the loaded input "
+                        "arrays (input_bytes); memory the process already held and had freed "
+                        "is reused unseen, so small N reads low"),
+        "threads": threads, "steps": steps, "runs": runs,
+    }
+
+
+def run_scaling(cfg: ScalingConfig) -> dict:
+    """Measure and return the results dict (see the module docstring for the protocol)."""
+    cfg.validate()
+    methods = tuple(dempar.method_name(m) for m in cfg.methods)
+    cfg.methods = tuple(m for m in dempar.METHODS if m in methods) + tuple(
+        m for m in methods if m not in dempar.METHODS)
+    cfg.threads = tuple(sorted(set(int(t) for t in cfg.threads)))
+    if not dempar.openmp_enabled() and max(cfg.threads) > 1:
+        raise RuntimeError("dempar was built without OpenMP: every thread count would run "
+                           "serially, so a scaling table would be meaningless; rebuild with an "
+                           "OpenMP compiler")
+    started = _dt.datetime.now(_dt.timezone.utc)
+    info = machine.machine_info()
+    physical = info["physical_cores"]
+    bed = build_bed(cfg)
+    n = bed.n
+    steps = cfg.steps or default_steps(n)
+    scene0 = bed.to_scene() if cfg.peer else None
+    warm_method = "multicolour"
+    warm_threads = max(1, min(physical, _threads.usable_cores()))
+    _say(cfg, f"settle: N = {n} ({cfg.grid()[0]} x {cfg.grid()[0]} x {cfg.grid()[1]}), "
+              f"warm-up {cfg.warmup} steps, then {steps} measured steps x "
+              f"{len(cfg.methods)} methods x {len(cfg.threads)} thread counts x "
+              f"{cfg.repeats} repeats; {physical} physical cores")
+    quiet = None
+    if cfg.wait_quiet > 0:
+        quiet = wait_for_quiet(cfg.max_foreign_load, cfg.wait_quiet, cfg.log)
+    warm_seconds = warm_up(bed, cfg, warm_method, warm_threads)
+    warmed = bed
+    start_state = _end_state(warmed)
+    _say(cfg, f"warmed in {warm_seconds:.1f} s: contacts/particle "
+              f"{start_state['contacts_per_particle']:.4f}, KE {start_state['ke']:.6g}")
+    snap = cpu_snapshot()
+    rows, discarded = time_rows(warmed, cfg, steps, physical)
+    contention = foreign_load(snap, cpu_snapshot())
+    contention.update({"waited_for_quiet": quiet,
+                       "max_foreign_load": cfg.max_foreign_load, "retries": cfg.retries,
+                       "discarded_samples": discarded,
+                       "contended_samples_kept": sum(r["contended_samples"] for r in rows)})
+    measure_seconds = contention["wall_seconds"]
+    baseline = 1 if 1 in cfg.threads else min(cfg.threads)
+    add_speedups(rows, baseline)
+    work = same_work(rows)
+    model = schedule_model(warmed, cfg)
+    ref = rows[0]
+    dempar_end = {k: ref[k] for k in ("contacts_per_particle", "ke", "mean_z")}
+    peer = None
+    if cfg.peer == "lammps":
+        peer = run_peer(scene0, cfg, steps, physical, dempar_end, rows)
+        if not peer["available"]:
+            _say(cfg, f"LAMMPS is not usable here: {peer['reason']}; going on without it")
+    memory = None
+    if cfg.memory:
+        mem_methods = [dempar.method_name(m) for m in cfg.memory]
+        memory = measure_memory(warmed, mem_methods, max(cfg.threads), min(steps, 50))
+
+    notes = []
+    over = [t for t in cfg.threads if t > physical]
+    if over:
+        notes.append(f"Thread counts {', '.join(map(str, over))} exceed the {physical} physical "
+                     f"cores of this machine: those rows are oversubscribed (threads share "
+                     f"cores) and measure time-sharing overhead, not scaling.")
+    short = [(r["method"], r["threads"], r["threads_used"]) for r in rows
+             if r["threads_used"] < r["threads"]]
+    if short:
+        notes.append("The OpenMP runtime granted fewer threads than asked for: "
+                     + "; ".join(f"{m} T={t} got {u}" for m, t, u in short))
+    if not work["ok"]:
+        bad = sorted({(d["method"], d["threads"]) for d in work["deviating"]})
+        notes.append(f"WARNING: {len(work['deviating'])} of {work['runs']} timed runs did not end "
+                     f"in the state the others share ({', '.join(f'{m} T={t}' for m, t in bad)}; "
+                     f"see same_work.deviating). A run-to-run difference from the same start "
+                     f"state means that method's result depends on thread timing: a race.")
+    if contention["foreign_cores"] is not None and contention["foreign_cores"] > 0.05:
+        notes.append(f"Other processes used on average {contention['foreign_cores']:.2f} of the "
+                     f"{info['logical_cpus']} CPUs while the rows were timed (from /proc/stat "
+                     f"minus this process): the machine was shared.  {len(discarded)} samples "
+                     f"taken while others used more than {cfg.max_foreign_load} cores were set "
+                     f"aside and retaken.")
+    kept = [(r["method"], r["threads"], r["contended_samples"]) for r in rows if r["contended_samples"]]
+    if kept:
+        notes.append("Still contended after the retakes (other processes above the limit during "
+                     "the kept sample; these rows are not clean): "
+                     + ", ".join(f"{m} T={t} ({k} of {cfg.repeats})" for m, t, k in kept) + ".")
+    if baseline != 1:
+        notes.append(f"Speed-ups are against each method's {baseline}-thread time "
+                     f"(1 thread was not measured).")
+    info["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    return {
+        "schema": SCHEMA,
+        "created": started.isoformat(timespec="seconds"),
+        "command": None,  # filled in by the CLI
+        "machine": info,
+        "build": machine.build_info(),
+        "software": machine.software_info(),
+        "scene": scene_info(bed, cfg),
+        "run": {"methods": list(cfg.methods), "threads": list(cfg.threads), "steps": steps,
+                "warmup": cfg.warmup, "repeats": cfg.repeats, "statistic": "median",
+                "baseline_threads": baseline, "warmup_method": warm_method,
+                "warmup_threads": warm_threads, "warmup_seconds": warm_seconds,
+                "measure_seconds": measure_seconds, "contention": contention,
+                "timer": ("time.perf_counter around ParticleSystem.step(steps) on a copy of the "
+                          "packed bed whose start forces were evaluated before the timer"),
+                "phases": {k: v for k, v in {
+                    "force": "pair loop and force accumulation (with the method's plan)",
+                    "neighbour": "rebuild checks and neighbour-list rebuilds",
+                    "integrate": "velocity-Verlet updates (with the floor wall and gravity "
+                                 "where the kernels fuse them)",
+                    "external": "floor wall and gravity"}.items()
+                    if f"{k}_seconds" in rows[0]}},
+        "n": n, "steps": steps,
+        "contacts_per_particle": ref["contacts_per_particle"],
+        "start_state": start_state,
+        "rows": rows,
+        "same_work": work,
+        "model": model,
+        "peer": peer,
+        "memory": memory,
+        "notes": notes,
+        "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__ if k != "log"},
+    }

@@ -1,0 +1,383 @@
+"""Tests of the benchmark CLI, ``python -m dempar.bench``, on a tiny settle bed.
+
+The bench runs end to end (few steps, 1-2 threads) and the tests check that the
+files, tables and figures exist and agree with each other.  No test asserts a
+time: the numbers are whatever this machine gives.
+"""
+
+import csv
+import importlib.machinery
+import io
+import json
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+import dempar
+from dempar.bench import __main__ as cli
+import dempar._buildinfo
+from dempar.bench import plots as bench_plots
+from dempar.bench import report, scaling
+from dempar.bench.progress import Progress
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--nx", "6", "--nz", "4", "--warmup", "600", "--steps", "20", "--threads", "1,2",
+        "--repeats", "2", "--model-max-threads", "4", "--retries", "0", "--quiet"]
+DETERMINISTIC = "critical,hybrid,multicolour"
+
+
+def run_cli(args, capsys=None):
+    rc = cli.main(list(args))
+    out = capsys.readouterr() if capsys is not None else None
+    return rc, out
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """One end-to-end run shared by the tests that only read its outputs."""
+    out = tmp_path_factory.mktemp("bench")
+    rc = cli.main(TINY + ["--methods", "all", "--paper", "--out", str(out)])
+    assert rc == 0
+    return out, report.load(out)
+
+
+def read_csv(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+# ---------------------------------------------------------------- files and contents
+
+
+def test_files_exist(tiny):
+    out, _ = tiny
+    for name in ("scaling.json", "scaling.md", "scaling.csv", "table3_seconds.csv",
+                 "table4_speedup.csv", "ns_per_particle_step.csv", "model_speedup_bound.csv",
+                 "paper_comparison.md"):
+        assert (out / name).stat().st_size > 0, name
+    for fig in bench_plots.FIGURES:
+        png, svg = out / f"{fig}.png", out / f"{fig}.svg"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert "<svg" in svg.read_text()[:2000]
+
+
+def test_json_records_the_machine_build_and_scene(tiny):
+    _, res = tiny
+    m = res["machine"]
+    assert m["physical_cores"] == dempar.threads.physical_cores()
+    assert m["logical_cpus"] >= 1 and m["usable_cores"] >= 1
+    assert "cpu_model" in m
+    assert "runtime" in m["openmp"] and "thread_binding" in m["openmp"]
+    assert "OMP_PROC_BIND" in m["openmp"]["env"] and "OMP_PLACES" in m["openmp"]["env"]
+    assert res["build"]["compiler"] == dempar._buildinfo.COMPILER
+    assert res["build"]["cflags"] == dempar._buildinfo.CFLAGS
+    assert res["software"]["dempar"] == dempar.__version__
+    assert "git_commit" in res["software"]
+    sc = res["scene"]
+    assert (sc["nx"], sc["nz"], sc["n"]) == (6, 4, 144) and res["n"] == 144
+    assert sc["kn"] == 2000.0 and sc["gamma_n"] == 50.0 and sc["dt"] == 0.001
+    assert res["steps"] == 20 and res["run"]["warmup"] == 600 and res["run"]["repeats"] == 2
+    assert res["contacts_per_particle"] == res["rows"][0]["contacts"] / 144
+    mem = res["memory"]["runs"][0]
+    assert mem["method"] == "multicolour" and "bytes_per_particle" in mem
+    assert mem["bytes"] == mem["peak_rss_bytes"] - mem["baseline_rss_bytes"] >= 0
+
+
+def test_every_method_and_thread_count_is_a_row(tiny):
+    _, res = tiny
+    keys = {(r["method"], r["threads"]) for r in res["rows"]}
+    assert keys == {(m, t) for m in dempar.METHODS for t in (1, 2)}
+    for r in res["rows"]:
+        assert len(r["seconds"]["all"]) == 2
+        assert r["seconds"]["min"] <= r["seconds"]["median"] <= r["seconds"]["max"]
+        for phase in ("force", "neighbour"):
+            assert r[f"{phase}_seconds"]["median"] >= 0
+        # the phases are parts of the whole step
+        assert r["force_seconds"]["min"] <= r["seconds"]["max"]
+        assert 1 <= r["threads_used"] <= r["threads"]
+    assert res["same_work"]["runs"] == len(dempar.METHODS) * 2 * 2
+
+
+def test_speedup_table_is_derived_from_the_time_table(tiny):
+    out, res = tiny
+    t3 = {int(r["threads"]): r for r in read_csv(out / "table3_seconds.csv")}
+    t4 = {int(r["threads"]): r for r in read_csv(out / "table4_speedup.csv")}
+    assert sorted(t3) == sorted(t4) == [1, 2]
+    for m in dempar.METHODS:
+        for t in (1, 2):
+            want = float(t3[1][m]) / float(t3[t][m])
+            assert float(t4[t][m]) == pytest.approx(want, rel=1e-12)
+    # the JSON rows, the long CSV and Table 3 agree
+    by = {(r["method"], int(r["threads"])): r for r in read_csv(out / "scaling.csv")}
+    for r in res["rows"]:
+        row = by[(r["method"], r["threads"])]
+        assert float(row["seconds_median"]) == pytest.approx(r["seconds"]["median"], rel=1e-12)
+        assert float(t3[r["threads"]][r["method"]]) == pytest.approx(r["seconds"]["median"], rel=1e-12)
+        assert float(row["speedup"]) == pytest.approx(r["speedup"], rel=1e-12)
+        ns = r["seconds"]["median"] / (res["n"] * res["steps"]) * 1e9
+        assert float(row["ns_per_particle_step"]) == pytest.approx(ns, rel=1e-12)
+
+
+def test_markdown_holds_tables_and_same_work(tiny):
+    out, res = tiny
+    md = (out / "scaling.md").read_text()
+    for head in ("Table 3", "Table 4", "ns per particle-step", "Force phase", "Neighbour phase",
+                 "schedule model", "Memory", "Same work"):
+        assert head in md, head
+    assert "not a measurement" in md
+    ref = res["same_work"]["reference"]
+    assert f"{ref['contacts'] / res['n']:.4f}" in md
+
+
+def test_model_bound_for_every_method(tiny):
+    out, res = tiny
+    model = res["model"]
+    assert model["threads"] == [1, 2, 3, 4]
+    assert "model" in model["label"]
+    for m in dempar.METHODS:
+        assert model["bound"][m][0] == pytest.approx(1.0)
+        assert all(0 < b <= t + 1e-9 for b, t in zip(model["bound"][m], model["threads"]))
+    rows = read_csv(out / "model_speedup_bound.csv")
+    assert [int(r["threads"]) for r in rows] == [1, 2, 3, 4]
+
+
+def test_paper_comparison(tiny):
+    out, res = tiny
+    text = (out / "paper_comparison.md").read_text()
+    assert "81.46" in text and "2.25" in text  # the study's own tables
+    assert "Table 3, measured" in text and "Table 4, measured" in text
+    for c in res["study"]["checks"]:
+        assert c["answer"] in ("yes", "no", "n/a") or c["id"] == "which_stop_scaling"
+    # on the study's own numbers every check gives the study's answer
+    on_study = {c["id"]: c["answer"] for c in res["study"]["checks_on_study_data"]}
+    assert on_study.pop("which_stop_scaling") == "critical, critical-boundary"
+    assert set(on_study.values()) == {"yes"}
+
+
+def test_plots_read_only_the_json(tiny, tmp_path):
+    out, _ = tiny
+    lone = tmp_path / "only-json"
+    lone.mkdir()
+    (lone / "scaling.json").write_text((out / "scaling.json").read_text())
+    files = bench_plots.plots(lone / "scaling.json", tmp_path / "figs")
+    assert sorted(f.name for f in files) == sorted(
+        f"{n}.{e}" for n in bench_plots.FIGURES for e in bench_plots.FORMATS)
+
+
+def test_from_json_rewrites_without_measuring(tiny, tmp_path, capsys):
+    out, res = tiny
+    rc, cap = run_cli(["--from-json", str(out / "scaling.json"), "--out", str(tmp_path),
+                       "--paper", "--no-plots", "--quiet"], capsys)
+    assert rc == 0
+    assert "Table 3" in cap.out and "The study beside this measurement" in cap.out
+    assert report.load(tmp_path)["rows"] == res["rows"]
+
+
+# ---------------------------------------------------------------- oversubscription
+
+
+def test_oversubscription_marks_match_the_core_count(tmp_path, monkeypatch):
+    """Pretend the machine has one physical core: the 2-thread rows are oversubscribed."""
+    monkeypatch.setattr(dempar.threads, "physical_cores", lambda: 1)
+    rc = cli.main(TINY + ["--methods", "multicolour,atomic", "--repeats", "1", "--memory", "none",
+                          "--paper", "--out", str(tmp_path)])
+    assert rc == 0
+    res = report.load(tmp_path)
+    assert res["machine"]["physical_cores"] == 1
+    assert all(r["oversubscribed"] == (r["threads"] > 1) for r in res["rows"])
+    md = (tmp_path / "scaling.md").read_text()
+    assert "2 (oversubscribed)" in md and "| 1 " in md and "1 (oversubscribed)" not in md
+    assert any("oversubscribed" in n for n in res["notes"])
+    for name in ("table3_seconds.csv", "table4_speedup.csv"):
+        marks = {int(r["threads"]): r["oversubscribed"] for r in read_csv(tmp_path / name)}
+        assert marks == {1: "0", 2: "1"}
+    # the study's checks use only the thread counts within the cores
+    checks = {c["id"]: c for c in res["study"]["checks"]}
+    assert checks["fastest_from_2_threads"]["answer"] == "n/a"
+    assert report.real_threads(res) == [1]
+
+
+def test_same_work_on_the_deterministic_methods(tmp_path):
+    rc = cli.main(TINY + ["--methods", DETERMINISTIC, "--memory", "none", "--no-plots",
+                          "--model-max-threads", "0", "--out", str(tmp_path)])
+    assert rc == 0
+    res = report.load(tmp_path)
+    assert res["same_work"]["ok"], res["same_work"]["deviating"]
+    assert res["model"] is None and res["memory"] is None
+
+
+def test_same_work_names_a_deviating_run():
+    def row(method, t, ke):
+        return {"method": method, "threads": t,
+                "end_states": [{"contacts": 10, "ke": ke, "mean_z": 1.0, "neighbour_builds": 1}]}
+    rows = [row("critical", 1, 5.0), row("critical", 2, 5.0), row("private", 2, 5.001)]
+    work = scaling.same_work(rows)
+    assert not work["ok"]
+    assert [(d["method"], d["threads"]) for d in work["deviating"]] == [("private", 2)]
+    assert scaling.same_work(rows[:2])["ok"]
+
+
+# ---------------------------------------------------------------- LAMMPS beside it
+
+
+def test_without_lammps_the_bench_says_how_and_goes_on(tmp_path, monkeypatch):
+    from dempar import lammps
+
+    monkeypatch.setattr(lammps, "find_lammps", lambda: (False, "the PyPI package 'lammps' is "
+                                                        "not installed; pip install lammps mpich"))
+    rc = cli.main(TINY + ["--methods", "multicolour", "--repeats", "1", "--memory", "none",
+                          "--peer", "lammps", "--no-plots", "--out", str(tmp_path)])
+    assert rc == 0
+    res = report.load(tmp_path)
+    assert res["peer"]["available"] is False and "pip install" in res["peer"]["reason"]
+    assert "pip install" in (tmp_path / "scaling.md").read_text()
+    assert res["rows"]
+
+
+def test_lammps_side_by_side(tmp_path):
+    from dempar import lammps
+
+    ok, why = lammps.find_lammps()
+    if not ok:
+        pytest.skip(f"LAMMPS not usable: {why}")
+    rc = cli.main(TINY + ["--methods", "multicolour", "--repeats", "1", "--memory", "none",
+                          "--peer", "lammps", "--out", str(tmp_path)])
+    assert rc == 0
+    res = report.load(tmp_path)
+    peer = res["peer"]
+    assert [r["threads"] for r in peer["runs"]] == [1, 2]
+    for c in peer["comparison"]:
+        mc = c["dempar"]["multicolour"]
+        assert mc["ratio"] == pytest.approx(mc["ns"] / c["lammps_ns"], rel=1e-12)
+    assert peer["same_work"]["ok"], peer["same_work"]
+    assert (tmp_path / "lammps.csv").exists()
+    assert (tmp_path / "lammps-T1" / "log.lammps").exists()
+    assert "LAMMPS beside dempar" in (tmp_path / "scaling.md").read_text()
+
+
+# ---------------------------------------------------------------- CLI
+
+
+def test_help_explains_every_option(capsys):
+    parser = cli.scaling_parser()
+    for action in parser._actions:
+        if action.dest != "help":
+            assert action.help and len(action.help) > 10, action.option_strings
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for opt in ("--n", "--size", "--methods", "--threads", "--steps", "--warmup", "--repeats",
+                "--out", "--quiet", "--paper", "--peer", "--memory", "accuracy"):
+        assert opt in text
+
+
+def test_bad_arguments_are_refused(capsys):
+    for bad in (["--threads", "0"], ["--methods", "bogus"], ["--repeats", "0"],
+                ["--size", "tiny"], ["--size", "small", "--n", "100"]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(bad)
+        assert exc.value.code == 2
+    assert "unknown method" in capsys.readouterr().err
+
+
+def test_accuracy_dispatch(monkeypatch, capsys):
+    seen = []
+    fake = types.ModuleType("dempar.bench.accuracy")
+    fake.__spec__ = importlib.machinery.ModuleSpec("dempar.bench.accuracy", None)
+    fake.main = lambda argv: seen.append(argv) or 0
+    monkeypatch.setitem(sys.modules, "dempar.bench.accuracy", fake)
+    monkeypatch.setattr(dempar.bench, "accuracy", fake, raising=False)
+    assert cli.main(["accuracy", "--x", "1"]) == 0
+    assert seen == [["--x", "1"]]
+
+
+def test_accuracy_missing_is_a_clear_error(monkeypatch, capsys):
+    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name: None)
+    assert cli.main(["accuracy"]) == 2
+    assert "accuracy" in capsys.readouterr().err
+
+
+def test_progress_bar_only_on_a_terminal():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    quiet, tty = io.StringIO(), Tty()
+    for stream in (quiet, tty):
+        with Progress(3, "timing", True, stream=stream) as bar:
+            bar.advance()
+    assert quiet.getvalue() == ""
+    assert "\r" in tty.getvalue() and "3/3" not in quiet.getvalue()
+    off = Tty()
+    with Progress(3, "timing", False, stream=off) as bar:
+        bar.advance()
+    assert off.getvalue() == ""
+
+
+def test_quiet_run_writes_no_progress(tmp_path, capfd):
+    rc = cli.main(TINY + ["--methods", "multicolour", "--repeats", "1", "--memory", "none",
+                          "--no-plots", "--model-max-threads", "0", "--out", str(tmp_path)])
+    assert rc == 0
+    err = capfd.readouterr().err
+    assert "\r" not in err and err == ""
+
+
+# ---------------------------------------------------------------- the study's numbers
+
+
+def _paper_md():
+    for cand in (ROOT / "shared" / "paper.md", ROOT.parent / "shared" / "paper.md",
+                 ROOT / "docs" / "paper.md"):
+        if cand.exists():
+            return cand.read_text()
+    pytest.skip("paper.md (the study's restatement) is not in this checkout")
+
+
+def _md_rows(text, title):
+    block = text.split(title, 1)[1].split("\n\n", 2)[1]
+    rows = {}
+    for line in block.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[int(cells[0])] = tuple(float(c) for c in cells[1:])
+    return rows
+
+
+def test_study_tables_match_paper_md():
+    text = _paper_md()
+    assert _md_rows(text, "(its Table 3):") == report.STUDY_TABLE3
+    assert _md_rows(text, "(its Table 4):") == report.STUDY_TABLE4
+
+
+def test_study_checks_on_the_study_data():
+    checks = {c["id"]: c["answer"] for c in report.study_checks(report.study_seconds(),
+                                                                [1, 2, 4, 8, 16])}
+    assert checks == {"fastest_1_thread": "yes", "fastest_from_2_threads": "yes",
+                      "locking_stop_scaling": "yes", "others_keep_scaling": "yes",
+                      "which_stop_scaling": "critical, critical-boundary",
+                      "multicolour_vs_boundary": "yes"}
+
+
+def test_default_steps_and_grid():
+    assert scaling.default_steps(6250) == 1000
+    assert scaling.default_steps(64000) == 100
+    assert scaling.default_steps(512000) == 20
+    nx, nz = scaling.grid_for(1000)
+    assert nx == nz == 10
+    assert scaling.grid_for(10)[0] == 4
+
+
+def test_contended_rows_are_marked(tiny):
+    _, res = tiny
+    res = json.loads(json.dumps(res))
+    for r in res["rows"]:
+        r["contended_samples"] = 0
+    assert "Cells marked `!`" not in report.markdown(res)
+    res["rows"][0]["contended_samples"] = 1
+    res["run"].setdefault("contention", {})["max_foreign_load"] = 0.25
+    md = report.markdown(res)
+    m, t = res["rows"][0]["method"], res["rows"][0]["threads"]
+    assert "Cells marked `!`" in md
+    assert report.contended(res) == {(m, t)}
