@@ -24,11 +24,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: (commit, what it changed), oldest first; HEAD is the working tree's commit
+#: (commit, what it changed), oldest first
 DEFAULT_COMMITS = [
     ("84a0f6b", "first correct version: two-pass list build over 27 cells, multicolour by blocks, prange loops"),
     ("1b7cc0e", "single-pass list build over the 14 higher cells, flat multicolour rows, fused walls+gravity+kick, per-thread workers"),
-    ("HEAD", "parallel wrap/binning/reorder at rebuilds, overlap check in the pair law"),
+    # the committed run (docs/results/amd-epyc-2core/history.md) was made when this was HEAD
+    ("e71594b", "parallel wrap/binning/reorder at rebuilds, overlap check in the pair law, one contact law for pairs and walls"),
 ]
 
 TIMER = textwrap.dedent('''
