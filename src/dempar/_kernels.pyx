@@ -205,7 +205,6 @@ cdef struct State:
     int *mrow            # colour-sweep rows: (i << 3) | o, block by block in colour order
     Py_ssize_t mcap
     int bcap
-    int blk_version
     # errors (first one wins)
     int err
     int err_a
@@ -1539,7 +1538,6 @@ cdef class Engine:
                 memcpy(s.om, &om[0, 0], 3 * n * sizeof(double))
                 memset(s.tq, 0, 3 * n * sizeof(double))
         s.full_version = -1
-        s.blk_version = -1
         with nogil:
             rebuild(s, 1)
         self._check_error()

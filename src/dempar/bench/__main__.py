@@ -6,6 +6,8 @@ import argparse
 import importlib.util
 import sys
 import textwrap
+
+from dempar.bench import args as argtypes
 import time
 from pathlib import Path
 
@@ -37,15 +39,7 @@ examples:
 """
 
 
-def _methods(text: str) -> tuple[str, ...]:
-    import dempar
-
-    if text.strip().lower() == "all":
-        return tuple(dempar.METHODS)
-    try:
-        return tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+_methods = argtypes.methods
 
 
 def _memory_methods(text: str) -> tuple[str, ...]:
@@ -55,33 +49,11 @@ def _memory_methods(text: str) -> tuple[str, ...]:
 
 
 def _threads(text: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(sorted(set(int(t) for t in text.split(",") if t.strip())))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"thread counts must be integers, got {text!r}") from None
-    if not vals or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"thread counts must be >= 1, got {text!r}")
-    return vals
+    return tuple(sorted(set(argtypes.int_list(text))))
 
 
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
-    return v
-
-
-def _nonneg(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
-    return v
+_positive = argtypes.positive_int
+_nonneg = argtypes.nonneg_int
 
 
 def scaling_parser() -> argparse.ArgumentParser:

@@ -42,6 +42,7 @@ import numpy as np
 import dempar
 from dempar import Box, ContactModel, ParticleSystem, Periodic, Walls
 from dempar.scenes import SETTLE_CONTACT
+from dempar.bench import args as argtypes
 
 SCHEMA = "dempar-bench-accuracy/1"
 
@@ -734,26 +735,10 @@ def write_outputs(res: dict, outdir) -> list[Path]:
 
 # ----------------------------------------------------------------------------- command line
 
-def _int_list(text):
-    try:
-        vals = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}") from None
-    if not vals or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"expected integers >= 1, got {text!r}")
-    return vals
-
-
-def _float_list(text):
-    try:
-        vals = tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}") from None
-    if not vals or min(vals) <= 0 or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"expected finite numbers > 0, got {text!r}")
-    return vals
+_int_list = argtypes.int_list
+_float_list = argtypes.float_list
+_methods = argtypes.methods
+_pos_int = argtypes.positive_int
 
 
 def _dt_fracs(text):
@@ -762,19 +747,6 @@ def _dt_fracs(text):
         raise argparse.ArgumentTypeError(
             f"dt fractions must be >= 10 (dt <= t_c/10 is dempar's stability limit), got {text!r}")
     return vals
-
-
-def _methods(text):
-    if text.strip().lower() == "all":
-        return tuple(dempar.METHODS)
-    try:
-        return tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _pos_int(text):
-    return _int_list(text)[0]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,60 @@
+"""argparse value types shared by the benchmark sub-commands."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def methods(text: str) -> tuple[str, ...]:
+    """Comma-separated method names or the study's numbers 1-5, or 'all'; canonical, unique."""
+    import dempar
+
+    if text.strip().lower() == "all":
+        return tuple(dempar.METHODS)
+    try:
+        return tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def int_list(text: str, lo: int = 1) -> tuple[int, ...]:
+    """Comma-separated integers >= lo, in the order given."""
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not vals or min(vals) < lo:
+        raise argparse.ArgumentTypeError(f"expected integers >= {lo}, got {text!r}")
+    return vals
+
+
+def float_list(text: str) -> tuple[float, ...]:
+    """Comma-separated finite numbers > 0."""
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals or min(vals) <= 0 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected finite numbers > 0, got {text!r}")
+    return vals
+
+
+def positive_int(text: str) -> int:
+    """One integer >= 1."""
+    return _one_int(text, 1)
+
+
+def nonneg_int(text: str) -> int:
+    """One integer >= 0."""
+    return _one_int(text, 0)
+
+
+def _one_int(text: str, lo: int) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < lo:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+    return v
