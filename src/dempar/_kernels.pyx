@@ -175,10 +175,12 @@ cdef struct State:
     # half list: seg[8 i + o] .. seg[8 i + o + 1] are i's pairs of block offset o
     int *seg
     entry_t *hent
+    int *hrow            # row particle of each half-list entry (chunks are flat entry ranges)
     Py_ssize_t hcap
     # full list (built on demand)
     int *foff
     entry_t *fent
+    int *frow
     Py_ssize_t fcap
     int full_version
     EntryBuf *bufs       # per-chunk scratch of the list build
@@ -193,6 +195,7 @@ cdef struct State:
     unsigned char *flag  # n
     int *roff            # n + 1, hybrid reverse cross-chunk entries
     entry_t *rent
+    int *rrow
     Py_ssize_t rcap
     int *band_end        # T
     double *pbuf         # T * 3n
@@ -201,8 +204,9 @@ cdef struct State:
     int ncol
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
-    int *cchunk          # ncol * (T + 1), indices into mrow
-    int *mrow            # colour-sweep rows: (i << 3) | o, block by block in colour order
+    int *cchunk          # ncol * (T + 1), indices into the colour sweep
+    int *mrow            # colour sweep: half-list entries block by block in colour order,
+    entry_t *ment        # mrow their row particle
     Py_ssize_t mcap
     int bcap
     # errors (first one wins)
@@ -280,21 +284,6 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
 
-cdef struct Row:
-    # the row owner's data, loaded once per row: force stores through double
-    # pointers could alias the state arrays, so the compiler would reload them
-    double x, y, z, vx, vy, vz, r, m, wx, wy, wz
-    int i
-
-
-cdef inline void load_row(model_t* tag, const Ctx* st, int i, Row* a) noexcept nogil:
-    a.x = st.x[3*i]; a.y = st.x[3*i+1]; a.z = st.x[3*i+2]
-    a.vx = st.v[3*i]; a.vy = st.v[3*i+1]; a.vz = st.v[3*i+2]
-    a.r = st.rad[i]; a.m = st.mass[i]; a.i = i
-    if model_t is Frictional:
-        a.wx = st.om[3*i]; a.wy = st.om[3*i+1]; a.wz = st.om[3*i+2]
-
-
 cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, double delz,
                        double rsq, double r, double radsum, double meff,
                        double vr1, double vr2, double vr3,
@@ -354,33 +343,34 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
         p.tz = rinv * (delx*fs2 - dely*fs1)
 
 
-cdef inline bint pair_law(model_t* tag, const Ctx* st, const Row* a, int j, entry_t code,
-                          Pair* p) noexcept nogil:
-    """The contact law between row particle a and the image of j; False when not touching."""
-    cdef double delx = a.x - st.x[3*j] - st.shift[3*code]
-    cdef double dely = a.y - st.x[3*j+1] - st.shift[3*code+1]
-    cdef double delz = a.z - st.x[3*j+2] - st.shift[3*code+2]
-    cdef double rsq = delx*delx + dely*dely + delz*delz
-    cdef double radsum = a.r + st.rad[j]
+cdef inline void contact(model_t* tag, const Ctx* c, int i, int j, double delx, double dely,
+                         double delz, double rsq, Pair* p) noexcept nogil:
+    """The contact law between touching i and the image of j; del = x_i - x_j, rsq = |del|^2."""
+    cdef double ri = c.rad[i], rj = c.rad[j]
+    cdef double radsum = ri + rj
     cdef double r, sw1 = 0.0, sw2 = 0.0, sw3 = 0.0
-    if rsq >= radsum*radsum:
-        return False
+    cdef const double* vi = c.v + 3 * <Py_ssize_t>i
+    cdef const double* vj = c.v + 3 * <Py_ssize_t>j
+    cdef const double* wi
+    cdef const double* wj
     # coincident centres define no normal: no force, and an overlap error
     if rsq == 0.0:
-        set_err(st.owner, E_OVERLAP, a.i, j, radsum)
-        return False
+        set_err(c.owner, E_OVERLAP, i, j, radsum)
+        p.fx = 0.0; p.fy = 0.0; p.fz = 0.0; p.tx = 0.0; p.ty = 0.0; p.tz = 0.0
+        return
     r = sqrt(rsq)
     # deeper than half the smaller radius: the time step cannot resolve this impact
-    if radsum - r > 0.5 * (a.r if a.r < st.rad[j] else st.rad[j]):
-        set_err(st.owner, E_OVERLAP, a.i, j, radsum - r)
+    if radsum - r > 0.5 * (ri if ri < rj else rj):
+        set_err(c.owner, E_OVERLAP, i, j, radsum - r)
     if model_t is Frictional:
-        sw1 = a.r * a.wx + st.rad[j] * st.om[3*j]
-        sw2 = a.r * a.wy + st.rad[j] * st.om[3*j+1]
-        sw3 = a.r * a.wz + st.rad[j] * st.om[3*j+2]
-    hooke(tag, st, delx, dely, delz, rsq, r, radsum,
-          a.m * st.mass[j] / (a.m + st.mass[j]),
-          a.vx - st.v[3*j], a.vy - st.v[3*j+1], a.vz - st.v[3*j+2], sw1, sw2, sw3, p)
-    return True
+        wi = c.om + 3 * <Py_ssize_t>i
+        wj = c.om + 3 * <Py_ssize_t>j
+        sw1 = ri * wi[0] + rj * wj[0]
+        sw2 = ri * wi[1] + rj * wj[1]
+        sw3 = ri * wi[2] + rj * wj[2]
+    hooke(tag, c, delx, dely, delz, rsq, r, radsum,
+          c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j]),
+          vi[0] - vj[0], vi[1] - vj[1], vi[2] - vj[2], sw1, sw2, sw3, p)
 
 
 # ---------------------------------------------------------------- sinks
@@ -424,26 +414,30 @@ cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
 cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
                      double rad, int mode) noexcept nogil:
     """F[k] += sgn * f and torque[k] -= rad * t, with the given protection."""
+    cdef double* F
+    cdef double* TQ
     if sink_t is Recorder:
         record(s, k, mode)
     else:
+        F = s.F + 3 * <Py_ssize_t>k
         if mode == PLAIN:
-            s.F[3*k] += sgn * p.fx
-            s.F[3*k+1] += sgn * p.fy
-            s.F[3*k+2] += sgn * p.fz
+            F[0] += sgn * p.fx
+            F[1] += sgn * p.fy
+            F[2] += sgn * p.fz
         elif mode == ATOM:
-            dp_atomic_add3(&s.F[3*k], sgn * p.fx, sgn * p.fy, sgn * p.fz)
+            dp_atomic_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
         else:
-            dp_critical_add3(&s.F[3*k], sgn * p.fx, sgn * p.fy, sgn * p.fz)
+            dp_critical_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
         if model_t is Frictional:
+            TQ = s.TQ + 3 * <Py_ssize_t>k
             if mode == PLAIN:
-                s.TQ[3*k] -= rad * p.tx
-                s.TQ[3*k+1] -= rad * p.ty
-                s.TQ[3*k+2] -= rad * p.tz
+                TQ[0] -= rad * p.tx
+                TQ[1] -= rad * p.ty
+                TQ[2] -= rad * p.tz
             elif mode == ATOM:
-                dp_atomic_add3(&s.TQ[3*k], -rad * p.tx, -rad * p.ty, -rad * p.tz)
+                dp_atomic_add3(TQ, -rad * p.tx, -rad * p.ty, -rad * p.tz)
             else:
-                dp_critical_add3(&s.TQ[3*k], -rad * p.tx, -rad * p.ty, -rad * p.tz)
+                dp_critical_add3(TQ, -rad * p.tx, -rad * p.ty, -rad * p.tz)
 
 
 cdef inline void put_pair_locked(model_t* tag, sink_t* s, int i, int j, const Pair* p,
@@ -459,133 +453,108 @@ cdef inline void put_pair_locked(model_t* tag, sink_t* s, int i, int j, const Pa
             dp_critical_add3(&s.TQ[3*j], -rj * p.tx, -rj * p.ty, -rj * p.tz)
 
 
-cdef inline void acc(model_t* tag, Pair* a, const Pair* p, double sgn) noexcept nogil:
-    """Register accumulation of the row owner's force (and torque factor)."""
-    a.fx += sgn * p.fx
-    a.fy += sgn * p.fy
-    a.fz += sgn * p.fz
-    if model_t is Frictional:
-        a.tx += p.tx
-        a.ty += p.ty
-        a.tz += p.tz
-
-
-cdef inline bint touch(model_t* tag, sink_t* s, const Ctx* st, const Row* a, int j,
-                       entry_t code, Pair* p) noexcept nogil:
-    # the recorder treats every list entry as a potential write: race-freedom
-    # must hold for any configuration the list admits, not only today's contacts
-    if sink_t is Recorder:
-        return True
-    return pair_law(tag, st, a, j, code, p)
-
-
 # ---------------------------------------------------------------- chunk loops
+#
+# A chunk is a flat range of list entries with the row of each entry beside it.
+# It is evaluated in slabs of SLAB entries, in two passes: the first computes
+# every entry's distance and keeps the touching ones without a branch (about 40%
+# of the entries touch, so a branch per entry mispredicts often, and so does the
+# end of every short row); the second evaluates the contact law for the kept
+# entries and writes the forces under the chunk's write rule.
 
-cdef void rows_reaction(model_t* tag, sink_t* s, const State* st, int a, int b,
-                        int mode) noexcept nogil:
-    """Half-list rows a..b with action-reaction; `mode` protects every write.
+cdef enum:
+    SLAB = 128
 
-    Used by atomic (ATOM), private (PLAIN into a chunk-own buffer) and the
-    unprotected test variant (PLAIN into shared forces).
+# write rules of a chunk
+cdef enum:
+    W_REACT = 0      # F[i] += f, F[j] -= f, each write under the given mode
+    W_LOCKED = 1     # both writes of a pair inside one critical section
+    W_BOUNDARY = 2   # locked when i or j is flagged, else plain action-reaction
+    W_OWN = 3        # F[i] += f only (full list, hybrid's transposed entries)
+    W_SPLIT = 4      # F[i] += f, and F[j] -= f when j < bound (hybrid's half entries)
+
+
+cdef struct Slab:
+    int n
+    int i[SLAB]
+    entry_t e[SLAB]
+    double dx[SLAB]
+    double dy[SLAB]
+    double dz[SLAB]
+    double rsq[SLAB]
+
+
+cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_t* ent,
+                           Py_ssize_t e0, Py_ssize_t e1, Slab* b) noexcept nogil:
+    """Keep the entries e0..e1 (at most SLAB) whose spheres touch, with their distance vectors.
+
+    The recorder keeps every entry: race-freedom must hold for any configuration
+    the list admits, not only today's contacts.  A NaN distance counts as touching,
+    so that a non-finite state reaches the forces and is reported.
     """
-    cdef int i, j
-    cdef Py_ssize_t e
-    cdef Pair p, fi
-    cdef Row ai
-    cdef Ctx cx
-    make_ctx(st, &cx)
-    for i in range(a, b):
-        load_row(tag, &cx, i, &ai)
-        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-        for e in range(st.seg[8*i], st.seg[8*i + 8]):
-            j = st.hent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
-                acc(tag, &fi, &p, 1.0)
-                put(tag, s, j, -1.0, &p, st.rad[j], mode)
-        put(tag, s, i, 1.0, &fi, st.rad[i], mode)
+    cdef Py_ssize_t e, i, j
+    cdef int n = 0
+    cdef entry_t q
+    cdef double dx, dy, dz, rsq, rs
+    cdef const double* xi
+    cdef const double* xj
+    cdef const double* sh
+    for e in range(e0, e1):
+        i = row[e]
+        q = ent[e]
+        j = q >> 5
+        # 64-bit indices and base pointers: the three components become offsets
+        xi = c.x + 3 * i
+        xj = c.x + 3 * j
+        sh = c.shift + 3 * (q & 31)
+        dx = xi[0] - xj[0] - sh[0]
+        dy = xi[1] - xj[1] - sh[1]
+        dz = xi[2] - xj[2] - sh[2]
+        rsq = dx*dx + dy*dy + dz*dz
+        rs = c.rad[i] + c.rad[j]
+        b.i[n] = <int>i
+        b.e[n] = q
+        b.dx[n] = dx
+        b.dy[n] = dy
+        b.dz[n] = dz
+        b.rsq[n] = rsq
+        if sink_t is Recorder:
+            n += 1
+        else:
+            n += not (rsq >= rs * rs)
+    b.n = n
 
 
-cdef void rows_critical(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
-    """Every pair's updates inside the critical section (the study's method 1)."""
-    cdef int i, j
-    cdef Py_ssize_t e
+cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State* st,
+                             const Slab* b, int rule, int mode, int bound) noexcept nogil:
+    """Contact law and force writes for the kept entries of a slab, under `rule`."""
+    cdef int k, i, j
     cdef Pair p
-    cdef Row ai
+    for k in range(b.n):
+        i = b.i[k]
+        j = b.e[k] >> 5
+        if sink_t is Direct:
+            contact(tag, c, i, j, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], &p)
+        if rule == W_LOCKED or (rule == W_BOUNDARY and (st.flag[i] or st.flag[j])):
+            put_pair_locked(tag, s, i, j, &p, c.rad[i], c.rad[j])
+        else:
+            put(tag, s, i, 1.0, &p, c.rad[i], mode)
+            if rule == W_REACT or rule == W_BOUNDARY or (rule == W_SPLIT and j < bound):
+                put(tag, s, j, -1.0, &p, c.rad[j], mode)
+
+
+cdef inline void walk(model_t* tag, sink_t* s, const State* st, const int* row, const entry_t* ent,
+               Py_ssize_t e0, Py_ssize_t e1, int rule, int mode, int bound) noexcept nogil:
+    """Evaluate list entries e0..e1 (row[e] their row particle) under a write rule."""
+    cdef Slab b
     cdef Ctx cx
+    cdef Py_ssize_t e = e0, stop
     make_ctx(st, &cx)
-    for i in range(a, b):
-        load_row(tag, &cx, i, &ai)
-        for e in range(st.seg[8*i], st.seg[8*i + 8]):
-            j = st.hent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
-                put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
-
-
-cdef void rows_boundary(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
-    """Lock a pair when either particle is written by more than one chunk."""
-    cdef int i, j
-    cdef Py_ssize_t e
-    cdef Pair p, fi
-    cdef Row ai
-    cdef Ctx cx
-    make_ctx(st, &cx)
-    cdef bint fl_i
-    for i in range(a, b):
-        load_row(tag, &cx, i, &ai)
-        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-        fl_i = st.flag[i]
-        for e in range(st.seg[8*i], st.seg[8*i + 8]):
-            j = st.hent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
-                if fl_i or st.flag[j]:
-                    put_pair_locked(tag, s, i, j, &p, st.rad[i], st.rad[j])
-                else:
-                    acc(tag, &fi, &p, 1.0)
-                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
-        if not fl_i:
-            put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
-
-
-cdef void rows_hybrid(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
-    """Reaction inside the chunk; cross-chunk pairs from both sides, own writes only."""
-    cdef int i, j
-    cdef Py_ssize_t e
-    cdef Pair p, fi
-    cdef Row ai
-    cdef Ctx cx
-    make_ctx(st, &cx)
-    for i in range(a, b):
-        load_row(tag, &cx, i, &ai)
-        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-        for e in range(st.seg[8*i], st.seg[8*i + 8]):
-            j = st.hent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
-                acc(tag, &fi, &p, 1.0)
-                if j < b:       # j > i >= a: same chunk
-                    put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
-        for e in range(st.roff[i], st.roff[i + 1]):
-            j = st.rent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.rent[e] & 31, &p):
-                acc(tag, &fi, &p, 1.0)
-        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
-
-
-cdef void rows_full(model_t* tag, sink_t* s, const State* st, int a, int b) noexcept nogil:
-    """Full-list rows: each particle sums only its own force (the study's method 2)."""
-    cdef int i, j
-    cdef Py_ssize_t e
-    cdef Pair p, fi
-    cdef Row ai
-    cdef Ctx cx
-    make_ctx(st, &cx)
-    for i in range(a, b):
-        load_row(tag, &cx, i, &ai)
-        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-        for e in range(st.foff[i], st.foff[i + 1]):
-            j = st.fent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.fent[e] & 31, &p):
-                acc(tag, &fi, &p, 1.0)
-        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+    while e < e1:
+        stop = e + SLAB if e + SLAB < e1 else e1
+        slab_fill(s, &cx, row, ent, e, stop, &b)
+        slab_forces(tag, s, &cx, st, &b, rule, mode, bound)
+        e = stop
 
 
 cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
@@ -608,29 +577,15 @@ cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
     return cx + st.nc[0] * (cy + st.nc[1] * cz)
 
 
-cdef void colour_rows(model_t* tag, sink_t* s, const State* st, int r0, int r1) noexcept nogil:
-    """Rows r0..r1 of the colour sweep: row r is particle mrow[r] >> 3, segment o = mrow[r] & 7.
+cdef void colour_chunk(model_t* tag, sink_t* s, const State* st, int k, int ch, int T) noexcept nogil:
+    """Chunk ch of colour k: a run of whole blocks of the colour sweep.
 
-    Rows of one block are consecutive; the segment holds the pairs of block
-    C = cell(i) - o, so the rows of a block write only cells C + {0,1}^3.
+    The sweep holds, block by block, the (i, o) segments of the half list; the
+    segment o of i holds the pairs of block C = cell(i) - o, so a block writes
+    only cells C + {0,1}^3.
     """
-    cdef int r, i, o, j
-    cdef Py_ssize_t e
-    cdef Pair p, fi
-    cdef Row ai
-    cdef Ctx cx
-    make_ctx(st, &cx)
-    for r in range(r0, r1):
-        i = st.mrow[r] >> 3
-        o = st.mrow[r] & 7
-        load_row(tag, &cx, i, &ai)
-        fi.fx = 0.0; fi.fy = 0.0; fi.fz = 0.0; fi.tx = 0.0; fi.ty = 0.0; fi.tz = 0.0
-        for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
-            j = st.hent[e] >> 5
-            if touch(tag, s, &cx, &ai, j, st.hent[e] & 31, &p):
-                acc(tag, &fi, &p, 1.0)
-                put(tag, s, j, -1.0, &p, st.rad[j], PLAIN)
-        put(tag, s, i, 1.0, &fi, st.rad[i], PLAIN)
+    walk(tag, s, st, st.mrow, st.ment, st.cchunk[k * (T + 1) + ch],
+         st.cchunk[k * (T + 1) + ch + 1], W_REACT, PLAIN, 0)
 
 
 cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
@@ -638,7 +593,6 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
     """F[k] = sum over chunks t whose band holds k of buffer_t[k], for k in a..b."""
     cdef int t, k, lo, hi
     cdef double* B
-    cdef Pair p
     for t in range(T):
         lo = st.pc[t] if st.pc[t] > a else a
         hi = st.band_end[t] if st.band_end[t] < b else b
@@ -658,20 +612,29 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
 cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int ch,
                      int T) noexcept nogil:
     """One chunk of a particle-chunked method: the unit a thread executes."""
+    cdef int a, b
+    cdef Py_ssize_t e0, e1
+    if method == FULL:
+        walk(tag, s, st, st.frow, st.fent, st.foff[st.fc[ch]], st.foff[st.fc[ch + 1]],
+             W_OWN, PLAIN, 0)
+        return
+    # the half-list methods: chunk ch holds rows pc[ch]..pc[ch + 1]
+    a = st.pc[ch]
+    b = st.pc[ch + 1]
+    e0 = st.seg[8*a]
+    e1 = st.seg[8*b]
     if method == CRITICAL:
-        rows_critical(tag, s, st, st.pc[ch], st.pc[ch + 1])
-    elif method == FULL:
-        rows_full(tag, s, st, st.fc[ch], st.fc[ch + 1])
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_LOCKED, LOCK, 0)
     elif method == BOUNDARY:
-        rows_boundary(tag, s, st, st.pc[ch], st.pc[ch + 1])
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BOUNDARY, PLAIN, 0)
     elif method == HYBRID:
-        rows_hybrid(tag, s, st, st.pc[ch], st.pc[ch + 1])
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_SPLIT, PLAIN, b)
+        walk(tag, s, st, st.rrow, st.rent, st.roff[a], st.roff[b], W_OWN, PLAIN, 0)
     elif method == ATOMIC:
-        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], ATOM)
-    elif method == PRIVATE:
-        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], PLAIN)
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, ATOM, 0)
     else:
-        rows_reaction(tag, s, st, st.pc[ch], st.pc[ch + 1], PLAIN)
+        # private (into the chunk's own buffer) and the unprotected test variant
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, PLAIN, 0)
 
 
 # ---------------------------------------------------------------- force phase
@@ -707,10 +670,10 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
         for k in range(st.ncol):
             ch = tid
             while ch < T:
-                colour_rows(tag, &d, st, st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1])
+                colour_chunk(tag, &d, st, k, ch, T)
                 ch = ch + nth
             dp_barrier()
-    elif method == PRIVATE:
+    elif method == PRIVATE and T > 1:
         ch = tid
         while ch < T:
             zero_private_bands(tag, st, ch)
@@ -754,34 +717,51 @@ cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
 cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick.
 
-    Also reports a centre that crossed a wall plane: the wall law would push it
-    further out, so it has left the box.
+    Also notes in moved[tid] whether a particle of this thread moved more than half
+    the skin since the last list build (one sweep instead of a second pass), and
+    reports a centre that crossed a wall plane: the wall law would push it further
+    out, so it has left the box.
     """
     cdef Py_ssize_t i, lo, hi
-    cdef int w, a
-    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
+    cdef int w, a, moved = 0
+    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti, dx, dy, dz
+    cdef double lim = 0.25 * st.skin * st.skin
+    cdef double* xi
+    cdef double* vi
+    cdef double* wi
+    cdef const double* fi
+    cdef const double* ti
+    cdef const double* x0
     thread_range(st.n, tid, nth, &lo, &hi)
-    cdef double* x = st.x
-    cdef double* v = st.v
-    cdef const double* f = st.f
     for i in range(lo, hi):
+        xi = st.x + 3 * i
+        vi = st.v + 3 * i
+        fi = st.f + 3 * i
+        x0 = st.x0 + 3 * i
         dtfm = dtf / st.mass[i]
-        v[3*i] += dtfm * f[3*i]
-        v[3*i+1] += dtfm * f[3*i+1]
-        v[3*i+2] += dtfm * f[3*i+2]
-        x[3*i] += dt * v[3*i]
-        x[3*i+1] += dt * v[3*i+1]
-        x[3*i+2] += dt * v[3*i+2]
+        vi[0] += dtfm * fi[0]
+        vi[1] += dtfm * fi[1]
+        vi[2] += dtfm * fi[2]
+        xi[0] += dt * vi[0]
+        xi[1] += dt * vi[1]
+        xi[2] += dt * vi[2]
+        dx = xi[0] - x0[0]
+        dy = xi[1] - x0[1]
+        dz = xi[2] - x0[2]
+        moved |= dx*dx + dy*dy + dz*dz > lim
         if model_t is Frictional:
+            wi = st.om + 3 * i
+            ti = st.tq + 3 * i
             dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
-            st.om[3*i] += dti * st.tq[3*i]
-            st.om[3*i+1] += dti * st.tq[3*i+1]
-            st.om[3*i+2] += dti * st.tq[3*i+2]
+            wi[0] += dti * ti[0]
+            wi[1] += dti * ti[1]
+            wi[2] += dti * ti[2]
+    st.moved[tid] = moved
     for w in range(st.nwall):
         a = st.wall_axis[w]
         for i in range(lo, hi):
-            if (st.has_lo[a] and x[3*i+a] < st.lo[a]) or (st.has_hi[a] and x[3*i+a] > st.hi[a]):
-                set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
+            if (st.has_lo[a] and st.x[3*i+a] < st.lo[a]) or (st.has_hi[a] and st.x[3*i+a] > st.hi[a]):
+                set_err(st, E_ESCAPED, <int>i, a, st.x[3*i+a])
 
 
 cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:
@@ -789,55 +769,64 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     then (kick) LAMMPS final_integrate with a check for non-finite velocities."""
     cdef Py_ssize_t i, lo, hi
     cdef int w, a
-    cdef double d, del1, del2, m, dtfm, dti, sv, e[3]
+    cdef double d, del1, del2, m, r, dtfm, dti, sv, e[3]
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
-    cdef double* f = st.f
-    cdef double* v = st.v
+    cdef double* fi
+    cdef double* vi
+    cdef double* wi
+    cdef double* ti
+    cdef const double* xi
     cdef Pair p
     cdef Ctx cx
     make_ctx(st, &cx)
     thread_range(st.n, tid, nth, &lo, &hi)
     for i in range(lo, hi):
         m = st.mass[i]
+        r = st.rad[i]
+        xi = st.x + 3 * i
+        vi = st.v + 3 * i
+        fi = st.f + 3 * i
+        if model_t is Frictional:
+            wi = st.om + 3 * i
+            ti = st.tq + 3 * i
         for w in range(st.nwall):
             a = st.wall_axis[w]
-            del1 = st.x[3*i+a] - st.lo[a] if st.has_lo[a] else 1e300
-            del2 = st.hi[a] - st.x[3*i+a] if st.has_hi[a] else 1e300
+            del1 = xi[a] - st.lo[a] if st.has_lo[a] else 1e300
+            del2 = st.hi[a] - xi[a] if st.has_hi[a] else 1e300
             d = del1 if del1 < del2 else -del2
-            if d*d > st.rad[i]*st.rad[i] or d == 0.0:
+            if d*d > r*r or d == 0.0:
                 continue
             # the wall is a body of infinite mass at rest: m_eff = m, no spin
             e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
             e[a] = d
             if model_t is Frictionless:
-                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), st.rad[i], m,
-                      v[3*i], v[3*i+1], v[3*i+2], 0.0, 0.0, 0.0, &p)
+                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                      vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
             else:
-                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), st.rad[i], m,
-                      v[3*i], v[3*i+1], v[3*i+2], st.rad[i] * st.om[3*i],
-                      st.rad[i] * st.om[3*i+1], st.rad[i] * st.om[3*i+2], &p)
-                st.tq[3*i] -= st.rad[i] * p.tx
-                st.tq[3*i+1] -= st.rad[i] * p.ty
-                st.tq[3*i+2] -= st.rad[i] * p.tz
-            f[3*i] += p.fx
-            f[3*i+1] += p.fy
-            f[3*i+2] += p.fz
-        f[3*i] += m * gx
-        f[3*i+1] += m * gy
-        f[3*i+2] += m * gz
+                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                      vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
+                ti[0] -= r * p.tx
+                ti[1] -= r * p.ty
+                ti[2] -= r * p.tz
+            fi[0] += p.fx
+            fi[1] += p.fy
+            fi[2] += p.fz
+        fi[0] += m * gx
+        fi[1] += m * gy
+        fi[2] += m * gz
         if kick:
             dtfm = dtf / m
-            v[3*i] += dtfm * f[3*i]
-            v[3*i+1] += dtfm * f[3*i+1]
-            v[3*i+2] += dtfm * f[3*i+2]
-            sv = fabs(v[3*i]) + fabs(v[3*i+1]) + fabs(v[3*i+2])
+            vi[0] += dtfm * fi[0]
+            vi[1] += dtfm * fi[1]
+            vi[2] += dtfm * fi[2]
+            sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
             if model_t is Frictional:
-                dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * m)
-                st.om[3*i] += dti * st.tq[3*i]
-                st.om[3*i+1] += dti * st.tq[3*i+1]
-                st.om[3*i+2] += dti * st.tq[3*i+2]
-                sv = sv + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
+                dti = (dtf / 0.4) / (r * r * m)
+                wi[0] += dti * ti[0]
+                wi[1] += dti * ti[1]
+                wi[2] += dti * ti[2]
+                sv = sv + fabs(wi[0]) + fabs(wi[1]) + fabs(wi[2])
             if not (sv < 1e300):
                 set_err(st, E_NONFINITE, <int>i, 0, sv)
 
@@ -973,12 +962,26 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
                 rowcount[i + 1] = <int>(out.len - before)
 
 
+cdef void place_entries(State* st, bint half, int i0, int i1, const EntryBuf* b) noexcept nogil:
+    """Copy a chunk's entries (rows i0..i1) into the list and note each entry's row."""
+    cdef int* off = st.seg if half else st.foff
+    cdef int stride = 8 if half else 1
+    cdef int* row = st.hrow if half else st.frow
+    cdef int i
+    cdef Py_ssize_t e
+    if b.len:
+        memcpy((st.hent if half else st.fent) + off[stride * i0], b.p, b.len * sizeof(entry_t))
+    for i in range(i0, i1):
+        for e in range(off[stride * i], off[stride * (i + 1)]):
+            row[e] = i
+
+
 cdef int build_list(State* st, int T, bint half) noexcept nogil:
     """Build the half list (seg/hent) or the full list (foff/fent) on T cell chunks."""
     cdef int t, c, n = st.n
     cdef int* off = st.seg if half else st.foff
     cdef Py_ssize_t noff = 8 * <Py_ssize_t>n if half else n
-    cdef Py_ssize_t e, total, pos
+    cdef Py_ssize_t e, total
     cdef int* cchunks
     cdef entry_t** dest
     if T > st.nbuf:
@@ -1011,19 +1014,18 @@ cdef int build_list(State* st, int T, bint half) noexcept nogil:
         if total > st.hcap:
             st.hcap = total + total // 2 + 64
             st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
+            st.hrow = <int*>grow(st.hrow, st.hcap * sizeof(int), &st.err)
     else:
         if total > st.fcap:
             st.fcap = total + total // 2 + 64
             st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
+            st.frow = <int*>grow(st.frow, st.fcap * sizeof(int), &st.err)
     if st.err:
         free(cchunks)
         return -1
     for t in prange(T, schedule='static', chunksize=1, num_threads=T):
-        # the chunk's rows start at its first cell's first particle
-        pos = off[(8 if half else 1) * st.cell_start[cchunks[t]]]
-        if st.bufs[t].len:
-            memcpy((st.hent if half else st.fent) + pos, st.bufs[t].p,
-                   st.bufs[t].len * sizeof(entry_t))
+        place_entries(st, half, st.cell_start[cchunks[t]], st.cell_start[cchunks[t + 1]],
+                      &st.bufs[t])
     free(cchunks)
     return 0
 
@@ -1289,6 +1291,7 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
         if total > st.rcap:
             st.rcap = total + total // 2 + 64
             st.rent = <entry_t*>grow(st.rent, st.rcap * sizeof(entry_t), &st.err)
+            st.rrow = <int*>grow(st.rrow, st.rcap * sizeof(int), &st.err)
             if st.err:
                 return -1
         # fill in row order of i so each reverse row is in a fixed order
@@ -1298,11 +1301,13 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
                     j = st.hent[e] >> 5
                     if j >= st.pc[t + 1]:
                         st.rent[st.roff[j]] = (<entry_t>i << 5) | (26 - (st.hent[e] & 31))
+                        st.rrow[st.roff[j]] = j
                         st.roff[j] += 1
         for i in range(n, 0, -1):
             st.roff[i] = st.roff[i - 1]
         st.roff[0] = 0
-    elif method == PRIVATE:
+    elif method == PRIVATE and T > 1:
+        # one chunk writes the forces directly: buffers would only add a copy
         if <Py_ssize_t>T * 3 * n > st.pcap:
             st.pcap = <Py_ssize_t>T * 3 * n
             st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
@@ -1325,13 +1330,13 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
 
 
 cdef int colour_plan(State* st, int T) noexcept nogil:
-    """Blocks sorted by colour, their non-empty rows, and per colour T chunks of rows.
+    """Blocks sorted by colour, the colour sweep of their entries, per colour T chunks.
 
-    Chunks split a colour's blocks (never a block) and are balanced by pair count.
+    Chunks split a colour's blocks (never a block) and are balanced by entry count.
     """
     cdef int a, c, k, o, q, i, col, idx, t
     cdef int nca[3]
-    cdef Py_ssize_t nrow = 0, total, acc
+    cdef Py_ssize_t e, m = 0, total, base
     cdef int* bstart
     for a in range(3):
         nca[a] = 3 if (st.periodic[a] and st.nc[a] == 3) else (1 if st.nc[a] == 1 else 2)
@@ -1344,6 +1349,7 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
     if st.seg[8 * st.n] + 1 > st.mcap:
         st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
         st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
+        st.ment = <entry_t*>grow(st.ment, st.mcap * sizeof(entry_t), &st.err)
     bstart = <int*>malloc((st.ncell + 1) * sizeof(int))
     if bstart == NULL:
         st.err = E_NOMEM
@@ -1360,31 +1366,28 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         col = block_colour(st, c, nca)
         st.blk[st.cell_next[col]] = c
         st.cell_next[col] += 1
-    # rows with pairs, block by block (each (i, o) segment belongs to one block)
+    # the entries of each block in turn (each (i, o) segment belongs to one block)
     for idx in range(st.ncell):
-        bstart[idx] = <int>nrow
+        bstart[idx] = <int>m
         c = st.blk[idx]
         for o in range(8):
             q = block_cell(st, c, o)
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
-                if st.seg[8*i + o + 1] > st.seg[8*i + o]:
-                    st.mrow[nrow] = (i << 3) | o
-                    nrow += 1
-    bstart[st.ncell] = <int>nrow
+                for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
+                    st.mrow[m] = i
+                    st.ment[m] = st.hent[e]
+                    m += 1
+    bstart[st.ncell] = <int>m
     for k in range(st.ncol):
-        # balance by pairs plus rows over the colour's blocks, cut only between blocks
-        total = 0
-        for idx in range(bstart[st.coff[k]], bstart[st.coff[k + 1]]):
-            total += 1 + st.seg[8*(st.mrow[idx] >> 3) + (st.mrow[idx] & 7) + 1] - st.seg[8*(st.mrow[idx] >> 3) + (st.mrow[idx] & 7)]
-        acc = 0
+        # cut only between blocks, at the block that reaches the next 1/T of the colour
+        base = bstart[st.coff[k]]
+        total = bstart[st.coff[k + 1]] - base
         t = 1
-        st.cchunk[k * (T + 1)] = bstart[st.coff[k]]
+        st.cchunk[k * (T + 1)] = <int>base
         for idx in range(st.coff[k], st.coff[k + 1]):
-            for q in range(bstart[idx], bstart[idx + 1]):
-                acc += 1 + st.seg[8*(st.mrow[q] >> 3) + (st.mrow[q] & 7) + 1] - st.seg[8*(st.mrow[q] >> 3) + (st.mrow[q] & 7)]
-            while t < T and acc * T >= total * t:
+            while t < T and (bstart[idx + 1] - base) * T >= total * t:
                 st.cchunk[k * (T + 1) + t] = bstart[idx + 1]
                 t += 1
         while t <= T:
@@ -1419,15 +1422,20 @@ cdef int forces(model_t* tag, State* st, int method, int T, bint kick) noexcept 
 cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
                    int* done) noexcept nogil:
     """Velocity-Verlet steps in LAMMPS order; stops after the step that raised an error."""
-    cdef int s
+    cdef int s, t, moved
     cdef double t0, t1
     done[0] = 0
     for s in range(nsteps):
         t0 = dp_now()
+        for t in range(T):
+            st.moved[t] = 0
         integrate_initial(tag, st, T)
         t1 = dp_now()
         st.t_integrate += t1 - t0
-        if needs_rebuild(st, T):
+        moved = 0
+        for t in range(T):
+            moved |= st.moved[t]
+        if moved:
             rebuild(st, T)
         st.t_neigh += dp_now() - t1
         if st.err == E_NOMEM or st.err == E_LISTSIZE:
@@ -1466,7 +1474,8 @@ cdef class Engine:
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
-                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow, <size_t>s.ext):
+                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow, <size_t>s.ext,
+                  <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment):
             free(<void*><size_t>p)
 
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
@@ -1810,13 +1819,13 @@ cdef class Engine:
                         r.cur_phase = k
                         for ch in range(T):
                             r.cur_chunk = ch
-                            colour_rows(tag, &r, st, st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1])
+                            colour_chunk(tag, &r, st, k, ch, T)
                 else:
                     for ch in range(T):
                         r.cur_chunk = ch
-                        r.buf = 1 + ch if method == PRIVATE else 0
+                        r.buf = 1 + ch if (method == PRIVATE and T > 1) else 0
                         chunk_work(tag, &r, st, method, ch, T)
-                    if method == PRIVATE:
+                    if method == PRIVATE and T > 1:
                         r.cur_phase = 1
                         r.buf = 0
                         for ch in range(T):
@@ -1844,7 +1853,7 @@ cdef class Engine:
         Returns an array of shape (phases, T): list entries each chunk evaluates.
         """
         cdef State* st = &self.st
-        cdef int ch, k, b, o, q, i
+        cdef int ch, k
         cdef int64_t[:, ::1] w
         with nogil:
             plan(st, method, T)
@@ -1854,10 +1863,7 @@ cdef class Engine:
             w = out
             for k in range(st.ncol):
                 for ch in range(T):
-                    for b in range(st.cchunk[k * (T + 1) + ch], st.cchunk[k * (T + 1) + ch + 1]):
-                        i = st.mrow[b] >> 3
-                        o = st.mrow[b] & 7
-                        w[k, ch] += st.seg[8*i + o + 1] - st.seg[8*i + o]
+                    w[k, ch] = st.cchunk[k * (T + 1) + ch + 1] - st.cchunk[k * (T + 1) + ch]
             return out
         out = np.zeros((1, T), dtype=np.int64)
         for ch in range(T):
