@@ -144,6 +144,8 @@ cdef struct State:
     int64_t *ids
     # contact law and integration
     double kn, gn, xmu, gt, dt
+    int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
+    double meff0
     double grav[3]
     # box: per axis periodic, or walls on either side (has_lo/has_hi)
     int periodic[3]
@@ -274,6 +276,8 @@ cdef struct Ctx:
     const double *mass
     State *owner         # for error reports only
     double kn, gn, xmu, gt
+    int uniform_mass
+    double meff0
     double shift[81]
 
 
@@ -281,6 +285,7 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.x = st.x; c.v = st.v; c.om = st.om; c.rad = st.rad; c.mass = st.mass
     c.owner = <State*>st
     c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
+    c.uniform_mass = st.uniform_mass; c.meff0 = st.meff0
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
 
@@ -369,7 +374,7 @@ cdef inline void contact(model_t* tag, const Ctx* c, int i, int j, double delx, 
         sw2 = ri * wi[1] + rj * wj[1]
         sw3 = ri * wi[2] + rj * wj[2]
     hooke(tag, c, delx, dely, delz, rsq, r, radsum,
-          c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j]),
+          c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j]),
           vi[0] - vj[0], vi[1] - vj[1], vi[2] - vj[2], sw1, sw2, sw3, p)
 
 
@@ -1539,6 +1544,13 @@ cdef class Engine:
             memcpy(s.rad, &radius[0], n * sizeof(double))
             memcpy(s.mass, &mass[0], n * sizeof(double))
             memset(s.f, 0, 3 * n * sizeof(double))
+            # the same expression as the general m_eff, so results are bitwise the same
+            s.meff0 = mass[0] * mass[0] / (mass[0] + mass[0])
+            s.uniform_mass = 1
+            for i in range(1, n):
+                if mass[i] != mass[0]:
+                    s.uniform_mass = 0
+                    break
         for i in range(n):
             s.ids[i] = i
         if s.friction:
