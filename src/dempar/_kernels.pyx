@@ -145,6 +145,7 @@ cdef struct State:
     # contact law and integration
     double kn, gn, xmu, gt, dt
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
+    int uniform_inertia  # all masses and radii equal: one rotational kick factor
     double meff0
     double grav[3]
     # box: per axis periodic, or walls on either side (has_lo/has_hi)
@@ -301,7 +302,7 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
     """
     cdef double rinv, rsqinv, vnnr, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
-    cdef double vrel, fn, fs, ft, fs1, fs2, fs3
+    cdef double vrel2, fn, ft, fs1, fs2, fs3
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
     # normal component
@@ -329,14 +330,14 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
         vtr1 = vt1 - (delz*wr2 - dely*wr3)
         vtr2 = vt2 - (delx*wr3 - delz*wr1)
         vtr3 = vt3 - (dely*wr1 - delx*wr2)
-        vrel = sqrt(vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3)
-        # tangential damping capped by Coulomb friction
+        vrel2 = vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3
+        # tangential damping (meff gt |vtr|) capped by Coulomb friction (fn).  LAMMPS
+        # writes min(fn, fs) / |vtr|; a sticking contact needs neither the square root
+        # nor the division (same force to round-off), a sliding one has |vtr| > 0.
         fn = c.xmu * fabs(ccel * r)
-        fs = meff * c.gt * vrel
-        if vrel != 0.0:
-            ft = (fn if fn < fs else fs) / vrel
-        else:
-            ft = 0.0
+        ft = meff * c.gt
+        if ft * ft * vrel2 > fn * fn:
+            ft = fn / sqrt(vrel2)
         fs1 = -ft * vtr1
         fs2 = -ft * vtr2
         fs3 = -ft * vtr3
@@ -719,6 +720,17 @@ cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
     hi[0] = lo[0] + chunk if lo[0] + chunk < n else n
 
 
+cdef inline void kick_factors(const State* st, double* dtfm, double* dti) noexcept nogil:
+    """The kicks' dt/(2m) and rotational factor of particle 0, for uniform systems.
+
+    The same expressions as per particle, so a uniform system's results do not
+    depend on which path computed them.
+    """
+    cdef double dtf = 0.5 * st.dt
+    dtfm[0] = dtf / st.mass[0]
+    dti[0] = (dtf / 0.4) / (st.rad[0] * st.rad[0] * st.mass[0])
+
+
 cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick.
 
@@ -731,6 +743,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef int w, a, moved = 0
     cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti, dx, dy, dz
     cdef double lim = 0.25 * st.skin * st.skin
+    cdef double dtfm0, dti0
     cdef double* xi
     cdef double* vi
     cdef double* wi
@@ -738,12 +751,16 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef const double* ti
     cdef const double* x0
     thread_range(st.n, tid, nth, &lo, &hi)
+    if hi <= lo:
+        st.moved[tid] = 0
+        return
+    kick_factors(st, &dtfm0, &dti0)
     for i in range(lo, hi):
         xi = st.x + 3 * i
         vi = st.v + 3 * i
         fi = st.f + 3 * i
         x0 = st.x0 + 3 * i
-        dtfm = dtf / st.mass[i]
+        dtfm = dtfm0 if st.uniform_mass else dtf / st.mass[i]
         vi[0] += dtfm * fi[0]
         vi[1] += dtfm * fi[1]
         vi[2] += dtfm * fi[2]
@@ -757,7 +774,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
         if model_t is Frictional:
             wi = st.om + 3 * i
             ti = st.tq + 3 * i
-            dti = (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
+            dti = dti0 if st.uniform_inertia else (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
             wi[0] += dti * ti[0]
             wi[1] += dti * ti[1]
             wi[2] += dti * ti[2]
@@ -774,7 +791,7 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     then (kick) LAMMPS final_integrate with a check for non-finite velocities."""
     cdef Py_ssize_t i, lo, hi
     cdef int w, a
-    cdef double d, del1, del2, m, r, dtfm, dti, sv, e[3]
+    cdef double d, del1, del2, m, r, dtfm, dti, sv, e[3], dtfm0, dti0
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
     cdef double* fi
@@ -786,6 +803,9 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     cdef Ctx cx
     make_ctx(st, &cx)
     thread_range(st.n, tid, nth, &lo, &hi)
+    if hi <= lo:
+        return
+    kick_factors(st, &dtfm0, &dti0)
     for i in range(lo, hi):
         m = st.mass[i]
         r = st.rad[i]
@@ -821,13 +841,13 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
         fi[1] += m * gy
         fi[2] += m * gz
         if kick:
-            dtfm = dtf / m
+            dtfm = dtfm0 if st.uniform_mass else dtf / m
             vi[0] += dtfm * fi[0]
             vi[1] += dtfm * fi[1]
             vi[2] += dtfm * fi[2]
             sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
             if model_t is Frictional:
-                dti = (dtf / 0.4) / (r * r * m)
+                dti = dti0 if st.uniform_inertia else (dtf / 0.4) / (r * r * m)
                 wi[0] += dti * ti[0]
                 wi[1] += dti * ti[1]
                 wi[2] += dti * ti[2]
@@ -1550,6 +1570,11 @@ cdef class Engine:
             for i in range(1, n):
                 if mass[i] != mass[0]:
                     s.uniform_mass = 0
+                    break
+            s.uniform_inertia = s.uniform_mass
+            for i in range(1, n):
+                if radius[i] != radius[0]:
+                    s.uniform_inertia = 0
                     break
         for i in range(n):
             s.ids[i] = i
