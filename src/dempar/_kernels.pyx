@@ -200,7 +200,7 @@ cdef struct State:
     entry_t *rent
     int *rrow
     Py_ssize_t rcap
-    int *band_end        # T
+    int *band_end        # T: chunk t writes particles pc[t]..band_end[t]
     double *pbuf         # T * 3n
     double *ptq          # T * 3n (friction)
     Py_ssize_t pcap
@@ -382,8 +382,13 @@ cdef inline void contact(model_t* tag, const Ctx* c, int i, int j, double delx, 
 # ---------------------------------------------------------------- sinks
 
 cdef struct Direct:
+    # particles lo..hi go to the shared force (torque) arrays F, TQ; the others to
+    # the chunk's private buffers BF, BTQ (private only; elsewhere lo..hi is all)
     double *F
     double *TQ
+    double *BF
+    double *BTQ
+    int lo, hi
 
 
 cdef struct Recorder:
@@ -393,6 +398,7 @@ cdef struct Recorder:
     unsigned char *mode
     Py_ssize_t len, cap
     int cur_chunk, cur_phase, buf, n
+    int lo, hi           # as Direct: particles lo..hi are recorded as shared writes
     int err
 
 ctypedef fused sink_t:
@@ -410,7 +416,7 @@ cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
         if s.err:
             s.len = 0
             return
-    s.loc[s.len] = <int64_t>s.buf * s.n + k
+    s.loc[s.len] = <int64_t>(0 if s.lo <= k < s.hi else s.buf) * s.n + k
     s.chunk[s.len] = s.cur_chunk
     s.phase[s.len] = s.cur_phase
     s.mode[s.len] = mode
@@ -425,7 +431,7 @@ cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
     if sink_t is Recorder:
         record(s, k, mode)
     else:
-        F = s.F + 3 * <Py_ssize_t>k
+        F = (s.F if s.lo <= k < s.hi else s.BF) + 3 * <Py_ssize_t>k
         if mode == PLAIN:
             F[0] += sgn * p.fx
             F[1] += sgn * p.fy
@@ -435,7 +441,7 @@ cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
         else:
             dp_critical_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
         if model_t is Frictional:
-            TQ = s.TQ + 3 * <Py_ssize_t>k
+            TQ = (s.TQ if s.lo <= k < s.hi else s.BTQ) + 3 * <Py_ssize_t>k
             if mode == PLAIN:
                 TQ[0] -= rad * p.tx
                 TQ[1] -= rad * p.ty
@@ -596,11 +602,14 @@ cdef void colour_chunk(model_t* tag, sink_t* s, const State* st, int k, int ch, 
 
 cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
                          int T) noexcept nogil:
-    """F[k] = sum over chunks t whose band holds k of buffer_t[k], for k in a..b."""
+    """F[k] += buffer_t[k] for k in a..b, over the chunks t whose buffer holds k, in chunk order.
+
+    Chunk t's buffer holds pc[t+1]..band_end[t]: the partners beyond its own rows.
+    """
     cdef int t, k, lo, hi
     cdef double* B
     for t in range(T):
-        lo = st.pc[t] if st.pc[t] > a else a
+        lo = st.pc[t + 1] if st.pc[t + 1] > a else a
         hi = st.band_end[t] if st.band_end[t] < b else b
         if sink_t is Recorder:
             for k in range(lo, hi):
@@ -646,12 +655,13 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
 # ---------------------------------------------------------------- force phase
 
 cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
-    cdef Py_ssize_t base = <Py_ssize_t>ch * 3 * st.n
-    cdef Py_ssize_t lo = 3 * <Py_ssize_t>st.pc[ch], hi = 3 * <Py_ssize_t>st.band_end[ch]
-    if hi > lo:
-        memset(st.pbuf + base + lo, 0, (hi - lo) * sizeof(double))
+    """Zero the part of chunk ch's buffer it writes: its partners beyond its own rows."""
+    cdef Py_ssize_t lo = <Py_ssize_t>ch * 3 * st.n + 3 * <Py_ssize_t>st.pc[ch + 1]
+    cdef Py_ssize_t m = 3 * (<Py_ssize_t>st.band_end[ch] - st.pc[ch + 1])
+    if m > 0:
+        memset(st.pbuf + lo, 0, m * sizeof(double))
         if model_t is Frictional:
-            memset(st.ptq + base + lo, 0, (hi - lo) * sizeof(double))
+            memset(st.ptq + lo, 0, m * sizeof(double))
 
 
 cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int nth) noexcept nogil:
@@ -672,6 +682,10 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     dp_barrier()
     d.F = st.f
     d.TQ = st.tq
+    d.BF = NULL
+    d.BTQ = NULL
+    d.lo = 0
+    d.hi = st.n
     if method == COLOUR:
         for k in range(st.ncol):
             ch = tid
@@ -679,21 +693,26 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
                 colour_chunk(tag, &d, st, k, ch, T)
                 ch = ch + nth
             dp_barrier()
-    elif method == PRIVATE and T > 1:
+    elif method == PRIVATE:
         ch = tid
         while ch < T:
-            zero_private_bands(tag, st, ch)
-            d.F = st.pbuf + <Py_ssize_t>ch * n3
-            d.TQ = st.ptq + <Py_ssize_t>ch * n3
+            if st.pbuf != NULL:
+                zero_private_bands(tag, st, ch)
+                d.BF = st.pbuf + <Py_ssize_t>ch * n3
+                if model_t is Frictional:
+                    d.BTQ = st.ptq + <Py_ssize_t>ch * n3
+            d.lo = st.pc[ch]
+            d.hi = st.pc[ch + 1]
             chunk_work(tag, &d, st, method, ch, T)
             ch = ch + nth
-        dp_barrier()
-        d.F = st.f
-        d.TQ = st.tq
-        ch = tid
-        while ch < T:
-            reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
-            ch = ch + nth
+        if T > 1:
+            dp_barrier()
+            d.lo = 0
+            d.hi = st.n
+            ch = tid
+            while ch < T:
+                reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
+                ch = ch + nth
     else:
         ch = tid
         while ch < T:
@@ -1269,7 +1288,7 @@ cdef bint needs_rebuild(State* st, int T) noexcept nogil:
 
 cdef int plan(State* st, int method, int T) noexcept nogil:
     """Chunks, flags, transposed cross lists, bands or colour chunks for method on T chunks."""
-    cdef int n = st.n, i, j, t, k, c, o, q, col, ncx, ncy, ncz, cx, cy, cz
+    cdef int n = st.n, i, j, t, k
     cdef Py_ssize_t e, total
     cdef double w
     cdef int colours[3]
@@ -1331,22 +1350,23 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
         for i in range(n, 0, -1):
             st.roff[i] = st.roff[i - 1]
         st.roff[0] = 0
-    elif method == PRIVATE and T > 1:
-        # one chunk writes the forces directly: buffers would only add a copy
-        if <Py_ssize_t>T * 3 * n > st.pcap:
+    elif method == PRIVATE:
+        # chunk t writes its own rows pc[t]..pc[t+1] directly (no other chunk writes
+        # them before the reduction) and its partners beyond, up to band_end[t] (a
+        # few cell layers in cell order), into its buffer
+        for t in range(T):
+            st.band_end[t] = st.pc[t + 1]
+            for e in range(st.seg[8 * st.pc[t]], st.seg[8 * st.pc[t + 1]]):
+                j = st.hent[e] >> 5
+                if j + 1 > st.band_end[t]:
+                    st.band_end[t] = j + 1
+        if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
             st.pcap = <Py_ssize_t>T * 3 * n
             st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
             if st.friction:
                 st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
             if st.err:
                 return -1
-        for t in range(T):
-            st.band_end[t] = st.pc[t + 1]
-            for i in range(st.pc[t], st.pc[t + 1]):
-                for e in range(st.seg[8*i], st.seg[8*i + 8]):
-                    j = st.hent[e] >> 5
-                    if j + 1 > st.band_end[t]:
-                        st.band_end[t] = j + 1
     elif method == COLOUR:
         if colour_plan(st, T) < 0:
             return -1
@@ -1849,6 +1869,7 @@ cdef class Engine:
         cdef int ch, k, b
         memset(&r, 0, sizeof(Recorder))
         r.n = st.n
+        r.hi = st.n
         with nogil:
             if plan(st, method, T) == 0:
                 if method == COLOUR:
@@ -1860,8 +1881,13 @@ cdef class Engine:
                 else:
                     for ch in range(T):
                         r.cur_chunk = ch
-                        r.buf = 1 + ch if (method == PRIVATE and T > 1) else 0
+                        if method == PRIVATE:
+                            r.buf = 1 + ch
+                            r.lo = st.pc[ch]
+                            r.hi = st.pc[ch + 1]
                         chunk_work(tag, &r, st, method, ch, T)
+                    r.lo = 0
+                    r.hi = st.n
                     if method == PRIVATE and T > 1:
                         r.cur_phase = 1
                         r.buf = 0

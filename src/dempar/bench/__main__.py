@@ -94,9 +94,11 @@ def scaling_parser() -> argparse.ArgumentParser:
     run.add_argument("--steps", type=_positive, default=None,
                      help="measured steps per row (default: about 6e6 particle-steps, "
                           "1000 at small, 100 at large, 20 at huge)")
-    run.add_argument("--warmup", type=_nonneg, default=5000,
+    run.add_argument("--warmup", type=_nonneg, default=None,
                      help="warm-up steps that pack the bed before any timing, done once "
-                          "(default: 5000, as scenes.md)")
+                          "(default: 500 per layer, at least 5000: 5000 at small as "
+                          "scenes.md, 20000 at large, 40000 at huge, whose beds still fall "
+                          "after 5000)")
     run.add_argument("--repeats", type=_positive, default=3,
                      help="timings per method and thread count; the median is reported and "
                           "min-max kept (default: 3)")
@@ -116,8 +118,9 @@ def scaling_parser() -> argparse.ArgumentParser:
                           "(default: 64; 0 skips it)")
     extra = p.add_argument_group("beside the measurement")
     extra.add_argument("--peer", choices=["lammps"], default=None,
-                       help="also run the same scene in LAMMPS (1 and 2 threads, same warm-up and "
-                            "measured steps) and print ns per particle-step side by side")
+                       help="also run the same scene in LAMMPS (1 and 2 threads, from dempar's "
+                            "warmed bed, the same measured steps) and print ns per "
+                            "particle-step side by side")
     extra.add_argument("--peer-threads", type=_threads, default=(1, 2), metavar="LIST",
                        help="LAMMPS thread counts (default: 1,2)")
     extra.add_argument("--paper", action="store_true",

@@ -325,7 +325,7 @@ def _ns_medians(result):
 
 def peer_markdown(result) -> list[str]:
     peer = result["peer"]
-    out = ["## LAMMPS beside dempar (same scene, same warm-up and measured steps)", ""]
+    out = ["## LAMMPS beside dempar (same scene, from the same warmed bed, same measured steps)", ""]
     if not peer.get("available"):
         return out + [f"LAMMPS was not run: {peer['reason']}.",
                       f"To get it: {peer.get('how_to_get', '')}"]

@@ -57,6 +57,17 @@ SAME_WORK_CONTACTS_RTOL = 1e-3
 PEER_RTOL = 0.03
 
 
+def default_warmup(nz: int) -> int:
+    """Warm-up steps that pack a settle bed of nz layers: 500 per layer, at least 5,000.
+
+    scenes.md's 5,000 steps pack ``small`` (10 layers); a taller bed falls further
+    and bounces longer: ``large`` (40 layers) still falls at 5,000 steps (kinetic
+    energy 3.5 per particle) and is packed at ~20,000 (0.003), so the default
+    scales with the height.
+    """
+    return max(5000, 500 * nz)
+
+
 def default_steps(n: int) -> int:
     """Measured steps for N particles: about 6e6 particle-steps, 20..1000 steps.
 
@@ -83,7 +94,7 @@ class ScalingConfig:
     methods: tuple[str, ...] = dempar.METHODS
     threads: tuple[int, ...] = (1, 2, 4, 8, 16)
     steps: int | None = None          # None: default_steps(N)
-    warmup: int = 5000
+    warmup: int | None = None         # None: default_warmup(nz)
     repeats: int = 3
     friction: bool = False
     skin: float | None = None
@@ -120,7 +131,7 @@ class ScalingConfig:
             raise ValueError(f"threads: give thread counts >= 1, got {self.threads}")
         if self.steps is not None and self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
-        if self.warmup < 0:
+        if self.warmup is not None and self.warmup < 0:
             raise ValueError(f"warmup must be >= 0, got {self.warmup}")
         if self.repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {self.repeats}")
@@ -376,7 +387,12 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
 
 def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
              dempar_end: dict, rows: list[dict]) -> dict:
-    """LAMMPS on the initial bed with the same warm-up and measured steps."""
+    """LAMMPS from dempar's warmed bed (positions and velocities), the same measured steps.
+
+    Starting both codes from the same packed state keeps the warm-up (tens of
+    thousands of steps at ``large``) out of LAMMPS's repeats; the end states then
+    agree to round-off, which is what the same-work check compares.
+    """
     from dempar import lammps
 
     ok, why = lammps.find_lammps()
@@ -394,7 +410,7 @@ def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
                 with tempfile.TemporaryDirectory(prefix="dempar-bench-lammps-") as tmp:
                     for attempt in range(cfg.retries + 1):
                         snap = cpu_snapshot()
-                        res = lammps.run(scene0, cfg.warmup, steps, threads=t, workdir=tmp)
+                        res = lammps.run(scene0, 0, steps, threads=t, workdir=tmp)
                         load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
                         busy = load is not None and load > cfg.max_foreign_load
                         if not busy or attempt == cfg.retries:
@@ -453,9 +469,8 @@ def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
                 entry["dempar"][method] = {"ns": ns, "ratio": ns / lam}
         comparison.append(entry)
     out["comparison"] = comparison
-    out["protocol"] = ("dempar.lammps.run on the initial (unwarmed) bed, the same warm-up and "
-                       "measured steps (run W, then run S pre no); LAMMPS 'Loop time' of the "
-                       "measured run; median over repeats")
+    out["protocol"] = ("dempar.lammps.run on dempar's warmed bed (positions, velocities), the "
+                       "same measured steps; LAMMPS 'Loop time' of the run; median over repeats")
     return out
 
 
@@ -497,6 +512,8 @@ def measure_memory(warmed, methods, threads: int, steps: int) -> dict:
 def run_scaling(cfg: ScalingConfig) -> dict:
     """Measure and return the results dict (see the module docstring for the protocol)."""
     cfg.validate()
+    if cfg.warmup is None:
+        cfg.warmup = default_warmup(cfg.grid()[1])
     methods = tuple(dempar.method_name(m) for m in cfg.methods)
     cfg.methods = tuple(m for m in dempar.METHODS if m in methods) + tuple(
         m for m in methods if m not in dempar.METHODS)
@@ -511,7 +528,6 @@ def run_scaling(cfg: ScalingConfig) -> dict:
     bed = build_bed(cfg)
     n = bed.n
     steps = cfg.steps or default_steps(n)
-    scene0 = bed.to_scene() if cfg.peer else None
     warm_method = "multicolour"
     warm_threads = max(1, min(physical, _threads.usable_cores()))
     _say(cfg, f"settle: N = {n} ({cfg.grid()[0]} x {cfg.grid()[0]} x {cfg.grid()[1]}), "
@@ -523,6 +539,7 @@ def run_scaling(cfg: ScalingConfig) -> dict:
         quiet = wait_for_quiet(cfg.max_foreign_load, cfg.wait_quiet, cfg.log)
     warm_seconds = warm_up(bed, cfg, warm_method, warm_threads)
     warmed = bed
+    scene0 = warmed.to_scene() if cfg.peer else None
     start_state = _end_state(warmed)
     _say(cfg, f"warmed in {warm_seconds:.1f} s: contacts/particle "
               f"{start_state['contacts_per_particle']:.4f}, KE {start_state['ke']:.6g}")
