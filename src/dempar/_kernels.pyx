@@ -424,14 +424,18 @@ cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
 
 
 cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
-                     double rad, int mode) noexcept nogil:
-    """F[k] += sgn * f and torque[k] -= rad * t, with the given protection."""
+                     double rad, int mode, bint check) noexcept nogil:
+    """F[k] += sgn * f and torque[k] -= rad * t, with the given protection.
+
+    check: k may lie outside the sink's shared range lo..hi (private's partners).
+    """
     cdef double* F
     cdef double* TQ
+    cdef bint shared = not check or <unsigned>(k - s.lo) < <unsigned>(s.hi - s.lo)
     if sink_t is Recorder:
         record(s, k, mode)
     else:
-        F = (s.F if s.lo <= k < s.hi else s.BF) + 3 * <Py_ssize_t>k
+        F = (s.F if shared else s.BF) + 3 * <Py_ssize_t>k
         if mode == PLAIN:
             F[0] += sgn * p.fx
             F[1] += sgn * p.fy
@@ -441,7 +445,7 @@ cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
         else:
             dp_critical_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
         if model_t is Frictional:
-            TQ = (s.TQ if s.lo <= k < s.hi else s.BTQ) + 3 * <Py_ssize_t>k
+            TQ = (s.TQ if shared else s.BTQ) + 3 * <Py_ssize_t>k
             if mode == PLAIN:
                 TQ[0] -= rad * p.tx
                 TQ[1] -= rad * p.ty
@@ -484,6 +488,7 @@ cdef enum:
     W_BOUNDARY = 2   # locked when i or j is flagged, else plain action-reaction
     W_OWN = 3        # F[i] += f only (full list, hybrid's transposed entries)
     W_SPLIT = 4      # F[i] += f, and F[j] -= f when j < bound (hybrid's half entries)
+    W_BUFFERED = 5   # as W_REACT, j outside the sink's shared range into its buffer (private)
 
 
 cdef struct Slab:
@@ -550,9 +555,11 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
         if rule == W_LOCKED or (rule == W_BOUNDARY and (st.flag[i] or st.flag[j])):
             put_pair_locked(tag, s, i, j, &p, c.rad[i], c.rad[j])
         else:
-            put(tag, s, i, 1.0, &p, c.rad[i], mode)
+            put(tag, s, i, 1.0, &p, c.rad[i], mode, False)
             if rule == W_REACT or rule == W_BOUNDARY or (rule == W_SPLIT and j < bound):
-                put(tag, s, j, -1.0, &p, c.rad[j], mode)
+                put(tag, s, j, -1.0, &p, c.rad[j], mode, False)
+            elif rule == W_BUFFERED:
+                put(tag, s, j, -1.0, &p, c.rad[j], mode, True)
 
 
 cdef inline void walk(model_t* tag, sink_t* s, const State* st, const int* row, const entry_t* ent,
@@ -647,8 +654,10 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
         walk(tag, s, st, st.rrow, st.rent, st.roff[a], st.roff[b], W_OWN, PLAIN, 0)
     elif method == ATOMIC:
         walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, ATOM, 0)
+    elif method == PRIVATE:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BUFFERED, PLAIN, 0)
     else:
-        # private (into the chunk's own buffer) and the unprotected test variant
+        # the unprotected test variant
         walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, PLAIN, 0)
 
 
@@ -758,45 +767,40 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     reports a centre that crossed a wall plane: the wall law would push it further
     out, so it has left the box.
     """
-    cdef Py_ssize_t i, lo, hi
+    cdef Py_ssize_t i, k, lo, hi
     cdef int w, a, moved = 0
+    cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
     cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti, dx, dy, dz
     cdef double lim = 0.25 * st.skin * st.skin
     cdef double dtfm0, dti0
-    cdef double* xi
-    cdef double* vi
-    cdef double* wi
-    cdef const double* fi
-    cdef const double* ti
-    cdef const double* x0
+    cdef double* x = st.x
+    cdef double* v = st.v
+    cdef double* om = st.om
+    cdef const double* f = st.f
+    cdef const double* tq = st.tq
+    cdef const double* x0 = st.x0
+    cdef const double* m = st.mass
+    cdef const double* r = st.rad
     thread_range(st.n, tid, nth, &lo, &hi)
     if hi <= lo:
         st.moved[tid] = 0
         return
     kick_factors(st, &dtfm0, &dti0)
+    # component by component: with uniform masses (the test is hoisted out of the
+    # loop) the compiler vectorises these sweeps
+    for k in range(3 * lo, 3 * hi):
+        dtfm = dtfm0 if uniform else dtf / m[k // 3]
+        v[k] += dtfm * f[k]
+        x[k] += dt * v[k]
+    if model_t is Frictional:
+        for k in range(3 * lo, 3 * hi):
+            dti = dti0 if uniform_rot else (dtf / 0.4) / (r[k // 3] * r[k // 3] * m[k // 3])
+            om[k] += dti * tq[k]
     for i in range(lo, hi):
-        xi = st.x + 3 * i
-        vi = st.v + 3 * i
-        fi = st.f + 3 * i
-        x0 = st.x0 + 3 * i
-        dtfm = dtfm0 if st.uniform_mass else dtf / st.mass[i]
-        vi[0] += dtfm * fi[0]
-        vi[1] += dtfm * fi[1]
-        vi[2] += dtfm * fi[2]
-        xi[0] += dt * vi[0]
-        xi[1] += dt * vi[1]
-        xi[2] += dt * vi[2]
-        dx = xi[0] - x0[0]
-        dy = xi[1] - x0[1]
-        dz = xi[2] - x0[2]
+        dx = x[3*i] - x0[3*i]
+        dy = x[3*i+1] - x0[3*i+1]
+        dz = x[3*i+2] - x0[3*i+2]
         moved |= dx*dx + dy*dy + dz*dz > lim
-        if model_t is Frictional:
-            wi = st.om + 3 * i
-            ti = st.tq + 3 * i
-            dti = dti0 if st.uniform_inertia else (dtf / 0.4) / (st.rad[i] * st.rad[i] * st.mass[i])
-            wi[0] += dti * ti[0]
-            wi[1] += dti * ti[1]
-            wi[2] += dti * ti[2]
     st.moved[tid] = moved
     for w in range(st.nwall):
         a = st.wall_axis[w]
@@ -807,17 +811,21 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
 
 cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:
     """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side), gravity,
-    then (kick) LAMMPS final_integrate with a check for non-finite velocities."""
+    then (kick) LAMMPS final_integrate with a check for non-finite velocities.
+
+    One sweep per wall, then one for gravity and the kick: each particle gets its
+    forces in the same order as in LAMMPS (walls by axis, then gravity).
+    """
     cdef Py_ssize_t i, lo, hi
-    cdef int w, a
-    cdef double d, del1, del2, m, r, dtfm, dti, sv, e[3], dtfm0, dti0
+    cdef int w, a, bad = 0
+    cdef bint haslo, hashi, uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double d, del1, del2, wlo, whi, m, r, dtfm, dti, sv, e[3], dtfm0, dti0
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
     cdef double* fi
     cdef double* vi
     cdef double* wi
     cdef double* ti
-    cdef const double* xi
     cdef Pair p
     cdef Ctx cx
     make_ctx(st, &cx)
@@ -825,29 +833,31 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     if hi <= lo:
         return
     kick_factors(st, &dtfm0, &dti0)
-    for i in range(lo, hi):
-        m = st.mass[i]
-        r = st.rad[i]
-        xi = st.x + 3 * i
-        vi = st.v + 3 * i
-        fi = st.f + 3 * i
-        if model_t is Frictional:
-            wi = st.om + 3 * i
-            ti = st.tq + 3 * i
-        for w in range(st.nwall):
-            a = st.wall_axis[w]
-            del1 = xi[a] - st.lo[a] if st.has_lo[a] else 1e300
-            del2 = st.hi[a] - xi[a] if st.has_hi[a] else 1e300
+    for w in range(st.nwall):
+        a = st.wall_axis[w]
+        haslo = st.has_lo[a]
+        hashi = st.has_hi[a]
+        wlo = st.lo[a]
+        whi = st.hi[a]
+        for i in range(lo, hi):
+            r = st.rad[i]
+            del1 = st.x[3*i+a] - wlo if haslo else 1e300
+            del2 = whi - st.x[3*i+a] if hashi else 1e300
             d = del1 if del1 < del2 else -del2
             if d*d > r*r or d == 0.0:
                 continue
             # the wall is a body of infinite mass at rest: m_eff = m, no spin
+            m = st.mass[i]
+            vi = st.v + 3 * i
+            fi = st.f + 3 * i
             e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
             e[a] = d
             if model_t is Frictionless:
                 hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
                       vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
             else:
+                wi = st.om + 3 * i
+                ti = st.tq + 3 * i
                 hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
                       vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
                 ti[0] -= r * p.tx
@@ -856,23 +866,38 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
             fi[0] += p.fx
             fi[1] += p.fy
             fi[2] += p.fz
+    for i in range(lo, hi):
+        m = st.mass[i]
+        vi = st.v + 3 * i
+        fi = st.f + 3 * i
         fi[0] += m * gx
         fi[1] += m * gy
         fi[2] += m * gz
         if kick:
-            dtfm = dtfm0 if st.uniform_mass else dtf / m
+            dtfm = dtfm0 if uniform else dtf / m
             vi[0] += dtfm * fi[0]
             vi[1] += dtfm * fi[1]
             vi[2] += dtfm * fi[2]
             sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
             if model_t is Frictional:
-                dti = dti0 if st.uniform_inertia else (dtf / 0.4) / (r * r * m)
+                r = st.rad[i]
+                wi = st.om + 3 * i
+                ti = st.tq + 3 * i
+                dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * m)
                 wi[0] += dti * ti[0]
                 wi[1] += dti * ti[1]
                 wi[2] += dti * ti[2]
                 sv = sv + fabs(wi[0]) + fabs(wi[1]) + fabs(wi[2])
+            bad |= not (sv < 1e300)
+    if bad:
+        # rare: find the first non-finite particle of this thread for the report
+        for i in range(lo, hi):
+            sv = fabs(st.v[3*i]) + fabs(st.v[3*i+1]) + fabs(st.v[3*i+2])
+            if model_t is Frictional:
+                sv = sv + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
             if not (sv < 1e300):
                 set_err(st, E_NONFINITE, <int>i, 0, sv)
+                break
 
 
 cdef void integrate_initial(model_t* tag, State* st, int T) noexcept nogil:
