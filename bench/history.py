@@ -7,7 +7,9 @@ the same compiler flags, and timed on the same warmed ``settle`` state in the sa
 invocation, repeats interleaved across commits (A B C A B C ...) so that machine
 noise hits all of them alike.  Medians and min-max are reported in ns per
 particle-step.  The default commits are the optimisation steps of the kernels
-(see docs/performance.md for what each one changed).
+(see docs/performance.md for what each one changed).  Building the later commits
+needs setuptools >= 77 in the Python that runs this script (their pyproject.toml
+has an SPDX licence string): ``pip install "setuptools>=77"`` if ``setup.py`` fails.
 """
 
 from __future__ import annotations
@@ -28,8 +30,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_COMMITS = [
     ("84a0f6b", "first correct version: two-pass list build over 27 cells, multicolour by blocks, prange loops"),
     ("1b7cc0e", "single-pass list build over the 14 higher cells, flat multicolour rows, fused walls+gravity+kick, per-thread workers"),
-    # the committed run (docs/results/amd-epyc-2core/history.md) was made when this was HEAD
     ("e71594b", "parallel wrap/binning/reorder at rebuilds, overlap check in the pair law, one contact law for pairs and walls"),
+    ("3173f5f", "chunks as flat entry ranges in slabs: touching entries kept without a branch, then the contact law; 64-bit index pointers; displacement check fused into the drift"),
+    ("a09ede6", "uniform masses: one precomputed m_eff, no division per contact"),
+    ("41cabe5", "uniform systems: one dt/2m and rotational kick factor; sticking frictional contacts without square root and division"),
+    ("474e1b9", "private writes its own rows directly, buffers only the partners beyond them"),
+    ("7b83d9f", "component sweeps for kick and drift; one sweep per wall, then gravity and kick"),
 ]
 
 TIMER = textwrap.dedent('''

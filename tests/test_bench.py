@@ -381,3 +381,26 @@ def test_contended_rows_are_marked(tiny):
     m, t = res["rows"][0]["method"], res["rows"][0]["threads"]
     assert "Cells marked `!`" in md
     assert report.contended(res) == {(m, t)}
+
+
+def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
+    """bench/friction_cost.py end to end on a few steps: one row per method and thread count."""
+    loader = importlib.machinery.SourceFileLoader("friction_cost", str(ROOT / "bench" / "friction_cost.py"))
+    mod = types.ModuleType(loader.name)
+    loader.exec_module(mod)
+    out = tmp_path / "fc"
+    assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "2",
+                     "--methods", "private,multicolour", "--threads", "1"]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert [(r["method"], r["threads"]) for r in res["rows"]] == [("private", 1), ("multicolour", 1)]
+    for r in res["rows"]:
+        assert r["friction"]["median"] > 0 and r["frictionless"]["median"] > 0
+        assert r["ratio_of_medians"] == pytest.approx(r["friction"]["median"] / r["frictionless"]["median"])
+    assert "friction / frictionless" in out.with_suffix(".md").read_text()
+
+
+def test_default_warmup_scales_with_the_bed_height():
+    """scenes.md's 5,000 steps at small; taller beds fall longer before they pack."""
+    assert [scaling.default_warmup(nz) for nz in (1, 10, 40, 80)] == [5000, 5000, 20000, 40000]
+    cfg = scaling.ScalingConfig(size="large")
+    assert cfg.warmup is None      # resolved by run() from the bed height

@@ -36,10 +36,11 @@ in ``dempar.schedule`` sees the schedule the kernels execute.
   parity, or mod 3 on a 3-cell periodic axis) have disjoint write sets; colours are
   separated by barriers.  Each particle's sum has a fixed order whatever the thread
   count.
-* ``atomic``: partner updates and the row owner's final update are ``omp atomic``.
-* ``private``: each chunk writes into its own buffer (no sharing), covering only the
-  band ``[first row, last partner]`` it can touch; a second loop sums the buffers
-  per particle in chunk order.
+* ``atomic``: both updates of every pair are ``omp atomic``.
+* ``private``: a chunk writes its own rows directly (in the half list no other chunk
+  writes them: partners lie above their row) and its partners beyond its rows, up
+  to its last partner, into its own buffer; after a barrier a second loop adds the
+  buffers per particle in chunk order.
 * ``unprotected`` (hidden, tests only): action-reaction with plain writes.  It races
   across chunk boundaries and exists to prove that the race tests can fail.
 

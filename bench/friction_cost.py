@@ -1,0 +1,93 @@
+"""What friction costs: the friction variant of settle against the frictionless scene, in one run.
+
+    python bench/friction_cost.py --out docs/results/<machine>/friction-cost [--size small]
+
+Both beds (scenes.md ``settle`` and its friction variant) are built and warmed up
+once in this process; then every sample times the same methods and thread counts
+on copies of both warmed states, frictionless and frictional interleaved (A B A B
+...), so that machine noise hits both alike.  Reported: ns per particle-step
+(median, min-max) and the ratio friction / frictionless of the medians, per method
+and thread count.  Writes ``<out>.json`` and ``<out>.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import dempar
+from dempar.bench.scaling import default_warmup
+from dempar.scenes import SIZES
+
+
+def time_once(bed, method: str, threads: int, steps: int) -> float:
+    """ns per particle-step of ``steps`` steps on a copy of ``bed``."""
+    c = bed.copy()
+    c.step(1, method, threads)
+    t0 = time.perf_counter()
+    c.step(steps, method, threads)
+    return 1e9 * (time.perf_counter() - t0) / (steps * c.n)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
+    p.add_argument("--size", default="small", choices=list(SIZES), help="settle size (default small)")
+    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="warm-up steps (default: the benchmark's, 5000 at small)")
+    p.add_argument("--methods", default="multicolour,private,hybrid", help="comma-separated methods")
+    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
+    p.add_argument("--repeats", type=int, default=7, help="interleaved repeats (default 7)")
+    args = p.parse_args(argv)
+    methods = [dempar.method_name(m) for m in args.methods.split(",")]
+    threads = [int(t) for t in args.threads.split(",")]
+    warmup = args.warmup if args.warmup is not None else default_warmup(SIZES[args.size][1])
+    beds = {}
+    for fr in (False, True):
+        bed = dempar.settle(size=args.size, friction=fr)
+        bed.step(warmup, "multicolour", max(threads))
+        beds["friction" if fr else "frictionless"] = bed
+    samples: dict[str, dict[str, list[float]]] = {k: {} for k in beds}
+    for r in range(args.repeats):
+        for m in methods:
+            for t in threads:
+                for name, bed in beds.items():
+                    samples[name].setdefault(f"{m}@{t}", []).append(time_once(bed, m, t, args.steps))
+        print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)
+    rows = []
+    for key in samples["frictionless"]:
+        a, b = samples["frictionless"][key], samples["friction"][key]
+        rows.append({"method": key.split("@")[0], "threads": int(key.split("@")[1]),
+                     "frictionless": {"median": statistics.median(a), "min": min(a), "max": max(a)},
+                     "friction": {"median": statistics.median(b), "min": min(b), "max": max(b)},
+                     "ratio_of_medians": statistics.median(b) / statistics.median(a)})
+    result = {"size": args.size, "n": beds["friction"].n, "steps": args.steps, "warmup": warmup,
+              "repeats": args.repeats,
+              "contacts_per_particle": {k: b.contacts() / b.n for k, b in beds.items()},
+              "rows": rows}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+    cpp = result["contacts_per_particle"]
+    lines = [f"settle {args.size} (N = {result['n']}), {args.steps} steps after {warmup} warm-up steps, "
+             f"median of {args.repeats} interleaved repeats (min-max), ns per particle-step; "
+             f"contacts per particle after the warm-up: frictionless {cpp['frictionless']:.2f}, "
+             f"friction {cpp['friction']:.2f}", "",
+             "| method | threads | frictionless | friction | friction / frictionless |",
+             "|---|---|---|---|---|"]
+    for row in rows:
+        a, b = row["frictionless"], row["friction"]
+        lines.append(f"| {row['method']} | {row['threads']} | {a['median']:.1f} ({a['min']:.1f}-{a['max']:.1f}) "
+                     f"| {b['median']:.1f} ({b['min']:.1f}-{b['max']:.1f}) | {row['ratio_of_medians']:.2f} |")
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
