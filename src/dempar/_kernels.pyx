@@ -188,7 +188,11 @@ cdef struct State:
     Py_ssize_t fcap
     int full_version
     EntryBuf *bufs       # per-chunk scratch of the list build
+    int *lchunk          # nbuf + 1 cell chunks of the list build
     int nbuf
+    int rebuild_now      # team decisions, written by thread 0 between barriers
+    int halt
+    int steps_done
     int list_version
     int nbuild
     # thread plan (per chunk count T)
@@ -901,14 +905,6 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 break
 
 
-cdef void integrate_initial(model_t* tag, State* st, int T) noexcept nogil:
-    cdef int tid, nth
-    with parallel(num_threads=T):
-        tid = omp_get_thread_num()
-        nth = omp_get_num_threads()
-        kick_drift(tag, st, tid, nth)
-
-
 cdef void external_forces(model_t* tag, State* st, int T, bint kick) noexcept nogil:
     cdef int tid, nth
     with parallel(num_threads=T):
@@ -1046,58 +1042,83 @@ cdef void place_entries(State* st, bint half, int i0, int i1, const EntryBuf* b)
             row[e] = i
 
 
-cdef int build_list(State* st, int T, bint half) noexcept nogil:
-    """Build the half list (seg/hent) or the full list (foff/fent) on T cell chunks."""
-    cdef int t, c, n = st.n
+cdef inline bint fatal(int err) noexcept nogil:
+    """Errors after which the lists cannot be used (an overlap report is not one)."""
+    return err == E_NOMEM or err == E_LISTSIZE
+
+
+cdef int team_prepare(State* st, int T) noexcept nogil:
+    """Scratch a thread team needs for rebuilds on T chunks, allocated before it starts."""
+    st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
+    if not st.err and T > st.nbuf:
+        st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
+        st.lchunk = <int*>grow(st.lchunk, (T + 1) * sizeof(int), &st.err)
+        if not st.err:
+            memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBuf))
+            st.nbuf = T
+    return -1 if st.err == E_NOMEM else 0
+
+
+cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcept nogil:
+    """One thread's share of building the half list (seg/hent) or the full list (foff/fent).
+
+    T cell chunks, balanced by particle count, are scanned round-robin; thread 0
+    does the serial parts (offsets, allocation) between barriers.  Ends without a
+    barrier; fatal errors are left in st.err.
+    """
+    cdef int ch, n = st.n
     cdef int* off = st.seg if half else st.foff
     cdef Py_ssize_t noff = 8 * <Py_ssize_t>n if half else n
     cdef Py_ssize_t e, total
-    cdef int* cchunks
-    cdef entry_t** dest
-    if T > st.nbuf:
-        st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
-        if st.err:
-            return -1
-        memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBuf))
-        st.nbuf = T
-    cchunks = <int*>malloc((T + 1) * sizeof(int))
-    if cchunks == NULL:
-        st.err = E_NOMEM
+    if tid == 0:
+        balanced_chunks(st.cell_start, 1, st.ncell, T, st.lchunk)
+        memset(off, 0, (noff + 1) * sizeof(int))
+    dp_barrier()
+    ch = tid
+    while ch < T:
+        st.bufs[ch].len = 0
+        scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch], &st.err)
+        ch = ch + nth
+    dp_barrier()
+    if tid == 0 and not fatal(st.err):
+        total = 0
+        for e in range(noff):
+            total = total + off[e + 1]
+            if total > 2147483647:
+                st.err = E_LISTSIZE
+                break
+            off[e + 1] = <int>total
+        if not fatal(st.err):
+            if half:
+                if total > st.hcap:
+                    st.hcap = total + total // 2 + 64
+                    st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
+                    st.hrow = <int*>grow(st.hrow, st.hcap * sizeof(int), &st.err)
+            else:
+                if total > st.fcap:
+                    st.fcap = total + total // 2 + 64
+                    st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
+                    st.frow = <int*>grow(st.frow, st.fcap * sizeof(int), &st.err)
+    dp_barrier()
+    if fatal(st.err):
+        return
+    ch = tid
+    while ch < T:
+        place_entries(st, half, st.cell_start[st.lchunk[ch]], st.cell_start[st.lchunk[ch + 1]],
+                      &st.bufs[ch])
+        ch = ch + nth
+
+
+cdef int build_list(State* st, int T, bint half) noexcept nogil:
+    """Build the half list (seg/hent) or the full list (foff/fent) on T cell chunks."""
+    cdef int tid, nth
+    if team_prepare(st, T) < 0:
         return -1
-    balanced_chunks(st.cell_start, 1, st.ncell, T, cchunks)
-    memset(off, 0, (noff + 1) * sizeof(int))
-    for t in prange(T, schedule='static', chunksize=1, num_threads=T):
-        st.bufs[t].len = 0
-        scan_cells(st, cchunks[t], cchunks[t + 1], half, off, &st.bufs[t], &st.err)
-    if st.err:
-        free(cchunks)
-        return -1
-    total = 0
-    for e in range(noff):
-        total = total + off[e + 1]
-        if total > 2147483647:
-            st.err = E_LISTSIZE
-            free(cchunks)
-            return -1
-        off[e + 1] = <int>total
-    if half:
-        if total > st.hcap:
-            st.hcap = total + total // 2 + 64
-            st.hent = <entry_t*>grow(st.hent, st.hcap * sizeof(entry_t), &st.err)
-            st.hrow = <int*>grow(st.hrow, st.hcap * sizeof(int), &st.err)
-    else:
-        if total > st.fcap:
-            st.fcap = total + total // 2 + 64
-            st.fent = <entry_t*>grow(st.fent, st.fcap * sizeof(entry_t), &st.err)
-            st.frow = <int*>grow(st.frow, st.fcap * sizeof(int), &st.err)
-    if st.err:
-        free(cchunks)
-        return -1
-    for t in prange(T, schedule='static', chunksize=1, num_threads=T):
-        place_entries(st, half, st.cell_start[cchunks[t]], st.cell_start[cchunks[t + 1]],
-                      &st.bufs[t])
-    free(cchunks)
-    return 0
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        build_list_team(st, T, half, tid, nth)
+    return -1 if fatal(st.err) else 0
 
 
 cdef int build_grid(State* st, const double* ext) noexcept nogil:
@@ -1254,24 +1275,38 @@ cdef inline void permute_range(double* a, State* st, Py_ssize_t lo, Py_ssize_t h
     dp_barrier()
 
 
+cdef void rebuild_team(State* st, int T, int tid, int nth) noexcept nogil:
+    """One thread's share of a rebuild: wrap, bin, reorder by cell, half list, reference positions.
+
+    Ends without a barrier; fatal errors are left in st.err.
+    """
+    cdef Py_ssize_t lo, hi
+    sort_worker(st, tid, nth)
+    dp_barrier()
+    if st.err == E_NOMEM:
+        return
+    build_list_team(st, T, True, tid, nth)
+    dp_barrier()
+    if fatal(st.err):
+        return
+    thread_range(st.n, tid, nth, &lo, &hi)
+    if hi > lo:
+        memcpy(st.x0 + 3 * lo, st.x + 3 * lo, 3 * (hi - lo) * sizeof(double))
+    if tid == 0:
+        st.list_version += 1
+        st.nbuild += 1
+
+
 cdef int rebuild(State* st, int T) noexcept nogil:
     """Wrap, bin by counting sort, reorder every per-particle array by cell, build the half list."""
     cdef int tid, nth
-    st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
-    if st.err:
+    if team_prepare(st, T) < 0:
         return -1
     with parallel(num_threads=T):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
-        sort_worker(st, tid, nth)
-    if st.err == E_NOMEM:
-        return -1
-    if build_list(st, T, True) < 0:
-        return -1
-    memcpy(st.x0, st.x, 3 * st.n * sizeof(double))
-    st.list_version += 1
-    st.nbuild += 1
-    return 0
+        rebuild_team(st, T, tid, nth)
+    return -1 if fatal(st.err) else 0
 
 
 cdef int build_full(State* st, int T) noexcept nogil:
@@ -1490,33 +1525,79 @@ cdef int forces(model_t* tag, State* st, int method, int T, bint kick) noexcept 
     return 0
 
 
+cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int tid,
+                    int nth) noexcept nogil:
+    """One thread's share of nsteps velocity-Verlet steps, in LAMMPS order.
+
+    The whole call runs in one thread team: phases are separated by barriers
+    instead of starting a parallel region each (three per step before), and
+    thread 0 does the serial decisions (rebuild or not, the method's plan, stop
+    on an error) between them.  Stops after the step that raised an error.
+    """
+    cdef int s, t
+    cdef double t0 = 0.0, t1 = 0.0, t2 = 0.0
+    if tid == 0:
+        st.threads_used = nth
+    for s in range(nsteps):
+        if tid == 0:
+            t0 = dp_now()
+        kick_drift(tag, st, tid, nth)
+        dp_barrier()
+        if tid == 0:
+            t1 = dp_now()
+            st.t_integrate += t1 - t0
+            st.rebuild_now = 0
+            for t in range(nth):
+                st.rebuild_now |= st.moved[t]
+        dp_barrier()
+        if st.rebuild_now:
+            rebuild_team(st, T, tid, nth)
+            dp_barrier()
+        if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
+            build_list_team(st, T, False, tid, nth)
+            dp_barrier()
+            if tid == 0:
+                st.full_version = st.list_version
+        if tid == 0:
+            t2 = dp_now()
+            st.t_neigh += t2 - t1
+            st.halt = fatal(st.err) or plan(st, method, T) < 0
+        dp_barrier()
+        if st.halt:
+            break
+        pair_worker(tag, st, method, T, tid, nth)
+        dp_barrier()
+        if tid == 0:
+            t1 = dp_now()
+            st.t_force += t1 - t2
+        external_kick(tag, st, tid, nth, True)
+        dp_barrier()
+        if tid == 0:
+            st.t_integrate += dp_now() - t1
+            st.steps_done = s + 1
+            st.halt = st.err != E_NONE
+        dp_barrier()
+        if st.halt:
+            break
+
+
 cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
                    int* done) noexcept nogil:
     """Velocity-Verlet steps in LAMMPS order; stops after the step that raised an error."""
-    cdef int s, t, moved
-    cdef double t0, t1
+    cdef int tid, nth
     done[0] = 0
-    for s in range(nsteps):
-        t0 = dp_now()
-        for t in range(T):
-            st.moved[t] = 0
-        integrate_initial(tag, st, T)
-        t1 = dp_now()
-        st.t_integrate += t1 - t0
-        moved = 0
-        for t in range(T):
-            moved |= st.moved[t]
-        if moved:
-            rebuild(st, T)
-        st.t_neigh += dp_now() - t1
-        if st.err == E_NOMEM or st.err == E_LISTSIZE:
-            return -1
-        if forces(tag, st, method, T, True) < 0:
-            return -1
-        done[0] = s + 1
-        if st.err != E_NONE:
-            return -1
-    return 0
+    if nsteps <= 0:
+        return 0
+    if team_prepare(st, T) < 0:
+        return -1
+    st.steps_done = 0
+    st.halt = 0
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        step_team(tag, st, nsteps, method, T, tid, nth)
+    done[0] = st.steps_done
+    return -1 if st.err != E_NONE else 0
 
 
 cdef class Engine:
@@ -1546,7 +1627,8 @@ cdef class Engine:
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
                   <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow, <size_t>s.ext,
-                  <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment):
+                  <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
+                  <size_t>s.lchunk):
             free(<void*><size_t>p)
 
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
