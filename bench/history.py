@@ -36,6 +36,7 @@ DEFAULT_COMMITS = [
     ("41cabe5", "uniform systems: one dt/2m and rotational kick factor; sticking frictional contacts without square root and division"),
     ("474e1b9", "private writes its own rows directly, buffers only the partners beyond them"),
     ("7b83d9f", "component sweeps for kick and drift; one sweep per wall, then gravity and kick"),
+    ("63230d4", "one thread team per run() call, phases separated by barriers (was three parallel regions per step)"),
 ]
 
 TIMER = textwrap.dedent('''

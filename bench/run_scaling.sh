@@ -4,14 +4,15 @@
 #
 # Meant for a machine with 16 physical cores; on fewer, the rows above the core
 # count are run but marked oversubscribed.  About 2-4 minutes on 16 cores
-# (warm-up 5,000 steps once, then 7 x 5 x 3 timed segments of 200 steps, the
-# schedule model for 1..64 threads, peak memory of every method).
+# (the bench's warm-up once, 20,000 steps at large so the bed is packed, then
+# 7 x 5 x 3 timed segments of 200 steps, the schedule model for 1..64 threads,
+# peak memory of every method).
 #
 #   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/
 #   PEER=lammps bench/run_scaling.sh     # also LAMMPS at 1 and 2 threads (+3 min)
 #   SKIP_BUILD=1 STEPS=100 bench/run_scaling.sh
 #
-# Environment (all optional): PYTHON, SIZE (large), STEPS (200), WARMUP (5000),
+# Environment (all optional): PYTHON, SIZE (large), STEPS (200), WARMUP (the bench's default),
 # REPEATS (3), THREADS (1,2,4,8,16), PEER (empty or lammps), OUT (folder),
 # SKIP_BUILD (1 = use the installed build), OMP_PROC_BIND (close), OMP_PLACES (cores).
 set -euo pipefail
@@ -20,13 +21,14 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 SIZE=${SIZE:-large}
 STEPS=${STEPS:-200}
-WARMUP=${WARMUP:-5000}
 REPEATS=${REPEATS:-3}
 THREADS=${THREADS:-1,2,4,8,16}
 
 if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
-    echo "== building dempar (pip install -e . --no-build-isolation)" >&2
-    "$PY" -m pip install -e . --no-build-isolation -q
+    echo "== building dempar (pip install -e .)" >&2
+    # offline machines build with the installed setuptools (>= 77 needed);
+    # otherwise pip fetches the build requirements
+    "$PY" -m pip install -e . --no-build-isolation -q || "$PY" -m pip install -e . -q
 fi
 "$PY" -c 'import dempar, sys; sys.exit(0 if dempar.openmp_enabled() else
           "dempar was built without OpenMP: a scaling table would be meaningless")'
@@ -45,8 +47,11 @@ if (( CORES < MAXT )); then
     echo "== note: $CORES physical cores < $MAXT threads: those rows will be marked oversubscribed" >&2
 fi
 
-ARGS=(--size "$SIZE" --steps "$STEPS" --warmup "$WARMUP" --repeats "$REPEATS"
+ARGS=(--size "$SIZE" --steps "$STEPS" --repeats "$REPEATS"
       --threads "$THREADS" --memory all --paper --out "$OUT")
+if [[ -n "${WARMUP:-}" ]]; then
+    ARGS+=(--warmup "$WARMUP")
+fi
 if [[ -n "${PEER:-}" ]]; then
     ARGS+=(--peer "$PEER")
 fi
