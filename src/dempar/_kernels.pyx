@@ -734,17 +734,6 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
             ch = ch + nth
 
 
-cdef void pair_forces(model_t* tag, State* st, int method, int T) noexcept nogil:
-    """Zero F (and torque) and accumulate all pair forces with `method` on T chunks."""
-    cdef int tid, nth
-    with parallel(num_threads=T):
-        tid = omp_get_thread_num()
-        nth = omp_get_num_threads()
-        if tid == 0:
-            st.threads_used = nth
-        pair_worker(tag, st, method, T, tid, nth)
-
-
 cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
                               Py_ssize_t* hi) noexcept nogil:
     """Static block of 0..n for thread tid of nth (plain loops, no prange bookkeeping)."""
@@ -775,7 +764,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef Py_ssize_t i, k, lo, hi
     cdef int w, a, moved = 0
     cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
-    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti, dx, dy, dz
+    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
     cdef double lim = 0.25 * st.skin * st.skin
     cdef double dtfm0, dti0
     cdef double* x = st.x
@@ -802,10 +791,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
             dti = dti0 if uniform_rot else (dtf / 0.4) / (r[k // 3] * r[k // 3] * m[k // 3])
             om[k] += dti * tq[k]
     for i in range(lo, hi):
-        dx = x[3*i] - x0[3*i]
-        dy = x[3*i+1] - x0[3*i+1]
-        dz = x[3*i+2] - x0[3*i+2]
-        moved |= dx*dx + dy*dy + dz*dz > lim
+        moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
     st.moved[tid] = moved
     for w in range(st.nwall):
         a = st.wall_axis[w]
@@ -903,14 +889,6 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
             if not (sv < 1e300):
                 set_err(st, E_NONFINITE, <int>i, 0, sv)
                 break
-
-
-cdef void external_forces(model_t* tag, State* st, int T, bint kick) noexcept nogil:
-    cdef int tid, nth
-    with parallel(num_threads=T):
-        tid = omp_get_thread_num()
-        nth = omp_get_num_threads()
-        external_kick(tag, st, tid, nth, kick)
 
 
 # ---------------------------------------------------------------- neighbour search
@@ -1318,31 +1296,21 @@ cdef int build_full(State* st, int T) noexcept nogil:
     return 0
 
 
+cdef inline bint moved_far(const double* x, const double* x0, double lim) noexcept nogil:
+    """Whether a particle moved more than half the skin (lim = skin^2 / 4) since the last build."""
+    cdef double dx = x[0] - x0[0], dy = x[1] - x0[1], dz = x[2] - x0[2]
+    return dx*dx + dy*dy + dz*dz > lim
+
+
 cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
+    """moved[tid]: whether a particle of this thread moved more than half the skin."""
     cdef Py_ssize_t i, lo, hi
-    cdef double dx, dy, dz, lim = 0.25 * st.skin * st.skin
+    cdef int moved = 0
+    cdef double lim = 0.25 * st.skin * st.skin
     thread_range(st.n, tid, nth, &lo, &hi)
     for i in range(lo, hi):
-        dx = st.x[3*i] - st.x0[3*i]
-        dy = st.x[3*i+1] - st.x0[3*i+1]
-        dz = st.x[3*i+2] - st.x0[3*i+2]
-        if dx*dx + dy*dy + dz*dz > lim:
-            st.moved[tid] = 1
-            return
-
-
-cdef bint needs_rebuild(State* st, int T) noexcept nogil:
-    """True when some particle moved more than half the skin since the last build."""
-    cdef int tid, nth, t, moved = 0
-    for t in range(T):
-        st.moved[t] = 0
-    with parallel(num_threads=T):
-        tid = omp_get_thread_num()
-        nth = omp_get_num_threads()
-        moved_worker(st, tid, nth)
-    for t in range(T):
-        moved |= st.moved[t]
-    return moved != 0
+        moved |= moved_far(st.x + 3 * i, st.x0 + 3 * i, lim)
+    st.moved[tid] = moved
 
 
 # ---------------------------------------------------------------- thread plans
@@ -1512,17 +1480,52 @@ cdef inline int block_colour(const State* st, int c, const int* nca) noexcept no
 
 # ---------------------------------------------------------------- driver
 
-cdef int forces(model_t* tag, State* st, int method, int T, bint kick) noexcept nogil:
-    """Pair forces, then walls and gravity (and with kick the final half kick)."""
-    cdef double t0 = dp_now(), t1
-    if plan(st, method, T) < 0:
-        return -1
-    pair_forces(tag, st, method, T)
-    t1 = dp_now()
-    external_forces(tag, st, T, kick)
-    st.t_force += t1 - t0
-    st.t_integrate += dp_now() - t1
-    return 0
+cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nth,
+                     bint kick) noexcept nogil:
+    """One thread's share of a step after the drift: rebuild if a particle moved far, the
+    method's plan, pair forces, walls and gravity, and (kick) the final half kick.
+
+    Call it past a barrier, with moved[] set for every thread.  Thread 0 does the
+    serial decisions between barriers; every thread returns the same code: 0 go
+    on, 1 stopped before the forces (lists unusable), 2 forces done but an error
+    was raised.  Ends with a barrier.
+    """
+    cdef int t
+    cdef double t1 = 0.0, t2 = 0.0
+    if tid == 0:
+        t1 = dp_now()
+        st.threads_used = nth
+        st.rebuild_now = 0
+        for t in range(nth):
+            st.rebuild_now |= st.moved[t]
+    dp_barrier()
+    if st.rebuild_now:
+        rebuild_team(st, T, tid, nth)
+        dp_barrier()
+    if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
+        build_list_team(st, T, False, tid, nth)
+        dp_barrier()
+        if tid == 0:
+            st.full_version = st.list_version
+    if tid == 0:
+        t2 = dp_now()
+        st.t_neigh += t2 - t1
+        st.halt = 1 if (fatal(st.err) or plan(st, method, T) < 0) else 0
+    dp_barrier()
+    if st.halt:
+        return 1
+    pair_worker(tag, st, method, T, tid, nth)
+    dp_barrier()
+    if tid == 0:
+        t1 = dp_now()
+        st.t_force += t1 - t2
+    external_kick(tag, st, tid, nth, kick)
+    dp_barrier()
+    if tid == 0:
+        st.t_integrate += dp_now() - t1
+        st.halt = 2 if st.err != E_NONE else 0
+    dp_barrier()
+    return st.halt
 
 
 cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int tid,
@@ -1530,54 +1533,22 @@ cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int 
     """One thread's share of nsteps velocity-Verlet steps, in LAMMPS order.
 
     The whole call runs in one thread team: phases are separated by barriers
-    instead of starting a parallel region each (three per step before), and
-    thread 0 does the serial decisions (rebuild or not, the method's plan, stop
-    on an error) between them.  Stops after the step that raised an error.
+    instead of starting a parallel region each (three per step before).  Stops
+    after the step that raised an error.
     """
-    cdef int s, t
-    cdef double t0 = 0.0, t1 = 0.0, t2 = 0.0
-    if tid == 0:
-        st.threads_used = nth
+    cdef int s, r
+    cdef double t0 = 0.0
     for s in range(nsteps):
         if tid == 0:
             t0 = dp_now()
         kick_drift(tag, st, tid, nth)
         dp_barrier()
         if tid == 0:
-            t1 = dp_now()
-            st.t_integrate += t1 - t0
-            st.rebuild_now = 0
-            for t in range(nth):
-                st.rebuild_now |= st.moved[t]
-        dp_barrier()
-        if st.rebuild_now:
-            rebuild_team(st, T, tid, nth)
-            dp_barrier()
-        if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
-            build_list_team(st, T, False, tid, nth)
-            dp_barrier()
-            if tid == 0:
-                st.full_version = st.list_version
-        if tid == 0:
-            t2 = dp_now()
-            st.t_neigh += t2 - t1
-            st.halt = fatal(st.err) or plan(st, method, T) < 0
-        dp_barrier()
-        if st.halt:
-            break
-        pair_worker(tag, st, method, T, tid, nth)
-        dp_barrier()
-        if tid == 0:
-            t1 = dp_now()
-            st.t_force += t1 - t2
-        external_kick(tag, st, tid, nth, True)
-        dp_barrier()
-        if tid == 0:
-            st.t_integrate += dp_now() - t1
+            st.t_integrate += dp_now() - t0
+        r = forces_team(tag, st, method, T, tid, nth, True)
+        if tid == 0 and r != 1:
             st.steps_done = s + 1
-            st.halt = st.err != E_NONE
-        dp_barrier()
-        if st.halt:
+        if r:
             break
 
 
@@ -1591,13 +1562,25 @@ cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
     if team_prepare(st, T) < 0:
         return -1
     st.steps_done = 0
-    st.halt = 0
     with parallel(num_threads=T):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         step_team(tag, st, nsteps, method, T, tid, nth)
     done[0] = st.steps_done
     return -1 if st.err != E_NONE else 0
+
+
+cdef void forces_now(model_t* tag, State* st, int method, int T) noexcept nogil:
+    """Forces of the current state: rebuild the list if needed, then as in a step, without kick."""
+    cdef int tid, nth
+    if team_prepare(st, T) < 0:
+        return
+    with parallel(num_threads=T):
+        tid = omp_get_thread_num()
+        nth = omp_get_num_threads()
+        moved_worker(st, tid, nth)
+        dp_barrier()
+        forces_team(tag, st, method, T, tid, nth, False)
 
 
 cdef class Engine:
@@ -1876,13 +1859,10 @@ cdef class Engine:
         cdef Frictionless* a = NULL
         cdef Frictional* b = NULL
         with nogil:
-            if needs_rebuild(&self.st, threads):
-                rebuild(&self.st, threads)
-            if self.st.err != E_NOMEM and self.st.err != E_LISTSIZE:
-                if self.st.friction:
-                    forces(b, &self.st, method, threads, False)
-                else:
-                    forces(a, &self.st, method, threads, False)
+            if self.st.friction:
+                forces_now(b, &self.st, method, threads)
+            else:
+                forces_now(a, &self.st, method, threads)
         self._check_error()
 
     def rebuild(self, int threads=1):
