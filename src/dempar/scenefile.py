@@ -322,15 +322,21 @@ class _Table:
             raise self.err(None, f"give exactly one of '{a}' or '{b}'{what}")
         return a if ha else b
 
+    def _present(self, name: str, required: bool, missing: str | None = None) -> bool:
+        """Mark ``name`` read; whether it is given (an error if required and not)."""
+        self.seen.add(name)
+        if name in self.data:
+            return True
+        if required:
+            raise self.err(None, missing or f"missing key '{name}'")
+        return False
+
     def get(self, name: str, default=None):
         self.seen.add(name)
         return self.data.get(name, default)
 
     def number(self, name, default=None, *, required=False, lo=None, lo_open=False):
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing key '{name}'")
+        if not self._present(name, required):
             return default
         v = self.data[name]
         if not _is_num(v) or not math.isfinite(v):
@@ -340,10 +346,7 @@ class _Table:
         return float(v)
 
     def integer(self, name, default=None, *, required=False, lo=None):
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing key '{name}'")
+        if not self._present(name, required):
             return default
         v = self.data[name]
         if isinstance(v, bool) or not isinstance(v, int):
@@ -353,11 +356,8 @@ class _Table:
         return int(v)
 
     def string(self, name, default=None, *, required=False, choices=None):
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing key '{name}'"
-                               + (f" (one of {', '.join(map(repr, choices))})" if choices else ""))
+        if not self._present(name, required, f"missing key '{name}'" + (
+                f" (one of {', '.join(map(repr, choices))})" if choices else "")):
             return default
         v = self.data[name]
         if not isinstance(v, str):
@@ -367,8 +367,7 @@ class _Table:
         return v
 
     def boolean(self, name, default=False):
-        self.seen.add(name)
-        if name not in self.data:
+        if not self._present(name, False):
             return default
         v = self.data[name]
         if not isinstance(v, bool):
@@ -377,10 +376,7 @@ class _Table:
 
     def vector(self, name, default=None, *, required=False, length=3, integer=False, lo=None,
                lo_open=False):
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing key '{name}'")
+        if not self._present(name, required):
             return default
         v = self.data[name]
         kind = "integers" if integer else "numbers"
@@ -396,10 +392,7 @@ class _Table:
 
     def array(self, name, shape_tail, *, required=False):
         """A list (of lists) of numbers as a float array of shape (N,) + shape_tail."""
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing key '{name}'")
+        if not self._present(name, required):
             return None
         v = self.data[name]
         try:
@@ -415,10 +408,7 @@ class _Table:
         return arr
 
     def table(self, name, *, required=False) -> "_Table | None":
-        self.seen.add(name)
-        if name not in self.data:
-            if required:
-                raise self.err(None, f"missing table [{_dotted(self.key + (name,))}]")
+        if not self._present(name, required, f"missing table [{_dotted(self.key + (name,))}]"):
             return None
         return _Table(self.ctx, self.key + (name,), self.data[name])
 
