@@ -354,36 +354,6 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
         p.tz = rinv * (delx*fs2 - dely*fs1)
 
 
-cdef inline void contact(model_t* tag, const Ctx* c, int i, int j, double delx, double dely,
-                         double delz, double rsq, Pair* p) noexcept nogil:
-    """The contact law between touching i and the image of j; del = x_i - x_j, rsq = |del|^2."""
-    cdef double ri = c.rad[i], rj = c.rad[j]
-    cdef double radsum = ri + rj
-    cdef double r, sw1 = 0.0, sw2 = 0.0, sw3 = 0.0
-    cdef const double* vi = c.v + 3 * <Py_ssize_t>i
-    cdef const double* vj = c.v + 3 * <Py_ssize_t>j
-    cdef const double* wi
-    cdef const double* wj
-    # coincident centres define no normal: no force, and an overlap error
-    if rsq == 0.0:
-        set_err(c.owner, E_OVERLAP, i, j, radsum)
-        p.fx = 0.0; p.fy = 0.0; p.fz = 0.0; p.tx = 0.0; p.ty = 0.0; p.tz = 0.0
-        return
-    r = sqrt(rsq)
-    # deeper than half the smaller radius: the time step cannot resolve this impact
-    if radsum - r > 0.5 * (ri if ri < rj else rj):
-        set_err(c.owner, E_OVERLAP, i, j, radsum - r)
-    if model_t is Frictional:
-        wi = c.om + 3 * <Py_ssize_t>i
-        wj = c.om + 3 * <Py_ssize_t>j
-        sw1 = ri * wi[0] + rj * wj[0]
-        sw2 = ri * wi[1] + rj * wj[1]
-        sw3 = ri * wi[2] + rj * wj[2]
-    hooke(tag, c, delx, dely, delz, rsq, r, radsum,
-          c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j]),
-          vi[0] - vj[0], vi[1] - vj[1], vi[2] - vj[2], sw1, sw2, sw3, p)
-
-
 # ---------------------------------------------------------------- sinks
 
 cdef struct Direct:
@@ -497,6 +467,7 @@ cdef enum:
 
 
 cdef struct Slab:
+    # slab_fill: the kept entries and their distance vectors
     int n
     int i[SLAB]
     entry_t e[SLAB]
@@ -504,6 +475,24 @@ cdef struct Slab:
     double dy[SLAB]
     double dz[SLAB]
     double rsq[SLAB]
+    # slab_gather: what the contact law reads of the two particles
+    double rs[SLAB]          # contact distance r_i + r_j
+    double lim[SLAB]         # deepest resolvable overlap, half the smaller radius
+    double meff[SLAB]
+    double vx[SLAB]          # relative velocity v_i - v_j
+    double vy[SLAB]
+    double vz[SLAB]
+    double wx[SLAB]          # r_i w_i + r_j w_j (friction only)
+    double wy[SLAB]
+    double wz[SLAB]
+    # slab_law: the result of each kept pair
+    double r[SLAB]
+    double fx[SLAB]
+    double fy[SLAB]
+    double fz[SLAB]
+    double tx[SLAB]          # torque factor (friction only)
+    double ty[SLAB]
+    double tz[SLAB]
 
 
 cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_t* ent,
@@ -547,16 +536,104 @@ cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_
     b.n = n
 
 
+cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1) noexcept nogil:
+    """Copy what the contact law reads of kept pairs k0..k1 into the slab's columns.
+
+    The indirect loads stay in this scalar loop, so that slab_law is plain
+    arithmetic over columns, which the compiler vectorises.
+    """
+    cdef int k
+    cdef Py_ssize_t i, j
+    cdef double ri, rj
+    cdef const double* vi
+    cdef const double* vj
+    cdef const double* wi
+    cdef const double* wj
+    for k in range(k0, k1):
+        i = b.i[k]
+        j = b.e[k] >> 5
+        ri = c.rad[i]
+        rj = c.rad[j]
+        b.rs[k] = ri + rj
+        b.lim[k] = 0.5 * (ri if ri < rj else rj)
+        b.meff[k] = c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
+        vi = c.v + 3 * i
+        vj = c.v + 3 * j
+        b.vx[k] = vi[0] - vj[0]
+        b.vy[k] = vi[1] - vj[1]
+        b.vz[k] = vi[2] - vj[2]
+        if model_t is Frictional:
+            wi = c.om + 3 * i
+            wj = c.om + 3 * j
+            b.wx[k] = ri * wi[0] + rj * wj[0]
+            b.wy[k] = ri * wi[1] + rj * wj[1]
+            b.wz[k] = ri * wi[2] + rj * wj[2]
+
+
+cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1) noexcept nogil:
+    """The contact law for kept pairs k0..k1, column by column (vectorised; no branch).
+
+    Coincident centres (rsq = 0) give non-finite values here; slab_forces reports
+    them and writes no force.
+    """
+    cdef int k
+    cdef double r
+    cdef Pair p
+    for k in range(k0, k1):
+        r = sqrt(b.rsq[k])
+        if model_t is Frictional:
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, b.rs[k], b.meff[k],
+                  b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
+        else:
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, b.rs[k], b.meff[k],
+                  b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
+        b.r[k] = r
+        b.fx[k] = p.fx
+        b.fy[k] = p.fy
+        b.fz[k] = p.fz
+        if model_t is Frictional:
+            b.tx[k] = p.tx
+            b.ty[k] = p.ty
+            b.tz[k] = p.tz
+
+
+cdef inline void slab_pair(model_t* tag, const Ctx* c, const Slab* b, int k, int i, int j,
+                           Pair* p) noexcept nogil:
+    """Kept pair k's result from the slab, after the overlap checks."""
+    if b.rs[k] - b.r[k] > b.lim[k] or b.rsq[k] == 0.0:
+        # deeper than half the smaller radius: the time step cannot resolve this
+        # impact; coincident centres (r = 0) define no normal: no force
+        set_err(c.owner, E_OVERLAP, i, j, b.rs[k] - b.r[k])
+        if b.rsq[k] == 0.0:
+            p.fx = 0.0; p.fy = 0.0; p.fz = 0.0; p.tx = 0.0; p.ty = 0.0; p.tz = 0.0
+            return
+    p.fx = b.fx[k]
+    p.fy = b.fy[k]
+    p.fz = b.fz[k]
+    if model_t is Frictional:
+        p.tx = b.tx[k]
+        p.ty = b.ty[k]
+        p.tz = b.tz[k]
+
+
 cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State* st,
-                             const Slab* b, int rule, int mode, int bound) noexcept nogil:
+                             Slab* b, int rule, int mode, int bound) noexcept nogil:
     """Contact law and force writes for the kept entries of a slab, under `rule`."""
     cdef int k, i, j
     cdef Pair p
+    # The frictional law is long enough to pay for its columns; the frictionless
+    # one runs faster evaluated entry by entry, inside the write loop.
+    if sink_t is Direct and model_t is Frictional:
+        slab_gather(tag, c, b, 0, b.n)
+        slab_law(tag, c, b, 0, b.n)
     for k in range(b.n):
         i = b.i[k]
         j = b.e[k] >> 5
         if sink_t is Direct:
-            contact(tag, c, i, j, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], &p)
+            if model_t is Frictionless:
+                slab_gather(tag, c, b, k, k + 1)
+                slab_law(tag, c, b, k, k + 1)
+            slab_pair(tag, c, b, k, i, j, &p)
         if rule == W_LOCKED or (rule == W_BOUNDARY and (st.flag[i] or st.flag[j])):
             put_pair_locked(tag, s, i, j, &p, c.rad[i], c.rad[j])
         else:
