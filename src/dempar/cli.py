@@ -205,15 +205,6 @@ class _Interrupt:
 # run
 
 
-def _energies(system: ParticleSystem, masses: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
-    v = system.velocities
-    ke = 0.5 * float(np.dot(masses, np.einsum("ij,ij->i", v, v)))
-    w = system.angular_velocities
-    er = 0.0 if w is None else 0.5 * float(np.dot(0.4 * masses * radii**2,
-                                                   np.einsum("ij,ij->i", w, w)))
-    return ke, er
-
-
 def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | None = None,
               steps: int | None = None, method: str | None = None, threads: int | None = None,
               out_dir: str | Path | None = None, quiet: bool = True, plot: bool | None = None,
@@ -282,7 +273,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     vtk = VTKSeries(out, name, frames, keep_until=start)
 
     def record():
-        ke, er = _energies(system, masses, radii)
+        ke, er = system.kinetic_energy(), system.rotational_energy()
         row = [system.steps_done, system.time, ke, er, system.contacts(), system.wall_contacts()]
         rows.append(row)
         with open(series_path, "a") as fh:

@@ -190,6 +190,16 @@ def _positive(name: str, arr: np.ndarray) -> None:
         raise ValueError(f"{name}[{bad[0]}] = {arr[bad[0]]} must be > 0")
 
 
+def _sum_weighted(weights: np.ndarray, vectors: np.ndarray) -> float:
+    """sum_i weights_i |vectors_i|^2, without BLAS.
+
+    np.dot on long vectors runs OpenBLAS's thread pool, whose workers then spin
+    for ~0.1 s and take a core from the kernels' next parallel run (benchmarks
+    call this between timed segments).
+    """
+    return float(np.sum(weights * np.einsum("ij,ij->i", vectors, vectors)))
+
+
 class ParticleSystem:
     """Spheres in a box under a contact law, advanced by velocity-Verlet.
 
@@ -446,15 +456,14 @@ class ParticleSystem:
     def kinetic_energy(self) -> float:
         """Translational kinetic energy, sum of m v^2 / 2 (LAMMPS ``compute ke``)."""
         v = self._engine.velocities()
-        return 0.5 * float(np.dot(self._masses, np.einsum("ij,ij->i", v, v)))
+        return 0.5 * _sum_weighted(self._masses, v)
 
     def rotational_energy(self) -> float:
         """Rotational kinetic energy of solid spheres (0 without friction)."""
         w = self._engine.angular_velocities()
         if w is None:
             return 0.0
-        inertia = 0.4 * self._masses * self._radii**2
-        return 0.5 * float(np.dot(inertia, np.einsum("ij,ij->i", w, w)))
+        return 0.5 * _sum_weighted(0.4 * self._masses * self._radii**2, w)
 
     def contacts(self) -> int:
         """Number of touching particle pairs (overlap > 0)."""
