@@ -765,12 +765,6 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     cdef Direct d
     cdef Py_ssize_t lo, hi
     cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
-    thread_range(st.n, tid, nth, &lo, &hi)
-    if hi > lo:
-        memset(st.f + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
-        if model_t is Frictional:
-            memset(st.tq + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
-    dp_barrier()
     d.F = st.f
     d.TQ = st.tq
     d.BF = NULL
@@ -819,6 +813,13 @@ cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
     hi[0] = lo[0] + chunk if lo[0] + chunk < n else n
 
 
+cdef enum:
+    # particles per block of the per-particle phases: a block's positions, velocities,
+    # forces and reference positions (24 KB) stay in L1 between the sweeps over it, so
+    # beds larger than the caches read them from memory once per phase, not per sweep
+    IBLOCK = 256
+
+
 cdef inline void kick_factors(const State* st, double* dtfm, double* dti) noexcept nogil:
     """The kicks' dt/(2m) and rotational factor of particle 0, for uniform systems.
 
@@ -838,7 +839,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     reports a centre that crossed a wall plane: the wall law would push it further
     out, so it has left the box.
     """
-    cdef Py_ssize_t i, k, lo, hi
+    cdef Py_ssize_t i, k, lo, hi, b0, b1
     cdef int w, a, moved = 0
     cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
     cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
@@ -847,8 +848,8 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef double* x = st.x
     cdef double* v = st.v
     cdef double* om = st.om
-    cdef const double* f = st.f
-    cdef const double* tq = st.tq
+    cdef double* f = st.f
+    cdef double* tq = st.tq
     cdef const double* x0 = st.x0
     cdef const double* m = st.mass
     cdef const double* r = st.rad
@@ -857,24 +858,32 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
         st.moved[tid] = 0
         return
     kick_factors(st, &dtfm0, &dti0)
-    # component by component: with uniform masses (the test is hoisted out of the
-    # loop) the compiler vectorises these sweeps
-    for k in range(3 * lo, 3 * hi):
-        dtfm = dtfm0 if uniform else dtf / m[k // 3]
-        v[k] += dtfm * f[k]
-        x[k] += dt * v[k]
-    if model_t is Frictional:
-        for k in range(3 * lo, 3 * hi):
-            dti = dti0 if uniform_rot else (dtf / 0.4) / (r[k // 3] * r[k // 3] * m[k // 3])
-            om[k] += dti * tq[k]
-    for i in range(lo, hi):
-        moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
+    b0 = lo
+    while b0 < hi:
+        b1 = b0 + IBLOCK if b0 + IBLOCK < hi else hi
+        # component by component: with uniform masses (the test is hoisted out of
+        # the loop) the compiler vectorises these sweeps
+        # the forces are zeroed here, once read, for the pair loop to accumulate
+        # into (no separate pass over them)
+        for k in range(3 * b0, 3 * b1):
+            dtfm = dtfm0 if uniform else dtf / m[k // 3]
+            v[k] += dtfm * f[k]
+            f[k] = 0.0
+            x[k] += dt * v[k]
+        if model_t is Frictional:
+            for k in range(3 * b0, 3 * b1):
+                dti = dti0 if uniform_rot else (dtf / 0.4) / (r[k // 3] * r[k // 3] * m[k // 3])
+                om[k] += dti * tq[k]
+                tq[k] = 0.0
+        for i in range(b0, b1):
+            moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
+        for w in range(st.nwall):
+            a = st.wall_axis[w]
+            for i in range(b0, b1):
+                if (st.has_lo[a] and x[3*i+a] < st.lo[a]) or (st.has_hi[a] and x[3*i+a] > st.hi[a]):
+                    set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
+        b0 = b1
     st.moved[tid] = moved
-    for w in range(st.nwall):
-        a = st.wall_axis[w]
-        for i in range(lo, hi):
-            if (st.has_lo[a] and st.x[3*i+a] < st.lo[a]) or (st.has_hi[a] and st.x[3*i+a] > st.hi[a]):
-                set_err(st, E_ESCAPED, <int>i, a, st.x[3*i+a])
 
 
 cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:
@@ -884,10 +893,10 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     One sweep per wall, then one for gravity and the kick: each particle gets its
     forces in the same order as in LAMMPS (walls by axis, then gravity).
     """
-    cdef Py_ssize_t i, lo, hi
+    cdef Py_ssize_t i, lo, hi, b0, b1
     cdef int w, a, bad = 0
     cdef bint haslo, hashi, uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
-    cdef double d, del1, del2, wlo, whi, m, r, dtfm, dti, sv, e[3], dtfm0, dti0
+    cdef double d, del1, del2, wlo, whi, m, r, dtfm, dti, sv, e[3], dtfm0, dti0, m0, r0
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
     cdef double* fi
@@ -901,62 +910,69 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     if hi <= lo:
         return
     kick_factors(st, &dtfm0, &dti0)
-    for w in range(st.nwall):
-        a = st.wall_axis[w]
-        haslo = st.has_lo[a]
-        hashi = st.has_hi[a]
-        wlo = st.lo[a]
-        whi = st.hi[a]
-        for i in range(lo, hi):
-            r = st.rad[i]
-            del1 = st.x[3*i+a] - wlo if haslo else 1e300
-            del2 = whi - st.x[3*i+a] if hashi else 1e300
-            d = del1 if del1 < del2 else -del2
-            if d*d > r*r or d == 0.0:
-                continue
-            # the wall is a body of infinite mass at rest: m_eff = m, no spin
-            m = st.mass[i]
+    # uniform systems read no per-particle mass or radius
+    m0 = st.mass[0]
+    r0 = st.rad[0]
+    b0 = lo
+    while b0 < hi:
+        b1 = b0 + IBLOCK if b0 + IBLOCK < hi else hi
+        for w in range(st.nwall):
+            a = st.wall_axis[w]
+            haslo = st.has_lo[a]
+            hashi = st.has_hi[a]
+            wlo = st.lo[a]
+            whi = st.hi[a]
+            for i in range(b0, b1):
+                r = r0 if uniform_rot else st.rad[i]
+                del1 = st.x[3*i+a] - wlo if haslo else 1e300
+                del2 = whi - st.x[3*i+a] if hashi else 1e300
+                d = del1 if del1 < del2 else -del2
+                if d*d > r*r or d == 0.0:
+                    continue
+                # the wall is a body of infinite mass at rest: m_eff = m, no spin
+                m = m0 if uniform else st.mass[i]
+                vi = st.v + 3 * i
+                fi = st.f + 3 * i
+                e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
+                e[a] = d
+                if model_t is Frictionless:
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                          vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
+                else:
+                    wi = st.om + 3 * i
+                    ti = st.tq + 3 * i
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                          vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
+                    ti[0] -= r * p.tx
+                    ti[1] -= r * p.ty
+                    ti[2] -= r * p.tz
+                fi[0] += p.fx
+                fi[1] += p.fy
+                fi[2] += p.fz
+        for i in range(b0, b1):
+            m = m0 if uniform else st.mass[i]
             vi = st.v + 3 * i
             fi = st.f + 3 * i
-            e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
-            e[a] = d
-            if model_t is Frictionless:
-                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
-                      vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
-            else:
-                wi = st.om + 3 * i
-                ti = st.tq + 3 * i
-                hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
-                      vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
-                ti[0] -= r * p.tx
-                ti[1] -= r * p.ty
-                ti[2] -= r * p.tz
-            fi[0] += p.fx
-            fi[1] += p.fy
-            fi[2] += p.fz
-    for i in range(lo, hi):
-        m = st.mass[i]
-        vi = st.v + 3 * i
-        fi = st.f + 3 * i
-        fi[0] += m * gx
-        fi[1] += m * gy
-        fi[2] += m * gz
-        if kick:
-            dtfm = dtfm0 if uniform else dtf / m
-            vi[0] += dtfm * fi[0]
-            vi[1] += dtfm * fi[1]
-            vi[2] += dtfm * fi[2]
-            sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
-            if model_t is Frictional:
-                r = st.rad[i]
-                wi = st.om + 3 * i
-                ti = st.tq + 3 * i
-                dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * m)
-                wi[0] += dti * ti[0]
-                wi[1] += dti * ti[1]
-                wi[2] += dti * ti[2]
-                sv = sv + fabs(wi[0]) + fabs(wi[1]) + fabs(wi[2])
-            bad |= not (sv < 1e300)
+            fi[0] += m * gx
+            fi[1] += m * gy
+            fi[2] += m * gz
+            if kick:
+                dtfm = dtfm0 if uniform else dtf / m
+                vi[0] += dtfm * fi[0]
+                vi[1] += dtfm * fi[1]
+                vi[2] += dtfm * fi[2]
+                sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
+                if model_t is Frictional:
+                    r = r0 if uniform_rot else st.rad[i]
+                    wi = st.om + 3 * i
+                    ti = st.tq + 3 * i
+                    dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * m)
+                    wi[0] += dti * ti[0]
+                    wi[1] += dti * ti[1]
+                    wi[2] += dti * ti[2]
+                    sv = sv + fabs(wi[0]) + fabs(wi[1]) + fabs(wi[2])
+                bad |= not (sv < 1e300)
+        b0 = b1
     if bad:
         # rare: find the first non-finite particle of this thread for the report
         for i in range(lo, hi):
@@ -1380,11 +1396,17 @@ cdef inline bint moved_far(const double* x, const double* x0, double lim) noexce
 
 
 cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
-    """moved[tid]: whether a particle of this thread moved more than half the skin."""
+    """What kick_drift leaves for forces_team, without moving anything: moved[tid],
+    whether a particle of this thread moved more than half the skin, and its forces
+    (and torques) zeroed."""
     cdef Py_ssize_t i, lo, hi
     cdef int moved = 0
     cdef double lim = 0.25 * st.skin * st.skin
     thread_range(st.n, tid, nth, &lo, &hi)
+    if hi > lo:
+        memset(st.f + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
+        if st.friction:
+            memset(st.tq + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
     for i in range(lo, hi):
         moved |= moved_far(st.x + 3 * i, st.x0 + 3 * i, lim)
     st.moved[tid] = moved

@@ -504,6 +504,9 @@ class ParticleSystem:
         self._steps += done
         err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
+            if err[0] in (_kernels.ERR_NOMEM, _kernels.ERR_LISTSIZE):
+                # the step stopped before its forces: recompute them before going on
+                self._forces_valid = False
             raise self._error(err)
         return self
 
