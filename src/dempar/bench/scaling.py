@@ -262,13 +262,15 @@ def _time_one(warmed, method: str, t: int, steps: int) -> dict:
     return s
 
 
-def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int) -> tuple[list[dict], list[dict]]:
+def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int,
+              between=None) -> tuple[list[dict], list[dict]]:
     """Time every (method, threads) ``cfg.repeats`` times from copies of ``warmed``.
 
     A sample during which other processes used more than ``cfg.max_foreign_load``
     cores (from /proc/stat) is set aside and retaken, up to ``cfg.retries`` times;
-    the last try is kept either way and marked ``contended``.  Returns the rows and
-    the samples set aside.
+    the last try is kept either way and marked ``contended``.  ``between(rep, bar)``,
+    if given, runs after each round of samples (the peer's samples, interleaved).
+    Returns the rows and the samples set aside.
     """
     n = warmed.n
     samples = {(m, t): [] for m in cfg.methods for t in cfg.threads}
@@ -292,6 +294,8 @@ def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int) -> tuple[li
                     samples[(method, t)].append(s)
                     bar.advance(1, f"rep {rep + 1} {method} T={t} "
                                    f"{s['seconds'] / (n * steps) * 1e9:.0f} ns/ps")
+            if between is not None:
+                between(rep, bar)
     rows = []
     for (method, t), ss in samples.items():
         sec = _stats([s["seconds"] for s in ss])
@@ -385,63 +389,65 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
     }
 
 
-def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
-             dempar_end: dict, rows: list[dict]) -> dict:
-    """LAMMPS from dempar's warmed bed (positions and velocities), the same measured steps.
+def peer_sample(scene0: dict, cfg: ScalingConfig, steps: int, t: int, first: bool) -> dict:
+    """One LAMMPS run on ``t`` threads from dempar's warmed bed (``scene0``), the same steps.
 
-    Starting both codes from the same packed state keeps the warm-up (tens of
-    thousands of steps at ``large``) out of LAMMPS's repeats; the end states then
-    agree to round-off, which is what the same-work check compares.
+    Retaken while other processes hold cores, as dempar's samples are; the first
+    sample's input and log are kept in ``cfg.workdir``.
     """
     from dempar import lammps
 
-    ok, why = lammps.find_lammps()
-    out = {"name": "lammps", "available": ok, "reason": why}
-    if not ok:
-        out["how_to_get"] = lammps.INSTALL_HINT
-        return out
-    runs = []
     keep = Path(cfg.workdir) if cfg.workdir else None
-    n = len(scene0["positions"])
-    with Progress(len(cfg.peer_threads) * cfg.repeats, "lammps", cfg.progress) as bar:
-        for t in cfg.peer_threads:
-            samples = []
-            for rep in range(cfg.repeats):
-                with tempfile.TemporaryDirectory(prefix="dempar-bench-lammps-") as tmp:
-                    for attempt in range(cfg.retries + 1):
-                        snap = cpu_snapshot()
-                        res = lammps.run(scene0, 0, steps, threads=t, workdir=tmp)
-                        load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
-                        busy = load is not None and load > cfg.max_foreign_load
-                        if not busy or attempt == cfg.retries:
-                            break
-                        bar.advance(0, f"T={t}: machine busy ({load:.2f} cores), retrying")
-                        time.sleep(cfg.retry_wait)
-                    res["foreign_cores"], res["contended"] = load, busy
-                    if keep is not None and rep == 0:
-                        dest = keep / f"lammps-T{t}"
-                        dest.mkdir(parents=True, exist_ok=True)
-                        for name in ("in.dempar", "log.lammps"):
-                            src = Path(tmp) / name
-                            if src.exists():
-                                (dest / name).write_text(src.read_text(errors="replace"))
-                samples.append({k: res[k] for k in ("loop_seconds", "ns_per_particle_step",
-                                                    "wall_seconds", "ke", "contacts", "mean_z",
-                                                    "threads_reported", "foreign_cores",
-                                                    "contended")})
-                bar.advance(1, f"T={t} {res['ns_per_particle_step']:.0f} ns/ps")
-            first = samples[0]
-            runs.append({
-                "threads": t, "oversubscribed": t > physical,
-                "threads_reported": first["threads_reported"],
-                "loop_seconds": _stats([s["loop_seconds"] for s in samples]),
-                "ns_per_particle_step": _stats([s["ns_per_particle_step"] for s in samples]),
-                "ke": first["ke"], "contacts": first["contacts"],
-                "contacts_per_particle": first["contacts"] / n, "mean_z": first["mean_z"],
-                "end_states": [{k: s[k] for k in ("ke", "contacts", "mean_z")} for s in samples],
-                "foreign_cores": [s["foreign_cores"] for s in samples],
-                "contended_samples": sum(s["contended"] for s in samples),
-            })
+    with tempfile.TemporaryDirectory(prefix="dempar-bench-lammps-") as tmp:
+        for attempt in range(cfg.retries + 1):
+            snap = cpu_snapshot()
+            res = lammps.run(scene0, 0, steps, threads=t, workdir=tmp)
+            load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
+            busy = load is not None and load > cfg.max_foreign_load
+            if not busy or attempt == cfg.retries:
+                break
+            time.sleep(cfg.retry_wait)
+        if keep is not None and first:
+            dest = keep / f"lammps-T{t}"
+            dest.mkdir(parents=True, exist_ok=True)
+            for name in ("in.dempar", "log.lammps"):
+                src = Path(tmp) / name
+                if src.exists():
+                    (dest / name).write_text(src.read_text(errors="replace"))
+    out = {k: res[k] for k in ("loop_seconds", "ns_per_particle_step", "wall_seconds", "ke",
+                               "contacts", "mean_z", "threads_reported")}
+    out.update({"foreign_cores": load, "contended": busy,
+                "lammps_version": res.get("lammps_version"),
+                "lammps_package": res.get("lammps_package")})
+    return out
+
+
+def run_peer(samples: dict[int, list[dict]], cfg: ScalingConfig, n: int, physical: int,
+             dempar_end: dict, rows: list[dict]) -> dict:
+    """LAMMPS beside dempar from the peer's samples (``peer_sample`` per thread count).
+
+    The samples are taken between dempar's rounds of repeats (time_rows' ``between``),
+    so that a slow phase of a shared machine hits both codes alike.  Starting both
+    codes from the same packed state keeps the warm-up (tens of thousands of steps
+    at ``large``) out of LAMMPS's repeats; the end states then agree to round-off,
+    which is what the same-work check compares.
+    """
+    out = {"name": "lammps", "available": True, "reason": ""}
+    runs = []
+    for t, ss in samples.items():
+        first = ss[0]
+        runs.append({
+            "threads": t, "oversubscribed": t > physical,
+            "threads_reported": first["threads_reported"],
+            "loop_seconds": _stats([s["loop_seconds"] for s in ss]),
+            "ns_per_particle_step": _stats([s["ns_per_particle_step"] for s in ss]),
+            "ke": first["ke"], "contacts": first["contacts"],
+            "contacts_per_particle": first["contacts"] / n, "mean_z": first["mean_z"],
+            "end_states": [{k: s[k] for k in ("ke", "contacts", "mean_z")} for s in ss],
+            "foreign_cores": [s["foreign_cores"] for s in ss],
+            "contended_samples": sum(s["contended"] for s in ss),
+        })
+    res = first
     out["lammps_version"] = res.get("lammps_version")
     out["lammps_package"] = res.get("lammps_package")
     out["runs"] = runs
@@ -470,7 +476,8 @@ def run_peer(scene0: dict, cfg: ScalingConfig, steps: int, physical: int,
         comparison.append(entry)
     out["comparison"] = comparison
     out["protocol"] = ("dempar.lammps.run on dempar's warmed bed (positions, velocities), the "
-                       "same measured steps; LAMMPS 'Loop time' of the run; median over repeats")
+                       "same measured steps; LAMMPS 'Loop time' of the run; median over repeats, "
+                       "each taken after one round of dempar's repeats (interleaved)")
     return out
 
 
@@ -543,8 +550,26 @@ def run_scaling(cfg: ScalingConfig) -> dict:
     start_state = _end_state(warmed)
     _say(cfg, f"warmed in {warm_seconds:.1f} s: contacts/particle "
               f"{start_state['contacts_per_particle']:.4f}, KE {start_state['ke']:.6g}")
+    between, peer_samples, peer = None, {}, None
+    if cfg.peer == "lammps":
+        from dempar import lammps
+
+        ok, why = lammps.find_lammps()
+        if ok:
+            peer_samples = {t: [] for t in cfg.peer_threads}
+
+            def between(rep, bar):
+                for t in cfg.peer_threads:
+                    s = peer_sample(scene0, cfg, steps, t, first=rep == 0)
+                    peer_samples[t].append(s)
+                    bar.advance(0, f"rep {rep + 1} LAMMPS T={t} "
+                                   f"{s['ns_per_particle_step']:.0f} ns/ps")
+        else:
+            peer = {"name": "lammps", "available": False, "reason": why,
+                    "how_to_get": lammps.INSTALL_HINT}
+            _say(cfg, f"LAMMPS is not usable here: {why}; going on without it")
     snap = cpu_snapshot()
-    rows, discarded = time_rows(warmed, cfg, steps, physical)
+    rows, discarded = time_rows(warmed, cfg, steps, physical, between)
     contention = foreign_load(snap, cpu_snapshot())
     contention.update({"waited_for_quiet": quiet,
                        "max_foreign_load": cfg.max_foreign_load, "retries": cfg.retries,
@@ -557,11 +582,8 @@ def run_scaling(cfg: ScalingConfig) -> dict:
     model = schedule_model(warmed, cfg)
     ref = rows[0]
     dempar_end = {k: ref[k] for k in ("contacts_per_particle", "ke", "mean_z")}
-    peer = None
-    if cfg.peer == "lammps":
-        peer = run_peer(scene0, cfg, steps, physical, dempar_end, rows)
-        if not peer["available"]:
-            _say(cfg, f"LAMMPS is not usable here: {peer['reason']}; going on without it")
+    if peer_samples:
+        peer = run_peer(peer_samples, cfg, n, physical, dempar_end, rows)
     memory = None
     if cfg.memory:
         mem_methods = [dempar.method_name(m) for m in cfg.memory]
