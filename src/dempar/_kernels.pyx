@@ -9,7 +9,7 @@ action-reaction, ``F[j] -= f``.  Particles are kept in cell-sorted order and the
 half list stores each pair once, under its lower index ``i < j``.  Work is cut
 into *chunks*: contiguous particle ranges for the row methods, contiguous runs of
 same-colour blocks for multicolour.  Chunks are computed here, balanced by list
-length, and handed to threads round-robin (chunk ``c`` to thread ``c mod
+entries (touching ones twice), and handed to threads round-robin (chunk ``c`` to thread ``c mod
 nthreads``); every argument below is about chunks, so it holds whatever number of
 threads the OpenMP runtime really grants.  ``schedule()`` replays the very same
 chunk functions with a recording sink instead of force arrays, so the race checker
@@ -50,7 +50,7 @@ angular arrays and its pair loop contains no tangential terms.
 
 cimport cython
 from cython.parallel cimport parallel, prange
-from libc.math cimport sqrt, fabs, floor
+from libc.math cimport sqrt, fabs, floor, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
@@ -159,6 +159,11 @@ cdef struct State:
     int nwall            # walled axes, in x, y, z order (LAMMPS applies one fix per axis)
     int wall_axis[3]
     int moved[1024]      # per-thread displacement flags (threads <= 1024)
+    # the per-particle phases' split (balance_step): thread t integrates ib[t]..ib[t+1]
+    int ib[1025]
+    int ib_n             # team size ib is for (0: none yet, an equal split is used)
+    int ib_steps         # steps timed since the last rebalance
+    double itime[8192]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
     double skin
     double edge          # minimum cell edge: largest contact distance + skin
     double max_cells     # cap on cell count for open axes
@@ -180,6 +185,7 @@ cdef struct State:
     int *seg
     entry_t *hent
     int *hrow            # row particle of each half-list entry (chunks are flat entry ranges)
+    int *touch           # n + 1: touching half-list entries of rows 0..i at the last build
     Py_ssize_t hcap
     # full list (built on demand)
     int *foff
@@ -246,17 +252,19 @@ cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept
     dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, a, b, val)
 
 
-cdef void balanced_chunks(const int* off, int stride, int n, int T, int* out) noexcept nogil:
+cdef void balanced_chunks(const int* off, int stride, const int* extra, double wextra, int n,
+                          int T, int* out) noexcept nogil:
     """Cut rows 0..n into T contiguous chunks of near-equal cost.
 
-    Row i costs its list length (off[stride*(i+1)] - off[stride*i]) plus one, so
-    particles without pairs still spread their integration work.
+    Rows 0..i cost their list entries (off[stride*i] - off[0]) plus wextra times
+    extra[i], a prefix count (NULL: one per row).
     """
     cdef int t = 1, i
-    cdef double total = <double>(off[stride * n] - off[0]) + n
+    cdef double total = <double>(off[stride * n] - off[0]) + wextra * (extra[n] if extra != NULL else n)
     out[0] = 0
     for i in range(n):
-        while t < T and (off[stride * (i + 1)] - off[0]) + (i + 1) >= total * t / T:
+        while t < T and ((off[stride * (i + 1)] - off[0])
+                         + wextra * (extra[i + 1] if extra != NULL else i + 1)) >= total * t / T:
             out[t] = i + 1
             t += 1
     while t <= T:
@@ -813,6 +821,69 @@ cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
     hi[0] = lo[0] + chunk if lo[0] + chunk < n else n
 
 
+cdef inline void team_range(const State* st, int tid, int nth, Py_ssize_t* lo,
+                            Py_ssize_t* hi) noexcept nogil:
+    """Thread tid's particles in the per-particle phases of a step (see balance_step)."""
+    if st.ib_n == nth:
+        lo[0] = st.ib[tid]
+        hi[0] = st.ib[tid + 1]
+    else:
+        thread_range(st.n, tid, nth, lo, hi)
+
+
+cdef enum:
+    BALANCE_EVERY = 16   # steps between two moves of the per-particle split
+
+
+cdef void balance_step(State* st, int nth) noexcept nogil:
+    """Move the per-particle split toward equal time per thread, every BALANCE_EVERY steps.
+
+    Thread 0 calls it between barriers, once per step.  Equal particle counts do
+    not take equal time: the rows next to another thread's chunk are read by both
+    cores every step, and writing them costs their owner cache misses (at 2 threads
+    on settle small, thread 1 took 2.5x thread 0's time for the same drift).  The
+    new share of each thread is proportional to its measured particles per second,
+    half-way from the old one.  Results do not depend on the split: each particle's
+    update is its own.
+    """
+    cdef int t
+    cdef double sp[1024]
+    cdef double total = 0.0, c, acc = 0.0
+    if st.ib_n != nth:
+        for t in range(nth + 1):
+            st.ib[t] = <int>((<int64_t>st.n * t) // nth)
+        st.ib_n = nth
+        st.ib_steps = 0
+        for t in range(nth):
+            st.itime[8 * t] = 0.0
+        return
+    st.ib_steps += 1
+    if st.ib_steps < BALANCE_EVERY:
+        return
+    st.ib_steps = 0
+    for t in range(nth):
+        c = st.ib[t + 1] - st.ib[t]
+        if c < 1.0 or not (st.itime[8 * t] > 0.0):
+            # a thread without particles or time gives no speed: keep the split
+            for t in range(nth):
+                st.itime[8 * t] = 0.0
+            return
+        sp[t] = c / st.itime[8 * t]
+        total += sp[t]
+    for t in range(nth):
+        acc += 0.5 * (st.ib[t + 1] - st.ib[t]) + 0.5 * st.n * sp[t] / total
+        st.itime[8 * t] = 0.0
+        if t + 1 < nth:
+            # whole cache lines of positions (8 particles: 3 lines) to each thread
+            st.ib[t + 1] = (<int>(acc + 0.5) + 4) // 8 * 8
+            if st.ib[t + 1] <= st.ib[t]:
+                st.ib[t + 1] = st.ib[t] + 1
+    st.ib[nth] = st.n
+    for t in range(nth - 1, 0, -1):
+        if st.ib[t] >= st.ib[t + 1]:
+            st.ib[t] = st.ib[t + 1] - 1
+
+
 cdef enum:
     # particles per block of the per-particle phases: a block's positions, velocities,
     # forces and reference positions (24 KB) stay in L1 between the sweeps over it, so
@@ -840,7 +911,8 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     out, so it has left the box.
     """
     cdef Py_ssize_t i, k, lo, hi, b0, b1
-    cdef int w, a, moved = 0
+    cdef int w, a, out, moved = 0
+    cdef double wlo, whi
     cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
     cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
     cdef double lim = 0.25 * st.skin * st.skin
@@ -853,7 +925,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef const double* x0 = st.x0
     cdef const double* m = st.mass
     cdef const double* r = st.rad
-    thread_range(st.n, tid, nth, &lo, &hi)
+    team_range(st, tid, nth, &lo, &hi)
     if hi <= lo:
         st.moved[tid] = 0
         return
@@ -879,9 +951,16 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
             moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
         for w in range(st.nwall):
             a = st.wall_axis[w]
+            wlo = st.lo[a] if st.has_lo[a] else -INFINITY
+            whi = st.hi[a] if st.has_hi[a] else INFINITY
+            out = 0
             for i in range(b0, b1):
-                if (st.has_lo[a] and x[3*i+a] < st.lo[a]) or (st.has_hi[a] and x[3*i+a] > st.hi[a]):
-                    set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
+                out |= (x[3*i+a] < wlo) | (x[3*i+a] > whi)
+            if out:
+                # rare: name the particle
+                for i in range(b0, b1):
+                    if x[3*i+a] < wlo or x[3*i+a] > whi:
+                        set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
         b0 = b1
     st.moved[tid] = moved
 
@@ -906,7 +985,7 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     cdef Pair p
     cdef Ctx cx
     make_ctx(st, &cx)
-    thread_range(st.n, tid, nth, &lo, &hi)
+    team_range(st, tid, nth, &lo, &hi)
     if hi <= lo:
         return
     kick_factors(st, &dtfm0, &dti0)
@@ -1090,6 +1169,7 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
                         buf_push(out, (<entry_t>j << 5) | code, err)
                         if half:
                             rowcount[8*i + qo[k] + 1] += 1
+                            st.touch[i + 1] += rsq < (ri + rj) * (ri + rj)
                             # overlap beyond half the smaller radius: centres closer than
                             # ri + rj - min(ri, rj) / 2
                             deep = ri + rj - 0.5 * (ri if ri < rj else rj)
@@ -1142,8 +1222,10 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     cdef Py_ssize_t noff = 8 * <Py_ssize_t>n if half else n
     cdef Py_ssize_t e, total
     if tid == 0:
-        balanced_chunks(st.cell_start, 1, st.ncell, T, st.lchunk)
+        balanced_chunks(st.cell_start, 1, NULL, 1.0, st.ncell, T, st.lchunk)
         memset(off, 0, (noff + 1) * sizeof(int))
+        if half:
+            memset(st.touch, 0, (n + 1) * sizeof(int))
     dp_barrier()
     ch = tid
     while ch < T:
@@ -1152,6 +1234,9 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         ch = ch + nth
     dp_barrier()
     if tid == 0 and not fatal(st.err):
+        if half:
+            for e in range(n):
+                st.touch[e + 1] += st.touch[e]
         total = 0
         for e in range(noff):
             total = total + off[e + 1]
@@ -1435,10 +1520,13 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
     if method == FULL:
         if build_full(st, T) < 0:
             return -1
-        balanced_chunks(st.foff, 1, n, T, st.fc)
+        balanced_chunks(st.foff, 1, NULL, 1.0, n, T, st.fc)
         st.plan_version[method] = st.list_version
         return 0
-    balanced_chunks(st.seg, 8, n, T, st.pc)
+    # an entry costs its distance test, a touching one also the contact law and
+    # its writes, about twice as much (callgrind: ~46 and ~90 instructions); rows
+    # cost nothing apart (the walk runs over flat entry ranges)
+    balanced_chunks(st.seg, 8, st.touch, 2.0, n, T, st.pc)
     if method == BOUNDARY:
         # flag particles that receive writes from more than one chunk
         memset(st.flag, 0, n)
@@ -1618,7 +1706,9 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     if tid == 0:
         t1 = dp_now()
         st.t_force += t1 - t2
+    t1 = dp_now()
     external_kick(tag, st, tid, nth, kick)
+    st.itime[8 * tid] += dp_now() - t1
     dp_barrier()
     if tid == 0:
         st.t_integrate += dp_now() - t1
@@ -1638,12 +1728,13 @@ cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int 
     cdef int s, r
     cdef double t0 = 0.0
     for s in range(nsteps):
-        if tid == 0:
-            t0 = dp_now()
+        t0 = dp_now()
         kick_drift(tag, st, tid, nth)
+        st.itime[8 * tid] += dp_now() - t0
         dp_barrier()
         if tid == 0:
             st.t_integrate += dp_now() - t0
+            balance_step(st, nth)
         r = forces_team(tag, st, method, T, tid, nth, True)
         if tid == 0 and r != 1:
             st.steps_done = s + 1
@@ -1704,7 +1795,7 @@ cdef class Engine:
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
                   <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
                   <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.cell_of,
-                  <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg,
+                  <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
@@ -1757,6 +1848,7 @@ cdef class Engine:
         s.cell_of = <int*>malloc(m * sizeof(int))
         s.perm = <int*>malloc(m * sizeof(int))
         s.seg = <int*>malloc((8 * m + 1) * sizeof(int))
+        s.touch = <int*>malloc((m + 1) * sizeof(int))
         s.foff = <int*>malloc((m + 1) * sizeof(int))
         s.roff = <int*>malloc((m + 1) * sizeof(int))
         s.flag = <unsigned char*>malloc(m)
@@ -1765,7 +1857,7 @@ cdef class Engine:
             s.tq = <double*>malloc(3 * m * sizeof(double))
         if (s.x == NULL or s.v == NULL or s.f == NULL or s.x0 == NULL or s.tmp == NULL
                 or s.rad == NULL or s.mass == NULL or s.ids == NULL or s.tmpi == NULL
-                or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.foff == NULL
+                or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.foff == NULL
                 or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))):
             raise MemoryError(f"cannot allocate the state of {n} particles")
         if n:
