@@ -147,6 +147,8 @@ cdef struct State:
     double kn, gn, xmu, gt, dt
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
     int uniform_inertia  # all masses and radii equal: one rotational kick factor
+    int uniform_radius   # all radii equal: every pair's contact distance is rs0
+    double rs0
     double meff0
     double grav[3]
     # box: per axis periodic, or walls on either side (has_lo/has_hi)
@@ -292,6 +294,8 @@ cdef struct Ctx:
     double kn, gn, xmu, gt
     int uniform_mass
     double meff0
+    int uniform_radius
+    double rs0
     double shift[81]
 
 
@@ -300,6 +304,7 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.owner = <State*>st
     c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
     c.uniform_mass = st.uniform_mass; c.meff0 = st.meff0
+    c.uniform_radius = st.uniform_radius; c.rs0 = st.rs0
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
 
@@ -511,10 +516,22 @@ cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_
     the list admits, not only today's contacts.  A NaN distance counts as touching,
     so that a non-finite state reaches the forces and is reported.
     """
+    # uniform radii: one contact distance, no radius loads in the hottest loop
+    # (rs0 = r0 + r0, the very value the general path computes)
+    if c.uniform_radius:
+        fill_entries(s, c, row, ent, e0, e1, b, True)
+    else:
+        fill_entries(s, c, row, ent, e0, e1, b, False)
+
+
+cdef inline void fill_entries(sink_t* s, const Ctx* c, const int* row, const entry_t* ent,
+                              Py_ssize_t e0, Py_ssize_t e1, Slab* b, bint uniform) noexcept nogil:
+    """slab_fill's loop; `uniform` is a constant at each call, so each copy has no test."""
     cdef Py_ssize_t e, i, j
     cdef int n = 0
     cdef entry_t q
     cdef double dx, dy, dz, rsq, rs
+    cdef double rs2 = c.rs0 * c.rs0
     cdef const double* xi
     cdef const double* xj
     cdef const double* sh
@@ -530,7 +547,6 @@ cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_
         dy = xi[1] - xj[1] - sh[1]
         dz = xi[2] - xj[2] - sh[2]
         rsq = dx*dx + dy*dy + dz*dz
-        rs = c.rad[i] + c.rad[j]
         b.i[n] = <int>i
         b.e[n] = q
         b.dx[n] = dx
@@ -539,7 +555,10 @@ cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_
         b.rsq[n] = rsq
         if sink_t is Recorder:
             n += 1
+        elif uniform:
+            n += not (rsq >= rs2)
         else:
+            rs = c.rad[i] + c.rad[j]
             n += not (rsq >= rs * rs)
     b.n = n
 
@@ -1873,11 +1892,13 @@ cdef class Engine:
                 if mass[i] != mass[0]:
                     s.uniform_mass = 0
                     break
-            s.uniform_inertia = s.uniform_mass
+            s.uniform_radius = 1
             for i in range(1, n):
                 if radius[i] != radius[0]:
-                    s.uniform_inertia = 0
+                    s.uniform_radius = 0
                     break
+            s.uniform_inertia = s.uniform_mass and s.uniform_radius
+            s.rs0 = radius[0] + radius[0]
         for i in range(n):
             s.ids[i] = i
         if s.friction:
