@@ -147,8 +147,7 @@ cdef struct State:
     double kn, gn, xmu, gt, dt
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
     int uniform_inertia  # all masses and radii equal: one rotational kick factor
-    int uniform_radius   # all radii equal: every pair's contact distance is rs0
-    double rs0
+    int uniform_radius   # all radii equal
     double meff0
     double grav[3]
     # box: per axis periodic, or walls on either side (has_lo/has_hi)
@@ -294,8 +293,8 @@ cdef struct Ctx:
     double kn, gn, xmu, gt
     int uniform_mass
     double meff0
-    int uniform_radius
-    double rs0
+    int uniform          # all masses and radii equal (State.uniform_inertia)
+    double r0, rs0, deep2  # their radius, contact distance, squared deepest resolvable distance
     double shift[81]
 
 
@@ -304,7 +303,10 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.owner = <State*>st
     c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
     c.uniform_mass = st.uniform_mass; c.meff0 = st.meff0
-    c.uniform_radius = st.uniform_radius; c.rs0 = st.rs0
+    c.uniform = st.uniform_inertia
+    c.r0 = st.rad[0] if st.n > 0 else 0.0
+    c.rs0 = c.r0 + c.r0
+    c.deep2 = (c.rs0 - 0.5 * c.r0) * (c.rs0 - 0.5 * c.r0)
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
 
@@ -489,9 +491,8 @@ cdef struct Slab:
     double dz[SLAB]
     double rsq[SLAB]
     # slab_gather: what the contact law reads of the two particles
-    double rs[SLAB]          # contact distance r_i + r_j
-    double lim[SLAB]         # deepest resolvable overlap, half the smaller radius
-    double meff[SLAB]
+    double rs[SLAB]          # contact distance r_i + r_j (unless uniform)
+    double meff[SLAB]        # (unless uniform)
     double vx[SLAB]          # relative velocity v_i - v_j
     double vy[SLAB]
     double vz[SLAB]
@@ -499,7 +500,6 @@ cdef struct Slab:
     double wy[SLAB]
     double wz[SLAB]
     # slab_law: the result of each kept pair
-    double r[SLAB]
     double fx[SLAB]
     double fy[SLAB]
     double fz[SLAB]
@@ -509,24 +509,15 @@ cdef struct Slab:
 
 
 cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_t* ent,
-                           Py_ssize_t e0, Py_ssize_t e1, Slab* b) noexcept nogil:
+                           Py_ssize_t e0, Py_ssize_t e1, Slab* b, bint uniform) noexcept nogil:
     """Keep the entries e0..e1 (at most SLAB) whose spheres touch, with their distance vectors.
 
     The recorder keeps every entry: race-freedom must hold for any configuration
     the list admits, not only today's contacts.  A NaN distance counts as touching,
-    so that a non-finite state reaches the forces and is reported.
+    so that a non-finite state reaches the forces and is reported.  `uniform` (a
+    constant at each call site, see walk): one contact distance, c.rs0 = r0 + r0,
+    the very value the general path computes, and no radius loads.
     """
-    # uniform radii: one contact distance, no radius loads in the hottest loop
-    # (rs0 = r0 + r0, the very value the general path computes)
-    if c.uniform_radius:
-        fill_entries(s, c, row, ent, e0, e1, b, True)
-    else:
-        fill_entries(s, c, row, ent, e0, e1, b, False)
-
-
-cdef inline void fill_entries(sink_t* s, const Ctx* c, const int* row, const entry_t* ent,
-                              Py_ssize_t e0, Py_ssize_t e1, Slab* b, bint uniform) noexcept nogil:
-    """slab_fill's loop; `uniform` is a constant at each call, so each copy has no test."""
     cdef Py_ssize_t e, i, j
     cdef int n = 0
     cdef entry_t q
@@ -563,11 +554,13 @@ cdef inline void fill_entries(sink_t* s, const Ctx* c, const int* row, const ent
     b.n = n
 
 
-cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1) noexcept nogil:
+cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
+                             bint uniform) noexcept nogil:
     """Copy what the contact law reads of kept pairs k0..k1 into the slab's columns.
 
     The indirect loads stay in this scalar loop, so that slab_law is plain
-    arithmetic over columns, which the compiler vectorises.
+    arithmetic over columns, which the compiler vectorises.  Uniform systems store
+    no contact distance or m_eff (slab_law takes c.rs0, c.meff0).
     """
     cdef int k
     cdef Py_ssize_t i, j
@@ -579,11 +572,14 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
     for k in range(k0, k1):
         i = b.i[k]
         j = b.e[k] >> 5
-        ri = c.rad[i]
-        rj = c.rad[j]
-        b.rs[k] = ri + rj
-        b.lim[k] = 0.5 * (ri if ri < rj else rj)
-        b.meff[k] = c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
+        if uniform:
+            ri = c.r0
+            rj = c.r0
+        else:
+            ri = c.rad[i]
+            rj = c.rad[j]
+            b.rs[k] = ri + rj
+            b.meff[k] = c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
         vi = c.v + 3 * i
         vj = c.v + 3 * j
         b.vx[k] = vi[0] - vj[0]
@@ -597,24 +593,26 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             b.wz[k] = ri * wi[2] + rj * wj[2]
 
 
-cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1) noexcept nogil:
+cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
+                          bint uniform) noexcept nogil:
     """The contact law for kept pairs k0..k1, column by column (vectorised; no branch).
 
-    Coincident centres (rsq = 0) give non-finite values here; slab_forces reports
+    Coincident centres (rsq = 0) give non-finite values here; slab_pair reports
     them and writes no force.
     """
     cdef int k
-    cdef double r
+    cdef double r, rs, meff
     cdef Pair p
     for k in range(k0, k1):
         r = sqrt(b.rsq[k])
+        rs = c.rs0 if uniform else b.rs[k]
+        meff = c.meff0 if uniform else b.meff[k]
         if model_t is Frictional:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, b.rs[k], b.meff[k],
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff,
                   b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
         else:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, b.rs[k], b.meff[k],
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff,
                   b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
-        b.r[k] = r
         b.fx[k] = p.fx
         b.fy[k] = p.fy
         b.fz[k] = p.fz
@@ -625,12 +623,21 @@ cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1) n
 
 
 cdef inline void slab_pair(model_t* tag, const Ctx* c, const Slab* b, int k, int i, int j,
-                           Pair* p) noexcept nogil:
-    """Kept pair k's result from the slab, after the overlap checks."""
-    if b.rs[k] - b.r[k] > b.lim[k] or b.rsq[k] == 0.0:
-        # deeper than half the smaller radius: the time step cannot resolve this
-        # impact; coincident centres (r = 0) define no normal: no force
-        set_err(c.owner, E_OVERLAP, i, j, b.rs[k] - b.r[k])
+                           double ri, double rj, bint uniform, Pair* p) noexcept nogil:
+    """Kept pair k's result from the slab, after the overlap check.
+
+    Deeper than half the smaller radius (centres closer than r_i + r_j - min/2, the
+    list build's test) the time step cannot resolve the impact: an error.
+    Coincident centres (rsq = 0, inside that test too) define no normal: no force.
+    """
+    cdef double deep
+    if uniform:
+        deep = c.deep2
+    else:
+        deep = ri + rj - 0.5 * (ri if ri < rj else rj)
+        deep = deep * deep
+    if b.rsq[k] < deep:
+        set_err(c.owner, E_OVERLAP, i, j, ri + rj - sqrt(b.rsq[k]))
         if b.rsq[k] == 0.0:
             p.fx = 0.0; p.fy = 0.0; p.fz = 0.0; p.tx = 0.0; p.ty = 0.0; p.tz = 0.0
             return
@@ -644,44 +651,59 @@ cdef inline void slab_pair(model_t* tag, const Ctx* c, const Slab* b, int k, int
 
 
 cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State* st,
-                             Slab* b, int rule, int mode, int bound) noexcept nogil:
+                             Slab* b, int rule, int mode, int bound, bint uniform) noexcept nogil:
     """Contact law and force writes for the kept entries of a slab, under `rule`."""
     cdef int k, i, j
+    cdef double ri, rj
     cdef Pair p
     # The frictional law is long enough to pay for its columns; the frictionless
     # one runs faster evaluated entry by entry, inside the write loop.
     if sink_t is Direct and model_t is Frictional:
-        slab_gather(tag, c, b, 0, b.n)
-        slab_law(tag, c, b, 0, b.n)
+        slab_gather(tag, c, b, 0, b.n, uniform)
+        slab_law(tag, c, b, 0, b.n, uniform)
     for k in range(b.n):
         i = b.i[k]
         j = b.e[k] >> 5
+        ri = c.r0 if uniform else c.rad[i]
+        rj = c.r0 if uniform else c.rad[j]
         if sink_t is Direct:
             if model_t is Frictionless:
-                slab_gather(tag, c, b, k, k + 1)
-                slab_law(tag, c, b, k, k + 1)
-            slab_pair(tag, c, b, k, i, j, &p)
+                slab_gather(tag, c, b, k, k + 1, uniform)
+                slab_law(tag, c, b, k, k + 1, uniform)
+            slab_pair(tag, c, b, k, i, j, ri, rj, uniform, &p)
         if rule == W_LOCKED or (rule == W_BOUNDARY and (st.flag[i] or st.flag[j])):
-            put_pair_locked(tag, s, i, j, &p, c.rad[i], c.rad[j])
+            put_pair_locked(tag, s, i, j, &p, ri, rj)
         else:
-            put(tag, s, i, 1.0, &p, c.rad[i], mode, False)
+            put(tag, s, i, 1.0, &p, ri, mode, False)
             if rule == W_REACT or rule == W_BOUNDARY or (rule == W_SPLIT and j < bound):
-                put(tag, s, j, -1.0, &p, c.rad[j], mode, False)
+                put(tag, s, j, -1.0, &p, rj, mode, False)
             elif rule == W_BUFFERED:
-                put(tag, s, j, -1.0, &p, c.rad[j], mode, True)
+                put(tag, s, j, -1.0, &p, rj, mode, True)
 
 
 cdef inline void walk(model_t* tag, sink_t* s, const State* st, const int* row, const entry_t* ent,
                Py_ssize_t e0, Py_ssize_t e1, int rule, int mode, int bound) noexcept nogil:
     """Evaluate list entries e0..e1 (row[e] their row particle) under a write rule."""
-    cdef Slab b
     cdef Ctx cx
-    cdef Py_ssize_t e = e0, stop
+    cdef Slab b
     make_ctx(st, &cx)
+    # two copies of the slab loop, one per constant: uniform systems (every
+    # reference scene) read no radius or mass per pair
+    if cx.uniform:
+        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True)
+    else:
+        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False)
+
+
+cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx* cx, Slab* b,
+                            const int* row, const entry_t* ent, Py_ssize_t e0, Py_ssize_t e1,
+                            int rule, int mode, int bound, bint uniform) noexcept nogil:
+    """walk's slab loop, on walk's slab."""
+    cdef Py_ssize_t e = e0, stop
     while e < e1:
         stop = e + SLAB if e + SLAB < e1 else e1
-        slab_fill(s, &cx, row, ent, e, stop, &b)
-        slab_forces(tag, s, &cx, st, &b, rule, mode, bound)
+        slab_fill(s, cx, row, ent, e, stop, b, uniform)
+        slab_forces(tag, s, cx, st, b, rule, mode, bound, uniform)
         e = stop
 
 
@@ -1898,7 +1920,6 @@ cdef class Engine:
                     s.uniform_radius = 0
                     break
             s.uniform_inertia = s.uniform_mass and s.uniform_radius
-            s.rs0 = radius[0] + radius[0]
         for i in range(n):
             s.ids[i] = i
         if s.friction:
