@@ -1,6 +1,7 @@
 """What each optimisation bought: build several commits side by side and time them in one run.
 
-    python bench/history.py --out docs/results/<machine>/history [--size small] [--commits A B ...]
+    python bench/history.py --out docs/results/<machine>/history [--size small] [--friction]
+                            [--commits A B ...]
 
 Each commit is checked out into a temporary git worktree, compiled in place with
 the same compiler flags, and timed on the same warmed ``settle`` state in the same
@@ -37,12 +38,17 @@ DEFAULT_COMMITS = [
     ("474e1b9", "private writes its own rows directly, buffers only the partners beyond them"),
     ("7b83d9f", "component sweeps for kick and drift; one sweep per wall, then gravity and kick"),
     ("63230d4", "one thread team per run() call, phases separated by barriers (was three parallel regions per step)"),
+    ("63544ef", "frictional law over slab columns: gather, vectorised branch-free law, scatter"),
+    ("c4f9164", "per-particle phases in blocks of 256; forces zeroed in the drift sweep (no memset pass, one barrier less)"),
+    ("318adad", "row chunks weigh touching entries twice; the per-particle split follows measured thread time"),
+    ("604b151", "uniform radii: one contact distance, no radius loads in the entry loop"),
+    ("bfb4af4", "uniform systems: their own copy of the slab loop, no radius, mass or m_eff per pair"),
 ]
 
 TIMER = textwrap.dedent('''
     import json, sys, time, dempar
     size, steps, warmup, methods, threads, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), [int(t) for t in sys.argv[5].split(",")], int(sys.argv[6])
-    bed = dempar.settle(size=size)
+    bed = dempar.settle(size=size, friction=sys.argv[7] == "1")
     bed.step(warmup, "multicolour", 1)
     out = {}
     for m in methods:
@@ -75,8 +81,10 @@ def main(argv=None) -> int:
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     p.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default 5)")
     p.add_argument("--commits", nargs="*", help="commits to compare (default: the optimisation steps)")
+    p.add_argument("--friction", action="store_true", help="the friction variant of settle")
     args = p.parse_args(argv)
-    commits = [(c, "") for c in args.commits] if args.commits else DEFAULT_COMMITS
+    known = dict(DEFAULT_COMMITS)
+    commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
         trees = []
@@ -88,7 +96,8 @@ def main(argv=None) -> int:
                 for (c, _), tree in zip(commits, trees):
                     env = dict(os.environ, PYTHONPATH=str(tree / "src"))
                     res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
-                                          str(args.warmup), args.methods, args.threads, "1"],
+                                          str(args.warmup), args.methods, args.threads, "1",
+                                          "1" if args.friction else "0"],
                                          env=env, capture_output=True, text=True, check=True, cwd=tmp)
                     for k, v in json.loads(res.stdout).items():
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
@@ -98,14 +107,15 @@ def main(argv=None) -> int:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
-    result = {"size": args.size, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+    result = {"size": args.size, "friction": args.friction, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
               "commits": [{"commit": c, "change": d,
                            "ns_per_particle_step": {k: {"median": statistics.median(samples[c][k]),
                                                         "min": min(samples[c][k]), "max": max(samples[c][k])}
                                                     for k in keys}} for c, d in commits]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
-    lines = [f"ns per particle-step, settle {args.size}, median of {args.repeats} interleaved repeats "
+    lines = [f"ns per particle-step, settle {args.size}{' (friction)' if args.friction else ''}, "
+             f"median of {args.repeats} interleaved repeats "
              f"(min-max), {args.steps} steps after {args.warmup} warm-up steps", "",
              "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
     for row in result["commits"]:
