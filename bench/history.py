@@ -39,7 +39,7 @@ DEFAULT_COMMITS = [
     ("7b83d9f", "component sweeps for kick and drift; one sweep per wall, then gravity and kick"),
     ("63230d4", "one thread team per run() call, phases separated by barriers (was three parallel regions per step)"),
     ("63544ef", "frictional law over slab columns: gather, vectorised branch-free law, scatter"),
-    ("c4f9164", "per-particle phases in blocks of 256; forces zeroed in the drift sweep (no memset pass, one barrier less)"),
+    ("a43d8fa", "per-particle phases in blocks of 256; forces zeroed in the drift sweep (no memset pass, one barrier less)"),
     ("318adad", "row chunks weigh touching entries twice; the per-particle split follows measured thread time"),
     ("604b151", "uniform radii: one contact distance, no radius loads in the entry loop"),
     ("bfb4af4", "uniform systems: their own copy of the slab loop, no radius, mass or m_eff per pair"),
