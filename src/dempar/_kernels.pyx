@@ -147,7 +147,6 @@ cdef struct State:
     double kn, gn, xmu, gt, dt
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
     int uniform_inertia  # all masses and radii equal: one rotational kick factor
-    int uniform_radius   # all radii equal
     double meff0
     double grav[3]
     # box: per axis periodic, or walls on either side (has_lo/has_hi)
@@ -890,9 +889,13 @@ cdef void balance_step(State* st, int nth) noexcept nogil:
     cdef int t
     cdef double sp[1024]
     cdef double total = 0.0, c, acc = 0.0
+    cdef Py_ssize_t lo, hi
     if st.ib_n != nth:
-        for t in range(nth + 1):
-            st.ib[t] = <int>((<int64_t>st.n * t) // nth)
+        # start from team_range's equal split
+        for t in range(nth):
+            thread_range(st.n, t, nth, &lo, &hi)
+            st.ib[t] = <int>lo
+        st.ib[nth] = st.n
         st.ib_n = nth
         st.ib_steps = 0
         for t in range(nth):
@@ -1744,10 +1747,9 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         return 1
     pair_worker(tag, st, method, T, tid, nth)
     dp_barrier()
-    if tid == 0:
-        t1 = dp_now()
-        st.t_force += t1 - t2
     t1 = dp_now()
+    if tid == 0:
+        st.t_force += t1 - t2
     external_kick(tag, st, tid, nth, kick)
     st.itime[8 * tid] += dp_now() - t1
     dp_barrier()
@@ -1914,12 +1916,11 @@ cdef class Engine:
                 if mass[i] != mass[0]:
                     s.uniform_mass = 0
                     break
-            s.uniform_radius = 1
+            s.uniform_inertia = s.uniform_mass
             for i in range(1, n):
                 if radius[i] != radius[0]:
-                    s.uniform_radius = 0
+                    s.uniform_inertia = 0
                     break
-            s.uniform_inertia = s.uniform_mass and s.uniform_radius
         for i in range(n):
             s.ids[i] = i
         if s.friction:

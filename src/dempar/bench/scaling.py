@@ -447,9 +447,8 @@ def run_peer(samples: dict[int, list[dict]], cfg: ScalingConfig, n: int, physica
             "foreign_cores": [s["foreign_cores"] for s in ss],
             "contended_samples": sum(s["contended"] for s in ss),
         })
-    res = first
-    out["lammps_version"] = res.get("lammps_version")
-    out["lammps_package"] = res.get("lammps_package")
+    out["lammps_version"] = first["lammps_version"]
+    out["lammps_package"] = first["lammps_package"]
     out["runs"] = runs
     # the same work: both codes' end states
     checks = {}
