@@ -128,6 +128,12 @@ ctypedef fused model_t:
 cdef struct EntryBuf:
     entry_t *p
     Py_ssize_t len, cap
+    # a cell's candidate partners during the list build (scan_cells): 8 columns of
+    # ccap doubles, 2 of entries, one of block offsets
+    double *cd
+    entry_t *ci
+    unsigned char *co
+    Py_ssize_t ccap
 
 
 cdef struct State:
@@ -1130,6 +1136,10 @@ cdef void init_offsets():
 init_offsets()
 
 
+cdef enum:
+    NO_IMAGE = 13    # image-shift code of (0, 0, 0)
+
+
 cdef inline int neighbour_cell(const State* st, int cx, int cy, int cz, int k,
                                entry_t* code) noexcept nogil:
     """Cell (cx,cy,cz) + OFFS[k] with its periodic image code, or -1 beyond a wall side."""
@@ -1160,6 +1170,20 @@ cdef inline void buf_push(EntryBuf* b, entry_t e, int* err) noexcept nogil:
     b.len += 1
 
 
+cdef inline int candidate_room(EntryBuf* b, Py_ssize_t need, int* err) noexcept nogil:
+    """Room for `need` candidates in b's scratch columns; -1 when out of memory."""
+    if need <= b.ccap:
+        return 0
+    b.ccap = need + need // 2 + 64
+    b.cd = <double*>grow(b.cd, 8 * b.ccap * sizeof(double), err)
+    b.ci = <entry_t*>grow(b.ci, 2 * b.ccap * sizeof(entry_t), err)
+    b.co = <unsigned char*>grow(b.co, b.ccap, err)
+    if err[0] == E_NOMEM:
+        b.ccap = 0
+        return -1
+    return 0
+
+
 cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryBuf* out,
                      int* err) noexcept nogil:
     """Partners within contact distance + skin for the particles of cells c0..c1, one pass.
@@ -1168,57 +1192,110 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
     gets the group sizes); full: every j != i (rowcount[i + 1] gets the row size).
     Entries are appended to `out` in row order.  In cell-sorted order every j > i
     lies in the row's own cell or a higher one, so the half scan visits 14 cells.
+
+    A cell's candidates (the particles of its neighbour cells, in block-offset
+    order) are gathered once into columns, then each of its rows runs one loop over
+    all of them that keeps partners without a branch: a loop per neighbour cell
+    held ~2.5 candidates and mispredicted its exit, and about one candidate in six
+    is kept, so a branch per candidate mispredicted too.
     """
-    cdef int c, cx, cy, cz, k, nq, i, j, jlo, o, q
-    cdef int qs[27]
+    cdef int c, cx, cy, cz, k, nq, i, j, q, h, nh, o
+    cdef Py_ssize_t m, ncand, cap, before
     cdef int qcell[27]
     cdef int qo[27]
     cdef entry_t qcode[27]
     cdef entry_t code
-    cdef double xi, yi, zi, ri, rj, dx, dy, dz, rsq, cut, deep
-    cdef Py_ssize_t before
+    cdef double xi, yi, zi, ri, rj, dx, dy, dz, rsq, cut, deep, sx, sy, sz
+    cdef double skin = st.skin
+    cdef const double* x = st.x
+    cdef const double* rad = st.rad
+    cdef const int* start = st.cell_start
+    cdef double *X
+    cdef double *Y
+    cdef double *Z
+    cdef double *SX
+    cdef double *SY
+    cdef double *SZ
+    cdef double *R
+    cdef double *D
+    cdef entry_t *J
+    cdef int *H
+    cdef unsigned char *G
+    cdef bint keep, interior
+    cdef int dlin[27]
+    for k in range(27):
+        dlin[k] = OFFS[k][0] + st.nc[0] * (OFFS[k][1] + st.nc[1] * OFFS[k][2])
     for c in range(c0, c1):
-        if st.cell_start[c] == st.cell_start[c + 1]:
+        if start[c] == start[c + 1]:
             continue
         cx = c % st.nc[0]
         cy = (c // st.nc[0]) % st.nc[1]
         cz = c // (st.nc[0] * st.nc[1])
         nq = 0
+        ncand = 0
+        # cells off the grid's faces reach their 26 neighbours without wrap or test
+        interior = (0 < cx < st.nc[0] - 1) and (0 < cy < st.nc[1] - 1) and (0 < cz < st.nc[2] - 1)
         for o in range(8):
             for k in range(OSTART[o], OSTART[o + 1]):
-                q = neighbour_cell(st, cx, cy, cz, k, &code)
-                if q < 0 or (half and q < c) or st.cell_start[q] == st.cell_start[q + 1]:
+                if interior:
+                    q = c + dlin[k]
+                    code = NO_IMAGE
+                else:
+                    q = neighbour_cell(st, cx, cy, cz, k, &code)
+                if q < 0 or (half and q < c) or start[q] == start[q + 1]:
                     continue
                 qcell[nq] = q; qcode[nq] = code; qo[nq] = o
                 nq += 1
-        for i in range(st.cell_start[c], st.cell_start[c + 1]):
-            xi = st.x[3*i]; yi = st.x[3*i+1]; zi = st.x[3*i+2]; ri = st.rad[i]
+                ncand += start[q + 1] - start[q]
+        if candidate_room(out, ncand, err) < 0:
+            return
+        cap = out.ccap
+        X = out.cd; Y = X + cap; Z = Y + cap; SX = Z + cap; SY = SX + cap; SZ = SY + cap
+        R = SZ + cap; D = R + cap
+        J = out.ci; H = <int*>(J + cap)
+        G = out.co
+        m = 0
+        for k in range(nq):
+            q = qcell[k]
+            code = qcode[k]
+            sx = st.shift[3*code]; sy = st.shift[3*code+1]; sz = st.shift[3*code+2]
+            for j in range(start[q], start[q + 1]):
+                X[m] = x[3*j]; Y[m] = x[3*j+1]; Z[m] = x[3*j+2]
+                SX[m] = sx; SY[m] = sy; SZ[m] = sz
+                R[m] = rad[j]
+                J[m] = (<entry_t>j << 5) | code
+                G[m] = <unsigned char>qo[k]
+                m += 1
+        for i in range(start[c], start[c + 1]):
+            xi = x[3*i]; yi = x[3*i+1]; zi = x[3*i+2]; ri = rad[i]
             before = out.len
-            for k in range(nq):
-                q = qcell[k]
-                code = qcode[k]
-                jlo = st.cell_start[q]
-                if half and q == c:
-                    jlo = i + 1
-                for j in range(jlo, st.cell_start[q + 1]):
-                    if j == i:
-                        continue
-                    dx = xi - st.x[3*j] - st.shift[3*code]
-                    dy = yi - st.x[3*j+1] - st.shift[3*code+1]
-                    dz = zi - st.x[3*j+2] - st.shift[3*code+2]
-                    rsq = dx*dx + dy*dy + dz*dz
-                    rj = st.rad[j]
-                    cut = ri + rj + st.skin
-                    if rsq < cut * cut:
-                        buf_push(out, (<entry_t>j << 5) | code, err)
-                        if half:
-                            rowcount[8*i + qo[k] + 1] += 1
-                            st.touch[i + 1] += rsq < (ri + rj) * (ri + rj)
-                            # overlap beyond half the smaller radius: centres closer than
-                            # ri + rj - min(ri, rj) / 2
-                            deep = ri + rj - 0.5 * (ri if ri < rj else rj)
-                            if rsq < deep * deep:
-                                set_err(st, E_OVERLAP, i, j, ri + rj - sqrt(rsq))
+            nh = 0
+            for m in range(ncand):
+                # the same expression as the pair loop's distance
+                dx = xi - X[m] - SX[m]
+                dy = yi - Y[m] - SY[m]
+                dz = zi - Z[m] - SZ[m]
+                rsq = dx*dx + dy*dy + dz*dz
+                cut = ri + R[m] + skin
+                j = <int>(J[m] >> 5)
+                keep = (rsq < cut * cut) & ((j > i) if half else (j != i))
+                H[nh] = <int>m
+                D[nh] = rsq
+                nh += keep
+            for h in range(nh):
+                m = H[h]
+                rsq = D[h]
+                buf_push(out, J[m], err)
+                if half:
+                    j = <int>(J[m] >> 5)
+                    rj = R[m]
+                    rowcount[8*i + G[m] + 1] += 1
+                    st.touch[i + 1] += rsq < (ri + rj) * (ri + rj)
+                    # overlap beyond half the smaller radius: centres closer than
+                    # ri + rj - min(ri, rj) / 2
+                    deep = ri + rj - 0.5 * (ri if ri < rj else rj)
+                    if rsq < deep * deep:
+                        set_err(st, E_OVERLAP, i, j, ri + rj - sqrt(rsq))
             if not half:
                 rowcount[i + 1] = <int>(out.len - before)
 
@@ -1833,6 +1910,9 @@ cdef class Engine:
         cdef int t
         for t in range(s.nbuf):
             free(s.bufs[t].p)
+            free(s.bufs[t].cd)
+            free(s.bufs[t].ci)
+            free(s.bufs[t].co)
         free(s.bufs)
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
