@@ -1,13 +1,14 @@
 """What each optimisation bought: build several commits side by side and time them in one run.
 
     python bench/history.py --out docs/results/<machine>/history [--size small] [--friction]
-                            [--commits A B ...]
+                            [--rebuild] [--commits A B ...]
 
 Each commit is checked out into a temporary git worktree, compiled in place with
 the same compiler flags, and timed on the same warmed ``settle`` state in the same
 invocation, repeats interleaved across commits (A B C A B C ...) so that machine
 noise hits all of them alike.  Medians and min-max are reported in ns per
-particle-step.  The default commits are the optimisation steps of the kernels
+particle-step (with ``--rebuild``: ns per particle of one neighbour-list
+rebuild, sort and list build, of the warmed bed).  The default commits are the optimisation steps of the kernels
 (see docs/performance.md for what each one changed).  Building the later commits
 needs setuptools >= 77 in the Python that runs this script (their pyproject.toml
 has an SPDX licence string): ``pip install "setuptools>=77"`` if ``setup.py`` fails.
@@ -43,6 +44,7 @@ DEFAULT_COMMITS = [
     ("318adad", "row chunks weigh touching entries twice; the per-particle split follows measured thread time"),
     ("604b151", "uniform radii: one contact distance, no radius loads in the entry loop"),
     ("bfb4af4", "uniform systems: their own copy of the slab loop, no radius, mass or m_eff per pair"),
+    ("88fb813", "list build: a cell's candidates gathered into columns, one branch-free selection loop per row"),
 ]
 
 TIMER = textwrap.dedent('''
@@ -51,10 +53,16 @@ TIMER = textwrap.dedent('''
     bed = dempar.settle(size=size, friction=sys.argv[7] == "1")
     bed.step(warmup, "multicolour", 1)
     out = {}
-    for m in methods:
+    for m in (methods if sys.argv[8] == "0" else ["rebuild"]):
         for t in threads:
-            c = bed.copy(); c.step(1, m, t)
-            t0 = time.perf_counter(); c.step(steps, m, t); dt = time.perf_counter() - t0
+            c = bed.copy(); c.step(1, "multicolour" if m == "rebuild" else m, t)
+            t0 = time.perf_counter()
+            if m == "rebuild":
+                for k in range(steps):
+                    c._engine.rebuild(t)
+            else:
+                c.step(steps, m, t)
+            dt = time.perf_counter() - t0
             out[f"{m}@{t}"] = 1e9 * dt / (steps * bed.n)
     print(json.dumps(out))
 ''')
@@ -82,6 +90,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default 5)")
     p.add_argument("--commits", nargs="*", help="commits to compare (default: the optimisation steps)")
     p.add_argument("--friction", action="store_true", help="the friction variant of settle")
+    p.add_argument("--rebuild", action="store_true",
+                   help="time --steps neighbour-list rebuilds instead of steps (ns per particle per rebuild)")
     args = p.parse_args(argv)
     known = dict(DEFAULT_COMMITS)
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
@@ -97,7 +107,7 @@ def main(argv=None) -> int:
                     env = dict(os.environ, PYTHONPATH=str(tree / "src"))
                     res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
                                           str(args.warmup), args.methods, args.threads, "1",
-                                          "1" if args.friction else "0"],
+                                          "1" if args.friction else "0", "1" if args.rebuild else "0"],
                                          env=env, capture_output=True, text=True, check=True, cwd=tmp)
                     for k, v in json.loads(res.stdout).items():
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
@@ -107,16 +117,18 @@ def main(argv=None) -> int:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
-    result = {"size": args.size, "friction": args.friction, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+    result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
               "commits": [{"commit": c, "change": d,
                            "ns_per_particle_step": {k: {"median": statistics.median(samples[c][k]),
                                                         "min": min(samples[c][k]), "max": max(samples[c][k])}
                                                     for k in keys}} for c, d in commits]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
-    lines = [f"ns per particle-step, settle {args.size}{' (friction)' if args.friction else ''}, "
+    what = f"ns per particle of one rebuild ({args.steps} rebuilds)" if args.rebuild else \
+        f"ns per particle-step ({args.steps} steps)"
+    lines = [f"{what}, settle {args.size}{' (friction)' if args.friction else ''}, "
              f"median of {args.repeats} interleaved repeats "
-             f"(min-max), {args.steps} steps after {args.warmup} warm-up steps", "",
+             f"(min-max), after {args.warmup} warm-up steps", "",
              "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
     for row in result["commits"]:
         cells = [f"{v['median']:.1f} ({v['min']:.1f}-{v['max']:.1f})" for v in row["ns_per_particle_step"].values()]
