@@ -1196,8 +1196,10 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
     A cell's candidates (the particles of its neighbour cells, in block-offset
     order) are gathered once into columns, then each of its rows runs one loop over
     all of them that keeps partners without a branch: a loop per neighbour cell
-    held ~2.5 candidates and mispredicted its exit, and about one candidate in six
-    is kept, so a branch per candidate mispredicted too.
+    held ~3 candidates and mispredicted its exit, and about one candidate in eight
+    is kept, so a branch per candidate mispredicted too.  The image shifts are
+    columns too (the same for one neighbour cell's candidates) so that the loop
+    loads no shift through the entry's code.
     """
     cdef int c, cx, cy, cz, k, nq, i, j, q, h, nh, o
     cdef Py_ssize_t m, ncand, cap, before
