@@ -142,3 +142,11 @@ def test_multicolour_sweep_visits_every_list_entry_once(scene):
     for t in (1, 5, 64):
         code = dempar.system._method_code("multicolour")
         assert scene.engine.chunk_work_counts(code, t).sum() == total
+
+
+def test_multicolour_schedule_is_recorded_per_piece(scene):
+    """Threads take pieces of a colour from a shared counter, so the checked unit is the piece."""
+    for t in (1, 2, 4):
+        ev = schedule.record(scene, "multicolour", t)
+        assert np.unique(ev["chunk"]).size > t
+        assert not schedule.find_conflicts(ev)

@@ -35,7 +35,9 @@ in ``dempar.schedule`` sees the schedule the kernels execute.
   pairs as contiguous segments.  Blocks of one colour (cell coordinates of equal
   parity, or mod 3 on a 3-cell periodic axis) have disjoint write sets; colours are
   separated by barriers.  Each particle's sum has a fixed order whatever the thread
-  count.
+  count.  A colour's chunk is cut into pieces of whole blocks that threads take
+  from a shared counter, their own chunk's first; since any thread may run any
+  piece, ``schedule()`` records pieces as the chunks of multicolour.
 * ``atomic``: both updates of every pair are ``omp atomic``.
 * ``private``: a chunk writes its own rows directly (in the half list no other chunk
   writes them: partners lie above their row) and its partners beyond its rows, up
@@ -69,6 +71,7 @@ cdef extern from "_omp.h" nogil:
     void dp_critical_pair3(double *a, double *b, double x, double y, double z)
     void dp_atomic_add3(double *a, double x, double y, double z)
     void dp_barrier()
+    int dp_fetch_inc(int *p)
     double dp_now()
     void dp_set_error(int *err, int *ea, int *eb, double *ev, int code, int a, int b, double v)
 
@@ -202,8 +205,7 @@ cdef struct State:
     EntryBuf *bufs       # per-chunk scratch of the list build
     int *lchunk          # nbuf + 1 cell chunks of the list build
     int nbuf
-    int rebuild_now      # team decisions, written by thread 0 between barriers
-    int halt
+    int halt             # team decision, written by thread 0 between barriers
     int steps_done
     int list_version
     int nbuild
@@ -224,7 +226,8 @@ cdef struct State:
     int ncol
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
-    int *cchunk          # ncol * (T + 1), indices into the colour sweep
+    int *cchunk          # ncol * (PIECES T + 1), the pieces' bounds in the colour sweep
+    int *ctake           # ncol * T * 16: next piece of chunk t in colour k (a cache line each)
     int *mrow            # colour sweep: half-list entries block by block in colour order,
     entry_t *ment        # mrow their row particle
     Py_ssize_t mcap
@@ -732,15 +735,27 @@ cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
     return cx + st.nc[0] * (cy + st.nc[1] * cz)
 
 
-cdef void colour_chunk(model_t* tag, sink_t* s, const State* st, int k, int ch, int T) noexcept nogil:
-    """Chunk ch of colour k: a run of whole blocks of the colour sweep.
+cdef enum:
+    # pieces per chunk and colour: the unit a thread takes, its own chunk's first,
+    # then what is left of the others' (blocks of one colour write disjoint cells,
+    # so any thread may run any piece, and results do not depend on which does)
+    PIECES = 6
+
+# where each piece of a chunk ends, as a share of the chunk: large pieces first, so
+# that what another thread may take at the end is small
+cdef double PIECE_END[6]
+PIECE_END[:] = [0.4, 0.65, 0.8, 0.9, 0.96, 1.0]
+
+
+cdef void colour_piece(model_t* tag, sink_t* s, const State* st, int k, int p, int T) noexcept nogil:
+    """Piece p (of PIECES T) of colour k: a run of whole blocks of the colour sweep.
 
     The sweep holds, block by block, the (i, o) segments of the half list; the
     segment o of i holds the pairs of block C = cell(i) - o, so a block writes
     only cells C + {0,1}^3.
     """
-    walk(tag, s, st, st.mrow, st.ment, st.cchunk[k * (T + 1) + ch],
-         st.cchunk[k * (T + 1) + ch + 1], W_REACT, PLAIN, 0)
+    cdef const int* cut = st.cchunk + k * (PIECES * T + 1)
+    walk(tag, s, st, st.mrow, st.ment, cut[p], cut[p + 1], W_REACT, PLAIN, 0)
 
 
 cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
@@ -815,7 +830,8 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     Runs as a function so that every local is private to the calling thread
     (Cython does not privatise structs or variables written through pointers).
     """
-    cdef int ch, k
+    cdef int ch, k, u, p
+    cdef int* take
     cdef Direct d
     cdef Py_ssize_t lo, hi
     cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
@@ -827,11 +843,22 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     d.hi = st.n
     if method == COLOUR:
         for k in range(st.ncol):
+            # this thread's chunks first, then the others' from the next one on:
+            # a thread delayed by the machine leaves its pieces to the others
+            for u in range(T):
+                ch = (tid + u) % T
+                take = st.ctake + 16 * (<Py_ssize_t>k * T + ch)
+                while True:
+                    p = dp_fetch_inc(take)
+                    if p >= PIECES:
+                        break
+                    colour_piece(tag, &d, st, k, ch * PIECES + p, T)
+            dp_barrier()
+            # nobody takes colour k's pieces again before the next step's barriers
             ch = tid
             while ch < T:
-                colour_chunk(tag, &d, st, k, ch, T)
+                st.ctake[16 * (<Py_ssize_t>k * T + ch)] = 0
                 ch = ch + nth
-            dp_barrier()
     elif method == PRIVATE:
         ch = tid
         while ch < T:
@@ -1716,12 +1743,29 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
 cdef int colour_plan(State* st, int T) noexcept nogil:
     """Blocks sorted by colour, the colour sweep of their entries, per colour T chunks.
 
-    Chunks split a colour's blocks (never a block) and are balanced by entry count.
+    Chunks split a colour's blocks (never a block) and are balanced as the row
+    chunks are, a touching entry weighing three (it also runs the contact law and
+    its writes): the lower layers of a settled bed touch more, and chunks balanced
+    by entry count alone left the thread below waiting ~5% of each colour.
     """
-    cdef int a, c, k, o, q, i, col, idx, t
+    cdef int a, c, k, o, q, i, col, idx, t, npc
     cdef int nca[3]
-    cdef Py_ssize_t e, m = 0, total, base
+    cdef int* cut
+    cdef Py_ssize_t e, m = 0, w = 0, total, base
+    cdef double dx, dy, dz, rs, ri
+    cdef entry_t qe
+    cdef const double* sh
+    cdef const double* xi
+    cdef const double* xj
+    cdef const double* x = st.x
+    cdef const double* rad = st.rad
+    cdef const double* shift = st.shift
+    cdef const int* seg = st.seg
+    cdef const entry_t* hent = st.hent
+    cdef int* mrow
+    cdef entry_t* ment
     cdef int* bstart
+    cdef Py_ssize_t* bw
     for a in range(3):
         nca[a] = 3 if (st.periodic[a] and st.nc[a] == 3) else (1 if st.nc[a] == 1 else 2)
     st.ncol = nca[0] * nca[1] * nca[2]
@@ -1729,17 +1773,23 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         st.bcap = st.ncell + 1
         st.blk = <int*>grow(st.blk, st.bcap * sizeof(int), &st.err)
     st.coff = <int*>grow(st.coff, (st.ncol + 1) * sizeof(int), &st.err)
-    st.cchunk = <int*>grow(st.cchunk, st.ncol * (T + 1) * sizeof(int), &st.err)
+    st.cchunk = <int*>grow(st.cchunk, st.ncol * (PIECES * T + 1) * sizeof(int), &st.err)
+    st.ctake = <int*>grow(st.ctake, 16 * st.ncol * T * sizeof(int), &st.err)
     if st.seg[8 * st.n] + 1 > st.mcap:
         st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
         st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
         st.ment = <entry_t*>grow(st.ment, st.mcap * sizeof(entry_t), &st.err)
     bstart = <int*>malloc((st.ncell + 1) * sizeof(int))
-    if bstart == NULL:
+    bw = <Py_ssize_t*>malloc((st.ncell + 1) * sizeof(Py_ssize_t))
+    if bstart == NULL or bw == NULL:
         st.err = E_NOMEM
     if st.err:
         free(bstart)
+        free(bw)
         return -1
+    memset(st.ctake, 0, 16 * st.ncol * T * sizeof(int))
+    mrow = st.mrow
+    ment = st.ment
     memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
     for c in range(st.ncell):
         st.coff[block_colour(st, c, nca) + 1] += 1
@@ -1753,31 +1803,49 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
     # the entries of each block in turn (each (i, o) segment belongs to one block)
     for idx in range(st.ncell):
         bstart[idx] = <int>m
+        bw[idx] = w
         c = st.blk[idx]
         for o in range(8):
             q = block_cell(st, c, o)
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
-                for e in range(st.seg[8*i + o], st.seg[8*i + o + 1]):
-                    st.mrow[m] = i
-                    st.ment[m] = st.hent[e]
+                xi = x + 3 * i
+                ri = rad[i]
+                for e in range(seg[8*i + o], seg[8*i + o + 1]):
+                    qe = hent[e]
+                    mrow[m] = i
+                    ment[m] = qe
                     m += 1
+                    # touching at the build, by the pair loop's test
+                    xj = x + 3 * (qe >> 5)
+                    sh = shift + 3 * (qe & 31)
+                    dx = xi[0] - xj[0] - sh[0]
+                    dy = xi[1] - xj[1] - sh[1]
+                    dz = xi[2] - xj[2] - sh[2]
+                    rs = ri + rad[qe >> 5]
+                    w += 1 + 2 * (dx*dx + dy*dy + dz*dz < rs * rs)
     bstart[st.ncell] = <int>m
+    bw[st.ncell] = w
+    npc = PIECES * T
     for k in range(st.ncol):
-        # cut only between blocks, at the block that reaches the next 1/T of the colour
-        base = bstart[st.coff[k]]
-        total = bstart[st.coff[k + 1]] - base
+        # cut only between blocks, at the block that reaches the end of the next piece
+        cut = st.cchunk + k * (npc + 1)
+        base = bw[st.coff[k]]
+        total = bw[st.coff[k + 1]] - base
         t = 1
-        st.cchunk[k * (T + 1)] = <int>base
+        cut[0] = bstart[st.coff[k]]
         for idx in range(st.coff[k], st.coff[k + 1]):
-            while t < T and (bstart[idx + 1] - base) * T >= total * t:
-                st.cchunk[k * (T + 1) + t] = bstart[idx + 1]
+            # piece t - 1 ends at this share of the colour
+            while t < npc and (bw[idx + 1] - base) * T >= total * (
+                    (t - 1) // PIECES + PIECE_END[(t - 1) % PIECES]):
+                cut[t] = bstart[idx + 1]
                 t += 1
-        while t <= T:
-            st.cchunk[k * (T + 1) + t] = bstart[st.coff[k + 1]]
+        while t <= npc:
+            cut[t] = bstart[st.coff[k + 1]]
             t += 1
     free(bstart)
+    free(bw)
     return 0
 
 
@@ -1801,29 +1869,38 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     was raised.  Ends with a barrier.
     """
     cdef int t
+    cdef bint rebuild_now = False, current
     cdef double t1 = 0.0, t2 = 0.0
+    # every thread reads the same flags (written before the caller's barrier) and the
+    # same list and plan versions (changed only past the barrier below), so the team
+    # agrees without a barrier on whether this step needs a rebuild or a new plan
+    for t in range(nth):
+        rebuild_now |= st.moved[t]
+    current = (not rebuild_now and st.pT == T and st.plan_version[method] == st.list_version
+               and (method != FULL or st.full_version == st.list_version))
     if tid == 0:
         t1 = dp_now()
         st.threads_used = nth
-        st.rebuild_now = 0
-        for t in range(nth):
-            st.rebuild_now |= st.moved[t]
-    dp_barrier()
-    if st.rebuild_now:
-        rebuild_team(st, T, tid, nth)
+    if not current:
+        # thread 0 changes the lists and plans only past this barrier, once every
+        # thread has read them for its `current`
         dp_barrier()
-    if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
-        build_list_team(st, T, False, tid, nth)
-        dp_barrier()
+        if rebuild_now:
+            rebuild_team(st, T, tid, nth)
+            dp_barrier()
+        if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
+            build_list_team(st, T, False, tid, nth)
+            dp_barrier()
+            if tid == 0:
+                st.full_version = st.list_version
         if tid == 0:
-            st.full_version = st.list_version
+            st.halt = 1 if (fatal(st.err) or plan(st, method, T) < 0) else 0
+        dp_barrier()
+        if st.halt:
+            return 1
     if tid == 0:
         t2 = dp_now()
         st.t_neigh += t2 - t1
-        st.halt = 1 if (fatal(st.err) or plan(st, method, T) < 0) else 0
-    dp_barrier()
-    if st.halt:
-        return 1
     pair_worker(tag, st, method, T, tid, nth)
     dp_barrier()
     t1 = dp_now()
@@ -1924,7 +2001,7 @@ cdef class Engine:
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
-                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.mrow, <size_t>s.ext,
+                  <size_t>s.coff, <size_t>s.cchunk, <size_t>s.ctake, <size_t>s.mrow, <size_t>s.ext,
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
             free(<void*><size_t>p)
@@ -2264,8 +2341,9 @@ cdef class Engine:
 
         Returns a dict of arrays, one row per write: ``loc`` (buffer * n + internal
         particle; buffer 0 is the shared force array, 1 + t the private buffer of
-        chunk t), ``chunk``, ``phase`` (colour for multicolour; 0 accumulate and 1
-        reduce for private; else 0), ``mode`` (0 plain, 1 atomic, 2 critical).
+        chunk t), ``chunk`` (for multicolour the piece, of PIECES * T), ``phase``
+        (colour for multicolour; 0 accumulate and 1 reduce for private; else 0),
+        ``mode`` (0 plain, 1 atomic, 2 critical).
         """
         cdef Recorder r
         cdef Frictionless* tag = NULL
@@ -2277,11 +2355,12 @@ cdef class Engine:
         with nogil:
             if plan(st, method, T) == 0:
                 if method == COLOUR:
+                    # pieces, not chunks: any thread may run any piece of a colour
                     for k in range(st.ncol):
                         r.cur_phase = k
-                        for ch in range(T):
+                        for ch in range(PIECES * T):
                             r.cur_chunk = ch
-                            colour_chunk(tag, &r, st, k, ch, T)
+                            colour_piece(tag, &r, st, k, ch, T)
                 else:
                     for ch in range(T):
                         r.cur_chunk = ch
@@ -2330,7 +2409,9 @@ cdef class Engine:
             w = out
             for k in range(st.ncol):
                 for ch in range(T):
-                    w[k, ch] = st.cchunk[k * (T + 1) + ch + 1] - st.cchunk[k * (T + 1) + ch]
+                    # the chunk's own pieces (no thread taking pieces of another)
+                    w[k, ch] = (st.cchunk[k * (PIECES * T + 1) + PIECES * (ch + 1)]
+                                - st.cchunk[k * (PIECES * T + 1) + PIECES * ch])
             return out
         out = np.zeros((1, T), dtype=np.int64)
         for ch in range(T):

@@ -62,6 +62,14 @@ static inline void dp_atomic_add3(double *a, double x, double y, double z) {
     a[2] += z;
 }
 
+/* the old value of *p, incremented atomically: a shared work counter */
+static inline int dp_fetch_inc(int *p) {
+    int v;
+    DP_PRAGMA(omp atomic capture)
+    v = (*p)++;
+    return v;
+}
+
 static inline void dp_barrier(void) {
     DP_PRAGMA(omp barrier)
 }
