@@ -1046,12 +1046,16 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side), gravity,
     then (kick) LAMMPS final_integrate with a check for non-finite velocities.
 
-    One sweep per wall, then one for gravity and the kick: each particle gets its
-    forces in the same order as in LAMMPS (walls by axis, then gravity).
+    One sweep per wall, then one for gravity, then the kick component by component:
+    each particle gets its forces in the same order as in LAMMPS (walls by axis,
+    then gravity).
     """
-    cdef Py_ssize_t i, lo, hi, b0, b1
+    cdef Py_ssize_t i, k, lo, hi, b0, b1
     cdef int w, a, bad = 0
     cdef bint haslo, hashi, uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double* f = st.f
+    cdef double* v = st.v
+    cdef double* om = st.om
     cdef double d, del1, del2, wlo, whi, m, r, dtfm, dti, sv, e[3], dtfm0, dti0, m0, r0
     cdef double dtf = 0.5 * st.dt
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
@@ -1107,37 +1111,59 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 fi[2] += p.fz
         for i in range(b0, b1):
             m = m0 if uniform else st.mass[i]
-            vi = st.v + 3 * i
-            fi = st.f + 3 * i
+            fi = f + 3 * i
             fi[0] += m * gx
             fi[1] += m * gy
             fi[2] += m * gz
-            if kick:
-                dtfm = dtfm0 if uniform else dtf / m
-                vi[0] += dtfm * fi[0]
-                vi[1] += dtfm * fi[1]
-                vi[2] += dtfm * fi[2]
-                sv = fabs(vi[0]) + fabs(vi[1]) + fabs(vi[2])
-                if model_t is Frictional:
-                    r = r0 if uniform_rot else st.rad[i]
-                    wi = st.om + 3 * i
-                    ti = st.tq + 3 * i
-                    dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * m)
-                    wi[0] += dti * ti[0]
-                    wi[1] += dti * ti[1]
-                    wi[2] += dti * ti[2]
-                    sv = sv + fabs(wi[0]) + fabs(wi[1]) + fabs(wi[2])
-                bad |= not (sv < 1e300)
+        if kick:
+            bad |= final_kick(tag, st, b0, b1, dtfm0, dti0)
         b0 = b1
     if bad:
         # rare: find the first non-finite particle of this thread for the report
         for i in range(lo, hi):
-            sv = fabs(st.v[3*i]) + fabs(st.v[3*i+1]) + fabs(st.v[3*i+2])
+            bad = not_finite3(v + 3 * i)
+            sv = fabs(v[3*i]) + fabs(v[3*i+1]) + fabs(v[3*i+2])
             if model_t is Frictional:
-                sv = sv + fabs(st.om[3*i]) + fabs(st.om[3*i+1]) + fabs(st.om[3*i+2])
-            if not (sv < 1e300):
+                bad = bad or not_finite3(om + 3 * i)
+                sv = sv + fabs(om[3*i]) + fabs(om[3*i+1]) + fabs(om[3*i+2])
+            if bad:
                 set_err(st, E_NONFINITE, <int>i, 0, sv)
                 break
+
+
+cdef inline int final_kick(model_t* tag, State* st, Py_ssize_t b0, Py_ssize_t b1,
+                           double dtfm0, double dti0) noexcept nogil:
+    """LAMMPS final_integrate for particles b0..b1; nonzero if a velocity is not finite.
+
+    Component sweeps, as in kick_drift: with uniform masses they vectorise, and so
+    does the test as a double blend (an int flag made gcc give up on the loop).
+    """
+    cdef Py_ssize_t k
+    cdef double bad = 0.0
+    cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double dtf = 0.5 * st.dt, dtfm, dti, r
+    cdef double* v = st.v
+    cdef double* om = st.om
+    cdef const double* f = st.f
+    cdef const double* tq = st.tq
+    cdef const double* mass = st.mass
+    cdef const double* rad = st.rad
+    for k in range(3 * b0, 3 * b1):
+        dtfm = dtfm0 if uniform else dtf / mass[k // 3]
+        v[k] += dtfm * f[k]
+        bad = bad if fabs(v[k]) < 1e300 else 1.0
+    if model_t is Frictional:
+        for k in range(3 * b0, 3 * b1):
+            r = rad[0] if uniform_rot else rad[k // 3]
+            dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * mass[k // 3])
+            om[k] += dti * tq[k]
+            bad = bad if fabs(om[k]) < 1e300 else 1.0
+    return bad != 0.0
+
+
+cdef inline bint not_finite3(const double* a) noexcept nogil:
+    """Whether a component of a[0:3] is NaN or beyond +-1e300 (the kick's test)."""
+    return not (fabs(a[0]) < 1e300 and fabs(a[1]) < 1e300 and fabs(a[2]) < 1e300)
 
 
 # ---------------------------------------------------------------- neighbour search
