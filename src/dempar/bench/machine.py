@@ -164,9 +164,12 @@ def git_commit(where: Path) -> tuple[str | None, bool | None]:
                               text=True, timeout=10)
         if head.returncode != 0:
             return None, None
-        # dirty: a tracked file changed anywhere, or a file of the package itself
-        # (``where``) that git does not track yet (then HEAD is not the code that ran)
-        tracked = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        # dirty: HEAD is not the code that ran.  A tracked file changed outside the
+        # documentation (results being written, notes edited beside a run do not
+        # change what ran), or a file of the package itself (``where``) that git
+        # does not track yet
+        tracked = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
+                                  "--", ":/", ":!/docs", ":!/*.md"],
                                  cwd=where, capture_output=True, text=True, timeout=30)
         untracked = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all",
                                     "--", "."], cwd=where, capture_output=True, text=True,
