@@ -85,6 +85,30 @@ def test_json_records_the_machine_build_and_scene(tiny):
     assert mem["bytes"] == mem["peak_rss_bytes"] - mem["baseline_rss_bytes"] >= 0
 
 
+def test_git_dirty_means_code_changed_not_docs(tmp_path):
+    import shutil
+    import subprocess
+
+    from dempar.bench.machine import git_commit
+
+    if not shutil.which("git"):
+        pytest.skip("git not installed")
+    pkg = tmp_path / "src" / "pkg"
+    pkg.mkdir(parents=True)
+    (pkg / "core.py").write_text("x = 1\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text("old\n")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-C", str(tmp_path)]
+    subprocess.run(git + ["init", "-q"], check=True)
+    subprocess.run(git + ["add", "-A"], check=True)
+    subprocess.run(git + ["commit", "-q", "-m", "c"], check=True)
+    assert git_commit(pkg)[1] is False
+    (tmp_path / "docs" / "results.md").write_text("new numbers\n")
+    assert git_commit(pkg)[1] is False
+    (pkg / "core.py").write_text("x = 2\n")
+    assert git_commit(pkg)[1] is True
+
+
 def test_every_method_and_thread_count_is_a_row(tiny):
     _, res = tiny
     keys = {(r["method"], r["threads"]) for r in res["rows"]}
