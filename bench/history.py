@@ -45,6 +45,9 @@ DEFAULT_COMMITS = [
     ("604b151", "uniform radii: one contact distance, no radius loads in the entry loop"),
     ("bfb4af4", "uniform systems: their own copy of the slab loop, no radius, mass or m_eff per pair"),
     ("88fb813", "list build: a cell's candidates gathered into columns, one branch-free selection loop per row"),
+    ("e8026f9", "multicolour: threads take pieces of each colour from shared counters, chunks weighted by touching entries; "
+                "steps without a rebuild or new plan skip two barriers"),
+    ("ce3367f", "final kick as component sweeps, vectorised for uniform masses"),
 ]
 
 TIMER = textwrap.dedent('''
@@ -92,8 +95,17 @@ def main(argv=None) -> int:
     p.add_argument("--friction", action="store_true", help="the friction variant of settle")
     p.add_argument("--rebuild", action="store_true",
                    help="time --steps neighbour-list rebuilds instead of steps (ns per particle per rebuild)")
+    p.add_argument("--render", action="store_true",
+                   help="only rewrite <out>.md from <out>.json, with today's descriptions of the commits")
     args = p.parse_args(argv)
     known = dict(DEFAULT_COMMITS)
+    if args.render:
+        result = json.loads(args.out.with_suffix(".json").read_text())
+        for row in result["commits"]:
+            row["change"] = known.get(row["commit"], row["change"])
+        args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+        write_table(result, args.out)
+        return 0
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
@@ -124,18 +136,24 @@ def main(argv=None) -> int:
                                                     for k in keys}} for c, d in commits]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
-    what = f"ns per particle of one rebuild ({args.steps} rebuilds)" if args.rebuild else \
-        f"ns per particle-step ({args.steps} steps)"
-    lines = [f"{what}, settle {args.size}{' (friction)' if args.friction else ''}, "
-             f"median of {args.repeats} interleaved repeats "
-             f"(min-max), after {args.warmup} warm-up steps", "",
+    write_table(result, args.out)
+    return 0
+
+
+def write_table(result: dict, out: Path) -> None:
+    """<out>.md: one row per commit, median (min-max) per method and thread count; also printed."""
+    keys = list(result["commits"][0]["ns_per_particle_step"])
+    what = f"ns per particle of one rebuild ({result['steps']} rebuilds)" if result["rebuild"] else \
+        f"ns per particle-step ({result['steps']} steps)"
+    lines = [f"{what}, settle {result['size']}{' (friction)' if result['friction'] else ''}, "
+             f"median of {result['repeats']} interleaved repeats "
+             f"(min-max), after {result['warmup']} warm-up steps", "",
              "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
     for row in result["commits"]:
         cells = [f"{v['median']:.1f} ({v['min']:.1f}-{v['max']:.1f})" for v in row["ns_per_particle_step"].values()]
         lines.append(f"| {row['commit']} | {row['change']} | " + " | ".join(cells) + " |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    return 0
 
 
 if __name__ == "__main__":
