@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import dempar
+from dempar.bench.machine import software_info
 from dempar.bench.scaling import default_warmup
 from dempar.scenes import SIZES
 
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
                      "friction": {"median": statistics.median(b), "min": min(b), "max": max(b)},
                      "ratio_of_medians": statistics.median(b) / statistics.median(a)})
     result = {"size": args.size, "n": beds["friction"].n, "steps": args.steps, "warmup": warmup,
-              "repeats": args.repeats,
+              "repeats": args.repeats, "software": software_info(),
               "contacts_per_particle": {k: b.contacts() / b.n for k, b in beds.items()},
               "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -77,7 +78,8 @@ def main(argv=None) -> int:
     lines = [f"settle {args.size} (N = {result['n']}), {args.steps} steps after {warmup} warm-up steps, "
              f"median of {args.repeats} interleaved repeats (min-max), ns per particle-step; "
              f"contacts per particle after the warm-up: frictionless {cpp['frictionless']:.2f}, "
-             f"friction {cpp['friction']:.2f}", "",
+             f"friction {cpp['friction']:.2f}; dempar commit {str(result['software']['git_commit'])[:12]}"
+             + (" + uncommitted changes" if result["software"]["git_dirty"] else ""), "",
              "| method | threads | frictionless | friction | friction / frictionless |",
              "|---|---|---|---|---|"]
     for row in rows:
