@@ -1050,14 +1050,14 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
     each particle gets its forces in the same order as in LAMMPS (walls by axis,
     then gravity).
     """
-    cdef Py_ssize_t i, k, lo, hi, b0, b1
+    cdef Py_ssize_t i, lo, hi, b0, b1
     cdef int w, a, bad = 0
     cdef bint haslo, hashi, uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
     cdef double* f = st.f
     cdef double* v = st.v
     cdef double* om = st.om
-    cdef double d, del1, del2, wlo, whi, m, r, dtfm, dti, sv, e[3], dtfm0, dti0, m0, r0
-    cdef double dtf = 0.5 * st.dt
+    cdef double d, del1, del2, wlo, whi, m, r, sv, dtfm0, dti0, m0, r0
+    cdef double e[3]
     cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
     cdef double* fi
     cdef double* vi
