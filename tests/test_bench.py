@@ -18,6 +18,7 @@ import pytest
 import dempar
 from dempar.bench import __main__ as cli
 import dempar._buildinfo
+import dempar.build
 from dempar.bench import plots as bench_plots
 from dempar.bench import report, scaling
 from dempar.bench.progress import Progress
@@ -73,6 +74,8 @@ def test_json_records_the_machine_build_and_scene(tiny):
     assert "OMP_PROC_BIND" in m["openmp"]["env"] and "OMP_PLACES" in m["openmp"]["env"]
     assert res["build"]["compiler"] == dempar._buildinfo.COMPILER
     assert res["build"]["cflags"] == dempar._buildinfo.CFLAGS
+    assert res["build"]["kernels"] == dempar.build.name
+    assert res["build"]["avx2_cflags"] == dempar._buildinfo.AVX2_CFLAGS
     assert res["software"]["dempar"] == dempar.__version__
     assert "git_commit" in res["software"]
     sc = res["scene"]

@@ -13,7 +13,7 @@ Quick start::
     print(bed.kinetic_energy(), bed.contacts())
 """
 
-from ._kernels import openmp_enabled, openmp_version
+from .build import kernels as _kernels
 from .scenes import SIZES, random_dense, settle
 from .system import (
     METHODS,
@@ -26,6 +26,9 @@ from .system import (
     method_name,
 )
 from .threads import resolve_threads
+
+openmp_enabled = _kernels.openmp_enabled
+openmp_version = _kernels.openmp_version
 
 __version__ = "0.1.0"
 

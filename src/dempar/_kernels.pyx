@@ -67,6 +67,8 @@ cdef extern from "_omp.h" nogil:
     int omp_get_max_threads()
     int dp_openmp_enabled()
     int dp_openmp_version()
+    int dp_cpu_has_avx2()
+    int dp_built_for_avx2()
     void dp_critical_add3(double *a, double x, double y, double z)
     void dp_critical_pair3(double *a, double *b, double x, double y, double z)
     void dp_atomic_add3(double *a, double x, double y, double z)
@@ -2479,3 +2481,13 @@ def openmp_version():
 def max_threads():
     """omp_get_max_threads() of the runtime (1 without OpenMP)."""
     return omp_get_max_threads()
+
+
+def cpu_has_avx2():
+    """Whether the CPU running this process (and its OS) supports AVX2."""
+    return bool(dp_cpu_has_avx2())
+
+
+def built_for_avx2():
+    """Whether this build of the kernels was compiled for AVX2 (it then needs it to run)."""
+    return bool(dp_built_for_avx2())

@@ -1,4 +1,5 @@
-/* What Cython cannot say about OpenMP: critical sections, atomics, barriers.
+/* What Cython cannot say: OpenMP critical sections, atomics, barriers, and the
+ * compiler's CPU-feature builtins (they take only a string literal).
  *
  * Orphaned directives (outside the lexical parallel region) bind to the
  * innermost enclosing region, so these static inline functions may be called
@@ -31,6 +32,25 @@ static inline int dp_openmp_enabled(void) {
 static inline int dp_openmp_version(void) {
 #ifdef _OPENMP
     return _OPENMP;
+#else
+    return 0;
+#endif
+}
+
+/* Whether this CPU and its OS run AVX2 code (picks the kernels' AVX2 build). */
+static inline int dp_cpu_has_avx2(void) {
+#if (defined(__GNUC__) || defined(__clang__)) && (defined(__x86_64__) || defined(__i386__))
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") != 0;
+#else
+    return 0;
+#endif
+}
+
+/* Whether this translation unit was compiled for AVX2 (-mavx2 or -march=native). */
+static inline int dp_built_for_avx2(void) {
+#ifdef __AVX2__
+    return 1;
 #else
     return 0;
 #endif

@@ -14,7 +14,7 @@ from typing import Union
 
 import numpy as np
 
-from . import _kernels
+from .build import kernels as _kernels
 from .threads import resolve_threads
 
 #: Force-accumulation methods, in the order of the study plus the two textbook fixes.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from . import _kernels
+from .build import kernels as _kernels
 
 
 def usable_cores() -> int:

@@ -52,7 +52,7 @@ def openmp_runtime() -> dict:
 
     Reads /proc/self/maps for libgomp (GCC), libomp (LLVM) or libiomp5 (Intel).
     """
-    from dempar import _kernels  # noqa: F401  (loads the runtime)
+    from dempar.build import kernels as _kernels  # loads the runtime
 
     libs = set()
     try:
@@ -123,14 +123,16 @@ def _int(text: str | None) -> int | None:
 
 
 def build_info() -> dict:
-    """How the kernels were compiled (dempar._buildinfo, written by setup.py)."""
+    """How the kernels were compiled (dempar._buildinfo, written by setup.py) and which build runs."""
     import dempar
+    from dempar import build
 
     try:
         from dempar import _buildinfo as bi
         compiler, cflags, openmp = bi.COMPILER, bi.CFLAGS, bi.OPENMP
+        avx2_cflags = getattr(bi, "AVX2_CFLAGS", None)
     except ImportError:
-        compiler = cflags = openmp = None
+        compiler = cflags = openmp = avx2_cflags = None
     version = None
     if compiler and shutil.which(compiler):
         try:
@@ -140,17 +142,21 @@ def build_info() -> dict:
         except (OSError, subprocess.TimeoutExpired):
             pass
     return {"compiler": compiler, "compiler_version": version, "cflags": cflags,
+            "avx2_cflags": avx2_cflags, "kernels": build.name,
+            "running_cflags": avx2_cflags if build.name == "avx2" else cflags,
             "openmp_build": openmp, "openmp_enabled": bool(dempar.openmp_enabled())}
 
 
 def software_info() -> dict:
-    """dempar version and git commit (when run from a checkout), Python, numpy."""
+    """dempar version, git commit (when run from a checkout), kernels build, Python, numpy."""
     import numpy
 
     import dempar
+    from dempar import build
 
     commit, dirty = git_commit(Path(dempar.__file__).resolve().parent)
     return {"dempar": dempar.__version__, "git_commit": commit, "git_dirty": dirty,
+            "kernels": build.name,
             "python": sys.version.split()[0], "numpy": numpy.__version__,
             "package_path": str(Path(dempar.__file__).resolve().parent)}
 

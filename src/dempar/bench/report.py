@@ -212,7 +212,9 @@ def header_lines(result) -> list[str]:
         + (f", hypervisor {m['hypervisor']}" if m.get("hypervisor") else ""),
         f"- OpenMP: {omp['runtime']} (OpenMP {omp['openmp_version']}), OMP_PROC_BIND="
         f"{omp['env'].get('OMP_PROC_BIND') or 'unset'}, OMP_PLACES={omp['env'].get('OMP_PLACES') or 'unset'}",
-        f"- Build: {b['compiler']} {b['cflags']}" + (f" ({b['compiler_version']})" if b.get("compiler_version") else ""),
+        f"- Build: {b['compiler']} {b.get('running_cflags') or b['cflags']}"
+        + (f" ({b['compiler_version']})" if b.get("compiler_version") else "")
+        + (f"; kernels: {b['kernels']} build" if b.get("kernels") else ""),
         f"- dempar {s['dempar']}, commit {commit_txt}; Python {s['python']}, numpy {s['numpy']}",
         f"- Scene: {sc['name']}{size}, N = {result['n']} ({sc['nx']} x {sc['nx']} x {sc['nz']}), "
         f"dt {sc['dt']}, skin {sc['skin']}",
