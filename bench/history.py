@@ -48,6 +48,7 @@ DEFAULT_COMMITS = [
     ("e8026f9", "multicolour: threads take pieces of each colour from shared counters, chunks weighted by touching entries; "
                 "steps without a rebuild or new plan skip two barriers"),
     ("ce3367f", "final kick as component sweeps, vectorised for uniform masses"),
+    ("e9a2277", "kernels built twice from one source, portable and -mavx2 -mno-fma, the AVX2 build picked at import where the CPU has it"),
 ]
 
 TIMER = textwrap.dedent('''
