@@ -3,15 +3,15 @@
     python bench/history.py --out docs/results/<machine>/history [--size small] [--friction]
                             [--rebuild] [--commits A B ...]
 
-Each commit is checked out into a temporary git worktree, compiled in place with
-the same compiler flags, and timed on the same warmed ``settle`` state in the same
-invocation, repeats interleaved across commits (A B C A B C ...) so that machine
-noise hits all of them alike.  Medians and min-max are reported in ns per
-particle-step (with ``--rebuild``: ns per particle of one neighbour-list
-rebuild, sort and list build, of the warmed bed).  The default commits are the optimisation steps of the kernels
-(see docs/performance.md for what each one changed).  Building the later commits
-needs setuptools >= 77 in the Python that runs this script (their pyproject.toml
-has an SPDX licence string): ``pip install "setuptools>=77"`` if ``setup.py`` fails.
+Each commit is checked out into a temporary git worktree, built by pip (in its own
+isolated build environment) into a folder of that worktree with the same compiler
+flags, and timed on the same warmed ``settle`` state in the same invocation,
+repeats interleaved across commits (A B C A B C ...) so that machine noise hits
+all of them alike.  Medians and min-max are reported in ns per particle-step
+(with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
+build, of the warmed bed).  The default commits are the optimisation steps of the
+kernels (see docs/performance.md for what each one changed).  The builds fetch their build
+requirements (setuptools, Cython, numpy) from the package index or pip's cache.
 """
 
 from __future__ import annotations
@@ -73,14 +73,22 @@ TIMER = textwrap.dedent('''
 
 
 def build(commit: str, workdir: Path) -> Path:
+    """Check ``commit`` out under ``workdir`` and install it into a folder there; return that folder."""
     sha = subprocess.check_output(["git", "-C", str(ROOT), "rev-parse", "--short", commit], text=True).strip()
     tree = workdir / sha
     if not tree.exists():
         subprocess.check_call(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), sha],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    subprocess.check_call([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=tree,
-                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return tree
+    # pip builds in an isolated environment with the build requirements each commit's
+    # pyproject.toml names, so the setuptools of the Python running this script does not matter
+    site = tree / "_site"
+    done = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target",
+                           str(site), str(tree)], capture_output=True, text=True)
+    if done.returncode != 0:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        raise SystemExit(f"building {commit} ({sha}) failed:\n{done.stderr[-4000:]}")
+    return site
 
 
 def main(argv=None) -> int:
@@ -110,14 +118,14 @@ def main(argv=None) -> int:
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
-        trees = []
+        sites = []
         try:
             for c, _ in commits:
                 print(f"building {c} ...", file=sys.stderr)
-                trees.append(build(c, Path(tmp)))
+                sites.append(build(c, Path(tmp)))
             for r in range(args.repeats):
-                for (c, _), tree in zip(commits, trees):
-                    env = dict(os.environ, PYTHONPATH=str(tree / "src"))
+                for (c, _), site in zip(commits, sites):
+                    env = dict(os.environ, PYTHONPATH=str(site))
                     res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
                                           str(args.warmup), args.methods, args.threads, "1",
                                           "1" if args.friction else "0", "1" if args.rebuild else "0"],
@@ -126,8 +134,8 @@ def main(argv=None) -> int:
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
                 print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)
         finally:
-            for tree in trees:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+            for site in sites:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(site.parent)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
     result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
