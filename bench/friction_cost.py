@@ -79,7 +79,8 @@ def main(argv=None) -> int:
              f"median of {args.repeats} interleaved repeats (min-max), ns per particle-step; "
              f"contacts per particle after the warm-up: frictionless {cpp['frictionless']:.2f}, "
              f"friction {cpp['friction']:.2f}; dempar commit {str(result['software']['git_commit'])[:12]}"
-             + (" + uncommitted changes" if result["software"]["git_dirty"] else ""), "",
+             + (" + uncommitted changes" if result["software"]["git_dirty"] else "")
+             + f", {result['software']['kernels']} kernels", "",
              "| method | threads | frictionless | friction | friction / frictionless |",
              "|---|---|---|---|---|"]
     for row in rows:
