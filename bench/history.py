@@ -10,8 +10,9 @@ repeats interleaved across commits (A B C A B C ...) so that machine noise hits
 all of them alike.  Medians and min-max are reported in ns per particle-step
 (with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
 build, of the warmed bed).  The default commits are the optimisation steps of the
-kernels (see docs/performance.md for what each one changed).  The builds fetch their build
-requirements (setuptools, Cython, numpy) from the package index or pip's cache.
+kernels (see docs/performance.md for what each one changed).  The builds fetch
+their build requirements (setuptools, Cython, numpy) from the package index or
+pip's cache.
 """
 
 from __future__ import annotations
@@ -72,22 +73,25 @@ TIMER = textwrap.dedent('''
 ''')
 
 
-def build(commit: str, workdir: Path) -> Path:
-    """Check ``commit`` out under ``workdir`` and install it into a folder there; return that folder."""
+def checkout(commit: str, workdir: Path) -> Path:
+    """Check ``commit`` out as a git worktree under ``workdir``; return its folder."""
     sha = subprocess.check_output(["git", "-C", str(ROOT), "rev-parse", "--short", commit], text=True).strip()
     tree = workdir / sha
     if not tree.exists():
         subprocess.check_call(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), sha],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return tree
+
+
+def install(tree: Path) -> Path:
+    """Build the package of worktree ``tree`` and install it into a folder there; return that folder."""
     # pip builds in an isolated environment with the build requirements each commit's
     # pyproject.toml names, so the setuptools of the Python running this script does not matter
     site = tree / "_site"
     done = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target",
                            str(site), str(tree)], capture_output=True, text=True)
     if done.returncode != 0:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        raise SystemExit(f"building {commit} ({sha}) failed:\n{done.stderr[-4000:]}")
+        raise SystemExit(f"building {tree.name} failed:\n{done.stderr[-4000:]}")
     return site
 
 
@@ -118,11 +122,12 @@ def main(argv=None) -> int:
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
-        sites = []
+        trees, sites = [], []
         try:
             for c, _ in commits:
                 print(f"building {c} ...", file=sys.stderr)
-                sites.append(build(c, Path(tmp)))
+                trees.append(checkout(c, Path(tmp)))
+                sites.append(install(trees[-1]))
             for r in range(args.repeats):
                 for (c, _), site in zip(commits, sites):
                     env = dict(os.environ, PYTHONPATH=str(site))
@@ -134,8 +139,8 @@ def main(argv=None) -> int:
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
                 print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)
         finally:
-            for site in sites:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(site.parent)],
+            for tree in trees:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
     result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
