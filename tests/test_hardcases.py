@@ -325,6 +325,11 @@ def test_clump_in_one_cell(friction):
         if ref is None:
             ref = r
         assert np.abs(r.positions - ref.positions).max() < 1e-10, m
+        if m == "multicolour":
+            # the team that builds the one block's sweep: more threads than blocks
+            r8 = s.copy()
+            r8.step(200, m, 8)
+            assert np.array_equal(r8.positions, r.positions)
     assert ref.engine.grid()[0] == (1, 1, 1)
     assert_forces_match_reference(ref)
 

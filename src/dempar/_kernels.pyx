@@ -227,6 +227,9 @@ cdef struct State:
     Py_ssize_t pcap
     int ncol
     int *blk             # ncell block cells sorted by colour
+    int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
+    Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
+    int pfill            # forces_team: the team builds the colour sweep (plan_start's 1)
     int *coff            # ncol + 1
     int *cchunk          # ncol * (PIECES T + 1), the pieces' bounds in the colour sweep
     int *ctake           # ncol * T * 16: next piece of chunk t in colour k (a cache line each)
@@ -1677,8 +1680,12 @@ cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
 
 # ---------------------------------------------------------------- thread plans
 
-cdef int plan(State* st, int method, int T) noexcept nogil:
-    """Chunks, flags, transposed cross lists, bands or colour chunks for method on T chunks."""
+cdef int plan_start(State* st, int method, int T) noexcept nogil:
+    """Chunks, flags, transposed cross lists or bands for method on T chunks.
+
+    Returns -1 on error, 0 when the plan is ready, 1 when multicolour's sweep is
+    still to be built (colour_plan_team or plan's serial steps, then colour_finish).
+    """
     cdef int n = st.n, i, j, t, k
     cdef Py_ssize_t e, total
     cdef double w
@@ -1762,44 +1769,36 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
             if st.err:
                 return -1
     elif method == COLOUR:
-        if colour_plan(st, T) < 0:
-            return -1
+        return -1 if colour_prepare(st, T) < 0 else 1
     st.plan_version[method] = st.list_version
     return 0
 
 
-cdef int colour_plan(State* st, int T) noexcept nogil:
-    """Blocks sorted by colour, the colour sweep of their entries, per colour T chunks.
+cdef int plan(State* st, int method, int T) noexcept nogil:
+    """The whole plan of method on T chunks, by the calling thread alone."""
+    cdef int r = plan_start(st, method, T)
+    if r == 1:
+        colour_count(st, 0, st.ncell)
+        colour_offsets(st)
+        colour_fill(st, 0, st.ncell)
+        colour_finish(st, T)
+        st.plan_version[method] = st.list_version
+        r = 0
+    return r
 
-    Chunks split a colour's blocks (never a block) and are balanced as the row
-    chunks are, a touching entry weighing three (it also runs the contact law and
-    its writes): the lower layers of a settled bed touch more, and chunks balanced
-    by entry count alone left the thread below waiting ~5% of each colour.
-    """
-    cdef int a, c, k, o, q, i, col, idx, t, npc
+
+cdef int colour_prepare(State* st, int T) noexcept nogil:
+    """Colour plan, serial head: storage, and the blocks sorted by colour (O(cells))."""
+    cdef int a, c, k, col
     cdef int nca[3]
-    cdef int* cut
-    cdef Py_ssize_t e, m = 0, w = 0, total, base
-    cdef double dx, dy, dz, rs, ri
-    cdef entry_t qe
-    cdef const double* sh
-    cdef const double* xi
-    cdef const double* xj
-    cdef const double* x = st.x
-    cdef const double* rad = st.rad
-    cdef const double* shift = st.shift
-    cdef const int* seg = st.seg
-    cdef const entry_t* hent = st.hent
-    cdef int* mrow
-    cdef entry_t* ment
-    cdef int* bstart
-    cdef Py_ssize_t* bw
     for a in range(3):
         nca[a] = 3 if (st.periodic[a] and st.nc[a] == 3) else (1 if st.nc[a] == 1 else 2)
     st.ncol = nca[0] * nca[1] * nca[2]
-    if st.ncell > st.bcap or st.bcap == 0:
+    if st.ncell + 1 > st.bcap:
         st.bcap = st.ncell + 1
         st.blk = <int*>grow(st.blk, st.bcap * sizeof(int), &st.err)
+        st.bstart = <int*>grow(st.bstart, st.bcap * sizeof(int), &st.err)
+        st.bw = <Py_ssize_t*>grow(st.bw, st.bcap * sizeof(Py_ssize_t), &st.err)
     st.coff = <int*>grow(st.coff, (st.ncol + 1) * sizeof(int), &st.err)
     st.cchunk = <int*>grow(st.cchunk, st.ncol * (PIECES * T + 1) * sizeof(int), &st.err)
     st.ctake = <int*>grow(st.ctake, 16 * st.ncol * T * sizeof(int), &st.err)
@@ -1807,17 +1806,9 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
         st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
         st.ment = <entry_t*>grow(st.ment, st.mcap * sizeof(entry_t), &st.err)
-    bstart = <int*>malloc((st.ncell + 1) * sizeof(int))
-    bw = <Py_ssize_t*>malloc((st.ncell + 1) * sizeof(Py_ssize_t))
-    if bstart == NULL or bw == NULL:
-        st.err = E_NOMEM
     if st.err:
-        free(bstart)
-        free(bw)
         return -1
     memset(st.ctake, 0, 16 * st.ncol * T * sizeof(int))
-    mrow = st.mrow
-    ment = st.ment
     memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
     for c in range(st.ncell):
         st.coff[block_colour(st, c, nca) + 1] += 1
@@ -1828,10 +1819,55 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         col = block_colour(st, c, nca)
         st.blk[st.cell_next[col]] = c
         st.cell_next[col] += 1
-    # the entries of each block in turn (each (i, o) segment belongs to one block)
+    return 0
+
+
+cdef void colour_count(State* st, int idx0, int idx1) noexcept nogil:
+    """Entries of blocks idx0..idx1 of the sorted blocks, into bstart[idx + 1]."""
+    cdef int idx, o, q, i
+    cdef int m
+    for idx in range(idx0, idx1):
+        m = 0
+        for o in range(8):
+            q = block_cell(st, st.blk[idx], o)
+            if q < 0:
+                continue
+            for i in range(st.cell_start[q], st.cell_start[q + 1]):
+                m += st.seg[8*i + o + 1] - st.seg[8*i + o]
+        st.bstart[idx + 1] = m
+
+
+cdef void colour_offsets(State* st) noexcept nogil:
+    """Block counts to offsets in the colour sweep (serial, O(cells))."""
+    cdef int idx
+    st.bstart[0] = 0
     for idx in range(st.ncell):
-        bstart[idx] = <int>m
-        bw[idx] = w
+        st.bstart[idx + 1] += st.bstart[idx]
+
+
+cdef void colour_fill(State* st, int idx0, int idx1) noexcept nogil:
+    """The sweep of blocks idx0..idx1, and each block's weight into bw[idx + 1].
+
+    Each (i, o) segment of the half list belongs to one block, so blocks fill
+    disjoint ranges and any thread may fill any of them.
+    """
+    cdef int idx, o, q, i, c
+    cdef Py_ssize_t e, m, w
+    cdef double dx, dy, dz, rs, ri
+    cdef entry_t qe
+    cdef const double* sh
+    cdef const double* xi
+    cdef const double* xj
+    cdef const double* x = st.x
+    cdef const double* rad = st.rad
+    cdef const double* shift = st.shift
+    cdef const int* seg = st.seg
+    cdef const entry_t* hent = st.hent
+    cdef int* mrow = st.mrow
+    cdef entry_t* ment = st.ment
+    for idx in range(idx0, idx1):
+        m = st.bstart[idx]
+        w = 0
         c = st.blk[idx]
         for o in range(8):
             q = block_cell(st, c, o)
@@ -1853,9 +1889,25 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
                     dz = xi[2] - xj[2] - sh[2]
                     rs = ri + rad[qe >> 5]
                     w += 1 + 2 * (dx*dx + dy*dy + dz*dz < rs * rs)
-    bstart[st.ncell] = <int>m
-    bw[st.ncell] = w
-    npc = PIECES * T
+        st.bw[idx + 1] = w
+
+
+cdef void colour_finish(State* st, int T) noexcept nogil:
+    """Colour plan, serial tail: weights to prefix sums, then PIECES * T pieces per colour.
+
+    Pieces are balanced as the row chunks are, a touching entry weighing three
+    (it also runs the contact law and its writes): the lower layers of a settled
+    bed touch more, and chunks balanced by entry count alone left the thread below
+    waiting ~5% of each colour.
+    """
+    cdef int k, idx, t, npc = PIECES * T
+    cdef int* cut
+    cdef Py_ssize_t total, base
+    cdef const int* bstart = st.bstart
+    cdef Py_ssize_t* bw = st.bw
+    bw[0] = 0
+    for idx in range(st.ncell):
+        bw[idx + 1] += bw[idx]
     for k in range(st.ncol):
         # cut only between blocks, at the block that reaches the end of the next piece
         cut = st.cchunk + k * (npc + 1)
@@ -1872,9 +1924,39 @@ cdef int colour_plan(State* st, int T) noexcept nogil:
         while t <= npc:
             cut[t] = bstart[st.coff[k + 1]]
             t += 1
-    free(bstart)
-    free(bw)
-    return 0
+
+
+cdef inline int entry_block(const State* st, Py_ssize_t m) noexcept nogil:
+    """The first block whose sweep starts at or after entry m (bstart is sorted)."""
+    cdef int lo = 0, hi = st.ncell, mid
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if st.bstart[mid] < m:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+cdef void colour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
+    """The colour sweep's count and fill, shared by the team, after colour_prepare.
+
+    Thread 0 does the serial O(cells) steps between barriers; the O(entries)
+    work (a distance test per entry, 7 ms per rebuild at large) is split by
+    blocks: counts by block index, the fill by entries.  Ends with a barrier.
+    The plan does not depend on the split, so neither do the results.
+    """
+    cdef Py_ssize_t lo, hi
+    thread_range(st.ncell, tid, nth, &lo, &hi)
+    colour_count(st, <int>lo, <int>hi)
+    dp_barrier()
+    if tid == 0:
+        colour_offsets(st)
+    dp_barrier()
+    thread_range(st.bstart[st.ncell], tid, nth, &lo, &hi)
+    # the last thread also takes the empty blocks at the end (their weight is 0)
+    colour_fill(st, entry_block(st, lo), st.ncell if tid == nth - 1 else entry_block(st, hi))
+    dp_barrier()
 
 
 cdef inline int block_colour(const State* st, int c, const int* nca) noexcept nogil:
@@ -1922,10 +2004,22 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
             if tid == 0:
                 st.full_version = st.list_version
         if tid == 0:
-            st.halt = 1 if (fatal(st.err) or plan(st, method, T) < 0) else 0
+            st.pfill = 0
+            if fatal(st.err):
+                st.halt = 1
+            else:
+                st.pfill = plan_start(st, method, T)
+                st.halt = 1 if st.pfill < 0 else 0
         dp_barrier()
         if st.halt:
             return 1
+        if st.pfill == 1:
+            # multicolour's sweep: its O(entries) part by the whole team
+            colour_plan_team(st, T, tid, nth)
+            if tid == 0:
+                colour_finish(st, T)
+                st.plan_version[method] = st.list_version
+            dp_barrier()
     if tid == 0:
         t2 = dp_now()
         st.t_neigh += t2 - t1
@@ -2028,7 +2122,7 @@ cdef class Engine:
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
-                  <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk,
+                  <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
                   <size_t>s.coff, <size_t>s.cchunk, <size_t>s.ctake, <size_t>s.mrow, <size_t>s.ext,
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
