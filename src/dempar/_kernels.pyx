@@ -227,9 +227,6 @@ cdef struct State:
     Py_ssize_t pcap
     int ncol
     int *blk             # ncell block cells sorted by colour
-    int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
-    Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
-    int pfill            # forces_team: the team builds the colour sweep (plan_start's 1)
     int *coff            # ncol + 1
     int *cchunk          # ncol * (PIECES T + 1), the pieces' bounds in the colour sweep
     int *ctake           # ncol * T * 16: next piece of chunk t in colour k (a cache line each)
@@ -245,6 +242,9 @@ cdef struct State:
     # timings (s)
     double t_integrate, t_neigh, t_force
     int threads_used
+    int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
+    Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
+    int pfill            # forces_team: the team builds the colour sweep (plan_start's 1)
 
 
 # ---------------------------------------------------------------- helpers
@@ -720,24 +720,35 @@ cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx*
         e = stop
 
 
-cdef inline int block_cell(const State* st, int c, int o) noexcept nogil:
-    """Cell C + o for block corner C and offset o in {0,1}^3, or -1 outside a walled axis."""
-    cdef int cx = c % st.nc[0]
-    cdef int cy = (c // st.nc[0]) % st.nc[1]
-    cdef int cz = c // (st.nc[0] * st.nc[1])
-    cx += o & 1
-    cy += (o >> 1) & 1
-    cz += (o >> 2) & 1
-    if cx >= st.nc[0]:
-        if not st.periodic[0]: return -1
-        cx -= st.nc[0]
-    if cy >= st.nc[1]:
-        if not st.periodic[1]: return -1
-        cy -= st.nc[1]
-    if cz >= st.nc[2]:
-        if not st.periodic[2]: return -1
-        cz -= st.nc[2]
-    return cx + st.nc[0] * (cy + st.nc[1] * cz)
+cdef inline void block_cells(const State* st, int c, int* q) noexcept nogil:
+    """q[o] = cell C + o for block corner C and offset o in {0,1}^3, or -1 outside a walled axis.
+
+    One division per axis for all eight (they are per block, at every plan).
+    """
+    cdef int a, o
+    cdef int lo[3]
+    cdef int up[3]
+    cdef int stride[3]
+    lo[0] = c % st.nc[0]
+    lo[1] = (c // st.nc[0]) % st.nc[1]
+    lo[2] = c // (st.nc[0] * st.nc[1])
+    stride[0] = 1
+    stride[1] = st.nc[0]
+    stride[2] = st.nc[0] * st.nc[1]
+    for a in range(3):
+        up[a] = lo[a] + 1
+        if up[a] >= st.nc[a]:
+            up[a] = 0 if st.periodic[a] else -1
+    for o in range(8):
+        q[o] = 0
+        for a in range(3):
+            if (o >> a) & 1:
+                if up[a] < 0:
+                    q[o] = -1
+                    break
+                q[o] += up[a] * stride[a]
+            else:
+                q[o] += lo[a] * stride[a]
 
 
 cdef enum:
@@ -1778,9 +1789,7 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
     """The whole plan of method on T chunks, by the calling thread alone."""
     cdef int r = plan_start(st, method, T)
     if r == 1:
-        colour_count(st, 0, st.ncell)
-        colour_offsets(st)
-        colour_fill(st, 0, st.ncell)
+        colour_fill(st, 0, st.ncell, True)
         colour_finish(st, T)
         st.plan_version[method] = st.list_version
         r = 0
@@ -1826,10 +1835,12 @@ cdef void colour_count(State* st, int idx0, int idx1) noexcept nogil:
     """Entries of blocks idx0..idx1 of the sorted blocks, into bstart[idx + 1]."""
     cdef int idx, o, q, i
     cdef int m
+    cdef int cells[8]
     for idx in range(idx0, idx1):
         m = 0
+        block_cells(st, st.blk[idx], cells)
         for o in range(8):
-            q = block_cell(st, st.blk[idx], o)
+            q = cells[o]
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
@@ -1845,13 +1856,15 @@ cdef void colour_offsets(State* st) noexcept nogil:
         st.bstart[idx + 1] += st.bstart[idx]
 
 
-cdef void colour_fill(State* st, int idx0, int idx1) noexcept nogil:
+cdef void colour_fill(State* st, int idx0, int idx1, bint count) noexcept nogil:
     """The sweep of blocks idx0..idx1, and each block's weight into bw[idx + 1].
 
     Each (i, o) segment of the half list belongs to one block, so blocks fill
-    disjoint ranges and any thread may fill any of them.
+    disjoint ranges (from bstart) and any thread may fill any of them.  count:
+    one thread fills all blocks and sets bstart as it goes (no counting pass).
     """
-    cdef int idx, o, q, i, c
+    cdef int idx, o, q, i
+    cdef int cells[8]
     cdef Py_ssize_t e, m, w
     cdef double dx, dy, dz, rs, ri
     cdef entry_t qe
@@ -1865,12 +1878,14 @@ cdef void colour_fill(State* st, int idx0, int idx1) noexcept nogil:
     cdef const entry_t* hent = st.hent
     cdef int* mrow = st.mrow
     cdef entry_t* ment = st.ment
+    m = 0 if count else st.bstart[idx0]
     for idx in range(idx0, idx1):
-        m = st.bstart[idx]
+        if count:
+            st.bstart[idx] = <int>m
         w = 0
-        c = st.blk[idx]
+        block_cells(st, st.blk[idx], cells)
         for o in range(8):
-            q = block_cell(st, c, o)
+            q = cells[o]
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
@@ -1890,6 +1905,8 @@ cdef void colour_fill(State* st, int idx0, int idx1) noexcept nogil:
                     rs = ri + rad[qe >> 5]
                     w += 1 + 2 * (dx*dx + dy*dy + dz*dz < rs * rs)
         st.bw[idx + 1] = w
+    if count:
+        st.bstart[st.ncell] = <int>m
 
 
 cdef void colour_finish(State* st, int T) noexcept nogil:
@@ -1942,11 +1959,15 @@ cdef void colour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
     """The colour sweep's count and fill, shared by the team, after colour_prepare.
 
     Thread 0 does the serial O(cells) steps between barriers; the O(entries)
-    work (a distance test per entry, 7 ms per rebuild at large) is split by
-    blocks: counts by block index, the fill by entries.  Ends with a barrier.
-    The plan does not depend on the split, so neither do the results.
+    work (a distance test per entry, 7-9 ms per plan at large) is split by
+    blocks: counts by block index, the fill by entries.  One thread fills alone
+    without the counting pass.  Ends with a barrier (none for one thread).  The
+    plan does not depend on the split, so neither do the results.
     """
     cdef Py_ssize_t lo, hi
+    if nth == 1:
+        colour_fill(st, 0, st.ncell, True)
+        return
     thread_range(st.ncell, tid, nth, &lo, &hi)
     colour_count(st, <int>lo, <int>hi)
     dp_barrier()
@@ -1955,7 +1976,7 @@ cdef void colour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
     dp_barrier()
     thread_range(st.bstart[st.ncell], tid, nth, &lo, &hi)
     # the last thread also takes the empty blocks at the end (their weight is 0)
-    colour_fill(st, entry_block(st, lo), st.ncell if tid == nth - 1 else entry_block(st, hi))
+    colour_fill(st, entry_block(st, lo), st.ncell if tid == nth - 1 else entry_block(st, hi), False)
     dp_barrier()
 
 
