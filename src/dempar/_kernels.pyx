@@ -139,6 +139,10 @@ cdef struct EntryBuf:
     entry_t *ci
     unsigned char *co
     Py_ssize_t ccap
+    # to 128 bytes: each thread writes its own buffer's len at every entry, and with
+    # 56-byte buffers two threads' fields shared a cache line wherever malloc put the
+    # array (rebuilds at 2 threads on large took 8.5 or 9.7 ms by that placement)
+    char pad[72]
 
 
 cdef struct State:
