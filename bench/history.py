@@ -1,7 +1,7 @@
 """What each optimisation bought: build several commits side by side and time them in one run.
 
     python bench/history.py --out docs/results/<machine>/history [--size small] [--friction]
-                            [--rebuild] [--commits A B ...]
+                            [--rebuild | --phase neighbour] [--commits A B ...]
 
 Each commit is checked out into a temporary git worktree, built by pip (in its own
 isolated build environment) into a folder of that worktree with the same compiler
@@ -9,7 +9,8 @@ flags, and timed on the same warmed ``settle`` state in the same invocation,
 repeats interleaved across commits (A B C A B C ...) so that machine noise hits
 all of them alike.  Medians and min-max are reported in ns per particle-step
 (with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
-build, of the warmed bed).  The default commits are the optimisation steps of the
+build, of the warmed bed; with ``--phase P``: only the kernels' own clock of phase
+P of the steps, ``neighbour``, ``force`` or ``integrate``, per particle-step).  The default commits are the optimisation steps of the
 kernels (see docs/performance.md for what each one changed).  The builds fetch
 their build requirements (setuptools, Cython, numpy) from the package index or
 pip's cache.
@@ -50,24 +51,29 @@ DEFAULT_COMMITS = [
                 "steps without a rebuild or new plan skip two barriers"),
     ("ce3367f", "final kick as component sweeps, vectorised for uniform masses"),
     ("e9a2277", "kernels built twice from one source, portable and -mavx2 -mno-fma, the AVX2 build picked at import where the CPU has it"),
+    ("767b6d0", "multicolour's plan at rebuilds: the colour sweep counted and filled by the whole team (was serial)"),
+    ("cb3fbc7", "the colour sweep filled without a counting pass by one thread; a block's cells with one division per axis"),
+    ("cda65f7", "the list build's per-thread entry buffers padded to 128 bytes (no cache line shared by two threads)"),
 ]
 
 TIMER = textwrap.dedent('''
     import json, sys, time, dempar
     size, steps, warmup, methods, threads, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), [int(t) for t in sys.argv[5].split(",")], int(sys.argv[6])
+    phase = sys.argv[9]
     bed = dempar.settle(size=size, friction=sys.argv[7] == "1")
     bed.step(warmup, "multicolour", 1)
     out = {}
     for m in (methods if sys.argv[8] == "0" else ["rebuild"]):
         for t in threads:
             c = bed.copy(); c.step(1, "multicolour" if m == "rebuild" else m, t)
+            c.reset_timings()
             t0 = time.perf_counter()
             if m == "rebuild":
                 for k in range(steps):
                     c._engine.rebuild(t)
             else:
                 c.step(steps, m, t)
-            dt = time.perf_counter() - t0
+            dt = time.perf_counter() - t0 if not phase else c.timings[phase]
             out[f"{m}@{t}"] = 1e9 * dt / (steps * bed.n)
     print(json.dumps(out))
 ''')
@@ -108,9 +114,13 @@ def main(argv=None) -> int:
     p.add_argument("--friction", action="store_true", help="the friction variant of settle")
     p.add_argument("--rebuild", action="store_true",
                    help="time --steps neighbour-list rebuilds instead of steps (ns per particle per rebuild)")
+    p.add_argument("--phase", choices=["neighbour", "force", "integrate"], default="",
+                   help="time only this phase of the steps, by the kernels' own clock")
     p.add_argument("--render", action="store_true",
                    help="only rewrite <out>.md from <out>.json, with today's descriptions of the commits")
     args = p.parse_args(argv)
+    if args.phase and args.rebuild:
+        p.error("--phase times phases of steps; --rebuild times rebuilds alone: give one of them")
     known = dict(DEFAULT_COMMITS)
     if args.render:
         result = json.loads(args.out.with_suffix(".json").read_text())
@@ -133,7 +143,8 @@ def main(argv=None) -> int:
                     env = dict(os.environ, PYTHONPATH=str(site))
                     res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
                                           str(args.warmup), args.methods, args.threads, "1",
-                                          "1" if args.friction else "0", "1" if args.rebuild else "0"],
+                                          "1" if args.friction else "0", "1" if args.rebuild else "0",
+                                          args.phase],
                                          env=env, capture_output=True, text=True, check=True, cwd=tmp)
                     for k, v in json.loads(res.stdout).items():
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
@@ -143,7 +154,7 @@ def main(argv=None) -> int:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
-    result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+    result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "phase": args.phase, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
               "commits": [{"commit": c, "change": d,
                            "ns_per_particle_step": {k: {"median": statistics.median(samples[c][k]),
                                                         "min": min(samples[c][k]), "max": max(samples[c][k])}
@@ -159,6 +170,8 @@ def write_table(result: dict, out: Path) -> None:
     keys = list(result["commits"][0]["ns_per_particle_step"])
     what = f"ns per particle of one rebuild ({result['steps']} rebuilds)" if result["rebuild"] else \
         f"ns per particle-step ({result['steps']} steps)"
+    if result.get("phase"):
+        what = f"{result['phase']} phase (kernels' clock), {what}"
     lines = [f"{what}, settle {result['size']}{' (friction)' if result['friction'] else ''}, "
              f"median of {result['repeats']} interleaved repeats "
              f"(min-max), after {result['warmup']} warm-up steps", "",
