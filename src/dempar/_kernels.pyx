@@ -190,6 +190,9 @@ cdef struct State:
     double cw[3]
     int *cell_start      # ncell + 1
     int *cell_next       # ncell (scratch)
+    int *hist            # nth * ncell: each thread's count, then next slot, per cell (the sort)
+    Py_ssize_t hist_cap
+    Py_ssize_t *tsum     # 2 (T + 1): per-thread or per-chunk sums of a rebuild's prefix sums
     int *cell_of         # n
     int *perm            # n
     double *tmp          # 3n scratch for permutation
@@ -1397,6 +1400,7 @@ cdef inline bint fatal(int err) noexcept nogil:
 cdef int team_prepare(State* st, int T) noexcept nogil:
     """Scratch a thread team needs for rebuilds on T chunks, allocated before it starts."""
     st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
+    st.tsum = <Py_ssize_t*>grow(st.tsum, 2 * (T + 1) * sizeof(Py_ssize_t), &st.err)
     if not st.err and T > st.nbuf:
         st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
         st.lchunk = <int*>grow(st.lchunk, (T + 1) * sizeof(int), &st.err)
@@ -1409,38 +1413,73 @@ cdef int team_prepare(State* st, int T) noexcept nogil:
 cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcept nogil:
     """One thread's share of building the half list (seg/hent) or the full list (foff/fent).
 
-    T cell chunks, balanced by particle count, are scanned round-robin; thread 0
-    does the serial parts (offsets, allocation) between barriers.  Ends without a
+    T cell chunks, balanced by particle count, are scanned round-robin; each
+    thread zeroes, counts and prefix-sums the offsets of its chunks' rows, and
+    thread 0 cuts the chunks and allocates between barriers.  Ends without a
     barrier; fatal errors are left in st.err.
     """
-    cdef int ch, n = st.n
+    cdef int ch, c, n = st.n
     cdef int* off = st.seg if half else st.foff
-    cdef Py_ssize_t noff = 8 * <Py_ssize_t>n if half else n
-    cdef Py_ssize_t e, total
+    cdef int stride = 8 if half else 1
+    cdef Py_ssize_t e, i0, i1, total, touched, base, tbase
+    cdef Py_ssize_t* tsum = st.tsum
     if tid == 0:
         balanced_chunks(st.cell_start, 1, NULL, 1.0, st.ncell, T, st.lchunk)
-        memset(off, 0, (noff + 1) * sizeof(int))
+        off[0] = 0
         if half:
-            memset(st.touch, 0, (n + 1) * sizeof(int))
+            st.touch[0] = 0
     dp_barrier()
     ch = tid
     while ch < T:
+        # chunk ch's scan writes only its own rows' counts
+        i0 = st.cell_start[st.lchunk[ch]]
+        i1 = st.cell_start[st.lchunk[ch + 1]]
+        memset(off + stride * i0 + 1, 0, stride * (i1 - i0) * sizeof(int))
+        if half:
+            memset(st.touch + i0 + 1, 0, (i1 - i0) * sizeof(int))
         st.bufs[ch].len = 0
         scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch], &st.err)
         ch = ch + nth
     dp_barrier()
-    if tid == 0 and not fatal(st.err):
+    if fatal(st.err):
+        return
+    ch = tid
+    while ch < T:
+        i0 = st.cell_start[st.lchunk[ch]]
+        i1 = st.cell_start[st.lchunk[ch + 1]]
+        tsum[2 * ch] = st.bufs[ch].len
+        tsum[2 * ch + 1] = 0
         if half:
-            for e in range(n):
-                st.touch[e + 1] += st.touch[e]
-        total = 0
-        for e in range(noff):
-            total = total + off[e + 1]
-            if total > 2147483647:
-                st.err = E_LISTSIZE
-                break
-            off[e + 1] = <int>total
-        if not fatal(st.err):
+            for e in range(i0, i1):
+                tsum[2 * ch + 1] += st.touch[e + 1]
+        ch = ch + nth
+    dp_barrier()
+    total = 0
+    for c in range(T):
+        total += tsum[2 * c]
+    if total > 2147483647:
+        if tid == 0:
+            st.err = E_LISTSIZE
+    else:
+        # offsets of this thread's chunks, after the entries of all chunks before
+        ch = tid
+        while ch < T:
+            i0 = st.cell_start[st.lchunk[ch]]
+            i1 = st.cell_start[st.lchunk[ch + 1]]
+            base = 0
+            tbase = 0
+            for c in range(ch):
+                base += tsum[2 * c]
+                tbase += tsum[2 * c + 1]
+            for e in range(stride * i0, stride * i1):
+                base += off[e + 1]
+                off[e + 1] = <int>base
+            if half:
+                for e in range(i0, i1):
+                    tbase += st.touch[e + 1]
+                    st.touch[e + 1] = <int>tbase
+            ch = ch + nth
+        if tid == 0:
             if half:
                 if total > st.hcap:
                     st.hcap = total + total // 2 + 64
@@ -1532,13 +1571,15 @@ cdef inline void gather3(double* a, const int* perm, double* tmp, Py_ssize_t lo,
 
 
 cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
-    """One thread's share of binning and reordering; tid 0 also does the serial sort.
+    """One thread's share of binning and reordering.
 
-    Phases are separated by barriers: wrap and extent, (serial) grid, cell index,
-    (serial) counting sort, gather of every per-particle array by the new order.
+    Phases are separated by barriers: wrap and extent, (thread 0) grid, cell index
+    and per-thread counts, the counting sort's offsets and scatter, gather of every
+    per-particle array by the new order.
     """
-    cdef Py_ssize_t i, k, lo, hi
+    cdef Py_ssize_t i, k, q, m, lo, hi, clo, chi
     cdef int a, c, cx, cy, cz, t, n = st.n
+    cdef int* H
     cdef double mn[3]
     cdef double mx[3]
     cdef double* ext = st.ext
@@ -1567,10 +1608,17 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
             for a in range(3):
                 if ext[6*t + a] < ext[a]: ext[a] = ext[6*t + a]
                 if ext[6*t + 3 + a] > ext[3 + a]: ext[3 + a] = ext[6*t + 3 + a]
-        build_grid(st, ext)
+        if build_grid(st, ext) == 0 and <Py_ssize_t>nth * st.ncell > st.hist_cap:
+            st.hist_cap = <Py_ssize_t>nth * st.ncell
+            st.hist = <int*>grow(st.hist, st.hist_cap * sizeof(int), &st.err)
     dp_barrier()
     if st.err:
         return
+    # stable counting sort, by the team: equal cells keep their current relative
+    # order, as one thread would leave them (so the list, and the results, are the
+    # same on any team).  Each thread counts its particles per cell ...
+    H = st.hist + <Py_ssize_t>tid * st.ncell
+    memset(H, 0, st.ncell * sizeof(int))
     for i in range(lo, hi):
         cx = <int>floor((st.x[3*i] - st.clo[0]) / st.cw[0])
         cy = <int>floor((st.x[3*i+1] - st.clo[1]) / st.cw[1])
@@ -1578,20 +1626,42 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
         cx = 0 if cx < 0 else (st.nc[0] - 1 if cx >= st.nc[0] else cx)
         cy = 0 if cy < 0 else (st.nc[1] - 1 if cy >= st.nc[1] else cy)
         cz = 0 if cz < 0 else (st.nc[2] - 1 if cz >= st.nc[2] else cz)
-        st.cell_of[i] = cx + st.nc[0] * (cy + st.nc[1] * cz)
+        c = cx + st.nc[0] * (cy + st.nc[1] * cz)
+        st.cell_of[i] = c
+        H[c] += 1
     dp_barrier()
-    if tid == 0:
-        # stable counting sort: equal cells keep their current relative order
-        memset(st.cell_start, 0, (st.ncell + 1) * sizeof(int))
-        for i in range(n):
-            st.cell_start[st.cell_of[i] + 1] += 1
-        for c in range(st.ncell):
-            st.cell_start[c + 1] += st.cell_start[c]
-        memcpy(st.cell_next, st.cell_start, st.ncell * sizeof(int))
-        for i in range(n):
-            c = st.cell_of[i]
-            st.perm[st.cell_next[c]] = <int>i
-            st.cell_next[c] += 1
+    # ... per cell (cells split by thread), the lower threads' counts become each
+    # thread's start within the cell, and the cell's total is kept ...
+    thread_range(st.ncell, tid, nth, &clo, &chi)
+    m = 0
+    for c in range(clo, chi):
+        k = 0
+        for t in range(nth):
+            q = st.hist[<Py_ssize_t>t * st.ncell + c]
+            st.hist[<Py_ssize_t>t * st.ncell + c] = <int>k
+            k += q
+        st.cell_next[c] = <int>k
+        m += k
+    st.tsum[tid] = m
+    dp_barrier()
+    # ... then the cells' starts (this thread's cells start after the lower threads'
+    # particles), and each thread's slots ...
+    m = 0
+    for t in range(tid):
+        m += st.tsum[t]
+    for c in range(clo, chi):
+        st.cell_start[c] = <int>m
+        for t in range(nth):
+            st.hist[<Py_ssize_t>t * st.ncell + c] += <int>m
+        m += st.cell_next[c]
+    if tid == nth - 1:
+        st.cell_start[st.ncell] = n
+    dp_barrier()
+    # ... into which it puts its particles in order
+    for i in range(lo, hi):
+        c = st.cell_of[i]
+        st.perm[H[c]] = <int>i
+        H[c] += 1
     dp_barrier()
     # reorder so that neighbours are near in memory; ids keep the user's identity
     permute_range(st.x, st, lo, hi, 3)
@@ -1699,7 +1769,8 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
     """Chunks, flags, transposed cross lists or bands for method on T chunks.
 
     Returns -1 on error, 0 when the plan is ready, 1 when multicolour's sweep is
-    still to be built (colour_plan_team or plan's serial steps, then colour_finish).
+    still to be built (colour_plan_team or plan's serial steps, then colour_finish),
+    2 when private's bands are (private_band for every chunk).
     """
     cdef int n = st.n, i, j, t, k
     cdef Py_ssize_t e, total
@@ -1767,15 +1838,6 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.roff[i] = st.roff[i - 1]
         st.roff[0] = 0
     elif method == PRIVATE:
-        # chunk t writes its own rows pc[t]..pc[t+1] directly (no other chunk writes
-        # them before the reduction) and its partners beyond, up to band_end[t] (a
-        # few cell layers in cell order), into its buffer
-        for t in range(T):
-            st.band_end[t] = st.pc[t + 1]
-            for e in range(st.seg[8 * st.pc[t]], st.seg[8 * st.pc[t + 1]]):
-                j = st.hent[e] >> 5
-                if j + 1 > st.band_end[t]:
-                    st.band_end[t] = j + 1
         if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
             st.pcap = <Py_ssize_t>T * 3 * n
             st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
@@ -1783,18 +1845,36 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
                 st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
             if st.err:
                 return -1
+        return 2
     elif method == COLOUR:
         return -1 if colour_prepare(st, T) < 0 else 1
     st.plan_version[method] = st.list_version
     return 0
 
 
+cdef void private_band(State* st, int t) noexcept nogil:
+    """band_end[t]: chunk t writes its own rows pc[t]..pc[t+1] directly (no other
+    chunk writes them before the reduction) and its partners beyond, up to
+    band_end[t] (a few cell layers in cell order), into its buffer."""
+    cdef Py_ssize_t e
+    cdef int j, end = st.pc[t + 1]
+    for e in range(st.seg[8 * st.pc[t]], st.seg[8 * st.pc[t + 1]]):
+        j = st.hent[e] >> 5
+        if j + 1 > end:
+            end = j + 1
+    st.band_end[t] = end
+
+
 cdef int plan(State* st, int method, int T) noexcept nogil:
     """The whole plan of method on T chunks, by the calling thread alone."""
-    cdef int r = plan_start(st, method, T)
+    cdef int t, r = plan_start(st, method, T)
     if r == 1:
         colour_fill(st, 0, st.ncell, True)
         colour_finish(st, T)
+    elif r == 2:
+        for t in range(T):
+            private_band(st, t)
+    if r > 0:
         st.plan_version[method] = st.list_version
         r = 0
     return r
@@ -2038,11 +2118,18 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         dp_barrier()
         if st.halt:
             return 1
+        # the O(entries) part of a plan by the whole team
         if st.pfill == 1:
-            # multicolour's sweep: its O(entries) part by the whole team
             colour_plan_team(st, T, tid, nth)
             if tid == 0:
                 colour_finish(st, T)
+        elif st.pfill == 2:
+            t = tid
+            while t < T:
+                private_band(st, t)
+                t = t + nth
+        if st.pfill > 0:
+            if tid == 0:
                 st.plan_version[method] = st.list_version
             dp_barrier()
     if tid == 0:
@@ -2143,7 +2230,7 @@ cdef class Engine:
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
                   <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
-                  <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.cell_of,
+                  <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.hist, <size_t>s.tsum, <size_t>s.cell_of,
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
