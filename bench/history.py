@@ -54,6 +54,7 @@ DEFAULT_COMMITS = [
     ("767b6d0", "multicolour's plan at rebuilds: the colour sweep counted and filled by the whole team (was serial)"),
     ("cb3fbc7", "the colour sweep filled without a counting pass by one thread; a block's cells with one division per axis"),
     ("cda65f7", "the list build's per-thread entry buffers padded to 128 bytes (no cache line shared by two threads)"),
+    ("98de0a7", "rebuilds by the team: the counting sort, the list's offsets and zeroing, private's bands"),
 ]
 
 TIMER = textwrap.dedent('''
