@@ -67,6 +67,27 @@ def test_bitwise_identical_across_thread_counts(method):
         assert np.array_equal(x, runs[0][0]) and np.array_equal(v, runs[0][1])
 
 
+@pytest.mark.parametrize("scene", ["dense", "dense_walled"])
+def test_rebuild_is_the_same_on_any_team(scene, request):
+    """The order, list and chunks a rebuild leaves do not depend on the team that built it.
+
+    Rebuilds are shared by the team (sort, list offsets, bands); any difference in
+    the stable sort or the offsets would show here as a different list.
+    """
+    base = request.getfixturevalue(scene)
+    code = dempar.system._method_code("private")
+    runs = []
+    for t in (1, 2, 3, 8):
+        s = base.copy()
+        s.engine.rebuild(t)
+        runs.append((s.engine.half_list(), s.engine.chunk_work_counts(code, 4), s.positions))
+    for lists, work, x in runs[1:]:
+        for a, b in zip(lists, runs[0][0]):
+            assert np.array_equal(a, b)
+        assert np.array_equal(work, runs[0][1])
+        assert np.array_equal(x, runs[0][2])
+
+
 @pytest.mark.parametrize("method", ["full-list", "hybrid", "multicolour", "private"])
 def test_lock_free_methods_reproducible_at_fixed_threads(method):
     out = []
