@@ -251,7 +251,7 @@ cdef struct State:
     int threads_used
     int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
     Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
-    int pfill            # forces_team: the team builds the colour sweep (plan_start's 1)
+    int pfill            # forces_team: plan_start's result (1, 2: the team finishes the plan)
 
 
 # ---------------------------------------------------------------- helpers
@@ -1410,6 +1410,12 @@ cdef int team_prepare(State* st, int T) noexcept nogil:
     return -1 if st.err == E_NOMEM else 0
 
 
+cdef inline void list_chunk_rows(const State* st, int ch, Py_ssize_t* i0, Py_ssize_t* i1) noexcept nogil:
+    """Rows of the list build's chunk ch (the particles of its cells)."""
+    i0[0] = st.cell_start[st.lchunk[ch]]
+    i1[0] = st.cell_start[st.lchunk[ch + 1]]
+
+
 cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcept nogil:
     """One thread's share of building the half list (seg/hent) or the full list (foff/fent).
 
@@ -1421,7 +1427,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     cdef int ch, c, n = st.n
     cdef int* off = st.seg if half else st.foff
     cdef int stride = 8 if half else 1
-    cdef Py_ssize_t e, i0, i1, total, touched, base, tbase
+    cdef Py_ssize_t e, i0, i1, total, base, tbase
     cdef Py_ssize_t* tsum = st.tsum
     if tid == 0:
         balanced_chunks(st.cell_start, 1, NULL, 1.0, st.ncell, T, st.lchunk)
@@ -1432,8 +1438,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     ch = tid
     while ch < T:
         # chunk ch's scan writes only its own rows' counts
-        i0 = st.cell_start[st.lchunk[ch]]
-        i1 = st.cell_start[st.lchunk[ch + 1]]
+        list_chunk_rows(st, ch, &i0, &i1)
         memset(off + stride * i0 + 1, 0, stride * (i1 - i0) * sizeof(int))
         if half:
             memset(st.touch + i0 + 1, 0, (i1 - i0) * sizeof(int))
@@ -1445,8 +1450,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         return
     ch = tid
     while ch < T:
-        i0 = st.cell_start[st.lchunk[ch]]
-        i1 = st.cell_start[st.lchunk[ch + 1]]
+        list_chunk_rows(st, ch, &i0, &i1)
         tsum[2 * ch] = st.bufs[ch].len
         tsum[2 * ch + 1] = 0
         if half:
@@ -1464,8 +1468,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         # offsets of this thread's chunks, after the entries of all chunks before
         ch = tid
         while ch < T:
-            i0 = st.cell_start[st.lchunk[ch]]
-            i1 = st.cell_start[st.lchunk[ch + 1]]
+            list_chunk_rows(st, ch, &i0, &i1)
             base = 0
             tbase = 0
             for c in range(ch):
@@ -1495,8 +1498,8 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         return
     ch = tid
     while ch < T:
-        place_entries(st, half, st.cell_start[st.lchunk[ch]], st.cell_start[st.lchunk[ch + 1]],
-                      &st.bufs[ch])
+        list_chunk_rows(st, ch, &i0, &i1)
+        place_entries(st, half, <int>i0, <int>i1, &st.bufs[ch])
         ch = ch + nth
 
 
@@ -1865,17 +1868,31 @@ cdef void private_band(State* st, int t) noexcept nogil:
     st.band_end[t] = end
 
 
+cdef void plan_finish(State* st, int method, int T, int r, int tid, int nth) noexcept nogil:
+    """Thread tid's share (of nth) of what plan_start left (its result r: 1 or 2).
+
+    The O(entries) part of a plan; thread 0 then marks the plan current.  The
+    caller puts a barrier after it before the plan is used.
+    """
+    cdef int t
+    if r == 1:
+        colour_plan_team(st, T, tid, nth)
+        if tid == 0:
+            colour_finish(st, T)
+    elif r == 2:
+        t = tid
+        while t < T:
+            private_band(st, t)
+            t = t + nth
+    if tid == 0:
+        st.plan_version[method] = st.list_version
+
+
 cdef int plan(State* st, int method, int T) noexcept nogil:
     """The whole plan of method on T chunks, by the calling thread alone."""
-    cdef int t, r = plan_start(st, method, T)
-    if r == 1:
-        colour_fill(st, 0, st.ncell, True)
-        colour_finish(st, T)
-    elif r == 2:
-        for t in range(T):
-            private_band(st, t)
+    cdef int r = plan_start(st, method, T)
     if r > 0:
-        st.plan_version[method] = st.list_version
+        plan_finish(st, method, T, r, 0, 1)
         r = 0
     return r
 
@@ -2118,19 +2135,9 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         dp_barrier()
         if st.halt:
             return 1
-        # the O(entries) part of a plan by the whole team
-        if st.pfill == 1:
-            colour_plan_team(st, T, tid, nth)
-            if tid == 0:
-                colour_finish(st, T)
-        elif st.pfill == 2:
-            t = tid
-            while t < T:
-                private_band(st, t)
-                t = t + nth
         if st.pfill > 0:
-            if tid == 0:
-                st.plan_version[method] = st.list_version
+            # the O(entries) part of the plan by the whole team
+            plan_finish(st, method, T, st.pfill, tid, nth)
             dp_barrier()
     if tid == 0:
         t2 = dp_now()
