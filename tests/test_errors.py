@@ -93,3 +93,90 @@ def test_violent_impact_reports_overlap():
         s.step(200)
     assert e.value.reason == "overlap" and set(e.value.particles) == {0, 1}
     assert np.isfinite(s.velocities).all()
+
+
+def _survives(code: str) -> None:
+    """Run code in a fresh interpreter: a memory error in the kernels fails the test, not the run."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-X", "faulthandler", "-c", code],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+
+
+def test_overlap_found_while_the_list_grows_is_reported_cleanly():
+    """An overlap reported mid-build once dropped a buffer's entries (their rows still
+    counted), and the list's placement wrote past its end."""
+    _survives("""
+import dempar, pytest
+from dempar import ParticleSystem
+s = dempar.random_dense(1500)
+for trial in range(10):
+    x = s.positions.copy()
+    x[900] = x[107] + 0.01 * (trial + 1)
+    with pytest.raises(ValueError, match="overlap"):
+        ParticleSystem(x, s.radii, s.masses, s.velocities, box=s.box, contact=s.contact,
+                       dt=s.dt, skin=s.skin)
+""")
+
+
+@pytest.mark.parametrize("method", ["private", "multicolour"])
+def test_escape_during_a_rebuild_is_reported_cleanly(method):
+    """A particle that crosses a wall in the step that rebuilds the lists once left the
+    sort undone on a new grid, and the list build read past the cell table."""
+    _survives(f"""
+import dempar, pytest
+for k in (100, 2000, 5000):
+    s = dempar.settle(size="small")
+    v = s.velocities.copy()
+    v[k] = [0.0, 0.0, -(s.positions[k, 2] + 0.6) / s.dt]
+    s.velocities = v
+    with pytest.raises(dempar.SimulationError, match="crossed the z wall"):
+        s.step(3, "{method}", 2)
+""")
+
+
+def test_out_of_memory_anywhere_raises_and_recovers():
+    """Fail each array growth of a build and step sequence in turn (fault injection).
+
+    Every failure must raise MemoryError, and the system must go on afterwards with
+    forces equal to the serial reference: capacities raised before a failed growth
+    must not be trusted, nor a half-built list.
+    """
+    _survives("""
+import numpy as np, dempar, dempar.reference
+from dempar.build import kernels as K
+METHODS = ("multicolour", "private", "hybrid", "full-list", "critical-boundary")
+
+s0 = dempar.random_dense(400, seed=2)
+
+def scenario():
+    s = dempar.ParticleSystem(s0.positions, s0.radii, s0.masses, s0.velocities, box=s0.box,
+                              contact=s0.contact, dt=s0.dt, skin=s0.skin)
+    for m in METHODS:
+        s.step(30, m, 3)
+    return s
+
+K.fail_allocations(10**9)
+scenario()
+growths = K.fail_allocations(-1)
+assert growths > 10
+raised = 0
+for k in range(growths + 1):
+    s = None
+    K.fail_allocations(k)
+    try:
+        s = scenario()
+    except MemoryError:
+        raised += 1
+    finally:
+        K.fail_allocations(-1)
+    if s is not None:
+        for m in METHODS:
+            s.step(5, m, 2)
+            f = s.compute_forces(m, 2)
+            ref = dempar.reference.forces(s)[0]
+            assert np.abs(f - ref).max() <= 1e-9 * np.abs(ref).max(), (k, m)
+assert raised == growths, (raised, growths)
+""")

@@ -252,16 +252,31 @@ cdef struct State:
     int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
     Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
     int pfill            # forces_team: plan_start's result (1, 2: the team finishes the plan)
+    int stale            # the lists are unusable (an allocation failed): rebuild before forces
 
 
 # ---------------------------------------------------------------- helpers
 
+# tests only (fail_allocations): growths allowed (-1: all) and growths counted since
+cdef int ALLOC_BUDGET = -1
+cdef int ALLOC_USED = 0
+
+
+cdef inline void* try_realloc(void* p, Py_ssize_t nbytes) noexcept nogil:
+    """realloc, or NULL once the test budget of fail_allocations is spent."""
+    # threads of a list build grow their buffers at once: count atomically
+    if ALLOC_BUDGET >= 0 and dp_fetch_inc(&ALLOC_USED) >= ALLOC_BUDGET:
+        return NULL
+    return realloc(p, nbytes if nbytes > 0 else 8)
+
+
 cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
-    """realloc that records an out-of-memory error instead of losing the pointer."""
-    cdef void* q
-    if nbytes <= 0:
-        nbytes = 8
-    q = realloc(p, nbytes)
+    """realloc that records an out-of-memory error instead of losing the pointer.
+
+    The caller may already have raised the array's capacity: forget_capacities
+    sets every capacity back before the state is used again.
+    """
+    cdef void* q = try_realloc(p, nbytes)
     if q == NULL:
         err[0] = E_NOMEM
         return p
@@ -1236,12 +1251,16 @@ cdef inline int neighbour_cell(const State* st, int cx, int cy, int cz, int k,
 
 
 cdef inline void buf_push(EntryBuf* b, entry_t e, int* err) noexcept nogil:
+    cdef entry_t* q
     if b.len == b.cap:
-        b.cap = 2 * b.cap + 4096
-        b.p = <entry_t*>grow(b.p, b.cap * sizeof(entry_t), err)
-        if err[0]:
-            b.len = 0
+        # only this allocation's failure stops the pushes: another error (an overlap
+        # report of any thread) must not drop entries whose rows are counted
+        q = <entry_t*>try_realloc(b.p, (2 * b.cap + 4096) * sizeof(entry_t))
+        if q == NULL:
+            err[0] = E_NOMEM
             return
+        b.p = q
+        b.cap = 2 * b.cap + 4096
     b.p[b.len] = e
     b.len += 1
 
@@ -1392,6 +1411,39 @@ cdef void place_entries(State* st, bint half, int i0, int i1, const EntryBuf* b)
             row[e] = i
 
 
+cdef void forget_capacities(State* st) noexcept nogil:
+    """After a failed allocation: every capacity to 0 and the lists empty and stale.
+
+    A growth raises its capacity before it allocates, so after a failure some
+    capacities overstate their arrays, and the lists may be half built (offsets
+    past their entries).  With the capacities at 0 every array is grown again
+    before it is used; the empty list keeps the introspection calls in bounds
+    until the next step or force evaluation rebuilds it.
+    """
+    cdef int t
+    st.ccap = 0
+    st.hist_cap = 0
+    st.hcap = 0
+    st.fcap = 0
+    st.rcap = 0
+    st.pcap = 0
+    st.mcap = 0
+    st.bcap = 0
+    st.pT = -1
+    for t in range(st.nbuf):
+        st.bufs[t].cap = 0
+        st.bufs[t].len = 0
+        st.bufs[t].ccap = 0
+    memset(st.seg, 0, (8 * <Py_ssize_t>st.n + 1) * sizeof(int))
+    memset(st.foff, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
+    memset(st.touch, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
+    for t in range(8):
+        st.plan_version[t] = -1
+    st.full_version = -1
+    st.list_version += 1
+    st.stale = 1
+
+
 cdef inline bint fatal(int err) noexcept nogil:
     """Errors after which the lists cannot be used (an overlap report is not one)."""
     return err == E_NOMEM or err == E_LISTSIZE
@@ -1401,10 +1453,10 @@ cdef int team_prepare(State* st, int T) noexcept nogil:
     """Scratch a thread team needs for rebuilds on T chunks, allocated before it starts."""
     st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
     st.tsum = <Py_ssize_t*>grow(st.tsum, 2 * (T + 1) * sizeof(Py_ssize_t), &st.err)
-    if not st.err and T > st.nbuf:
+    if st.err != E_NOMEM and T > st.nbuf:
         st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
         st.lchunk = <int*>grow(st.lchunk, (T + 1) * sizeof(int), &st.err)
-        if not st.err:
+        if st.err != E_NOMEM:
             memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBuf))
             st.nbuf = T
     return -1 if st.err == E_NOMEM else 0
@@ -1554,7 +1606,7 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
         st.ccap = total + 1
         st.cell_start = <int*>grow(st.cell_start, st.ccap * sizeof(int), &st.err)
         st.cell_next = <int*>grow(st.cell_next, st.ccap * sizeof(int), &st.err)
-        if st.err:
+        if st.err == E_NOMEM:
             return -1
     st.ncell = total
     for a in range(27):
@@ -1615,7 +1667,9 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
             st.hist_cap = <Py_ssize_t>nth * st.ncell
             st.hist = <int*>grow(st.hist, st.hist_cap * sizeof(int), &st.err)
     dp_barrier()
-    if st.err:
+    # only a failed allocation stops the sort: with another error pending (a particle
+    # that crossed a wall this step) the list is still built, on this grid
+    if st.err == E_NOMEM:
         return
     # stable counting sort, by the team: equal cells keep their current relative
     # order, as one thread would leave them (so the list, and the results, are the
@@ -1720,6 +1774,7 @@ cdef void rebuild_team(State* st, int T, int tid, int nth) noexcept nogil:
     if tid == 0:
         st.list_version += 1
         st.nbuild += 1
+        st.stale = 0
 
 
 cdef int rebuild(State* st, int T) noexcept nogil:
@@ -1787,7 +1842,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
         st.pc = <int*>grow(st.pc, (T + 1) * sizeof(int), &st.err)
         st.fc = <int*>grow(st.fc, (T + 1) * sizeof(int), &st.err)
         st.band_end = <int*>grow(st.band_end, T * sizeof(int), &st.err)
-        if st.err:
+        if st.err == E_NOMEM:
             return -1
     if st.plan_version[method] == st.list_version:
         return 0
@@ -1826,7 +1881,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.rcap = total + total // 2 + 64
             st.rent = <entry_t*>grow(st.rent, st.rcap * sizeof(entry_t), &st.err)
             st.rrow = <int*>grow(st.rrow, st.rcap * sizeof(int), &st.err)
-            if st.err:
+            if st.err == E_NOMEM:
                 return -1
         # fill in row order of i so each reverse row is in a fixed order
         for t in range(T):
@@ -1846,7 +1901,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
             if st.friction:
                 st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
-            if st.err:
+            if st.err == E_NOMEM:
                 return -1
         return 2
     elif method == COLOUR:
@@ -1916,7 +1971,7 @@ cdef int colour_prepare(State* st, int T) noexcept nogil:
         st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
         st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
         st.ment = <entry_t*>grow(st.ment, st.mcap * sizeof(entry_t), &st.err)
-    if st.err:
+    if st.err == E_NOMEM:
         return -1
     memset(st.ctake, 0, 16 * st.ncol * T * sizeof(int))
     memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
@@ -2108,6 +2163,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     # agrees without a barrier on whether this step needs a rebuild or a new plan
     for t in range(nth):
         rebuild_now |= st.moved[t]
+    rebuild_now |= st.stale
     current = (not rebuild_now and st.pT == T and st.plan_version[method] == st.list_version
                and (method != FULL or st.full_version == st.list_version))
     if tid == 0:
@@ -2339,9 +2395,11 @@ cdef class Engine:
         """Raise MemoryError for allocation failures; other errors are returned by pop_error()."""
         if self.st.err == E_NOMEM:
             self.st.err = E_NONE
+            forget_capacities(&self.st)
             raise MemoryError("dempar: out of memory while building neighbour lists")
         if self.st.err == E_LISTSIZE:
             self.st.err = E_NONE
+            forget_capacities(&self.st)
             raise MemoryError("dempar: neighbour list exceeds 2**31 entries")
 
     def pop_error(self):
@@ -2679,6 +2737,19 @@ cdef class Engine:
                     locked += 1
         total = st.seg[8 * st.n] if st.n else 0
         return locked / total if total else 0.0
+
+
+def fail_allocations(int k):
+    """Tests only: let the next k array growths succeed and fail the rest (-1: none fail).
+
+    Exercises the out-of-memory paths, which real machines rarely reach.  Returns
+    the growths attempted under the previous setting.
+    """
+    global ALLOC_BUDGET, ALLOC_USED
+    used = ALLOC_USED
+    ALLOC_BUDGET = k
+    ALLOC_USED = 0
+    return used
 
 
 def openmp_enabled():
