@@ -50,6 +50,45 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
                           gravity=(0.0, 0.0, -1.0), dt=dt, skin=skin)
 
 
+class _CellTable:
+    """Earlier spheres by cell of a cubic grid, m >= 3 cells per axis, for neighbour queries."""
+
+    def __init__(self, m: int, L: float, periodic):
+        self.m, self.L = m, L
+        # row id = x + m (y + m z) holds cell (x, y, z)
+        q = np.indices((m, m, m)).reshape(3, -1).T[:, ::-1]
+        d = np.indices((3, 3, 3)).reshape(3, -1).T - 1
+        nb = q[:, None, :] + d[None, :, :]
+        inside = np.ones(nb.shape[:2], dtype=bool)
+        for a in range(3):
+            if periodic[a]:
+                nb[..., a] %= m
+            else:
+                inside &= (nb[..., a] >= 0) & (nb[..., a] < m)
+        ids = nb[..., 0] + m * (nb[..., 1] + m * nb[..., 2])
+        # outside a wall: the empty row m^3
+        self.nbr = np.where(inside, ids, m ** 3)
+        self.slots = np.full((m ** 3 + 1, 8), -1, dtype=np.intp)
+        self.count = np.zeros(m ** 3 + 1, dtype=np.intp)
+
+    def cell(self, c: np.ndarray) -> int:
+        k = np.minimum((c * (self.m / self.L)).astype(np.intp), self.m - 1)
+        return int(k[0] + self.m * (k[1] + self.m * k[2]))
+
+    def near(self, cell: int) -> np.ndarray:
+        """Indices of the spheres in the 27 cells around cell."""
+        s = self.slots[self.nbr[cell]].ravel()
+        return s[s >= 0]
+
+    def add(self, cell: int, i: int) -> None:
+        if self.count[cell] == self.slots.shape[1]:
+            grown = np.full((self.slots.shape[0], 2 * self.slots.shape[1]), -1, dtype=np.intp)
+            grown[:, :self.slots.shape[1]] = self.slots
+            self.slots = grown
+        self.slots[cell, self.count[cell]] = i
+        self.count[cell] += 1
+
+
 def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
                  radius_range: tuple[float, float] = (0.3, 0.6), periodic=(True, True, True),
                  friction: float = 0.0, velocity_scale: float = 0.5, fill: float = 0.45,
@@ -70,25 +109,36 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     pos = np.empty((n, 3))
     placed = 0
     tries = 0
+    # earlier spheres by cell of edge >= 2 rmax: only those in the 27 cells around a
+    # candidate can overlap it, so the test below sees the same offenders as a test
+    # against all of them (same result, O(n) instead of O(n^2))
+    m = int(L // (2.0 * rmax))
+    grid = _CellTable(m, L, periodic) if m >= 3 else None
     while placed < n:
         tries += 1
         if tries > 200 * n + 1000:
             raise RuntimeError("random_dense: could not place the spheres; lower fill")
         c = rng.uniform(0.0, L, size=3)
-        if placed:
-            d = pos[:placed] - c
+        if grid is not None:
+            cell = grid.cell(c)
+            near = grid.near(cell)
+        if placed and (grid is None or near.size):
+            idx = slice(0, placed) if grid is None else near
+            d = pos[idx] - c
             for a in range(3):
                 if periodic[a]:
                     d[:, a] -= L * np.round(d[:, a] / L)
             dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            ov = radii[:placed] + radii[placed] - dist
-            if np.any(ov > np.minimum(radii[:placed], radii[placed]) / 3.0):
+            ov = radii[idx] + radii[placed] - dist
+            if np.any(ov > np.minimum(radii[idx], radii[placed]) / 3.0):
                 continue
         if not periodic[0] or not periodic[1] or not periodic[2]:
             ok = all(periodic[a] or (radii[placed] * 0.5 < c[a] < L - radii[placed] * 0.5) for a in range(3))
             if not ok:
                 continue
         pos[placed] = c
+        if grid is not None:
+            grid.add(cell, placed)
         placed += 1
     axes = [Periodic(0.0, L) if p else Walls(0.0, L) for p in periodic]
     contact = ContactModel(kn=2000.0, gamma_n=50.0, friction=friction)
