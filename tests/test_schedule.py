@@ -150,3 +150,42 @@ def test_multicolour_schedule_is_recorded_per_piece(scene):
         ev = schedule.record(scene, "multicolour", t)
         assert np.unique(ev["chunk"]).size > t
         assert not schedule.find_conflicts(ev)
+
+
+def _buffered_rows(system, chunks):
+    """Per chunk of ``private``: the rows it writes into its buffer, and the rows its bands hold."""
+    n = system.n
+    ev = schedule.record(system, "private", chunks)
+    bands = system.engine.private_bands(chunks)
+    out = []
+    for t in range(chunks):
+        sel = (ev["phase"] == 0) & (ev["loc"] // n == 1 + t)
+        written = np.unique(ev["loc"][sel] % n)
+        held = np.concatenate([np.arange(lo, hi) for lo, hi in bands[t]])
+        out.append((written, held))
+    return out, ev
+
+
+@pytest.mark.parametrize("chunks", CHUNKS)
+def test_private_reduces_every_buffered_row(scene, chunks):
+    """A buffered write outside the chunk's bands would never be zeroed nor added: a lost force."""
+    rows, ev = _buffered_rows(scene, chunks)
+    reduced = np.unique(ev["loc"][ev["phase"] == 1])
+    for written, held in rows:
+        assert np.isin(written, held).all()
+        assert np.isin(written, reduced).all()
+
+
+def test_private_bands_stay_local_in_a_periodic_box():
+    """Through the z wrap, the first chunk's rows pair with the last cell layer.
+
+    One band from its rows up to there would hold about (T-1)/T of all rows,
+    zeroed and reduced every step; the bands must stay within a few layers.
+    """
+    s = dempar.random_dense(8000, seed=1)
+    nz = s.engine.grid()[0][2]
+    layer = s.n / nz
+    for chunks in (2, 4, 8):
+        rows, _ = _buffered_rows(s, chunks)
+        for written, held in rows:
+            assert held.size <= 4 * layer

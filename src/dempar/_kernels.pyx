@@ -228,7 +228,7 @@ cdef struct State:
     entry_t *rent
     int *rrow
     Py_ssize_t rcap
-    int *band_end        # T: chunk t writes particles pc[t]..band_end[t]
+    int *band            # 4 T: chunk t buffers rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3]
     double *pbuf         # T * 3n
     double *ptq          # T * 3n (friction)
     Py_ssize_t pcap
@@ -800,24 +800,25 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
                          int T) noexcept nogil:
     """F[k] += buffer_t[k] for k in a..b, over the chunks t whose buffer holds k, in chunk order.
 
-    Chunk t's buffer holds pc[t+1]..band_end[t]: the partners beyond its own rows.
+    Chunk t's buffer holds its two bands (private_band): the partners beyond its own rows.
     """
-    cdef int t, k, lo, hi
+    cdef int t, h, k, lo, hi
     cdef double* B
     for t in range(T):
-        lo = st.pc[t + 1] if st.pc[t + 1] > a else a
-        hi = st.band_end[t] if st.band_end[t] < b else b
-        if sink_t is Recorder:
-            for k in range(lo, hi):
-                record(s, k, PLAIN)
-        else:
-            B = st.pbuf + <Py_ssize_t>t * 3 * st.n
-            for k in range(3 * lo, 3 * hi):
-                s.F[k] += B[k]
-            if model_t is Frictional:
-                B = st.ptq + <Py_ssize_t>t * 3 * st.n
+        for h in range(0, 4, 2):
+            lo = st.band[4 * t + h] if st.band[4 * t + h] > a else a
+            hi = st.band[4 * t + h + 1] if st.band[4 * t + h + 1] < b else b
+            if sink_t is Recorder:
+                for k in range(lo, hi):
+                    record(s, k, PLAIN)
+            else:
+                B = st.pbuf + <Py_ssize_t>t * 3 * st.n
                 for k in range(3 * lo, 3 * hi):
-                    s.TQ[k] += B[k]
+                    s.F[k] += B[k]
+                if model_t is Frictional:
+                    B = st.ptq + <Py_ssize_t>t * 3 * st.n
+                    for k in range(3 * lo, 3 * hi):
+                        s.TQ[k] += B[k]
 
 
 cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int ch,
@@ -853,13 +854,16 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
 # ---------------------------------------------------------------- force phase
 
 cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
-    """Zero the part of chunk ch's buffer it writes: its partners beyond its own rows."""
-    cdef Py_ssize_t lo = <Py_ssize_t>ch * 3 * st.n + 3 * <Py_ssize_t>st.pc[ch + 1]
-    cdef Py_ssize_t m = 3 * (<Py_ssize_t>st.band_end[ch] - st.pc[ch + 1])
-    if m > 0:
-        memset(st.pbuf + lo, 0, m * sizeof(double))
-        if model_t is Frictional:
-            memset(st.ptq + lo, 0, m * sizeof(double))
+    """Zero the part of chunk ch's buffer it writes: its two bands of partners."""
+    cdef int h
+    cdef Py_ssize_t lo, m
+    for h in range(0, 4, 2):
+        lo = <Py_ssize_t>ch * 3 * st.n + 3 * <Py_ssize_t>st.band[4 * ch + h]
+        m = 3 * (<Py_ssize_t>st.band[4 * ch + h + 1] - st.band[4 * ch + h])
+        if m > 0:
+            memset(st.pbuf + lo, 0, m * sizeof(double))
+            if model_t is Frictional:
+                memset(st.ptq + lo, 0, m * sizeof(double))
 
 
 cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int nth) noexcept nogil:
@@ -1841,7 +1845,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.plan_version[k] = -1
         st.pc = <int*>grow(st.pc, (T + 1) * sizeof(int), &st.err)
         st.fc = <int*>grow(st.fc, (T + 1) * sizeof(int), &st.err)
-        st.band_end = <int*>grow(st.band_end, T * sizeof(int), &st.err)
+        st.band = <int*>grow(st.band, 4 * T * sizeof(int), &st.err)
         if st.err == E_NOMEM:
             return -1
     if st.plan_version[method] == st.list_version:
@@ -1911,16 +1915,48 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
 
 
 cdef void private_band(State* st, int t) noexcept nogil:
-    """band_end[t]: chunk t writes its own rows pc[t]..pc[t+1] directly (no other
-    chunk writes them before the reduction) and its partners beyond, up to
-    band_end[t] (a few cell layers in cell order), into its buffer."""
+    """Chunk t's bands: it writes its own rows pc[t]..pc[t+1] directly (no other
+    chunk writes them before the reduction) and its partners beyond into its
+    buffer, rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3].
+
+    The partners of a chunk's rows lie in the next cell layer of the outermost
+    axis (z): one band.  Where z is periodic, the rows of layer 0 also pair with
+    the last layer through the wrap, at the far end of the rows; one band up to
+    there would make the first chunk zero and reduce all rows between, about
+    (T-1)/T of them, every step.  So the partners in the last layer form a second
+    band unless they adjoin the first.
+    """
     cdef Py_ssize_t e
-    cdef int j, end = st.pc[t + 1]
+    cdef int j, own = st.pc[t + 1], end = st.pc[t + 1]
+    cdef int top = st.n, lo2 = st.n, hi2 = 0
+    cdef int layer = st.nc[0] * st.nc[1]
+    if st.periodic[2] and st.nc[2] >= 3:
+        top = st.cell_start[st.ncell - layer]
+    if top < own:
+        top = own
     for e in range(st.seg[8 * st.pc[t]], st.seg[8 * st.pc[t + 1]]):
         j = st.hent[e] >> 5
-        if j + 1 > end:
-            end = j + 1
-    st.band_end[t] = end
+        if j < own:
+            continue
+        if j < top:
+            if j + 1 > end:
+                end = j + 1
+        else:
+            if j < lo2:
+                lo2 = j
+            if j + 1 > hi2:
+                hi2 = j + 1
+    if hi2 > 0 and lo2 <= end:
+        # the two bands touch: one band
+        end = hi2 if hi2 > end else end
+        hi2 = 0
+    if hi2 == 0:
+        lo2 = end
+        hi2 = end
+    st.band[4 * t] = own
+    st.band[4 * t + 1] = end
+    st.band[4 * t + 2] = lo2
+    st.band[4 * t + 3] = hi2
 
 
 cdef void plan_finish(State* st, int method, int T, int r, int tid, int nth) noexcept nogil:
@@ -2297,7 +2333,7 @@ cdef class Engine:
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
-                  <size_t>s.band_end, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
+                  <size_t>s.band, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
                   <size_t>s.coff, <size_t>s.cchunk, <size_t>s.ctake, <size_t>s.mrow, <size_t>s.ext,
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
@@ -2720,6 +2756,24 @@ cdef class Engine:
                 out[0, ch] = st.seg[8 * st.pc[ch + 1]] - st.seg[8 * st.pc[ch]]
                 if method == HYBRID:
                     out[0, ch] += st.roff[st.pc[ch + 1]] - st.roff[st.pc[ch]]
+        return out
+
+    def private_bands(self, int T):
+        """Rows that each chunk of ``private`` on T chunks collects in its buffer.
+
+        Returns an int array of shape (T, 2, 2): chunk t buffers the internal rows
+        ``[b[t, 0, 0], b[t, 0, 1])`` and ``[b[t, 1, 0], b[t, 1, 1])`` (empty when
+        start == end), which its buffer zeroing and the reduction cover.
+        """
+        cdef State* st = &self.st
+        cdef int t, h
+        with nogil:
+            plan(st, PRIVATE, T)
+        self._check_error()
+        out = np.zeros((T, 2, 2), dtype=np.int64)
+        for t in range(T):
+            for h in range(4):
+                out[t, h // 2, h % 2] = st.band[4 * t + h]
         return out
 
     def locked_fraction(self, int T):
