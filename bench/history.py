@@ -2,13 +2,15 @@
 
     python bench/history.py --out docs/results/<machine>/history [--size small] [--friction]
                             [--rebuild | --phase neighbour] [--commits A B ...]
+                            [--dense --size N]
 
 Each commit is checked out into a temporary git worktree, built by pip (in its own
 isolated build environment) into a folder of that worktree with the same compiler
 flags, and timed on the same warmed ``settle`` state in the same invocation,
 repeats interleaved across commits (A B C A B C ...) so that machine noise hits
 all of them alike.  Medians and min-max are reported in ns per particle-step
-(with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
+(``--dense``: a fully periodic ``random_dense`` bed of N spheres instead of
+``settle``; with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
 build, of the warmed bed; with ``--phase P``: only the kernels' own clock of phase
 P of the steps, ``neighbour``, ``force`` or ``integrate``, per particle-step).  The default commits are the optimisation steps of the
 kernels (see docs/performance.md for what each one changed).  The builds fetch
@@ -55,13 +57,24 @@ DEFAULT_COMMITS = [
     ("cb3fbc7", "the colour sweep filled without a counting pass by one thread; a block's cells with one division per axis"),
     ("cda65f7", "the list build's per-thread entry buffers padded to 128 bytes (no cache line shared by two threads)"),
     ("98de0a7", "rebuilds by the team: the counting sort, the list's offsets and zeroing, private's bands"),
+    ("f7d21f9", "private: a second buffer band for the z wrap (periodic z; no change on settle)"),
 ]
 
 TIMER = textwrap.dedent('''
     import json, sys, time, dempar
     size, steps, warmup, methods, threads, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(","), [int(t) for t in sys.argv[5].split(",")], int(sys.argv[6])
     phase = sys.argv[9]
-    bed = dempar.settle(size=size, friction=sys.argv[7] == "1")
+    if sys.argv[10]:
+        # a bed made once by the running checkout (random_dense), rebuilt from its arrays
+        import numpy as np
+        z = np.load(sys.argv[10])
+        L = float(z["L"])
+        box = dempar.Box(*[dempar.Periodic(0.0, L)] * 3)
+        bed = dempar.ParticleSystem(z["x"], z["r"], z["m"], z["v"], box=box,
+                                    contact=dempar.ContactModel(float(z["kn"]), float(z["gn"])),
+                                    dt=float(z["dt"]), skin=float(z["skin"]))
+    else:
+        bed = dempar.settle(size=size, friction=sys.argv[7] == "1")
     bed.step(warmup, "multicolour", 1)
     out = {}
     for m in (methods if sys.argv[8] == "0" else ["rebuild"]):
@@ -102,10 +115,24 @@ def install(tree: Path) -> Path:
     return site
 
 
+def save_dense_bed(n: int, path: str) -> None:
+    """random_dense(n) by this checkout's dempar, saved as arrays any commit can load."""
+    import numpy as np
+
+    import dempar
+
+    s = dempar.random_dense(n)
+    np.savez(path, x=s.positions, v=s.velocities, r=s.radii, m=s.masses, L=s.box.x.hi,
+             kn=s.contact.kn, gn=s.contact.gamma_n, dt=s.dt, skin=s.skin)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
-    p.add_argument("--size", default="small", help="settle size (default small)")
+    p.add_argument("--size", default="small", help="settle size (default small); with --dense, N")
+    p.add_argument("--dense", action="store_true",
+                   help="a fully periodic random_dense bed of --size spheres instead of settle "
+                        "(made once by this checkout, the same arrays for every commit)")
     p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
     p.add_argument("--warmup", type=int, default=3000, help="warm-up steps (default 3000)")
     p.add_argument("--methods", default="multicolour,private", help="comma-separated methods")
@@ -131,8 +158,14 @@ def main(argv=None) -> int:
         write_table(result, args.out)
         return 0
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
+    if args.dense and args.friction:
+        p.error("--dense beds are frictionless")
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
+        bed_file = ""
+        if args.dense:
+            bed_file = str(Path(tmp) / "bed.npz")
+            save_dense_bed(int(args.size), bed_file)
         trees, sites = [], []
         try:
             for c, _ in commits:
@@ -145,7 +178,7 @@ def main(argv=None) -> int:
                     res = subprocess.run([sys.executable, "-c", TIMER, args.size, str(args.steps),
                                           str(args.warmup), args.methods, args.threads, "1",
                                           "1" if args.friction else "0", "1" if args.rebuild else "0",
-                                          args.phase],
+                                          args.phase, bed_file],
                                          env=env, capture_output=True, text=True, check=True, cwd=tmp)
                     for k, v in json.loads(res.stdout).items():
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
@@ -155,7 +188,7 @@ def main(argv=None) -> int:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     keys = list(next(iter(samples.values())))
-    result = {"size": args.size, "friction": args.friction, "rebuild": args.rebuild, "phase": args.phase, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+    result = {"size": args.size, "dense": args.dense, "friction": args.friction, "rebuild": args.rebuild, "phase": args.phase, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
               "commits": [{"commit": c, "change": d,
                            "ns_per_particle_step": {k: {"median": statistics.median(samples[c][k]),
                                                         "min": min(samples[c][k]), "max": max(samples[c][k])}
@@ -173,7 +206,8 @@ def write_table(result: dict, out: Path) -> None:
         f"ns per particle-step ({result['steps']} steps)"
     if result.get("phase"):
         what = f"{result['phase']} phase (kernels' clock), {what}"
-    lines = [f"{what}, settle {result['size']}{' (friction)' if result['friction'] else ''}, "
+    scene = f"periodic random_dense N = {result['size']}" if result.get("dense") else f"settle {result['size']}"
+    lines = [f"{what}, {scene}{' (friction)' if result['friction'] else ''}, "
              f"median of {result['repeats']} interleaved repeats "
              f"(min-max), after {result['warmup']} warm-up steps", "",
              "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]
