@@ -137,6 +137,30 @@ for k in (100, 2000, 5000):
 """)
 
 
+@pytest.mark.parametrize("method", ["private", "multicolour", "hybrid"])
+def test_deep_impact_in_a_bed_on_three_threads_is_reported_cleanly(method):
+    """An overlap found by a rebuild on a team: the step completes, as the API says."""
+    _survives(f"""
+import dempar, numpy as np, pytest
+s = dempar.settle(size="small")
+x = s.positions
+i = 3000
+d = np.linalg.norm(x - x[i], axis=1)
+d[i] = 1e9
+j = int(np.argmin(d))
+u = (x[j] - x[i]) / d[j]
+v = s.velocities.copy()
+v[i] = u * 0.4 / s.dt
+v[j] = -u * 0.4 / s.dt
+s.velocities = v
+with pytest.raises(dempar.SimulationError) as e:
+    s.step(5, "{method}", 3)
+assert e.value.reason == "overlap" and set(e.value.particles) == {{i, j}}
+assert e.value.step == s.steps_done == 1
+assert np.isfinite(s.positions).all() and np.isfinite(s.velocities).all()
+""")
+
+
 def test_out_of_memory_anywhere_raises_and_recovers():
     """Fail each array growth of a build and step sequence in turn (fault injection).
 
