@@ -151,6 +151,7 @@ def test_markdown_holds_tables_and_same_work(tiny):
     out, res = tiny
     md = (out / "scaling.md").read_text()
     for head in ("Table 3", "Table 4", "ns per particle-step", "Force phase", "Neighbour phase",
+                 "Force phase balance", "busy time / the phase's time",
                  "schedule model", "Memory", "Same work"):
         assert head in md, head
     assert "not a measurement" in md

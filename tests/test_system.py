@@ -128,6 +128,22 @@ def test_threads_used_is_reported():
     assert s.threads_used == 1
 
 
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("threads", [1, 3])
+def test_thread_timings_cover_every_thread_within_the_phase(method, threads):
+    """Every thread's busy time is clocked, and none exceeds the phase it is part of."""
+    s = dempar.settle(8, 4)
+    s.step(200, method, threads)
+    s.reset_timings()
+    assert all((v == 0).all() for v in s.thread_timings.values())
+    s.step(100, method, threads)
+    busy, phase = s.thread_timings, s.timings
+    for key in ("force", "integrate"):
+        assert busy[key].shape == (s.threads_used,)
+        assert (busy[key] > 0).all(), (key, busy[key])
+        assert busy[key].max() <= 1.05 * phase[key] + 1e-4, (key, busy[key], phase[key])
+
+
 def test_neighbour_list_is_reused_and_rebuilt():
     s = dempar.settle(8, 4)
     b0 = s.neighbour_builds

@@ -179,6 +179,9 @@ cdef struct State:
     int ib_n             # team size ib is for (0: none yet, an equal split is used)
     int ib_steps         # steps timed since the last rebalance
     double itime[8192]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
+    # thread t's busy seconds since reset_timings, barrier waits left out: tbusy[8 t]
+    # in the force phase, tbusy[8 t + 1] in the per-particle phases (a line each)
+    double tbusy[8192]
     double skin
     double edge          # minimum cell edge: largest contact distance + skin
     double max_cells     # cap on cell count for open axes
@@ -877,6 +880,9 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     cdef Direct d
     cdef Py_ssize_t lo, hi
     cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
+    # busy time without the waits at this phase's inner barriers (LAMMPS's thread
+    # timing breakdown measures the same): what a thread's imbalance is made of
+    cdef double t0 = dp_now(), busy = 0.0
     d.F = st.f
     d.TQ = st.tq
     d.BF = NULL
@@ -895,7 +901,9 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
                     if p >= PIECES:
                         break
                     colour_piece(tag, &d, st, k, ch * PIECES + p, T)
+            busy += dp_now() - t0
             dp_barrier()
+            t0 = dp_now()
             # nobody takes colour k's pieces again before the next step's barriers
             ch = tid
             while ch < T:
@@ -914,7 +922,9 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
             chunk_work(tag, &d, st, method, ch, T)
             ch = ch + nth
         if T > 1:
+            busy += dp_now() - t0
             dp_barrier()
+            t0 = dp_now()
             d.lo = 0
             d.hi = st.n
             ch = tid
@@ -926,6 +936,7 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
         while ch < T:
             chunk_work(tag, &d, st, method, ch, T)
             ch = ch + nth
+    st.tbusy[8 * tid] += busy + (dp_now() - t0)
 
 
 cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
@@ -2193,7 +2204,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     """
     cdef int t
     cdef bint rebuild_now = False, current
-    cdef double t1 = 0.0, t2 = 0.0
+    cdef double t1 = 0.0, t2 = 0.0, tk
     # every thread reads the same flags (written before the caller's barrier) and the
     # same list and plan versions (changed only past the barrier below), so the team
     # agrees without a barrier on whether this step needs a rebuild or a new plan
@@ -2240,7 +2251,9 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     if tid == 0:
         st.t_force += t1 - t2
     external_kick(tag, st, tid, nth, kick)
-    st.itime[8 * tid] += dp_now() - t1
+    tk = dp_now() - t1
+    st.itime[8 * tid] += tk
+    st.tbusy[8 * tid + 1] += tk
     dp_barrier()
     if tid == 0:
         st.t_integrate += dp_now() - t1
@@ -2258,11 +2271,13 @@ cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int 
     after the step that raised an error.
     """
     cdef int s, r
-    cdef double t0 = 0.0
+    cdef double t0 = 0.0, t1
     for s in range(nsteps):
         t0 = dp_now()
         kick_drift(tag, st, tid, nth)
-        st.itime[8 * tid] += dp_now() - t0
+        t1 = dp_now() - t0
+        st.itime[8 * tid] += t1
+        st.tbusy[8 * tid + 1] += t1
         dp_barrier()
         if tid == 0:
             st.t_integrate += dp_now() - t0
@@ -2636,6 +2651,17 @@ cdef class Engine:
         self.st.t_integrate = 0.0
         self.st.t_neigh = 0.0
         self.st.t_force = 0.0
+        memset(self.st.tbusy, 0, sizeof(self.st.tbusy))
+
+    def thread_timings(self):
+        """Busy seconds per thread of the last team since reset_timings(), barrier waits left out.
+
+        A dict of arrays, one entry per thread: ``force`` (the pair loop and its
+        accumulation) and ``integrate`` (drift, walls, gravity and kicks).
+        """
+        cdef int t, T = self.st.threads_used if self.st.threads_used > 0 else 1
+        return {"force": np.array([self.st.tbusy[8 * t] for t in range(T)]),
+                "integrate": np.array([self.st.tbusy[8 * t + 1] for t in range(T)])}
 
     @property
     def threads_used(self):

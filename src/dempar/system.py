@@ -448,7 +448,19 @@ class ParticleSystem:
         """Seconds spent per phase: integrate (kicks, drift, walls, gravity), neighbour (check and rebuilds), force (pair loop and accumulation)."""
         return self._engine.timings()
 
+    @property
+    def thread_timings(self) -> dict[str, np.ndarray]:
+        """Busy seconds of each thread of the last team, per phase, since :meth:`reset_timings`.
+
+        ``force`` (pair loop and accumulation) and ``integrate`` (kicks, drift,
+        walls, gravity), one entry per thread; waits at barriers are left out, so
+        the slowest thread's share against the mean shows the imbalance, and the
+        mean against :attr:`timings` the time threads spend waiting.
+        """
+        return self._engine.thread_timings()
+
     def reset_timings(self) -> None:
+        """Set :attr:`timings` and :attr:`thread_timings` to zero."""
         self._engine.reset_timings()
 
     # ---------------------------------------------------------------- physics

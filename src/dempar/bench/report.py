@@ -84,6 +84,17 @@ def medians(result, key: str = "seconds") -> dict[str, dict[int, float]]:
     return out
 
 
+def balance_markdown(result) -> list[str]:
+    """The force phase's balance tables, from the threads' busy times (results that have them)."""
+    if not all("force_imbalance" in r and "force_busy_share" in r for r in result["rows"]):
+        return []
+    return ["## Force phase balance: busiest thread's busy time / the threads' mean (1.00: even; median)", "",
+            "Busy time leaves out the waits at barriers (`ParticleSystem.thread_timings`); waits for a lock or an atomic count as busy.", "",
+            method_table(result, medians(result, "force_imbalance"), fmt="{:.2f}"), "",
+            "## Force phase: the threads' mean busy time / the phase's time (the rest is waiting; median)", "",
+            method_table(result, medians(result, "force_busy_share"), fmt="{:.2f}"), ""]
+
+
 def speedups(result) -> dict[str, dict[int, float | None]]:
     """Table 4 derived from Table 3 (each method against its own baseline time)."""
     base_t = result["run"]["baseline_threads"]
@@ -300,6 +311,7 @@ def markdown(result) -> str:
             method_table(result, medians(result, "force_seconds")), "",
             "## Neighbour phase (rebuild checks + rebuilds), seconds (median)", "",
             method_table(result, medians(result, "neighbour_seconds")), "",
+            *balance_markdown(result),
             "## Spread of the repeats, (max - min) / median, %", "",
             method_table(result, _spread(result), fmt="{:.0f}"), ""]
     if result.get("model"):

@@ -259,7 +259,23 @@ def _time_one(warmed, method: str, t: int, steps: int) -> dict:
          "neighbour_builds": c.neighbour_builds - builds0, "foreign_cores": load,
          **_end_state(c)}
     s.update({f"{k}_seconds": float(v) for k, v in c.timings.items()})
+    s.update(_balance(c.thread_timings["force"], s.get("force_seconds")))
     return s
+
+
+def _balance(busy, phase_seconds: float | None) -> dict:
+    """Force-phase balance of one sample from the threads' busy seconds (waits left out).
+
+    ``force_imbalance``: the busiest thread against the mean (1.0: even);
+    ``force_busy_share``: the mean against the phase's time (the rest is waiting).
+    """
+    mean = float(sum(busy)) / len(busy) if len(busy) else 0.0
+    out = {"thread_force_busy": [float(b) for b in busy]}
+    if mean > 0:
+        out["force_imbalance"] = float(max(busy)) / mean
+    if mean > 0 and phase_seconds:
+        out["force_busy_share"] = mean / phase_seconds
+    return out
 
 
 def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int,
@@ -309,6 +325,9 @@ def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int,
         # external where the build keeps them apart)
         for key in sorted(k for k in ss[0] if k.endswith("_seconds")):
             row[key] = _stats([s[key] for s in ss])
+        for key in ("force_imbalance", "force_busy_share"):
+            if all(key in s for s in ss):
+                row[key] = _stats([s[key] for s in ss])
         last = ss[0]
         row.update({k: last[k] for k in ("contacts", "contacts_per_particle", "ke", "mean_z",
                                          "neighbour_builds")})
