@@ -145,15 +145,6 @@ cdef struct EntryBuf:
     char pad[72]
 
 
-cdef struct PrivBuf:
-    # private's buffer of one chunk: its bands' rows, band 1 then band 2, 3 doubles
-    # each; grown by the thread that fills it (first touch where it is used)
-    double *f
-    double *tq           # friction
-    Py_ssize_t cap       # doubles
-    char pad[40]         # one cache line per chunk
-
-
 cdef struct State:
     int n
     int friction
@@ -241,8 +232,9 @@ cdef struct State:
     int *rrow
     Py_ssize_t rcap
     int *band            # 4 T: chunk t buffers rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3]
-    PrivBuf *pb          # npb: chunk t's buffer of its bands' rows (private, T > 1)
-    int npb
+    double *pbuf         # T * 3n
+    double *ptq          # T * 3n (friction)
+    Py_ssize_t pcap
     int ncol
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
@@ -425,9 +417,6 @@ cdef struct Direct:
     double *BF
     double *BTQ
     int lo, hi
-    # buffered row k is BF[3 (k - sh1)] in the first band, BF[3 (k - sh2)] from b2
-    # on (the second band follows the first in the buffer)
-    int sh1, sh2, b2
 
 
 cdef struct Recorder:
@@ -474,8 +463,7 @@ cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
     if sink_t is Recorder:
         record(s, k, mode)
     else:
-        F = (s.F + 3 * <Py_ssize_t>k if shared else
-             s.BF + 3 * <Py_ssize_t>(k - (s.sh1 if k < s.b2 else s.sh2)))
+        F = (s.F if shared else s.BF) + 3 * <Py_ssize_t>k
         if mode == PLAIN:
             F[0] += sgn * p.fx
             F[1] += sgn * p.fy
@@ -485,8 +473,7 @@ cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
         else:
             dp_critical_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
         if model_t is Frictional:
-            TQ = (s.TQ + 3 * <Py_ssize_t>k if shared else
-                  s.BTQ + 3 * <Py_ssize_t>(k - (s.sh1 if k < s.b2 else s.sh2)))
+            TQ = (s.TQ if shared else s.BTQ) + 3 * <Py_ssize_t>k
             if mode == PLAIN:
                 TQ[0] -= rad * p.tx
                 TQ[1] -= rad * p.ty
@@ -819,7 +806,6 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
     Chunk t's buffer holds its two bands (private_band): the partners beyond its own rows.
     """
     cdef int t, h, k, lo, hi
-    cdef Py_ssize_t sh
     cdef double* B
     for t in range(T):
         for h in range(0, 4, 2):
@@ -828,17 +814,14 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
             if sink_t is Recorder:
                 for k in range(lo, hi):
                     record(s, k, PLAIN)
-            elif hi > lo:
-                # buffer index of row k: k - band start, after band 1's rows for band 2
-                sh = 3 * (<Py_ssize_t>st.band[4 * t + h]
-                          - (st.band[4 * t + 1] - st.band[4 * t] if h else 0))
-                B = st.pb[t].f
+            else:
+                B = st.pbuf + <Py_ssize_t>t * 3 * st.n
                 for k in range(3 * lo, 3 * hi):
-                    s.F[k] += B[k - sh]
+                    s.F[k] += B[k]
                 if model_t is Frictional:
-                    B = st.pb[t].tq
+                    B = st.ptq + <Py_ssize_t>t * 3 * st.n
                     for k in range(3 * lo, 3 * hi):
-                        s.TQ[k] += B[k - sh]
+                        s.TQ[k] += B[k]
 
 
 cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int ch,
@@ -874,18 +857,16 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
 # ---------------------------------------------------------------- force phase
 
 cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
-    """Zero chunk ch's buffer: its two bands of partners."""
-    cdef Py_ssize_t m = band_doubles(st, ch)
-    if m > 0:
-        memset(st.pb[ch].f, 0, m * sizeof(double))
-        if model_t is Frictional:
-            memset(st.pb[ch].tq, 0, m * sizeof(double))
-
-
-cdef inline Py_ssize_t band_doubles(const State* st, int t) noexcept nogil:
-    """Doubles in chunk t's buffer: 3 per row of its two bands."""
-    return 3 * (<Py_ssize_t>st.band[4 * t + 1] - st.band[4 * t]
-                + st.band[4 * t + 3] - st.band[4 * t + 2])
+    """Zero the part of chunk ch's buffer it writes: its two bands of partners."""
+    cdef int h
+    cdef Py_ssize_t lo, m
+    for h in range(0, 4, 2):
+        lo = <Py_ssize_t>ch * 3 * st.n + 3 * <Py_ssize_t>st.band[4 * ch + h]
+        m = 3 * (<Py_ssize_t>st.band[4 * ch + h + 1] - st.band[4 * ch + h])
+        if m > 0:
+            memset(st.pbuf + lo, 0, m * sizeof(double))
+            if model_t is Frictional:
+                memset(st.ptq + lo, 0, m * sizeof(double))
 
 
 cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int nth) noexcept nogil:
@@ -898,6 +879,7 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     cdef int* take
     cdef Direct d
     cdef Py_ssize_t lo, hi
+    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
     # busy time without the waits at this phase's inner barriers (LAMMPS's thread
     # timing breakdown measures the same): what a thread's imbalance is made of
     cdef double t0 = dp_now(), busy = 0.0
@@ -930,13 +912,11 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     elif method == PRIVATE:
         ch = tid
         while ch < T:
-            if T > 1:
+            if st.pbuf != NULL:
                 zero_private_bands(tag, st, ch)
-                d.BF = st.pb[ch].f
-                d.BTQ = st.pb[ch].tq
-                d.sh1 = st.band[4 * ch]
-                d.b2 = st.band[4 * ch + 2]
-                d.sh2 = st.band[4 * ch + 2] - (st.band[4 * ch + 1] - st.band[4 * ch])
+                d.BF = st.pbuf + <Py_ssize_t>ch * n3
+                if model_t is Frictional:
+                    d.BTQ = st.ptq + <Py_ssize_t>ch * n3
             d.lo = st.pc[ch]
             d.hi = st.pc[ch + 1]
             chunk_work(tag, &d, st, method, ch, T)
@@ -1461,8 +1441,7 @@ cdef void forget_capacities(State* st) noexcept nogil:
     st.hcap = 0
     st.fcap = 0
     st.rcap = 0
-    for t in range(st.npb):
-        st.pb[t].cap = 0
+    st.pcap = 0
     st.mcap = 0
     st.bcap = 0
     st.pT = -1
@@ -1932,13 +1911,13 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.roff[i] = st.roff[i - 1]
         st.roff[0] = 0
     elif method == PRIVATE:
-        if T > st.npb:
-            # the buffers themselves are grown by private_band, chunk by chunk
-            st.pb = <PrivBuf*>grow(st.pb, T * sizeof(PrivBuf), &st.err)
+        if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
+            st.pcap = <Py_ssize_t>T * 3 * n
+            st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
+            if st.friction:
+                st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
             if st.err == E_NOMEM:
                 return -1
-            memset(st.pb + st.npb, 0, (T - st.npb) * sizeof(PrivBuf))
-            st.npb = T
         return 2
     elif method == COLOUR:
         return -1 if colour_prepare(st, T) < 0 else 1
@@ -1946,7 +1925,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
     return 0
 
 
-cdef void private_band(State* st, int t, int T) noexcept nogil:
+cdef void private_band(State* st, int t) noexcept nogil:
     """Chunk t's bands: it writes its own rows pc[t]..pc[t+1] directly (no other
     chunk writes them before the reduction) and its partners beyond into its
     buffer, rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3].
@@ -1956,10 +1935,9 @@ cdef void private_band(State* st, int t, int T) noexcept nogil:
     the last layer through the wrap, at the far end of the rows; one band up to
     there would make the first chunk zero and reduce all rows between, about
     (T-1)/T of them, every step.  So the partners in the last layer form a second
-    band unless they adjoin the first.  The chunk's buffer holds just its bands'
-    rows, grown here by the thread that will fill it.
+    band unless they adjoin the first.
     """
-    cdef Py_ssize_t e, need
+    cdef Py_ssize_t e
     cdef int j, own = st.pc[t + 1], end = st.pc[t + 1]
     cdef int top = st.n, lo2 = st.n, hi2 = 0
     cdef int layer = st.nc[0] * st.nc[1]
@@ -1990,12 +1968,6 @@ cdef void private_band(State* st, int t, int T) noexcept nogil:
     st.band[4 * t + 1] = end
     st.band[4 * t + 2] = lo2
     st.band[4 * t + 3] = hi2
-    need = band_doubles(st, t)
-    if T > 1 and need > st.pb[t].cap:
-        st.pb[t].cap = need + need // 2 + 192
-        st.pb[t].f = <double*>grow(st.pb[t].f, st.pb[t].cap * sizeof(double), &st.err)
-        if st.friction:
-            st.pb[t].tq = <double*>grow(st.pb[t].tq, st.pb[t].cap * sizeof(double), &st.err)
 
 
 cdef void plan_finish(State* st, int method, int T, int r, int tid, int nth) noexcept nogil:
@@ -2012,7 +1984,7 @@ cdef void plan_finish(State* st, int method, int T, int r, int tid, int nth) noe
     elif r == 2:
         t = tid
         while t < T:
-            private_band(st, t, T)
+            private_band(st, t)
             t = t + nth
     if tid == 0:
         st.plan_version[method] = st.list_version
@@ -2023,7 +1995,7 @@ cdef int plan(State* st, int method, int T) noexcept nogil:
     cdef int r = plan_start(st, method, T)
     if r > 0:
         plan_finish(st, method, T, r, 0, 1)
-        r = -1 if st.err == E_NOMEM else 0
+        r = 0
     return r
 
 
@@ -2270,9 +2242,6 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
             # the O(entries) part of the plan by the whole team
             plan_finish(st, method, T, st.pfill, tid, nth)
             dp_barrier()
-            if st.err == E_NOMEM:
-                # a buffer the plan grows failed (every thread reads st.err past the barrier)
-                return 1
     if tid == 0:
         t2 = dp_now()
         st.t_neigh += t2 - t1
@@ -2372,10 +2341,6 @@ cdef class Engine:
             free(s.bufs[t].ci)
             free(s.bufs[t].co)
         free(s.bufs)
-        for t in range(s.npb):
-            free(s.pb[t].f)
-            free(s.pb[t].tq)
-        free(s.pb)
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
                   <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
@@ -2383,7 +2348,7 @@ cdef class Engine:
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
-                  <size_t>s.band, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
+                  <size_t>s.band, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
                   <size_t>s.coff, <size_t>s.cchunk, <size_t>s.ctake, <size_t>s.mrow, <size_t>s.ext,
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
