@@ -270,7 +270,7 @@ def _balance(busy, phase_seconds: float | None) -> dict:
     ``force_busy_share``: the mean against the phase's time (the rest is waiting).
     """
     mean = float(sum(busy)) / len(busy) if len(busy) else 0.0
-    out = {"thread_force_busy": [float(b) for b in busy]}
+    out = {}
     if mean > 0:
         out["force_imbalance"] = float(max(busy)) / mean
     if mean > 0 and phase_seconds:
