@@ -158,6 +158,14 @@ def test_restart_errors(tmp_path, capsys):
     assert "not both" in capsys.readouterr().err
 
 
+def test_bad_threads_are_refused_before_the_run(tmp_path, capsys):
+    """With steps = 0 nothing steps, and -5 threads used to be saved in the checkpoint."""
+    scene = small_scene(tmp_path, steps=0, vtk=0)
+    assert cli.main(["run", str(scene), "--threads", "-5", "--out", str(tmp_path / "o")]) == 2
+    assert "--threads" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "checkpoint.npz").exists()
+
+
 def test_bad_scene_is_one_clear_line(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(small_scene(tmp_path).read_text().replace("jitter", "jiter"))

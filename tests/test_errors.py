@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 import dempar
+import dempar.reference
+import dempar.schedule
 from dempar import Box, ContactModel, ParticleSystem, Periodic, SimulationError, Walls
 
 C = ContactModel(2000.0, 50.0)
@@ -34,6 +36,10 @@ def make(**kw):
     (dict(skin=0.0), ["skin"]),
     (dict(box=Box(x=Periodic(0.0, 2.0))), ["box.x", "periodic length"]),
     (dict(positions=[[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]]), ["overlap", "0 and 1"]),
+    # m_i m_j / (m_i + m_j) would overflow to inf and give NaN forces
+    (dict(masses=[1e160, 1e160]), ["masses[0]", "rescale"]),
+    (dict(radii=[0.5, 1e-80]), ["radii[1]", "rescale"]),
+    (dict(gravity=(0.0, 0.0, 0.0, -1.0)), ["gravity", "3 components"]),
 ])
 def test_bad_construction(kw, words):
     with pytest.raises(ValueError) as e:
@@ -56,6 +62,15 @@ def test_bad_contact_model():
     (lambda s: s.step(-1), ["steps"]),
     (lambda s: s.compute_forces("nope"), ["method"]),
     (lambda s: setattr(s, "velocities", np.zeros((3, 3))), ["velocities", "rows"]),
+    (lambda s: s.step(1, method="unprotected"), ["unprotected", "races"]),
+    (lambda s: setattr(s, "positions", [[0.5, 0.5, -0.3], [1.6, 0.5, 0.5]]),
+     ["positions[0, 2]", "below", "z wall"]),
+    (lambda s: setattr(s, "positions", [[0.5, 0.5, 0.5], [0.6, 0.5, 0.5]]),
+     ["overlap", "not changed"]),
+    (lambda s: dempar.schedule.record(s, "private", 0), ["chunks", "0"]),
+    (lambda s: dempar.schedule.speedup_bound(s, "multicolour", -1), ["threads", "-1"]),
+    (lambda s: s.engine.compute_forces(42, 1), ["method code", "42"]),
+    (lambda s: s.engine.run(1, 4, 0), ["threads", "0"]),
 ])
 def test_bad_calls_change_nothing(call, words):
     s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])
@@ -203,4 +218,147 @@ for k in range(growths + 1):
             ref = dempar.reference.forces(s)[0]
             assert np.abs(f - ref).max() <= 1e-9 * np.abs(ref).max(), (k, m)
 assert raised == growths, (raised, growths)
+""")
+
+
+@pytest.mark.parametrize("box", [
+    "Box(x=Periodic(0.0, 3e9))",                                   # 2.3e9 cells on one axis
+    "Box(Periodic(0, 2000.0), Periodic(0, 2000.0), Periodic(0, 2000.0))",  # 3.6e9 cells
+])
+def test_periodic_box_far_larger_than_the_spheres_is_simulated(box):
+    """Cell counts of periodic axes overflowed an int (segfault); they are capped
+    like open axes', with wider cells."""
+    _survives(f"""
+import numpy as np, dempar.reference as R
+from dempar import ParticleSystem, Box, Periodic, ContactModel
+s = ParticleSystem([[1, 1, 1], [1.95, 1, 1]], [0.5, 0.5], [1, 1], box={box},
+                   contact=ContactModel(2000.0, 50.0), dt=1e-3)
+(nx, ny, nz), _, _ = s.engine.grid()
+assert nx * ny * nz <= 8 * s.n + 4096
+f = s.compute_forces("private", 2)
+assert np.allclose(f, R.forces(s)[0], rtol=1e-12, atol=0) and f[0, 0] < 0
+s.step(10)
+""")
+
+
+def test_periodic_coordinates_far_outside_the_box_are_wrapped():
+    """A coordinate several box lengths out was shifted by one length only: below
+    the box it was clamped to lo, above it stayed outside and its contacts were
+    missed.  Through the setter and through a very fast sphere."""
+    L = 8.0
+    box = Box(Periodic(0, L), Periodic(0, L), Periodic(0, L))
+    s = ParticleSystem([[1.0, 1, 1], [5, 5, 5]], [0.5, 0.5], [1, 1], box=box, contact=C, dt=1e-3)
+    s.positions = [[1.0, 1, 1], [1.9 + 10 * L, 1, 1 - 3 * L]]
+    assert np.allclose(s.positions[1], [1.9, 1, 1])
+    assert s.contacts() == 1
+    f = s.compute_forces("private", 2)
+    assert np.allclose(f, dempar.reference.forces(s)[0], rtol=1e-9, atol=0) and f[0, 0] < 0
+    # 9 length units in one step (dt 1e-3) against a box of 8
+    s = ParticleSystem([[1.0, 1, 1], [5, 5, 5]], [0.5, 0.5], [1, 1], [[-9000.0, 0, 0], [0, 0, 0]],
+                       box=box, contact=C, dt=1e-3)
+    s.step(3)
+    assert s.positions[0, 0] == pytest.approx((1.0 - 27.0) % L)
+
+
+def test_positions_on_a_periodic_axis_stay_below_hi():
+    """lo + (x - lo) mod L rounds up to hi for x a hair below lo."""
+    box = Box(Periodic(0, 8.0), Periodic(0, 8.0), Periodic(0, 8.0))
+    s = ParticleSystem([[1e-17, 4, 4], [4, 2, 4]], [0.5, 0.5], [1, 1], [[-1.1e-13, 0, 0], [0, 0, 0]],
+                       box=box, contact=C, dt=1e-3)
+    s.step(1)
+    assert s.engine.state_arrays()["x"][:, 0].min() < 0      # not wrapped until a rebuild
+    assert ((s.positions >= 0.0) & (s.positions < 8.0)).all()
+
+
+def test_refused_positions_leave_the_run_bit_for_bit():
+    """An overlapping assignment is found by the list build, after the copy: the
+    state before it (arrays, list, order) is put back, so the run goes on as if the
+    assignment had not been tried."""
+    a = dempar.settle(6, 4)
+    a.step(300, "private", 2)
+    b = a.copy()
+    x = a.positions
+    x[7] = x[3]
+    with pytest.raises(ValueError, match="not changed"):
+        a.positions = x
+    assert a.neighbour_builds >= 1
+    for s in (a, b):
+        s.step(200, "private", 2)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)
+
+
+def test_compute_forces_is_a_query():
+    """It used to replace the forces the next half-kick uses (its dashpot sees the
+    full-step velocities, a step's the half-step ones), changing the trajectory."""
+    a = dempar.settle(6, 4)
+    a.step(300, "private", 1)
+    b = a.copy()
+    before = a.forces
+    f = a.compute_forces("multicolour", 2)
+    assert not np.array_equal(f, before)         # the dashpot term differs
+    assert np.array_equal(a.forces, f)           # on show until the next step
+    c = a.copy()                                 # a checkpoint taken now continues as b
+    for s in (a, b, c):
+        s.step(200, "private", 1)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)
+    assert np.array_equal(c.positions, b.positions)
+
+
+def test_read_only_arrays_are_accepted():
+    x = np.array([[0.5, 0.5, 0.5], [1.6, 0.5, 0.5]])
+    x.flags.writeable = False
+    s = make(positions=x)
+    s.positions = x
+    s.velocities = np.zeros((2, 3))[:, :]
+    v = np.ones((2, 3))
+    v.flags.writeable = False
+    s.velocities = v
+    state = {k: np.asarray(val) for k, val in s.get_state().items()}
+    for val in state.values():
+        val.flags.writeable = False
+    ParticleSystem.from_state(state).step(2)
+    assert not x.flags.writeable and x[1, 0] == 1.6
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("steps", -4, ["steps", "-4"]),
+    ("contact", [2000.0, 50.0], ["contact", "4"]),
+    ("dt", [0.001, 0.002], ["dt"]),
+    ("ids", [[0, 1]], ["ids", "shape"]),
+])
+def test_tampered_state_is_refused(key, value, words):
+    state = make().get_state()
+    state[key] = value
+    with pytest.raises(ValueError) as e:
+        ParticleSystem.from_state(state)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_state_outside_its_walls_is_refused():
+    state = make().get_state()
+    state["x"] = state["x"].copy()
+    state["x"][0, 2] = -1.0
+    with pytest.raises(ValueError, match="below the z wall"):
+        ParticleSystem.from_state(state)
+
+
+def test_two_python_threads_on_one_system_take_turns():
+    """The kernels release the GIL; two threads' calls on one system ran at once on
+    one state (segfaults, spurious overlaps).  They are serialised: the result is
+    that of the same steps made in one thread."""
+    _survives("""
+import threading, numpy as np, dempar
+s = dempar.random_dense(2000, seed=5, skin=0.02)
+ref = s.copy()
+def worker():
+    for _ in range(100):
+        s.step(5, "private", 1)
+        s.positions, s.kinetic_energy()
+ts = [threading.Thread(target=worker) for _ in range(2)]
+for t in ts: t.start()
+for t in ts: t.join()
+ref.step(1000, "private", 1)
+assert s.steps_done == 1000
+assert np.array_equal(s.positions, ref.positions), "serialised steps differ from one thread's"
 """)

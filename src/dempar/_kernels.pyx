@@ -52,7 +52,7 @@ angular arrays and its pair loop contains no tangential terms.
 
 cimport cython
 from cython.parallel cimport parallel, prange
-from libc.math cimport sqrt, fabs, floor, INFINITY
+from libc.math cimport sqrt, fabs, floor, fmin, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
@@ -1587,35 +1587,52 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
 
     ext holds the particles' lower (0..2) and upper (3..5) extent per axis.
     """
-    cdef int a, i, n = st.n
-    cdef double mn, mx, extent, cells = 1.0
+    cdef int a, i, b, n = st.n
+    cdef double mn, mx, extent, want, cells = 1.0
     cdef int total
     for a in range(3):
         if st.periodic[a]:
             st.clo[a] = st.lo[a]
-            st.nc[a] = <int>floor(st.L[a] / st.edge)
+            # counts are capped in double first: a huge box would overflow the int
+            want = fmin(floor(st.L[a] / st.edge), st.max_cells)
+            st.nc[a] = <int>want
             # multicolour needs an even count (or exactly 3, coloured mod 3)
             if st.nc[a] > 3 and st.nc[a] % 2 == 1:
                 st.nc[a] -= 1
-            st.cw[a] = st.L[a] / st.nc[a]
         else:
             mn = ext[a]; mx = ext[3 + a]
             if n == 0:
                 mn = 0.0; mx = 0.0
             extent = mx - mn
             st.clo[a] = mn
-            st.nc[a] = <int>floor(extent / st.edge)
-            if st.nc[a] < 1:
-                st.nc[a] = 1
-            st.cw[a] = extent / st.nc[a] if extent > 0 else st.edge
+            want = fmin(floor(extent / st.edge), st.max_cells)
+            st.nc[a] = <int>want if want >= 1.0 else 1
         cells = cells * st.nc[a]
-    # a far-flung particle on an open axis must not blow up memory: widen cells
+    # a far-flung particle on an open axis, or a periodic box much larger than the
+    # spheres, must not blow up memory: widen the cells of the axis with the most
+    while cells > st.max_cells:
+        b = -1
+        for a in range(3):
+            if st.nc[a] > (3 if st.periodic[a] else 1) and (b < 0 or st.nc[a] > st.nc[b]):
+                b = a
+        if b < 0:
+            break
+        cells = cells / st.nc[b]
+        if st.periodic[b]:
+            st.nc[b] = st.nc[b] // 2
+            if st.nc[b] > 3 and st.nc[b] % 2 == 1:
+                st.nc[b] -= 1
+            if st.nc[b] < 3:
+                st.nc[b] = 3
+        else:
+            st.nc[b] = (st.nc[b] + 1) // 2
+        cells = cells * st.nc[b]
     for a in range(3):
-        while (not st.periodic[a]) and cells > st.max_cells and st.nc[a] > 1:
-            cells = cells / st.nc[a]
-            st.nc[a] = (st.nc[a] + 1) // 2
-            st.cw[a] = st.cw[a] * 2.0
-            cells = cells * st.nc[a]
+        if st.periodic[a]:
+            st.cw[a] = st.L[a] / st.nc[a]
+        else:
+            extent = (ext[3 + a] - ext[a]) if n else 0.0
+            st.cw[a] = extent / st.nc[a] if extent > 0 else st.edge
     total = st.nc[0] * st.nc[1] * st.nc[2]
     if total + 1 > st.ccap:
         st.ccap = total + 1
@@ -1664,8 +1681,11 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
                     st.x[3*i+a] += st.L[a]
                 if st.x[3*i+a] >= st.hi[a]:
                     st.x[3*i+a] -= st.L[a]
-                if st.x[3*i+a] < st.lo[a]:
-                    st.x[3*i+a] = st.lo[a]
+                if st.x[3*i+a] < st.lo[a] or st.x[3*i+a] >= st.hi[a]:
+                    # more than a box length out (a setter, or a very fast sphere)
+                    st.x[3*i+a] -= st.L[a] * floor((st.x[3*i+a] - st.lo[a]) / st.L[a])
+                    if st.x[3*i+a] >= st.hi[a] or st.x[3*i+a] < st.lo[a]:
+                        st.x[3*i+a] = st.lo[a]
             else:
                 if st.x[3*i+a] < mn[a]: mn[a] = st.x[3*i+a]
                 if st.x[3*i+a] > mx[a]: mx[a] = st.x[3*i+a]
@@ -2327,6 +2347,8 @@ cdef class Engine:
     the caller's order (``ids`` maps internal rows to caller rows).
     """
     cdef State st
+    # set while a call runs without the GIL: another Python thread must not touch st
+    cdef int busy
 
     def __cinit__(self):
         memset(&self.st, 0, sizeof(State))
@@ -2361,6 +2383,9 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
         cdef double rmax = 0.0
+        if (x.shape[1] != 3 or v.shape[0] != n or v.shape[1] != 3 or radius.shape[0] != n
+                or mass.shape[0] != n or len(periodic) != 3 or len(gravity) != 3):
+            raise ValueError("Engine: x, v must be (n, 3), radius and mass (n,), axes and gravity 3 long")
         cdef double[:, ::1] om
         cdef Py_ssize_t m
         s.n = n
@@ -2432,6 +2457,8 @@ cdef class Engine:
             s.ids[i] = i
         if s.friction:
             om = omega
+            if om.shape[0] != n or om.shape[1] != 3:
+                raise ValueError("Engine: omega must be (n, 3)")
             if n:
                 memcpy(s.om, &om[0, 0], 3 * n * sizeof(double))
                 memset(s.tq, 0, 3 * n * sizeof(double))
@@ -2441,6 +2468,22 @@ cdef class Engine:
         self._check_error()
 
     # ------------------------------------------------------------ internals
+
+    cdef int _enter(self, bint hold=False, int method=CRITICAL, int threads=1) except -1:
+        """Refuse a call while another thread's call runs; check method and thread count.
+
+        With ``hold`` the caller is about to release the GIL and must clear busy.
+        """
+        if self.busy:
+            raise RuntimeError("dempar: this system is in use by a call from another thread; "
+                               "calls on one system must not overlap (ParticleSystem serialises them)")
+        if not (CRITICAL <= method <= UNPROTECTED):
+            raise ValueError(f"method code must be {CRITICAL}..{UNPROTECTED}, got {method}")
+        if not (1 <= threads <= 1024):
+            raise ValueError(f"threads must be 1..1024, got {threads}")
+        if hold:
+            self.busy = 1
+        return 0
 
     def _check_error(self):
         """Raise MemoryError for allocation failures; other errors are returned by pop_error()."""
@@ -2459,6 +2502,7 @@ cdef class Engine:
         For overlaps a, b are the caller ids of the pair; for escapes a is the caller
         id and b the axis; for non-finite states a is the caller id.
         """
+        self._enter()
         cdef State* s = &self.st
         code = s.err
         if code == E_NONE:
@@ -2481,8 +2525,10 @@ cdef class Engine:
             o[self.st.ids[i], 2] = p[3*i+2]
         return out
 
-    cdef void _set3(self, double* p, double[:, ::1] val):
+    cdef int _set3(self, double* p, double[:, ::1] val) except -1:
         cdef int i
+        if val.shape[0] != self.st.n or val.shape[1] != 3:
+            raise ValueError(f"expected shape ({self.st.n}, 3), got ({val.shape[0]}, {val.shape[1]})")
         for i in range(self.st.n):
             p[3*i] = val[self.st.ids[i], 0]
             p[3*i+1] = val[self.st.ids[i], 1]
@@ -2500,38 +2546,68 @@ cdef class Engine:
 
     def positions(self):
         """(n, 3) positions in caller order, periodic axes wrapped into [lo, hi)."""
+        self._enter()
         out = self._get3(self.st.x)
         for a in range(3):
             if self.st.periodic[a]:
-                out[:, a] = self.st.lo[a] + np.mod(out[:, a] - self.st.lo[a], self.st.L[a])
+                w = self.st.lo[a] + np.mod(out[:, a] - self.st.lo[a], self.st.L[a])
+                # a hair below lo rounds up to hi: that is lo
+                w[w >= self.st.hi[a]] = self.st.lo[a]
+                out[:, a] = w
         return out
 
     def velocities(self):
+        self._enter()
         return self._get3(self.st.v)
 
     def forces(self):
+        self._enter()
         return self._get3(self.st.f)
 
     def angular_velocities(self):
+        self._enter()
         return self._get3(self.st.om) if self.st.friction else None
 
     def torques(self):
+        self._enter()
         return self._get3(self.st.tq) if self.st.friction else None
 
+    def set_forces(self, double[:, ::1] f, tq=None):
+        """Overwrite the stored forces (and torques, with friction), caller order.
+
+        These are what the next step's first half-kick uses.
+        """
+        self._enter()
+        self._set3(self.st.f, f)
+        if self.st.tq != NULL:
+            if tq is None:
+                raise ValueError("set_forces: a frictional system needs its torques too")
+            self._set3(self.st.tq, tq)
+
     def set_velocities(self, double[:, ::1] v):
+        self._enter()
         self._set3(self.st.v, v)
 
     def set_angular_velocities(self, double[:, ::1] w):
+        self._enter()
+        if self.st.om == NULL:
+            raise ValueError("angular velocities: a frictionless system carries no rotation")
         self._set3(self.st.om, w)
 
     def set_positions(self, double[:, ::1] x):
+        self._enter()
         self._set3(self.st.x, x)
-        with nogil:
-            rebuild(&self.st, 1)
+        self.busy = 1
+        try:
+            with nogil:
+                rebuild(&self.st, 1)
+        finally:
+            self.busy = 0
         self._check_error()
 
     def rotation_state_bytes(self):
         """Bytes held for angular velocities and torques (0 without friction)."""
+        self._enter()
         return 2 * 3 * 8 * self.st.n if self.st.om != NULL else 0
 
     def state_arrays(self):
@@ -2540,6 +2616,7 @@ cdef class Engine:
         Keys: x, v, f, x0 (positions at the last list build), radius, mass, ids, and
         omega, torque with friction.
         """
+        self._enter()
         cdef State* s = &self.st
         n = s.n
         d = {}
@@ -2564,10 +2641,11 @@ cdef class Engine:
         The engine must have been built from ``d["x0"]`` in the same order, so that
         its cell order and neighbour list are those of the saved run.
         """
+        self._enter()
         cdef State* s = &self.st
         cdef int n = s.n
-        cdef double[:, ::1] a
-        cdef int64_t[::1] ids = np.ascontiguousarray(d["ids"], dtype=np.int64)
+        cdef const double[:, ::1] a
+        cdef const int64_t[::1] ids = np.ascontiguousarray(d["ids"], dtype=np.int64)
         names = [("x", <size_t>s.x), ("v", <size_t>s.v), ("f", <size_t>s.f)]
         if s.friction:
             names += [("omega", <size_t>s.om), ("torque", <size_t>s.tq)]
@@ -2589,11 +2667,15 @@ cdef class Engine:
         cdef int done = 0, rc
         cdef Frictionless* a = NULL
         cdef Frictional* b = NULL
-        with nogil:
-            if self.st.friction:
-                rc = run_steps(b, &self.st, nsteps, method, threads, &done)
-            else:
-                rc = run_steps(a, &self.st, nsteps, method, threads, &done)
+        self._enter(True, method, threads)
+        try:
+            with nogil:
+                if self.st.friction:
+                    rc = run_steps(b, &self.st, nsteps, method, threads, &done)
+                else:
+                    rc = run_steps(a, &self.st, nsteps, method, threads, &done)
+        finally:
+            self.busy = 0
         self._check_error()
         return done
 
@@ -2601,17 +2683,25 @@ cdef class Engine:
         """Rebuild the list if needed and evaluate all forces for the current state."""
         cdef Frictionless* a = NULL
         cdef Frictional* b = NULL
-        with nogil:
-            if self.st.friction:
-                forces_now(b, &self.st, method, threads)
-            else:
-                forces_now(a, &self.st, method, threads)
+        self._enter(True, method, threads)
+        try:
+            with nogil:
+                if self.st.friction:
+                    forces_now(b, &self.st, method, threads)
+                else:
+                    forces_now(a, &self.st, method, threads)
+        finally:
+            self.busy = 0
         self._check_error()
 
     def rebuild(self, int threads=1):
         """Force a neighbour-list rebuild now (reorders the internal arrays)."""
-        with nogil:
-            rebuild(&self.st, threads)
+        self._enter(True, CRITICAL, threads)
+        try:
+            with nogil:
+                rebuild(&self.st, threads)
+        finally:
+            self.busy = 0
         self._check_error()
 
     def contacts(self):
@@ -2622,32 +2712,38 @@ cdef class Engine:
         cdef entry_t code
         cdef double dx, dy, dz, rs, d, del1, del2
         cdef long long npair = 0, nwall = 0
-        with nogil:
-            for i in range(s.n):
-                for e in range(s.seg[8*i], s.seg[8*i + 8]):
-                    j = s.hent[e] >> 5
-                    code = s.hent[e] & 31
-                    dx = s.x[3*i] - s.x[3*j] - s.shift[3*code]
-                    dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
-                    dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
-                    rs = s.rad[i] + s.rad[j]
-                    if dx*dx + dy*dy + dz*dz < rs * rs:
-                        npair += 1
-                for a in range(3):
-                    if s.has_lo[a] or s.has_hi[a]:
-                        del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
-                        del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
-                        d = del1 if del1 < del2 else del2
-                        if d * d <= s.rad[i] * s.rad[i]:
-                            nwall += 1
+        self._enter(True)
+        try:
+            with nogil:
+                for i in range(s.n):
+                    for e in range(s.seg[8*i], s.seg[8*i + 8]):
+                        j = s.hent[e] >> 5
+                        code = s.hent[e] & 31
+                        dx = s.x[3*i] - s.x[3*j] - s.shift[3*code]
+                        dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
+                        dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
+                        rs = s.rad[i] + s.rad[j]
+                        if dx*dx + dy*dy + dz*dz < rs * rs:
+                            npair += 1
+                    for a in range(3):
+                        if s.has_lo[a] or s.has_hi[a]:
+                            del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
+                            del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
+                            d = del1 if del1 < del2 else del2
+                            if d * d <= s.rad[i] * s.rad[i]:
+                                nwall += 1
+        finally:
+            self.busy = 0
         return int(npair), int(nwall)
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""
+        self._enter()
         return {"integrate": self.st.t_integrate, "neighbour": self.st.t_neigh,
                 "force": self.st.t_force}
 
     def reset_timings(self):
+        self._enter()
         self.st.t_integrate = 0.0
         self.st.t_neigh = 0.0
         self.st.t_force = 0.0
@@ -2659,6 +2755,7 @@ cdef class Engine:
         A dict of arrays, one entry per thread: ``force`` (the pair loop and its
         accumulation) and ``integrate`` (drift, walls, gravity and kicks).
         """
+        self._enter()
         cdef int t, T = self.st.threads_used if self.st.threads_used > 0 else 1
         return {"force": np.array([self.st.tbusy[8 * t] for t in range(T)]),
                 "integrate": np.array([self.st.tbusy[8 * t + 1] for t in range(T)])}
@@ -2666,21 +2763,30 @@ cdef class Engine:
     @property
     def threads_used(self):
         """Threads the OpenMP runtime gave the last force region."""
+        self._enter()
         return self.st.threads_used
 
     @property
     def builds(self):
         """Neighbour-list builds so far."""
+        self._enter()
         return self.st.nbuild
+
+    def add_builds(self, int k):
+        """Add k to the rebuild counter (a system restored after a refused change keeps its count)."""
+        self._enter()
+        self.st.nbuild += k
 
     def grid(self):
         """Current cell grid: counts per axis, lower corner, cell widths."""
+        self._enter()
         return ((self.st.nc[0], self.st.nc[1], self.st.nc[2]),
                 (self.st.clo[0], self.st.clo[1], self.st.clo[2]),
                 (self.st.cw[0], self.st.cw[1], self.st.cw[2]))
 
     def half_list(self):
         """(i, j, image code) of every half-list entry, internal indices, plus cell_of."""
+        self._enter()
         cdef State* s = &self.st
         cdef Py_ssize_t total = s.seg[8 * s.n] if s.n else 0, e
         cdef int i
@@ -2713,31 +2819,35 @@ cdef class Engine:
         memset(&r, 0, sizeof(Recorder))
         r.n = st.n
         r.hi = st.n
-        with nogil:
-            if plan(st, method, T) == 0:
-                if method == COLOUR:
-                    # pieces, not chunks: any thread may run any piece of a colour
-                    for k in range(st.ncol):
-                        r.cur_phase = k
-                        for ch in range(PIECES * T):
-                            r.cur_chunk = ch
-                            colour_piece(tag, &r, st, k, ch, T)
-                else:
-                    for ch in range(T):
-                        r.cur_chunk = ch
-                        if method == PRIVATE:
-                            r.buf = 1 + ch
-                            r.lo = st.pc[ch]
-                            r.hi = st.pc[ch + 1]
-                        chunk_work(tag, &r, st, method, ch, T)
-                    r.lo = 0
-                    r.hi = st.n
-                    if method == PRIVATE and T > 1:
-                        r.cur_phase = 1
-                        r.buf = 0
+        self._enter(True, method, T)
+        try:
+            with nogil:
+                if plan(st, method, T) == 0:
+                    if method == COLOUR:
+                        # pieces, not chunks: any thread may run any piece of a colour
+                        for k in range(st.ncol):
+                            r.cur_phase = k
+                            for ch in range(PIECES * T):
+                                r.cur_chunk = ch
+                                colour_piece(tag, &r, st, k, ch, T)
+                    else:
                         for ch in range(T):
                             r.cur_chunk = ch
-                            reduce_private(tag, &r, st, st.pc[ch], st.pc[ch + 1], T)
+                            if method == PRIVATE:
+                                r.buf = 1 + ch
+                                r.lo = st.pc[ch]
+                                r.hi = st.pc[ch + 1]
+                            chunk_work(tag, &r, st, method, ch, T)
+                        r.lo = 0
+                        r.hi = st.n
+                        if method == PRIVATE and T > 1:
+                            r.cur_phase = 1
+                            r.buf = 0
+                            for ch in range(T):
+                                r.cur_chunk = ch
+                                reduce_private(tag, &r, st, st.pc[ch], st.pc[ch + 1], T)
+        finally:
+            self.busy = 0
         self._check_error()
         try:
             if r.err:
@@ -2754,6 +2864,17 @@ cdef class Engine:
         finally:
             free(r.loc); free(r.chunk); free(r.phase); free(r.mode)
 
+    cdef int _plan(self, int method, int T) except -1:
+        """Make method's plan for T chunks (for the schedule tools)."""
+        self._enter(True, method, T)
+        try:
+            with nogil:
+                plan(&self.st, method, T)
+        finally:
+            self.busy = 0
+        self._check_error()
+        return 0
+
     def chunk_work_counts(self, int method, int T):
         """Pair entries per chunk (and per colour for multicolour) for the schedule model.
 
@@ -2762,9 +2883,7 @@ cdef class Engine:
         cdef State* st = &self.st
         cdef int ch, k
         cdef int64_t[:, ::1] w
-        with nogil:
-            plan(st, method, T)
-        self._check_error()
+        self._plan(method, T)
         if method == COLOUR:
             out = np.zeros((st.ncol, T), dtype=np.int64)
             w = out
@@ -2793,9 +2912,7 @@ cdef class Engine:
         """
         cdef State* st = &self.st
         cdef int t, h
-        with nogil:
-            plan(st, PRIVATE, T)
-        self._check_error()
+        self._plan(PRIVATE, T)
         out = np.zeros((T, 2, 2), dtype=np.int64)
         for t in range(T):
             for h in range(4):
@@ -2807,9 +2924,7 @@ cdef class Engine:
         cdef State* st = &self.st
         cdef int i, j
         cdef Py_ssize_t e, locked = 0
-        with nogil:
-            plan(st, BOUNDARY, T)
-        self._check_error()
+        self._plan(BOUNDARY, T)
         for i in range(st.n):
             for e in range(st.seg[8*i], st.seg[8*i + 8]):
                 j = st.hent[e] >> 5

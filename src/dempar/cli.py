@@ -36,6 +36,7 @@ from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, VTKSeries, _se
                      load_checkpoint, save_checkpoint, write_series)
 from .scenefile import RunSettings, Scene, SceneError, load_scene
 from .system import ParticleSystem, SimulationError, method_name
+from .threads import resolve_threads
 
 __all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]
 
@@ -255,6 +256,10 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         except ValueError as exc:
             raise CLIError(str(exc)) from None
     if threads is not None:
+        try:
+            resolve_threads(threads)
+        except ValueError as exc:
+            raise CLIError(f"--threads: {exc}") from None
         settings.threads = threads
     if plot is not None:
         settings.plot = plot

@@ -764,22 +764,20 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
 
     run = top.table("run") or _Table(ctx, ("run",), {})
     t_c = contact.contact_time(0.5 * float(mass.min()))
-    limit = t_c / 10.0
-    if contact.gamma_n > 0:
-        limit = min(limit, 1.0 / contact.gamma_n)
+    limit = contact.max_stable_dt(float(mass.min()))
     if run.has("dt") and run.has("steps_per_contact"):
         run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
     if run.has("dt"):
         dt = run.number("dt", lo=0, lo_open=True)
         if dt > limit:
             raise run.err("dt", f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time "
-                          f"{t_c:.4g} / 10 of the stiffest contact, or 1 / gamma_n)")
+                          f"{t_c:.4g} / 10 of the stiffest contact, or 0.25 / gamma_n)")
     else:
         spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
         dt = t_c / spc
         if dt > limit:
             raise run.err("steps_per_contact", f"gives dt = {dt:.4g}, above the stable limit "
-                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 1/gamma_n)")
+                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n)")
     if run.exactly_one("steps", "duration") == "steps":
         steps = run.integer("steps", lo=0)
     else:

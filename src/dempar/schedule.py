@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .system import METHODS, ParticleSystem, _method_code
+from .system import ParticleSystem, _method_code, method_name
 
 PLAIN, ATOMIC, LOCKED = 0, 1, 2
 
@@ -36,9 +36,17 @@ class Conflicts:
         return self.loc.size > 0
 
 
+def _count(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= 1024:
+        raise ValueError(f"{name} must be an integer in 1..1024, got {value!r}")
+    return int(value)
+
+
 def record(system: ParticleSystem, method: str, chunks: int) -> dict[str, np.ndarray]:
     """Every force write of ``method`` on ``chunks`` chunks for the current neighbour list."""
-    return system.engine.schedule(_method_code(method), int(chunks))
+    code, chunks = _method_code(method, racy_ok=True), _count("chunks", chunks)
+    with system._lock:
+        return system.engine.schedule(code, chunks)
 
 
 def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
@@ -82,9 +90,9 @@ def naive_colouring(system: ParticleSystem) -> dict[str, np.ndarray]:
     cells and itself, with action-reaction; cells of one parity colour run
     together.  ``find_conflicts`` must flag it (see docs/methods.md for why).
     """
-    eng = system.engine
-    i, j, _, cell_of = eng.half_list()
-    (nx, ny, nz), _, _ = eng.grid()
+    with system._lock:
+        i, j, _, cell_of = system.engine.half_list()
+        (nx, ny, nz), _, _ = system.engine.grid()
     nc = np.array([nx, ny, nz])
     p, q = cell_of[i], cell_of[j]
 
@@ -118,16 +126,17 @@ def speedup_bound(system: ParticleSystem, method: str, threads: int,
     ignores memory bandwidth, lock latency and fork/join costs: it is a model of
     the schedule, not a prediction of seconds.
     """
-    code = _method_code(method)
-    eng = system.engine
-    one = eng.chunk_work_counts(code, 1).sum()
-    if one == 0:
-        return 1.0
-    work = eng.chunk_work_counts(code, int(threads))
-    span = float(work.max(axis=1).sum())
-    name = method if method in METHODS else method
-    if name == "critical":
-        span = max(span, lock_cost * float(work.sum()))
-    elif name == "critical-boundary":
-        span = max(span, lock_cost * eng.locked_fraction(int(threads)) * float(work.sum()))
+    code, threads = _method_code(method, racy_ok=True), _count("threads", threads)
+    name = method_name(method)
+    with system._lock:
+        eng = system.engine
+        one = eng.chunk_work_counts(code, 1).sum()
+        if one == 0:
+            return 1.0
+        work = eng.chunk_work_counts(code, threads)
+        span = float(work.max(axis=1).sum())
+        if name == "critical":
+            span = max(span, lock_cost * float(work.sum()))
+        elif name == "critical-boundary":
+            span = max(span, lock_cost * eng.locked_fraction(threads) * float(work.sum()))
     return float(one) / span if span > 0 else float(threads)

@@ -8,7 +8,9 @@ so a scene run in both codes is the same computation.
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass
 from typing import Union
 
@@ -55,8 +57,12 @@ def method_name(method: Union[str, int]) -> str:
     return key
 
 
-def _method_code(method: Union[str, int]) -> int:
-    return _CODES[method_name(method)]
+def _method_code(method: Union[str, int], racy_ok: bool = False) -> int:
+    name = method_name(method)
+    if name == "unprotected" and not racy_ok:
+        raise ValueError("method: 'unprotected' races on purpose (it exists to show that the race "
+                         f"checks catch it); choose one of {', '.join(METHODS)}")
+    return _CODES[name]
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,18 @@ class ContactModel:
             return math.pi / math.sqrt(w0sq - beta * beta)
         return math.pi / math.sqrt(w0sq)
 
+    def max_stable_dt(self, min_mass: float) -> float:
+        """Largest accepted time step for particles of at least ``min_mass``.
+
+        min(t_c / 10, 0.25 / gamma_n), with ``t_c`` the contact time of the stiffest
+        contact (effective mass half the lightest particle's); see
+        :meth:`ParticleSystem.max_stable_dt`.
+        """
+        limit = self.contact_time(0.5 * float(min_mass)) / 10.0
+        if self.gamma_n > 0:
+            limit = min(limit, 0.25 / self.gamma_n)
+        return limit
+
     def restitution(self, m_eff: float) -> float:
         """Normal coefficient of restitution exp(-pi beta / omega_d) (0 when overdamped)."""
         w0sq = self.kn / m_eff
@@ -172,6 +190,9 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.n
         arr = np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: cannot be read as an array of floats") from None
+    if not arr.flags.writeable:
+        # the kernels take writable buffers; a read-only input is copied, never changed
+        arr = arr.copy()
     if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
         want = "(N, 3)" if shape_tail else "(N,)"
         raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
@@ -184,10 +205,40 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.n
     return arr
 
 
-def _positive(name: str, arr: np.ndarray) -> None:
+def _positive(name: str, arr: np.ndarray, limit: float) -> None:
     bad = np.flatnonzero(arr <= 0)
     if bad.size:
         raise ValueError(f"{name}[{bad[0]}] = {arr[bad[0]]} must be > 0")
+    # products such as m_i m_j or r^3 must stay finite and nonzero in double precision
+    bad = np.flatnonzero((arr > limit) | (arr < 1.0 / limit))
+    if bad.size:
+        raise ValueError(f"{name}[{bad[0]}] = {arr[bad[0]]:g} is outside [{1.0 / limit:g}, "
+                         f"{limit:g}]; rescale the units")
+
+
+def _check_inside(name: str, box: "Box", x: np.ndarray) -> None:
+    """Refuse a particle centre beyond a wall (on it is allowed)."""
+    for col, (axis, ax) in enumerate(zip("xyz", box.axes)):
+        if not isinstance(ax, Walls) or x.shape[0] == 0:
+            continue
+        if ax.lo is not None:
+            k = int(np.argmin(x[:, col]))
+            if x[k, col] < ax.lo:
+                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is below the {axis} wall at {ax.lo}")
+        if ax.hi is not None:
+            k = int(np.argmax(x[:, col]))
+            if x[k, col] > ax.hi:
+                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is above the {axis} wall at {ax.hi}")
+
+
+def _serialised(method):
+    """Run ``method`` holding the system's lock: the kernels release the GIL, and two
+    threads' calls on one system must not overlap (they wait for each other)."""
+    @functools.wraps(method)
+    def locked(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked
 
 
 def _sum_weighted(weights: np.ndarray, vectors: np.ndarray) -> float:
@@ -216,28 +267,32 @@ class ParticleSystem:
     skin : neighbour-list skin (distance); default 0.3 x mean diameter
 
     All arrays go in and come out in the caller's particle order; internally the
-    particles are reordered by cell at each neighbour-list rebuild.
+    particles are reordered by cell at each neighbour-list rebuild.  Calls on one
+    system from several Python threads are serialised (each waits for the other);
+    separate systems run in parallel.
     """
 
     def __init__(self, positions, radii, masses=None, velocities=None,
                  angular_velocities=None, *, box: Box = Box(), contact: ContactModel,
                  gravity=(0.0, 0.0, 0.0), dt: float, skin: float | None = None,
                  density: float | None = None):
+        self._lock = threading.RLock()
         x = _array("positions", positions, (3,), None)
         n = x.shape[0]
         if n >= 2**27:
             raise ValueError(f"positions: at most {2**27 - 1} particles are supported, got {n}")
         r = _array("radii", radii, (), n)
-        _positive("radii", r)
+        _positive("radii", r, 1e75)
         if (masses is None) == (density is None):
             raise ValueError("give exactly one of masses or density")
         if masses is None:
             if not (isinstance(density, (int, float)) and math.isfinite(density) and density > 0):
                 raise ValueError(f"density must be a finite number > 0, got {density!r}")
             m = density * (4.0 / 3.0) * math.pi * r**3
+            _positive("masses (density x volume)", m, 1e150)
         else:
             m = _array("masses", masses, (), n)
-            _positive("masses", m)
+            _positive("masses", m, 1e150)
         v = np.zeros((n, 3)) if velocities is None else _array("velocities", velocities, (3,), n)
         if not isinstance(contact, ContactModel):
             raise ValueError(f"contact must be a ContactModel, got {type(contact).__name__}")
@@ -250,7 +305,11 @@ class ParticleSystem:
         if contact.has_friction:
             w = np.zeros((n, 3)) if angular_velocities is None else _array(
                 "angular_velocities", angular_velocities, (3,), n)
-        g = _array("gravity", np.asarray(gravity, dtype=float).reshape(1, 3), (3,), 1)[0]
+        try:
+            g3 = np.reshape(np.asarray(gravity, dtype=object), (1, 3))
+        except ValueError:
+            raise ValueError(f"gravity: expected 3 components, got {gravity!r}") from None
+        g = _array("gravity", g3, (3,), 1)[0]
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
         if not (isinstance(skin, (int, float)) and math.isfinite(skin) and skin > 0):
@@ -281,22 +340,13 @@ class ParticleSystem:
                         raise ValueError(f"box.{name}.{side} must be finite or None, got {val}")
                 if ax.lo is not None and ax.hi is not None and ax.hi <= ax.lo:
                     raise ValueError(f"box.{name}: wall hi={ax.hi} must be above lo={ax.lo}")
-                if ax.lo is not None and n:
-                    k = int(np.argmin(x[:, col]))
-                    if x[k, col] < ax.lo:
-                        raise ValueError(f"positions[{k}, {col}] = {x[k, col]} is below the "
-                                         f"{name} wall at {ax.lo}")
-                if ax.hi is not None and n:
-                    k = int(np.argmax(x[:, col]))
-                    if x[k, col] > ax.hi:
-                        raise ValueError(f"positions[{k}, {col}] = {x[k, col]} is above the "
-                                         f"{name} wall at {ax.hi}")
                 periodic.append(False); has_lo.append(ax.lo is not None)
                 has_hi.append(ax.hi is not None)
                 lo.append(float(ax.lo) if ax.lo is not None else 0.0)
                 hi.append(float(ax.hi) if ax.hi is not None else 0.0)
             else:
                 raise ValueError(f"box.{name} must be Periodic or Walls, got {ax!r}")
+        _check_inside("positions", box, x)
         self._dt = dt
         self._engine = _kernels.Engine(
             x, v, r, m, w, periodic, has_lo, has_hi, lo, hi,
@@ -308,6 +358,9 @@ class ParticleSystem:
                 f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
                 "smaller radius (coincident or nearly coincident centres)")
         self._forces_valid = False
+        # the forces (and torques) the next step starts from, while compute_forces's
+        # fresh ones are on show; None when the stored ones are those
+        self._kept: tuple | None = None
         self._steps = 0
 
     # ---------------------------------------------------------------- checks
@@ -324,11 +377,7 @@ class ParticleSystem:
         """
         if self._masses.size == 0:
             return math.inf
-        t_c = self._contact.contact_time(0.5 * float(self._masses.min()))
-        limit = t_c / 10.0
-        if self._contact.gamma_n > 0:
-            limit = min(limit, 0.25 / self._contact.gamma_n)
-        return limit
+        return self._contact.max_stable_dt(float(self._masses.min()))
 
     def _check_dt(self, dt) -> float:
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
@@ -377,47 +426,71 @@ class ParticleSystem:
         return self._steps
 
     @property
+    @_serialised
     def positions(self) -> np.ndarray:
         """(N, 3) copy, periodic coordinates wrapped into the box."""
         return self._engine.positions()
 
     @positions.setter
+    @_serialised
     def positions(self, value) -> None:
         x = _array("positions", value, (3,), self.n)
-        self._engine.set_positions(x)
-        code, a, b, val = self._engine.pop_error()
+        _check_inside("positions", self._box, x)
+        self._use_kept_forces()
+        # an overlap is only found by the list build, after the copy: keep what
+        # puts the old state back exactly (the engine's arrays, list and order)
+        before, builds = self.get_state(), self._engine.builds
+        try:
+            self._engine.set_positions(x)
+            code, a, b, val = self._engine.pop_error()
+        except MemoryError:
+            self._restore(before, builds)
+            raise
         if code == _kernels.ERR_OVERLAP:
-            raise ValueError(f"positions: particles {a} and {b} overlap by {val:.4g}")
+            self._restore(before, builds)
+            raise ValueError(f"positions: particles {a} and {b} overlap by {val:.4g}, more than "
+                             "half the smaller radius; the positions were not changed")
         self._forces_valid = False
 
+    def _restore(self, state: dict, builds: int) -> None:
+        """Put back a state of this system from :meth:`get_state` (after a refused change)."""
+        self._engine = ParticleSystem.from_state(state)._engine
+        self._engine.add_builds(builds - self._engine.builds)
+
     @property
+    @_serialised
     def velocities(self) -> np.ndarray:
         """(N, 3) copy."""
         return self._engine.velocities()
 
     @velocities.setter
+    @_serialised
     def velocities(self, value) -> None:
         self._engine.set_velocities(_array("velocities", value, (3,), self.n))
-        self._forces_valid = False
+        self._forces_valid, self._kept = False, None
 
     @property
+    @_serialised
     def angular_velocities(self) -> np.ndarray | None:
         """(N, 3) copy, or None for a frictionless system (which stores no rotation)."""
         return self._engine.angular_velocities()
 
     @angular_velocities.setter
+    @_serialised
     def angular_velocities(self, value) -> None:
         if not self._contact.has_friction:
             raise ValueError("angular_velocities: a frictionless system carries no rotation")
         self._engine.set_angular_velocities(_array("angular_velocities", value, (3,), self.n))
-        self._forces_valid = False
+        self._forces_valid, self._kept = False, None
 
     @property
+    @_serialised
     def forces(self) -> np.ndarray:
         """(N, 3) total forces of the last evaluation (pairs, walls, gravity)."""
         return self._engine.forces()
 
     @property
+    @_serialised
     def torques(self) -> np.ndarray | None:
         return self._engine.torques()
 
@@ -430,25 +503,30 @@ class ParticleSystem:
         return self._masses.copy()
 
     @property
+    @_serialised
     def rotation_state_bytes(self) -> int:
         """Bytes allocated for angular velocities and torques: 0 without friction."""
         return self._engine.rotation_state_bytes()
 
     @property
+    @_serialised
     def threads_used(self) -> int:
         """Threads the OpenMP runtime actually gave the last force evaluation."""
         return self._engine.threads_used
 
     @property
+    @_serialised
     def neighbour_builds(self) -> int:
         return self._engine.builds
 
     @property
+    @_serialised
     def timings(self) -> dict[str, float]:
         """Seconds spent per phase: integrate (kicks, drift, walls, gravity), neighbour (check and rebuilds), force (pair loop and accumulation)."""
         return self._engine.timings()
 
     @property
+    @_serialised
     def thread_timings(self) -> dict[str, np.ndarray]:
         """Busy seconds of each thread of the last team, per phase, since :meth:`reset_timings`.
 
@@ -459,17 +537,20 @@ class ParticleSystem:
         """
         return self._engine.thread_timings()
 
+    @_serialised
     def reset_timings(self) -> None:
         """Set :attr:`timings` and :attr:`thread_timings` to zero."""
         self._engine.reset_timings()
 
     # ---------------------------------------------------------------- physics
 
+    @_serialised
     def kinetic_energy(self) -> float:
         """Translational kinetic energy, sum of m v^2 / 2 (LAMMPS ``compute ke``)."""
         v = self._engine.velocities()
         return 0.5 * _sum_weighted(self._masses, v)
 
+    @_serialised
     def rotational_energy(self) -> float:
         """Rotational kinetic energy of solid spheres (0 without friction)."""
         w = self._engine.angular_velocities()
@@ -477,25 +558,42 @@ class ParticleSystem:
             return 0.0
         return 0.5 * _sum_weighted(0.4 * self._masses * self._radii**2, w)
 
+    @_serialised
     def contacts(self) -> int:
         """Number of touching particle pairs (overlap > 0)."""
         return self._engine.contacts()[0]
 
+    @_serialised
     def wall_contacts(self) -> int:
         """Number of particles touching a wall."""
         return self._engine.contacts()[1]
 
+    @_serialised
     def compute_forces(self, method: str | int = "multicolour", threads: int | None = None) -> np.ndarray:
-        """Evaluate all forces once for the current state and return them, (N, 3)."""
-        code = _method_code(method)
+        """Evaluate all forces for the current positions and velocities and return them, (N, 3).
+
+        A query: :attr:`forces` and :attr:`torques` show the result until the next
+        :meth:`step`, which starts from the forces it would have used anyway (the
+        last step's, whose dashpot saw half-step velocities), so calling this
+        between steps leaves the trajectory bit for bit as it was.
+        """
+        code = _method_code(method, racy_ok=True)
         t = resolve_threads(threads)
+        if self._forces_valid and self._kept is None:
+            self._kept = (self._engine.forces(), self._engine.torques())
         self._engine.compute_forces(code, t)
-        self._forces_valid = True
         err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
             raise self._error(err)
         return self._engine.forces()
 
+    def _use_kept_forces(self) -> None:
+        """Put back the forces the next step starts from, if compute_forces replaced them."""
+        if self._kept is not None:
+            self._engine.set_forces(*self._kept)
+            self._kept = None
+
+    @_serialised
     def step(self, steps: int = 1, method: str | int = "multicolour", threads: int | None = None) -> "ParticleSystem":
         """Advance ``steps`` velocity-Verlet steps with a force method and thread count.
 
@@ -508,13 +606,19 @@ class ParticleSystem:
             raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
         code = _method_code(method)
         t = resolve_threads(threads)
+        self._use_kept_forces()
         if not self._forces_valid:
             # forces of the current state, as LAMMPS computes them in run setup
             self._engine.compute_forces(code, t)
             self._forces_valid = True
-        done = self._engine.run(int(steps), code, t)
-        self._steps += done
-        err = self._engine.pop_error()
+        left, err = int(steps), (_kernels.ERR_NONE,)
+        while left > 0 and err[0] == _kernels.ERR_NONE:
+            # the kernels count steps in an int
+            batch = min(left, 1 << 30)
+            done = self._engine.run(batch, code, t)
+            self._steps += done
+            left -= batch
+            err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
             if err[0] in (_kernels.ERR_NOMEM, _kernels.ERR_LISTSIZE):
                 # the step stopped before its forces: recompute them before going on
@@ -546,6 +650,7 @@ class ParticleSystem:
         """
         return ParticleSystem.from_state(self.get_state())
 
+    @_serialised
     def get_state(self) -> dict:
         """Everything needed to continue this run bit for bit (see :meth:`from_state`).
 
@@ -555,6 +660,11 @@ class ParticleSystem:
         list at a different step than the original would.
         """
         st = self._engine.state_arrays()
+        if self._kept is not None:
+            # a checkpoint continues from the forces the next step would use
+            st["f"] = self._kept[0][st["ids"]]
+            if self._kept[1] is not None:
+                st["torque"] = self._kept[1][st["ids"]]
         axes = np.array([[1 if isinstance(a, Periodic) else 0,
                           np.nan if isinstance(a, Walls) and a.lo is None else a.lo,
                           np.nan if isinstance(a, Walls) and a.hi is None else a.hi]
@@ -585,9 +695,26 @@ class ParticleSystem:
             else:
                 axes.append(Walls(None if np.isnan(lo) else float(lo),
                                   None if np.isnan(hi) else float(hi)))
-        kn, gn, mu, gt = (float(v) for v in np.asarray(state["contact"], dtype=float))
+        def field(key, size):
+            try:
+                val = np.asarray(state[key], dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise ValueError(f"state {key}: cannot be read as numbers") from None
+            if val.size != size:
+                raise ValueError(f"state {key}: expected {size} number(s), got {val.size}")
+            return val if size > 1 else float(val[0])
+
+        kn, gn, mu, gt = (float(v) for v in field("contact", 4))
         contact = ContactModel(kn, gn, mu, gt if mu > 0 else None)
-        ids = np.asarray(state["ids"], dtype=np.int64)
+        steps = field("steps", 1)
+        if not (steps >= 0 and steps == int(steps)):
+            raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
+        try:
+            ids = np.asarray(state["ids"], dtype=np.int64)
+        except (TypeError, ValueError):
+            raise ValueError("state ids: cannot be read as integers") from None
+        if ids.ndim != 1:
+            raise ValueError(f"state ids: expected shape (N,), got {ids.shape}")
         n = ids.shape[0]
         if contact.has_friction and ("omega" not in state or "torque" not in state):
             raise ValueError("state: a frictional state needs omega and torque")
@@ -596,18 +723,19 @@ class ParticleSystem:
         new = cls(state["x0"], state["radius"], state["mass"],
                   angular_velocities=state.get("omega") if contact.has_friction else None,
                   box=Box(*axes), contact=contact, gravity=state["gravity"],
-                  dt=float(state["dt"]), skin=float(state["skin"]))
+                  dt=field("dt", 1), skin=field("skin", 1))
         if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
             _array(f"state {name}", state[name], (3,), n)
+        _check_inside("state x", new._box, _array("state x", state["x"], (3,), n))
         new._engine.load_state_arrays(state)
         # the Python-side copies are kept in caller order
         new._radii = np.empty(n)
         new._radii[ids] = np.asarray(state["radius"], dtype=float)
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
-        new._steps = int(state["steps"])
+        new._steps = int(steps)
         new._forces_valid = bool(state["forces_valid"])
         return new
 
@@ -618,6 +746,7 @@ class ParticleSystem:
         """The compiled engine (schedules, lists, grid); an expert interface."""
         return self._engine
 
+    @_serialised
     def to_scene(self) -> dict:
         """The current state as a plain scene dict (see :mod:`dempar.lammps`)."""
         axes = []
