@@ -362,3 +362,23 @@ ref.step(1000, "private", 1)
 assert s.steps_done == 1000
 assert np.array_equal(s.positions, ref.positions), "serialised steps differ from one thread's"
 """)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(n=-1), ["n", "-1"]),
+    (dict(n=5, radius_range=(0.5, 0.1)), ["radius_range"]),
+    (dict(n=5, fill=0.9), ["fill", "0.9"]),
+    (dict(n=5, box_length=float("nan")), ["box_length"]),
+])
+def test_random_dense_refuses_bad_arguments(kw, words):
+    with pytest.raises(ValueError) as e:
+        dempar.random_dense(**kw)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_random_dense_tiny_spheres_in_a_skin_sized_box():
+    """The placement grid had a cell per 2 r_max of a box set by the skin: (1e-6, 1e-6)
+    asked for 3e16 cells."""
+    s = dempar.random_dense(50, radius_range=(1e-6, 1e-6))
+    assert s.n == 50

@@ -139,6 +139,32 @@ steps = 5
     b.build().step(5)
 
 
+@pytest.mark.parametrize("write, words", [
+    (lambda d: np.savez(d / "bed.npz", positions=np.array([["a", "b", "c"]]), radii=[0.5]),
+     ["array 'positions'", "not real numbers"]),
+    (lambda d: np.savez(d / "bed.npz", positions=np.array([[0, 0, 1 + 1j]]), radii=[0.5]),
+     ["array 'positions'", "complex"]),
+    (lambda d: (d / "bed.csv").write_text("x,y,z,radius,z\n0,0,0.5,0.5,0.7\n"),
+     ["column 'z' appears twice"]),
+])
+def test_unreadable_particle_files_name_the_array(tmp_path, write, words):
+    """Strings gave numpy's message without file or key, complex values were cut to
+    their real part with a warning, and a repeated CSV column silently won."""
+    write(tmp_path)
+    kind = "npz" if (tmp_path / "bed.npz").exists() else "csv"
+    text = (f'[particles]\nkind = "file"\npath = "bed.{kind}"\nmass = 1.0\n'
+            '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 5\n')
+    with pytest.raises(SceneError) as e:
+        parse_scene(text, str(tmp_path / "a.toml"))
+    for w in words:
+        assert w in str(e.value), str(e.value)
+
+
+def test_a_name_of_dots_is_refused():
+    """name = ".." made the default output folder out/.. (the working directory)."""
+    assert "name" in str(where('name = ".."\n' + BASE))
+
+
 def where(text, **kw):
     with pytest.raises(SceneError) as e:
         parse(text, **kw).build()

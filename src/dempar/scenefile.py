@@ -582,9 +582,14 @@ def _read_file(t: _Table):
         for k in ("positions", "radii"):
             if k not in data:
                 raise t.err("path", f"{p} has no array '{k}' (found: {', '.join(data) or 'none'})")
-        pos, rad = np.asarray(data["positions"], float), np.asarray(data["radii"], float)
-        mass = np.asarray(data["masses"], float) if "masses" in data else None
-        vel = np.asarray(data["velocities"], float) if "velocities" in data else None
+        def real(k):
+            if k not in data:
+                return None
+            if data[k].dtype.kind not in "biuf":
+                raise t.err("path", f"{p}: array '{k}' holds {data[k].dtype} values, not real numbers")
+            return np.asarray(data[k], float)
+
+        pos, rad, mass, vel = real("positions"), real("radii"), real("masses"), real("velocities")
     elif p.suffix.lower() == ".csv":
         with open(p, newline="") as fh:
             rows = list(csv.reader(fh))
@@ -601,6 +606,9 @@ def _read_file(t: _Table):
         unknown = [h for h in head if h not in ("x", "y", "z", "radius", "mass", "vx", "vy", "vz")]
         if unknown:
             raise t.err("path", f"{p}: unknown column '{unknown[0]}'")
+        twice = [h for i, h in enumerate(head) if h in head[:i]]
+        if twice:
+            raise t.err("path", f"{p}: column '{twice[0]}' appears twice")
         try:
             body = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
         except ValueError as exc:
@@ -736,7 +744,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     top = _Table(ctx, (), data)
     stem = Path(path).stem if path != "<string>" else "scene"
     name = top.string("name", stem)
-    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name) or not name.strip("."):
         raise top.err("name", f"use letters, digits and _ . + - only (it names files), got {name!r}")
     description = top.string("description", "")
     gravity = tuple(top.vector("gravity", [0.0, 0.0, 0.0]))

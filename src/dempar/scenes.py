@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .system import Box, ContactModel, ParticleSystem, Periodic, Walls
@@ -99,8 +101,22 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     sequential: a candidate is rejected when it would overlap an earlier sphere by
     more than a third of the smaller radius.
     """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"random_dense: n must be an integer >= 0, got {n!r}")
+    try:
+        rmin, rmax = (float(r) for r in radius_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"random_dense: radius_range must be two numbers, got {radius_range!r}") from None
+    if not (math.isfinite(rmin) and math.isfinite(rmax) and 0 < rmin <= rmax):
+        raise ValueError(f"random_dense: radius_range needs 0 < min <= max, got {radius_range!r}")
+    if not (isinstance(fill, (int, float)) and 0 < fill <= 0.6):
+        raise ValueError(f"random_dense: fill (volume fraction) must be in (0, 0.6], got {fill!r}")
+    if box_length is not None and not (isinstance(box_length, (int, float))
+                                       and math.isfinite(box_length) and box_length > 0):
+        raise ValueError(f"random_dense: box_length must be a finite number > 0, got {box_length!r}")
+    if len(periodic) != 3:
+        raise ValueError(f"random_dense: periodic needs 3 flags (x, y, z), got {periodic!r}")
     rng = np.random.default_rng(seed)
-    rmin, rmax = radius_range
     radii = rng.uniform(rmin, rmax, size=n)
     if box_length is None:
         vol = (4.0 / 3.0) * np.pi * np.sum(radii**3) / fill
@@ -112,7 +128,8 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     # earlier spheres by cell of edge >= 2 rmax: only those in the 27 cells around a
     # candidate can overlap it, so the test below sees the same offenders as a test
     # against all of them (same result, O(n) instead of O(n^2))
-    m = int(L // (2.0 * rmax))
+    # (no more than ~8 cells per sphere: tiny spheres in a box set by the skin)
+    m = int(min(L // (2.0 * rmax), 2.0 * max(n, 1) ** (1.0 / 3.0) + 3))
     grid = _CellTable(m, L, periodic) if m >= 3 else None
     while placed < n:
         tries += 1
