@@ -40,7 +40,22 @@ SCENES = {
     "mixed-even": lambda: _grid_scene((6, 4, 5), (True, True, False)),
     "periodic-3cells": lambda: _grid_scene((3, 4, 3), (True, True, True), per_cell=2),
     "periodic-odd": lambda: _grid_scene((7, 5, 9), (True, True, True), per_cell=2),
+    # rows cut across x (periodic) and y (walled): the outermost axis of the cell index
+    "long-x": lambda: _grid_scene((10, 4, 3), (True, False, False)),
+    "wide-y": lambda: _grid_scene((4, 9, 3), (False, False, True)),
 }
+
+
+@pytest.mark.parametrize("name, outer", [("walled-odd", 2), ("mixed-even", 0),
+                                         ("periodic-3cells", 1), ("long-x", 0), ("wide-y", 1)])
+def test_rows_are_cut_across_the_axis_with_most_cells(name, outer):
+    """The cell index runs over the axis with the most cells last, so that chunks of
+    rows are slabs across it: thinner interfaces than slabs across a shallow height."""
+    s = SCENES[name]()
+    nc, _, _ = s.engine.grid()
+    strides = s.engine.cell_strides()
+    assert int(np.argmax(strides)) == outer and nc[outer] == max(nc)
+    assert strides[outer] == int(np.prod(nc)) // nc[outer] and 1 in strides
 
 
 @pytest.fixture(scope="module", params=list(SCENES))
@@ -189,3 +204,12 @@ def test_private_bands_stay_local_in_a_periodic_box():
         rows, _ = _buffered_rows(s, chunks)
         for written, held in rows:
             assert held.size <= 4 * layer
+
+
+def test_a_shallow_bed_is_cut_across_its_width():
+    """settle small (20 x 20 x 7 cells at the start): cut by height, private's 16
+    chunks buffered 1.95 rows per particle; cut across y, 0.85."""
+    s = dempar.settle(size="small")
+    assert np.argmax(s.engine.cell_strides()) != 2
+    bands = s.engine.private_bands(16)
+    assert (bands[:, :, 1] - bands[:, :, 0]).clip(0).sum() < 1.0 * s.n

@@ -187,6 +187,10 @@ cdef struct State:
     double max_cells     # cap on cell count for open axes
     # cell grid
     int nc[3]
+    # cell (q0, q1, q2) has index q0 cs[0] + q1 cs[1] + q2 cs[2]; the axis with the
+    # largest stride, outer, cuts the rows into the layers that chunks are made of
+    int cs[3]
+    int outer
     int ncell
     int ccap
     double clo[3]
@@ -754,12 +758,9 @@ cdef inline void block_cells(const State* st, int c, int* q) noexcept nogil:
     cdef int lo[3]
     cdef int up[3]
     cdef int stride[3]
-    lo[0] = c % st.nc[0]
-    lo[1] = (c // st.nc[0]) % st.nc[1]
-    lo[2] = c // (st.nc[0] * st.nc[1])
-    stride[0] = 1
-    stride[1] = st.nc[0]
-    stride[2] = st.nc[0] * st.nc[1]
+    for a in range(3):
+        lo[a] = cell_coord(st, c, a)
+        stride[a] = st.cs[a]
     for a in range(3):
         up[a] = lo[a] + 1
         if up[a] >= st.nc[a]:
@@ -1262,7 +1263,7 @@ cdef inline int neighbour_cell(const State* st, int cx, int cy, int cz, int k,
             if not st.periodic[a]: return -1
             q[a] -= st.nc[a]; s[a] = 1
     code[0] = <entry_t>((s[0] + 1) * 9 + (s[1] + 1) * 3 + (s[2] + 1))
-    return q[0] + st.nc[0] * (q[1] + st.nc[1] * q[2])
+    return cell_index(st, q[0], q[1], q[2])
 
 
 cdef inline void buf_push(EntryBuf* b, entry_t e, int* err) noexcept nogil:
@@ -1336,13 +1337,13 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
     cdef bint keep, interior
     cdef int dlin[27]
     for k in range(27):
-        dlin[k] = OFFS[k][0] + st.nc[0] * (OFFS[k][1] + st.nc[1] * OFFS[k][2])
+        dlin[k] = cell_index(st, OFFS[k][0], OFFS[k][1], OFFS[k][2])
     for c in range(c0, c1):
         if start[c] == start[c + 1]:
             continue
-        cx = c % st.nc[0]
-        cy = (c // st.nc[0]) % st.nc[1]
-        cz = c // (st.nc[0] * st.nc[1])
+        cx = cell_coord(st, c, 0)
+        cy = cell_coord(st, c, 1)
+        cz = cell_coord(st, c, 2)
         nq = 0
         ncand = 0
         # cells off the grid's faces reach their 26 neighbours without wrap or test
@@ -1582,6 +1583,41 @@ cdef int build_list(State* st, int T, bint half) noexcept nogil:
     return -1 if fatal(st.err) else 0
 
 
+cdef void cell_order(State* st) noexcept nogil:
+    """Make the axis with the most cells the outermost of the cell index (ties: z, y, x).
+
+    Row chunks are runs of outer-axis layers, and every chunk boundary is a layer
+    whose rows one thread reads and another writes (private buffers them, hybrid
+    and critical-boundary lock them).  More layers mean thinner interfaces: a bed
+    wider than it is deep is cut across its width, and at 16 chunks the 64,000
+    sphere settle bed (32 x 32 x 20 cells) buffers half as many rows as when cut
+    by height, with chunks as even as its uniform columns.  The other two axes
+    keep their x, y, z order inside.
+    """
+    cdef int a, k = 0
+    cdef int inner[2]
+    st.outer = 2
+    if st.nc[1] > st.nc[st.outer]:
+        st.outer = 1
+    if st.nc[0] > st.nc[st.outer]:
+        st.outer = 0
+    for a in range(3):
+        if a != st.outer:
+            inner[k] = a
+            k += 1
+    st.cs[inner[0]] = 1
+    st.cs[inner[1]] = st.nc[inner[0]]
+    st.cs[st.outer] = st.nc[inner[0]] * st.nc[inner[1]]
+
+
+cdef inline int cell_index(const State* st, int cx, int cy, int cz) noexcept nogil:
+    return cx * st.cs[0] + cy * st.cs[1] + cz * st.cs[2]
+
+
+cdef inline int cell_coord(const State* st, int c, int a) noexcept nogil:
+    return (c // st.cs[a]) % st.nc[a]
+
+
 cdef int build_grid(State* st, const double* ext) noexcept nogil:
     """Choose cells (edge >= contact distance + skin) and their image shifts.
 
@@ -1634,6 +1670,7 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
             extent = (ext[3 + a] - ext[a]) if n else 0.0
             st.cw[a] = extent / st.nc[a] if extent > 0 else st.edge
     total = st.nc[0] * st.nc[1] * st.nc[2]
+    cell_order(st)
     if total + 1 > st.ccap:
         st.ccap = total + 1
         st.cell_start = <int*>grow(st.cell_start, st.ccap * sizeof(int), &st.err)
@@ -1718,7 +1755,7 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
         cx = 0 if cx < 0 else (st.nc[0] - 1 if cx >= st.nc[0] else cx)
         cy = 0 if cy < 0 else (st.nc[1] - 1 if cy >= st.nc[1] else cy)
         cz = 0 if cz < 0 else (st.nc[2] - 1 if cz >= st.nc[2] else cz)
-        c = cx + st.nc[0] * (cy + st.nc[1] * cz)
+        c = cell_index(st, cx, cy, cz)
         st.cell_of[i] = c
         H[c] += 1
     dp_barrier()
@@ -1951,7 +1988,7 @@ cdef void private_band(State* st, int t) noexcept nogil:
     buffer, rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3].
 
     The partners of a chunk's rows lie in the next cell layer of the outermost
-    axis (z): one band.  Where z is periodic, the rows of layer 0 also pair with
+    axis (cell_order): one band.  Where it is periodic, the rows of layer 0 also pair with
     the last layer through the wrap, at the far end of the rows; one band up to
     there would make the first chunk zero and reduce all rows between, about
     (T-1)/T of them, every step.  So the partners in the last layer form a second
@@ -1960,8 +1997,8 @@ cdef void private_band(State* st, int t) noexcept nogil:
     cdef Py_ssize_t e
     cdef int j, own = st.pc[t + 1], end = st.pc[t + 1]
     cdef int top = st.n, lo2 = st.n, hi2 = 0
-    cdef int layer = st.nc[0] * st.nc[1]
-    if st.periodic[2] and st.nc[2] >= 3:
+    cdef int layer = st.ncell // st.nc[st.outer]
+    if st.periodic[st.outer] and st.nc[st.outer] >= 3:
         top = st.cell_start[st.ncell - layer]
     if top < own:
         top = own
@@ -2204,9 +2241,9 @@ cdef void colour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
 
 
 cdef inline int block_colour(const State* st, int c, const int* nca) noexcept nogil:
-    cdef int cx = c % st.nc[0]
-    cdef int cy = (c // st.nc[0]) % st.nc[1]
-    cdef int cz = c // (st.nc[0] * st.nc[1])
+    cdef int cx = cell_coord(st, c, 0)
+    cdef int cy = cell_coord(st, c, 1)
+    cdef int cz = cell_coord(st, c, 2)
     return (cx % nca[0]) + nca[0] * ((cy % nca[1]) + nca[1] * (cz % nca[2]))
 
 
@@ -2776,6 +2813,15 @@ cdef class Engine:
         """Add k to the rebuild counter (a system restored after a refused change keeps its count)."""
         self._enter()
         self.st.nbuild += k
+
+    def cell_strides(self):
+        """Stride of each axis in the cell index: cell (q0, q1, q2) is sum q_a stride_a.
+
+        The largest is the axis with the most cells, whose layers the row chunks
+        are cut from (``cell_order`` in _kernels.pyx).
+        """
+        self._enter()
+        return (self.st.cs[0], self.st.cs[1], self.st.cs[2])
 
     def grid(self):
         """Current cell grid: counts per axis, lower corner, cell widths."""

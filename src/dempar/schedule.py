@@ -93,11 +93,12 @@ def naive_colouring(system: ParticleSystem) -> dict[str, np.ndarray]:
     with system._lock:
         i, j, _, cell_of = system.engine.half_list()
         (nx, ny, nz), _, _ = system.engine.grid()
+        stride = np.array(system.engine.cell_strides())
     nc = np.array([nx, ny, nz])
     p, q = cell_of[i], cell_of[j]
 
     def coords(c):
-        return np.stack([c % nx, (c // nx) % ny, c // (nx * ny)], axis=1)
+        return (c[:, None] // stride) % nc
 
     pc, qc = coords(p), coords(q)
     d = qc - pc
