@@ -58,6 +58,7 @@ DEFAULT_COMMITS = [
     ("cda65f7", "the list build's per-thread entry buffers padded to 128 bytes (no cache line shared by two threads)"),
     ("98de0a7", "rebuilds by the team: the counting sort, the list's offsets and zeroing, private's bands"),
     ("f7d21f9", "private: a second buffer band for the z wrap (periodic z; no change on settle)"),
+    ("7087c8d", "cell index with the axis of most cells outermost: row chunks are slabs across a shallow bed's width"),
 ]
 
 TIMER = textwrap.dedent('''
