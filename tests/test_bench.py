@@ -427,6 +427,23 @@ def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
     assert "friction / frictionless" in out.with_suffix(".md").read_text()
 
 
+def test_cell_order_script_compares_the_two_orders(tmp_path):
+    """bench/cell_order.py end to end on a few steps: the shallow small bed is cut
+    across y by default and across z when forced, with more buffered rows."""
+    loader = importlib.machinery.SourceFileLoader("cell_order", str(ROOT / "bench" / "cell_order.py"))
+    mod = types.ModuleType(loader.name)
+    loader.exec_module(mod)
+    out = tmp_path / "co"
+    assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "1",
+                     "--threads", "1", "--chunks", "2,16"]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    auto, z = res["layout"].values()
+    assert auto["outer"] == "y" and z["outer"] == "z"
+    assert auto["buffered_rows_per_particle"]["16"] < z["buffered_rows_per_particle"]["16"]
+    assert all(len(v) == 1 for d in res["samples"].values() for v in d.values())
+    assert "buffered rows / particle" in out.with_suffix(".md").read_text()
+
+
 def test_default_warmup_scales_with_the_bed_height():
     """scenes.md's 5,000 steps at small; taller beds fall longer before they pack."""
     assert [scaling.default_warmup(nz) for nz in (1, 10, 40, 80)] == [5000, 5000, 20000, 40000]

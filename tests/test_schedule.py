@@ -213,3 +213,23 @@ def test_a_shallow_bed_is_cut_across_its_width():
     assert np.argmax(s.engine.cell_strides()) != 2
     bands = s.engine.private_bands(16)
     assert (bands[:, :, 1] - bands[:, :, 0]).clip(0).sum() < 1.0 * s.n
+
+
+def test_a_forced_outer_axis_changes_the_cut_not_the_forces():
+    """Engine.force_outer_axis (experiments, bench/cell_order.py) cuts the rows
+    across a chosen axis; forces stay those of the reference."""
+    s = dempar.settle(6, 4)
+    s.step(200, "private", 1)
+    for axis in (2, 0, -1):
+        s.engine.force_outer_axis(axis)
+        s.engine.rebuild()
+        nc, strides = s.engine.grid()[0], s.engine.cell_strides()
+        most = 2 if nc[2] >= max(nc[:2]) else (1 if nc[1] >= nc[0] else 0)
+        assert int(np.argmax(strides)) == (axis if axis >= 0 else most)
+        for m in ("private", "multicolour", "hybrid"):
+            f = s.compute_forces(m, 2)
+            ref = dempar.reference.forces(s)[0]
+            assert np.abs(f - ref).max() <= 1e-12 * np.abs(ref).max()
+        assert not schedule.check(s, "private", 4)
+    with pytest.raises(ValueError, match="axis"):
+        s.engine.force_outer_axis(3)

@@ -191,6 +191,7 @@ cdef struct State:
     # largest stride, outer, cuts the rows into the layers that chunks are made of
     int cs[3]
     int outer
+    int forced_outer     # -1: the axis with the most cells; else that axis (experiments)
     int ncell
     int ccap
     double clo[3]
@@ -1601,6 +1602,8 @@ cdef void cell_order(State* st) noexcept nogil:
         st.outer = 1
     if st.nc[0] > st.nc[st.outer]:
         st.outer = 0
+    if st.forced_outer >= 0:
+        st.outer = st.forced_outer
     for a in range(3):
         if a != st.outer:
             inner[k] = a
@@ -2390,6 +2393,7 @@ cdef class Engine:
     def __cinit__(self):
         memset(&self.st, 0, sizeof(State))
         self.st.pT = -1
+        self.st.forced_outer = -1
 
     def __dealloc__(self):
         cdef State* s = &self.st
@@ -2813,6 +2817,17 @@ cdef class Engine:
         """Add k to the rebuild counter (a system restored after a refused change keeps its count)."""
         self._enter()
         self.st.nbuild += k
+
+    def force_outer_axis(self, int axis):
+        """Cut the rows across ``axis`` (0, 1, 2) from the next rebuild on, or -1: the
+        axis with the most cells (the default).  For experiments such as
+        bench/cell_order.py; results differ at the last bit from the default order.
+        """
+        self._enter()
+        if not -1 <= axis <= 2:
+            raise ValueError(f"axis must be -1, 0, 1 or 2, got {axis}")
+        self.st.forced_outer = axis
+        self.st.stale = 1
 
     def cell_strides(self):
         """Stride of each axis in the cell index: cell (q0, q1, q2) is sum q_a stride_a.
