@@ -6,7 +6,8 @@
 # count are run but marked oversubscribed.  About 2-4 minutes on 16 cores
 # (the bench's warm-up once, 20,000 steps at large so the bed is packed, then
 # 7 x 5 x 3 timed segments of 200 steps, the schedule model for 1..64 threads,
-# peak memory of every method).
+# peak memory of every method; then bench/cell_order.py, the two cell orders
+# side by side at the same thread counts, another warm-up and ~1 minute).
 #
 #   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/
 #   PEER=lammps bench/run_scaling.sh     # also LAMMPS at 1 and 2 threads (+3 min)
@@ -60,4 +61,13 @@ echo "== python -m dempar.bench ${ARGS[*]}  (OMP_PROC_BIND=$OMP_PROC_BIND OMP_PL
 mkdir -p "$OUT"
 start=$(date +%s)
 "$PY" -m dempar.bench "${ARGS[@]}" | tee "$OUT/stdout.md"
+# the two cell orders side by side at every thread count: rows cut across the
+# axis with the most cells (the default since 7087c8d) against across z
+CO=(--size "$SIZE" --threads "$THREADS" --chunks "$THREADS" --steps "$STEPS"
+    --repeats "$REPEATS" --out "$OUT/cell-order")
+if [[ -n "${WARMUP:-}" ]]; then
+    CO+=(--warmup "$WARMUP")
+fi
+echo "== python bench/cell_order.py ${CO[*]}" >&2
+"$PY" bench/cell_order.py "${CO[@]}" > /dev/null
 echo "== done in $(( $(date +%s) - start )) s; results in $OUT/" >&2
