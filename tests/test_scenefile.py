@@ -160,6 +160,15 @@ def test_unreadable_particle_files_name_the_array(tmp_path, write, words):
         assert w in str(e.value), str(e.value)
 
 
+def test_a_huge_random_region_is_refused_naming_the_key():
+    """Its cell count overflowed an int: numpy's "negative dimensions" without file or key."""
+    text = ('[particles]\nkind = "random"\ncount = 5\nlo = [0.0, 0.0, 0.0]\n'
+            'hi = [1e200, 1e200, 1e200]\nradius = 0.5\nmass = 1.0\n'
+            '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 1\n')
+    e = where(text)
+    assert "particles.hi" in str(e) and "too large" in str(e), str(e)
+
+
 def test_a_name_of_dots_is_refused():
     """name = ".." made the default output folder out/.. (the working directory)."""
     assert "name" in str(where('name = ".."\n' + BASE))

@@ -511,13 +511,15 @@ def _random(t: _Table, box: Box):
     radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
     cell = 2.0 * rmax + gap
     ext = hi - lo
-    ncell = np.maximum(1, np.floor(ext / cell)).astype(int)
-    csize = ext / ncell
+    # in floats first: a huge region's cell count overflows an int
+    ncell_f = np.maximum(1.0, np.floor(ext / cell))
+    csize = ext / ncell_f
     # a cell of side c holds at most this many centres 2 rmin apart (packing bound)
-    cap = int(math.ceil(0.7405 * float(np.max(csize) + 2 * rmin) ** 3
-                        / (4.0 / 3.0 * math.pi * rmin**3))) + 1
-    if int(np.prod(ncell)) * cap > 50_000_000:
+    cap = math.ceil(0.7405 * float(np.max(csize) + 2 * rmin) ** 3
+                    / (4.0 / 3.0 * math.pi * rmin**3)) + 1
+    if math.prod(ncell_f.tolist()) * cap > 50_000_000:
         raise t.err("hi", "the region is too large for the random generator's grid")
+    ncell = ncell_f.astype(int)
     occ = np.full(tuple(ncell) + (cap,), -1, dtype=np.int64)
     fill = np.zeros(tuple(ncell), dtype=np.int64)
     offs = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
