@@ -15,20 +15,17 @@ machine noise hits both alike.  Writes ``<out>.json`` and ``<out>.md``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 import dempar
 import dempar.schedule
+from dempar.bench.args import int_list, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
-from dempar.bench.scaling import default_warmup
-from dempar.scenes import SIZES
 
 ORDERS = {"most cells": -1, "z (before 7087c8d)": 2}
 
@@ -49,22 +46,11 @@ def buffered_rows(s: dempar.ParticleSystem, chunks: int) -> float:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
-    p.add_argument("--size", default="small", choices=list(SIZES), help="settle size (default small)")
-    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
-    p.add_argument("--warmup", type=int, default=None,
-                   help="warm-up steps (default: the benchmark's, 5000 at small)")
-    p.add_argument("--methods", default="multicolour,private", help="comma-separated methods")
-    p.add_argument("--threads", default="1,2", help="comma-separated thread counts timed")
-    p.add_argument("--chunks", default="2,4,8,16,32", help="chunk counts of the band and model rows")
-    p.add_argument("--repeats", type=int, default=9, help="interleaved repeats (default 9)")
+    p = side_by_side_parser(__doc__, methods_default="multicolour,private", repeats_default=9)
+    p.add_argument("--chunks", type=int_list, default="2,4,8,16,32",
+                   help="chunk counts of the band and model rows")
     args = p.parse_args(argv)
-    methods = [dempar.method_name(m) for m in args.methods.split(",")]
-    threads = [int(t) for t in args.threads.split(",")]
-    chunks = [int(t) for t in args.chunks.split(",")]
-    warmup = args.warmup if args.warmup is not None else default_warmup(SIZES[args.size][1])
+    methods, threads, chunks, warmup = args.methods, args.threads, args.chunks, warmup_steps(args)
     bed = dempar.settle(size=args.size)
     bed.step(warmup, "multicolour", max(threads))
     systems = {name: rebuilt(bed, axis) for name, axis in ORDERS.items()}

@@ -12,17 +12,14 @@ and thread count.  Writes ``<out>.json`` and ``<out>.md``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import dempar
+from dempar.bench.args import side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
-from dempar.bench.scaling import default_warmup
-from dempar.scenes import SIZES
 
 
 def time_once(bed, method: str, threads: int, steps: int) -> float:
@@ -35,20 +32,9 @@ def time_once(bed, method: str, threads: int, steps: int) -> float:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
-    p.add_argument("--size", default="small", choices=list(SIZES), help="settle size (default small)")
-    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
-    p.add_argument("--warmup", type=int, default=None,
-                   help="warm-up steps (default: the benchmark's, 5000 at small)")
-    p.add_argument("--methods", default="multicolour,private,hybrid", help="comma-separated methods")
-    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
-    p.add_argument("--repeats", type=int, default=7, help="interleaved repeats (default 7)")
-    args = p.parse_args(argv)
-    methods = [dempar.method_name(m) for m in args.methods.split(",")]
-    threads = [int(t) for t in args.threads.split(",")]
-    warmup = args.warmup if args.warmup is not None else default_warmup(SIZES[args.size][1])
+    args = side_by_side_parser(__doc__, methods_default="multicolour,private,hybrid",
+                               repeats_default=7).parse_args(argv)
+    methods, threads, warmup = args.methods, args.threads, warmup_steps(args)
     beds = {}
     for fr in (False, True):
         bed = dempar.settle(size=args.size, friction=fr)

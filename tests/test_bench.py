@@ -411,11 +411,17 @@ def test_contended_rows_are_marked(tiny):
     assert report.contended(res) == {(m, t)}
 
 
-def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
-    """bench/friction_cost.py end to end on a few steps: one row per method and thread count."""
-    loader = importlib.machinery.SourceFileLoader("friction_cost", str(ROOT / "bench" / "friction_cost.py"))
+def _bench_script(name: str) -> types.ModuleType:
+    """bench/<name>.py loaded as a module (the scripts are not part of the package)."""
+    loader = importlib.machinery.SourceFileLoader(name, str(ROOT / "bench" / f"{name}.py"))
     mod = types.ModuleType(loader.name)
     loader.exec_module(mod)
+    return mod
+
+
+def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
+    """bench/friction_cost.py end to end on a few steps: one row per method and thread count."""
+    mod = _bench_script("friction_cost")
     out = tmp_path / "fc"
     assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "2",
                      "--methods", "private,multicolour", "--threads", "1"]) == 0
@@ -430,9 +436,7 @@ def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
 def test_cell_order_script_compares_the_two_orders(tmp_path):
     """bench/cell_order.py end to end on a few steps: the shallow small bed is cut
     across y by default and across z when forced, with more buffered rows."""
-    loader = importlib.machinery.SourceFileLoader("cell_order", str(ROOT / "bench" / "cell_order.py"))
-    mod = types.ModuleType(loader.name)
-    loader.exec_module(mod)
+    mod = _bench_script("cell_order")
     out = tmp_path / "co"
     assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "1",
                      "--threads", "1", "--chunks", "2,16"]) == 0

@@ -1627,7 +1627,8 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
     ext holds the particles' lower (0..2) and upper (3..5) extent per axis.
     """
     cdef int a, i, b, n = st.n
-    cdef double mn, mx, extent, want, cells = 1.0
+    cdef double mn, mx, want, cells = 1.0
+    cdef double extent[3]
     cdef int total
     for a in range(3):
         if st.periodic[a]:
@@ -1642,9 +1643,9 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
             mn = ext[a]; mx = ext[3 + a]
             if n == 0:
                 mn = 0.0; mx = 0.0
-            extent = mx - mn
+            extent[a] = mx - mn
             st.clo[a] = mn
-            want = fmin(floor(extent / st.edge), st.max_cells)
+            want = fmin(floor(extent[a] / st.edge), st.max_cells)
             st.nc[a] = <int>want if want >= 1.0 else 1
         cells = cells * st.nc[a]
     # a far-flung particle on an open axis, or a periodic box much larger than the
@@ -1670,8 +1671,7 @@ cdef int build_grid(State* st, const double* ext) noexcept nogil:
         if st.periodic[a]:
             st.cw[a] = st.L[a] / st.nc[a]
         else:
-            extent = (ext[3 + a] - ext[a]) if n else 0.0
-            st.cw[a] = extent / st.nc[a] if extent > 0 else st.edge
+            st.cw[a] = extent[a] / st.nc[a] if extent[a] > 0 else st.edge
     total = st.nc[0] * st.nc[1] * st.nc[2]
     cell_order(st)
     if total + 1 > st.ccap:

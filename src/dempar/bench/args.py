@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 
 def methods(text: str) -> tuple[str, ...]:
@@ -58,3 +59,32 @@ def _one_int(text: str, lo: int) -> int:
     if v < lo:
         raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
     return v
+
+
+def side_by_side_parser(doc: str, *, methods_default: str, repeats_default: int) -> argparse.ArgumentParser:
+    """Options of the bench/ scripts that time variants of one warmed settle bed side by side.
+
+    ``--methods`` and ``--threads`` parse to tuples; :func:`warmup_steps` resolves
+    ``--warmup``.
+    """
+    from ..scenes import SIZES
+
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
+    p.add_argument("--size", default="small", choices=list(SIZES), help="settle size (default small)")
+    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="warm-up steps (default: the benchmark's, 5000 at small)")
+    p.add_argument("--methods", type=methods, default=methods_default, help="comma-separated methods")
+    p.add_argument("--threads", type=int_list, default="1,2", help="comma-separated thread counts timed")
+    p.add_argument("--repeats", type=int, default=repeats_default,
+                   help=f"interleaved repeats (default {repeats_default})")
+    return p
+
+
+def warmup_steps(args: argparse.Namespace) -> int:
+    """``--warmup``, or the benchmark's default for the bed's height."""
+    from ..scenes import SIZES
+    from .scaling import default_warmup
+
+    return args.warmup if args.warmup is not None else default_warmup(SIZES[args.size][1])
