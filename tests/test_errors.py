@@ -279,9 +279,12 @@ def test_refused_positions_leave_the_run_bit_for_bit():
     b = a.copy()
     x = a.positions
     x[7] = x[3]
+    builds, timings, busy = a.neighbour_builds, a.timings, a.thread_timings
     with pytest.raises(ValueError, match="not changed"):
         a.positions = x
-    assert a.neighbour_builds >= 1
+    # the counters are the system's too: a refused change keeps them
+    assert builds >= 1 and a.neighbour_builds == builds and a.timings == timings
+    assert a.threads_used == 2 and np.array_equal(a.thread_timings["force"], busy["force"])
     for s in (a, b):
         s.step(200, "private", 2)
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)

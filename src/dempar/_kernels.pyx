@@ -2813,10 +2813,22 @@ cdef class Engine:
         self._enter()
         return self.st.nbuild
 
-    def add_builds(self, int k):
-        """Add k to the rebuild counter (a system restored after a refused change keeps its count)."""
+    def counters(self):
+        """The rebuild count, phase timings and per-thread busy times, for set_counters."""
         self._enter()
-        self.st.nbuild += k
+        return (self.st.nbuild, self.st.threads_used, self.st.t_integrate, self.st.t_neigh,
+                self.st.t_force, bytes((<char*>self.st.tbusy)[:sizeof(self.st.tbusy)]))
+
+    def set_counters(self, c):
+        """Put back counters() (a system restored after a refused change keeps them)."""
+        self._enter()
+        cdef bytes tb = c[5]
+        if len(tb) != sizeof(self.st.tbusy):
+            raise ValueError(f"counters: thread times of {len(tb)} bytes, expected "
+                             f"{sizeof(self.st.tbusy)}")
+        self.st.nbuild, self.st.threads_used = c[0], c[1]
+        self.st.t_integrate, self.st.t_neigh, self.st.t_force = c[2], c[3], c[4]
+        memcpy(self.st.tbusy, <char*>tb, sizeof(self.st.tbusy))
 
     def force_outer_axis(self, int axis):
         """Cut the rows across ``axis`` (0, 1, 2) from the next rebuild on, or -1: the

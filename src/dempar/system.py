@@ -439,23 +439,24 @@ class ParticleSystem:
         self._use_kept_forces()
         # an overlap is only found by the list build, after the copy: keep what
         # puts the old state back exactly (the engine's arrays, list and order)
-        before, builds = self.get_state(), self._engine.builds
+        before, counters = self.get_state(), self._engine.counters()
         try:
             self._engine.set_positions(x)
             code, a, b, val = self._engine.pop_error()
         except MemoryError:
-            self._restore(before, builds)
+            self._restore(before, counters)
             raise
         if code == _kernels.ERR_OVERLAP:
-            self._restore(before, builds)
+            self._restore(before, counters)
             raise ValueError(f"positions: particles {a} and {b} overlap by {val:.4g}, more than "
                              "half the smaller radius; the positions were not changed")
         self._forces_valid = False
 
-    def _restore(self, state: dict, builds: int) -> None:
-        """Put back a state of this system from :meth:`get_state` (after a refused change)."""
+    def _restore(self, state: dict, counters: tuple) -> None:
+        """Put back a state of this system from :meth:`get_state` and its engine's
+        counters (rebuilds, timings) after a refused change."""
         self._engine = ParticleSystem.from_state(state)._engine
-        self._engine.add_builds(builds - self._engine.builds)
+        self._engine.set_counters(counters)
 
     @property
     @_serialised
