@@ -1,5 +1,8 @@
 """Bad input is refused with a message naming the field, before any state changes."""
 
+import _thread
+import threading
+
 import numpy as np
 import pytest
 
@@ -268,6 +271,26 @@ def test_positions_on_a_periodic_axis_stay_below_hi():
     s.step(1)
     assert s.engine.state_arrays()["x"][:, 0].min() < 0      # not wrapped until a rebuild
     assert ((s.positions >= 0.0) & (s.positions < 8.0)).all()
+
+
+def test_ctrl_c_stops_a_long_step_and_the_count_matches_the_state():
+    """step() handed the kernels one batch of up to 2**30 steps without the GIL: Ctrl-C
+    was seen only after all of them, and then between the run and the step count,
+    so steps_done and time stayed behind the state."""
+    s = ParticleSystem([[0.0, 0.0, 0.0]], [0.5], [1.0], [[1.0, 0.0, 0.0]], contact=C, dt=0.001)
+    timer = threading.Timer(0.5, _thread.interrupt_main)
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            s.step(10**9)
+    finally:
+        timer.cancel()
+    assert 0 < s.steps_done < 10**9
+    # free flight at unit speed: the state says how many steps were done
+    assert s.positions[0, 0] == pytest.approx(s.steps_done * 0.001, rel=1e-9)
+    assert s.time == s.steps_done * 0.001
+    s.step(10)                                   # and the system goes on
+    assert s.positions[0, 0] == pytest.approx(s.steps_done * 0.001, rel=1e-9)
 
 
 def test_refused_positions_leave_the_run_bit_for_bit():

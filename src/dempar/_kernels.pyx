@@ -2389,6 +2389,9 @@ cdef class Engine:
     cdef State st
     # set while a call runs without the GIL: another Python thread must not touch st
     cdef int busy
+    # steps done by run() since construction (or as set): counted here, where no
+    # KeyboardInterrupt can fall between a run's return and the count
+    cdef public long long steps_total
 
     def __cinit__(self):
         memset(&self.st, 0, sizeof(State))
@@ -2717,6 +2720,7 @@ cdef class Engine:
                     rc = run_steps(a, &self.st, nsteps, method, threads, &done)
         finally:
             self.busy = 0
+        self.steps_total += done
         self._check_error()
         return done
 

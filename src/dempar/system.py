@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Union
 
@@ -29,6 +30,12 @@ METHODS: tuple[str, ...] = (
     "atomic",
     "private",
 )
+
+# step() hands the kernels batches of steps that take about _BATCH_SECONDS, so that
+# Ctrl-C (seen only between batches) stops a run promptly; the kernels count in an int
+_FIRST_BATCH = 16
+_BATCH_SECONDS = 0.1
+_MAX_BATCH = 1 << 30
 
 _CODES = {
     "critical": _kernels.M_CRITICAL,
@@ -361,7 +368,6 @@ class ParticleSystem:
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those
         self._kept: tuple | None = None
-        self._steps = 0
 
     # ---------------------------------------------------------------- checks
 
@@ -419,11 +425,12 @@ class ParticleSystem:
     @property
     def time(self) -> float:
         """Simulated time advanced so far (steps x dt, whatever the split into calls)."""
-        return self._steps * self._dt
+        return self._engine.steps_total * self._dt
 
     @property
     def steps_done(self) -> int:
-        return self._steps
+        """Steps advanced so far, counted by the engine as they are done."""
+        return self._engine.steps_total
 
     @property
     @_serialised
@@ -612,14 +619,25 @@ class ParticleSystem:
             # forces of the current state, as LAMMPS computes them in run setup
             self._engine.compute_forces(code, t)
             self._forces_valid = True
-        left, err = int(steps), (_kernels.ERR_NONE,)
-        while left > 0 and err[0] == _kernels.ERR_NONE:
-            # the kernels count steps in an int
-            batch = min(left, 1 << 30)
-            done = self._engine.run(batch, code, t)
-            self._steps += done
-            left -= batch
+        left, batch, err = int(steps), _FIRST_BATCH, (_kernels.ERR_NONE,)
+        try:
+            while left > 0 and err[0] == _kernels.ERR_NONE:
+                # the kernels run without the GIL, where Ctrl-C is not seen: batches of
+                # about _BATCH_SECONDS keep a run interruptible (results do not depend
+                # on the split, and a team start costs microseconds)
+                batch = min(left, batch)
+                t0 = time.perf_counter()
+                self._engine.run(batch, code, t)
+                left -= batch
+                err = self._engine.pop_error()
+                rate = batch / max(time.perf_counter() - t0, 1e-9)
+                batch = int(min(max(rate * _BATCH_SECONDS, 1), 16 * batch, _MAX_BATCH))
+        except BaseException:
+            # interrupted between batches: the state and steps_done agree; a failure
+            # of the last batch would otherwise stay pending for the next call
             err = self._engine.pop_error()
+            if err[0] == _kernels.ERR_NONE:
+                raise
         if err[0] != _kernels.ERR_NONE:
             if err[0] in (_kernels.ERR_NOMEM, _kernels.ERR_LISTSIZE):
                 # the step stopped before its forces: recompute them before going on
@@ -629,7 +647,7 @@ class ParticleSystem:
 
     def _error(self, err) -> SimulationError:
         code, a, b, val = err
-        s = self._steps
+        s = self._engine.steps_total
         if code == _kernels.ERR_OVERLAP:
             return SimulationError(
                 f"step {s}: particles {a} and {b} overlap by {val:.4g}, more than half the "
@@ -674,7 +692,7 @@ class ParticleSystem:
                   contact=np.array([self._contact.kn, self._contact.gamma_n,
                                     self._contact.friction, self._contact.tangential_damping]),
                   dt=np.float64(self._dt), skin=np.float64(self._skin),
-                  steps=np.int64(self._steps), time=np.float64(self.time),
+                  steps=np.int64(self._engine.steps_total), time=np.float64(self.time),
                   forces_valid=np.bool_(self._forces_valid))
         return st
 
@@ -736,7 +754,7 @@ class ParticleSystem:
         new._radii[ids] = np.asarray(state["radius"], dtype=float)
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
-        new._steps = int(steps)
+        new._engine.steps_total = int(steps)
         new._forces_valid = bool(state["forces_valid"])
         return new
 
