@@ -374,3 +374,36 @@ def test_accuracy_command_quick_run_and_plot_from_json(tmp_path, capsys):
         accuracy.main(["--help"])
     assert e.value.code == 0
     assert "--dt-fracs" in capsys.readouterr().out
+
+
+def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path):
+    """--quick replaced --skins, --dt-fracs and --det-threads given beside it."""
+    from dempar.bench import accuracy
+
+    seen = []
+    monkeypatch.setattr(accuracy, "run", lambda cfg, log: seen.append(cfg) or pytest.skip())
+    with pytest.raises(pytest.skip.Exception):
+        accuracy.main(["--quick", "--skins", "0.2", "--dt-fracs=20,40", "--det-threads", "3",
+                       "--out", str(tmp_path / "a")])
+    cfg = seen[0]
+    assert cfg.skins == (0.2,) and cfg.dt_fracs == (20.0, 40.0) and cfg.det_threads == (3,)
+    assert cfg.repeats == 1 and cfg.settle_nx == 5           # the rest is quick
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--ref-frac", "inf"], "--ref-frac"),                   # ZeroDivisionError
+    (["--ref-frac", "nan"], "--ref-frac"),
+    (["--methods", ","], "no method named"),                 # ran with no methods
+    (["--det-threads", "2000"], "up to 1024"),
+    (["--plot", "{bogus}"], "accuracy JSON"),                # exited 0, drew nothing
+    (["--plot", "{empty}"], "no error-against-cost sweep"),
+])
+def test_accuracy_bad_values_are_one_line(tmp_path, capsys, args, words):
+    from dempar.bench import accuracy
+
+    (tmp_path / "bogus.json").write_text("not json")
+    (tmp_path / "empty.json").write_text("{}")
+    args = [a.format(bogus=tmp_path / "bogus.json", empty=tmp_path / "empty.json") for a in args]
+    with pytest.raises(SystemExit) as e:
+        accuracy.main(args + ["--out", str(tmp_path / "o")])
+    assert e.value.code == 2 and words in capsys.readouterr().err

@@ -311,6 +311,40 @@ def test_bad_arguments_are_refused(capsys):
     assert "unknown method" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--methods", ","], "no method named"),                 # ran all seven methods
+    (["--threads", "2000"], "up to 1024"),                   # failed deep in the run
+    (["--max-foreign-load", "nan"], "finite"),               # measured, then no JSON
+    (["--wait-quiet", "nan"], "finite"),
+    (["--retry-wait", "-1"], "finite number >= 0"),           # failed mid-run
+])
+def test_bad_values_are_refused_before_measuring(capsys, args, words):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--n", "200", "--steps", "2", "--warmup", "0", "--no-plots"] + args)
+    assert exc.value.code == 2 and words in capsys.readouterr().err
+
+
+def test_an_unwritable_out_is_refused_before_measuring(tmp_path, capsys, monkeypatch):
+    """--out naming a file measured everything, then lost it to a FileExistsError."""
+    monkeypatch.setattr(scaling, "run_scaling", lambda cfg: pytest.fail("measured"))
+    (tmp_path / "f").write_text("")
+    with pytest.raises(SystemExit):
+        cli.main(["--n", "200", "--steps", "2", "--out", str(tmp_path / "f")])
+    assert "cannot write there" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text", [None, "not json", "{}"])
+def test_from_json_and_plot_of_a_bad_file_are_one_line(tmp_path, capsys, text):
+    src = tmp_path / "scaling.json"
+    if text is not None:
+        src.write_text(text)
+    for argv in (["--from-json", str(src)], ["plot", str(src)]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and "scaling.json" in err and "Traceback" not in err
+
+
 def test_accuracy_dispatch(monkeypatch, capsys):
     seen = []
     fake = types.ModuleType("dempar.bench.accuracy")

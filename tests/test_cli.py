@@ -273,3 +273,61 @@ def test_help_and_usage(capsys):
         assert e.value.code == 0
     assert "--restart" in capsys.readouterr().out
     assert cli.main([]) == 2 and cli.main(["nope"]) == 2
+
+
+def test_restart_of_a_checkpoint_without_or_with_bad_settings(tmp_path, capsys):
+    """A checkpoint from save_checkpoint() without settings= raised a bare TypeError on
+    restart; stored settings were never checked (series_every 0 divided by zero after
+    writing series.csv, a name of '../x' wrote outside the folder)."""
+    from dempar.output import save_checkpoint
+
+    s = dempar.settle(4, 2)
+    ck = save_checkpoint(tmp_path / "plain.npz", s)
+    assert cli.main(["run", "--restart", str(ck)]) == 2
+    err = capsys.readouterr().err
+    assert "no run settings" in err and "Traceback" not in err
+    for settings, words in ((dict(name="a", steps=10, series_every=0), "settings.series_every"),
+                            (dict(name="../x", steps=10), "settings.name"),
+                            (dict(name="a", steps="30"), "settings.steps"),
+                            (dict(name="a", steps=10, method="unprotected"), "settings.method")):
+        ck = save_checkpoint(tmp_path / "c.npz", s, settings=settings)
+        assert cli.main(["run", "--restart", str(ck)]) == 2
+        assert words in capsys.readouterr().err
+        assert not (tmp_path / "series.csv").exists()
+
+
+def test_restart_into_another_folder_indexes_only_its_frames(tmp_path):
+    """The .pvd listed the first folder's frames, which the new folder does not have."""
+    scene = small_scene(tmp_path, steps=20, vtk=5)
+    cli.run_scene(scene, out_dir=tmp_path / "A")
+    cli.run_scene(restart=tmp_path / "A" / "checkpoint.npz", steps=30, out_dir=tmp_path / "B")
+    frames = read_pvd(tmp_path / "B" / "small.pvd")
+    assert frames and all(p.is_file() for _, p in frames)
+    assert [round(t, 6) for t, _ in frames] == [0.02, 0.025, 0.03]
+    # in its own folder the restart keeps the whole series
+    cli.run_scene(restart=tmp_path / "A" / "checkpoint.npz", steps=30)
+    assert len(read_pvd(tmp_path / "A" / "small.pvd")) == 7
+
+
+def test_odd_arguments_of_the_python_api(tmp_path):
+    scene = small_scene(tmp_path, steps=10, vtk=0)
+    res = cli.run_scene(scene, steps=np.int64(5), out_dir=tmp_path / "o")  # was refused
+    assert res.system.steps_done == 5
+    with pytest.raises(cli.CLIError, match="races on purpose"):
+        cli.run_scene(scene, method="unprotected", out_dir=tmp_path / "u")
+    assert not (tmp_path / "u").exists()
+    for kw in (dict(steps=2.5), dict(steps="5"), dict(threads=2.5)):   # 'run 2.5' in the deck
+        with pytest.raises(cli.CLIError, match="expected an integer"):
+            cli.export_lammps(scene, tmp_path / "L", **kw)
+    with pytest.raises(cli.CLIError, match="max_points"):
+        cli.plot_run(tmp_path / "o", max_points=0)
+    out = cli.plot_run(tmp_path / "o", tmp_path / "snap")     # returned 'snap', wrote snap.png
+    assert out == tmp_path / "snap.png" and out.is_file()
+
+
+def test_demo_refuses_negative_steps(capsys):
+    from dempar.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main(["--steps", "-10"])
+    assert "--steps" in capsys.readouterr().err

@@ -348,6 +348,8 @@ def test_read_only_arrays_are_accepted():
 
 @pytest.mark.parametrize("key, value, words", [
     ("steps", -4, ["steps", "-4"]),
+    ("steps", np.inf, ["steps", "inf"]),           # OverflowError
+    ("steps", 1e300, ["steps", "1e+300"]),         # accepted
     ("contact", [2000.0, 50.0], ["contact", "4"]),
     ("dt", [0.001, 0.002], ["dt"]),
     ("ids", [[0, 1]], ["ids", "shape"]),

@@ -173,3 +173,104 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
         atomic_write(target, boom, mode="w")
     assert target.read_text() == "old"
     assert os.listdir(tmp_path) == ["x.txt"]
+
+
+# ------------------------------------------------------------ refused before writing
+# (each of these once wrote a file that could not be read back, or read one wrongly)
+
+
+def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
+    """A (3, 4) series was silently reshaped into (2, 6) rows of mixed-up columns."""
+    bad = np.arange(12.0).reshape(3, 4)
+    with pytest.raises(ValueError, match=r"rows of 6 values.*\(3, 4\)"):
+        write_series(tmp_path / "s.csv", bad)
+    with pytest.raises(ValueError, match=r"rows of 6 values"):
+        save_checkpoint(tmp_path / "c.npz", bed, series=bad)
+    assert not (tmp_path / "s.csv").exists() and not (tmp_path / "c.npz").exists()
+    (tmp_path / "t.csv").write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(ValueError, match="t.csv"):
+        read_series(tmp_path / "t.csv")
+
+
+def test_names_with_xml_characters_round_trip(tmp_path, bed):
+    """Names went into the XML unescaped: the file did not parse again."""
+    path = write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], {'a"b&<c': [1.0]}, {"t&": [2.0]})
+    back = read_vtp(path)
+    assert list(back["point_data"]) == ['a"b&<c'] and list(back["field_data"]) == ["t&"]
+    write_pvd(tmp_path / "s.pvd", [(0.5, 'frames/a&"b.vtp')])
+    assert read_pvd(tmp_path / "s.pvd")[0][1].name == 'a&"b.vtp'
+
+
+def test_series_names_cannot_leave_their_folder(tmp_path):
+    with pytest.raises(ValueError, match="VTKSeries name"):
+        VTKSeries(tmp_path / "d", "../../escape")
+
+
+@pytest.mark.parametrize("point_data, field_data, words", [
+    ({"c": [1j]}, None, ["'c'", "complex"]),
+    ({"s": ["a"]}, None, ["'s'", "dtype"]),
+    (None, {"f": np.zeros((2, 2, 2))}, ["'f'", "(2, 2, 2)"]),
+    ({"v": np.zeros((1, 2, 2))}, None, ["'v'", "1 rows"]),
+])
+def test_arrays_vtk_cannot_store_are_refused(tmp_path, point_data, field_data, words):
+    with pytest.raises(ValueError) as e:
+        write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], point_data, field_data)
+    assert all(w in str(e.value) for w in words), str(e.value)
+    assert not (tmp_path / "x.vtp").exists()
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_damaged_vtp_files_are_a_value_error(tmp_path, binary):
+    """Missing attributes, unknown types, wrong component counts and truncation raised
+    KeyError, AttributeError, TypeError or numpy's errors, or read wrong row counts."""
+    path = write_vtp(tmp_path / "good.vtp", np.zeros((2, 3)), {"velocity": np.ones((2, 3))},
+                     binary=binary)
+    good = path.read_bytes()
+    head = good.split(b"<AppendedData")[0]
+    damages = [head.replace(b'type="Float64" Name="velocity"', b'type="Float63" Name="velocity"'),
+               head.replace(b"<Points>", b"<Pts>").replace(b"</Points>", b"</Pts>"),
+               head.replace(b'NumberOfPoints="2"', b""),
+               head.replace(b'Name="velocity" NumberOfComponents="3"',
+                            b'Name="velocity" NumberOfComponents="1"'),
+               head.replace(b'Name="velocity" NumberOfComponents="3"',
+                            b'Name="velocity" NumberOfComponents="0"')]
+    if binary:
+        tail = good[len(head):]
+        damages = [d + tail for d in damages]
+        damages += [good.replace(b'offset="', b'ofset="', 1),
+                    good[:good.index(b"_", len(head)) + 3]]
+    for k, bad in enumerate(damages):
+        path.write_bytes(bad)
+        with pytest.raises(ValueError, match="good.vtp"):
+            read_vtp(path)
+    (tmp_path / "x.pvd").write_text("<VTKFile><Collection><DataSet file='a.vtp'/>")
+    with pytest.raises(ValueError, match="x.pvd"):
+        read_pvd(tmp_path / "x.pvd")
+    (tmp_path / "x.pvd").write_text("<VTKFile><Collection><DataSet file='a.vtp'/>"
+                                    "</Collection></VTKFile>")
+    with pytest.raises(ValueError, match="timestep"):
+        read_pvd(tmp_path / "x.pvd")
+
+
+def test_checkpoint_metadata_is_its_own(tmp_path, bed):
+    """extra={'format': ...} overrode the checkpoint's own keys: the file never loaded."""
+    with pytest.raises(ValueError, match="format"):
+        save_checkpoint(tmp_path / "c.npz", bed, extra={"format": "x", "note": 1})
+    path = save_checkpoint(tmp_path / "c.npz", bed, extra={"note": 1})
+    assert load_checkpoint(path).meta["note"] == 1
+    with pytest.raises(KeyError, match="not a per-particle array"):
+        load_checkpoint(path).caller_order("dt")
+
+
+def test_a_failed_state_is_refused_with_its_reason(tmp_path):
+    """After an 'escaped' SimulationError, save_checkpoint wrote a file that could not
+    be loaded, and copy() blamed 'positions' the caller never passed."""
+    s = dempar.ParticleSystem([[0.5, 0.5, 0.6]], [0.5], [1.0], [[0.0, 0.0, -1e3]],
+                              box=dempar.Box(z=dempar.Walls(lo=0.0)),
+                              contact=dempar.ContactModel(2000.0, 50.0), dt=0.001)
+    with pytest.raises(dempar.SimulationError):
+        s.step(10)
+    for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy):
+        with pytest.raises(ValueError, match="below the z wall.*failed step"):
+            call()
+    assert not (tmp_path / "e.npz").exists()

@@ -28,9 +28,11 @@ def demo(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=None,
                    help="OpenMP threads (default OMP_NUM_THREADS or all usable cores)")
     args = p.parse_args(argv)
+    if args.steps < 0:
+        p.error(f"--steps: expected an integer >= 0, got {args.steps}")
     try:
         threads = dempar.resolve_threads(args.threads)
-        method = dempar.method_name(args.method)
+        method = dempar.system.step_method(args.method)
         bed = dempar.settle(args.nx, args.nz)
     except ValueError as e:
         p.error(str(e))
@@ -54,7 +56,7 @@ def demo(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     if argv and argv[0] in _SUBCOMMANDS:
         try:
             mod = importlib.import_module(_SUBCOMMANDS[argv[0]])

@@ -35,7 +35,7 @@ import numpy as np
 from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, VTKSeries, _series_line,
                      load_checkpoint, save_checkpoint, write_series)
 from .scenefile import RunSettings, Scene, SceneError, load_scene
-from .system import ParticleSystem, SimulationError, method_name
+from .system import ParticleSystem, SimulationError, step_method
 from .threads import resolve_threads
 
 __all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]
@@ -228,8 +228,15 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     t_start = time.perf_counter()
     if restart is not None:
         ck = load_checkpoint(restart)
+        if not ck.meta.get("settings"):
+            raise CLIError(f"{restart}: this checkpoint has no run settings (save_checkpoint "
+                           "without settings=), so it cannot be continued as a run; continue "
+                           "it from Python: load_checkpoint(path).system().step(...)")
+        try:
+            settings = RunSettings.from_dict(ck.meta["settings"])
+        except ValueError as exc:
+            raise CheckpointError(f"{restart}: {exc}") from None
         system = ck.system()
-        settings = RunSettings.from_dict(ck.meta.get("settings", {}))
         masses, radii = ck.caller_order("mass"), ck.caller_order("radius")
         settings.out_dir = str(Path(restart).resolve().parent)
         scene_text, scene_path = ck.meta.get("scene_text", ""), ck.meta.get("scene_path", "")
@@ -246,13 +253,14 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     for key, val in (("steps", steps), ("vtk_every", vtk_every),
                      ("checkpoint_every", checkpoint_every), ("series_every", series_every)):
         if val is not None:
-            if isinstance(val, bool) or not isinstance(val, int) or val < (1 if key == "series_every" else 0):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or \
+                    val < (1 if key == "series_every" else 0):
                 raise CLIError(f"--{key.replace('_', '-')}: expected an integer >= "
                                f"{1 if key == 'series_every' else 0}, got {val!r}")
-            setattr(settings, key, val)
+            setattr(settings, key, int(val))
     if method is not None:
         try:
-            settings.method = method_name(method)
+            settings.method = step_method(method)
         except ValueError as exc:
             raise CLIError(str(exc)) from None
     if threads is not None:
@@ -275,7 +283,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     name = settings.name
     ckpath = out / CHECKPOINT_NAME
     series_path = out / SERIES_NAME
-    vtk = VTKSeries(out, name, frames, keep_until=start)
+    # a restart into another folder (or a moved checkpoint) indexes only the frames there
+    vtk = VTKSeries(out, name, [e for e in frames if (out / str(e[2])).is_file()],
+                    keep_until=start)
 
     def record():
         ke, er = system.kinetic_energy(), system.rotational_energy()
@@ -388,11 +398,19 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    if isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer)) \
+            or max_points < 1:
+        raise CLIError(f"max_points: expected an integer >= 1, got {max_points!r}")
     title, x, r, speed, series = _snapshot_data(source)
+    if len(x) == 0:
+        raise CLIError(f"{source}: no particles to draw")
     if output is None:
         src = Path(source)
         output = (src if src.is_dir() else src.parent) / SNAPSHOT_NAME
     output = Path(output)
+    if not output.suffix:
+        # the file matplotlib writes, so the returned path is the one that exists
+        output = output.with_suffix(".png")
     n = len(x)
     if n > max_points:  # a deterministic subset keeps big beds drawable
         keep = np.random.default_rng(0).choice(n, max_points, replace=False)
@@ -490,8 +508,10 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
         scene = load_scene(scene)
     system = scene.build()
     nsteps = scene.settings.steps if steps is None else steps
-    if nsteps < 1:
-        raise CLIError(f"export-lammps needs at least 1 step, got {nsteps}")
+    for key, val, lo in (("steps", nsteps, 1), ("threads", threads, 0)):
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
+            raise CLIError(f"export-lammps --{key}: expected an integer >= {lo}, got {val!r}")
+    nsteps, threads = int(nsteps), int(threads)
     out = Path(out_dir)
     deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
     (out / "README.txt").write_text(_LAMMPS_README.format(
@@ -591,7 +611,7 @@ _COMMANDS = {"run": _cmd_run, "plot": _cmd_plot, "export-lammps": _cmd_export}
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: ``argv[0]`` is the sub-command (run, plot, export-lammps)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
     if not argv or argv[0] not in _COMMANDS:
         print("usage: python -m dempar {run,plot,export-lammps} ... (see --help of each)",
               file=sys.stderr)

@@ -23,11 +23,13 @@ import datetime as _dt
 import hashlib
 import json
 import os
+import re
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -43,10 +45,23 @@ SERIES_COLUMNS = ("step", "time", "kinetic_energy", "rotational_energy", "contac
 
 CHECKPOINT_FORMAT = "dempar-checkpoint"
 CHECKPOINT_VERSION = 1
+_META_KEYS = ("format", "version", "dempar", "created", "n", "steps", "time", "settings",
+              "frames", "scene_path", "scene_text")
 
 
 # --------------------------------------------------------------------------
-# atomic files
+# names and atomic files
+
+
+def check_file_name(field: str, name) -> str:
+    """``name`` if it can name a file inside a folder (letters, digits, ``_ . + -``),
+    else a ValueError naming ``field``: no separators, so nothing is written elsewhere."""
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.+-]+", name) \
+            or not name.strip("."):
+        raise ValueError(f"{field}: use letters, digits and _ . + - only (it names files), "
+                         f"got {name!r}")
+    return name
+
 
 
 def atomic_write(path: str | Path, write: Callable, mode: str = "wb") -> Path:
@@ -80,8 +95,11 @@ _VTK_TYPES = {
 _NP_TYPES = {v: k for k, v in _VTK_TYPES.items()}
 
 
-def _le(arr) -> np.ndarray:
+def _le(name: str, arr) -> np.ndarray:
     a = np.asarray(arr)
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"array {name!r}: VTK stores numbers (bool, int, float), got "
+                         f"dtype {a.dtype}")
     if a.dtype.kind == "b":
         a = a.astype(np.uint8)
     a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
@@ -98,22 +116,26 @@ def write_vtp(path: str | Path, points, point_data: dict | None = None,
     arrays for the whole frame (e.g. ``TimeValue``).  One vertex cell per point so
     ParaView shows them without a filter.  ``binary=False`` writes ASCII.
     """
-    pts = _le(np.asarray(points, dtype=float))
+    pts = _le("points", np.asarray(points, dtype=float))
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {pts.shape}")
     n = pts.shape[0]
-    point_data = {k: _le(v) for k, v in (point_data or {}).items()}
-    field_data = {k: _le(np.atleast_1d(v)) for k, v in (field_data or {}).items()}
+    point_data = {str(k): _le(str(k), v) for k, v in (point_data or {}).items()}
+    field_data = {str(k): _le(str(k), np.atleast_1d(v)) for k, v in (field_data or {}).items()}
     for k, v in point_data.items():
-        if v.shape[0] != n or v.ndim > 2:
-            raise ValueError(f"point array {k!r}: expected {n} rows, got shape {v.shape}")
+        if v.ndim not in (1, 2) or v.shape[0] != n:
+            raise ValueError(f"point array {k!r}: expected {n} rows (N or N x k), got shape "
+                             f"{v.shape}")
+    for k, v in field_data.items():
+        if v.ndim > 2:
+            raise ValueError(f"field array {k!r}: expected 1 or 2 dimensions, got shape {v.shape}")
     blobs: list[bytes] = []
     offset = [0]
 
     def array_xml(name, a, extra=""):
         comps = a.shape[1] if a.ndim == 2 else 1
-        attrs = (f'type="{_VTK_TYPES[a.dtype]}" Name="{name}" NumberOfComponents="{comps}"'
-                 f'{extra}')
+        attrs = (f'type="{_VTK_TYPES[a.dtype]}" Name={quoteattr(name)} '
+                 f'NumberOfComponents="{comps}"{extra}')
         if binary:
             raw = a.tobytes()
             blob = np.array(len(raw), dtype="<u8").tobytes() + raw
@@ -142,7 +164,8 @@ def write_vtp(path: str | Path, points, point_data: dict | None = None,
         head.append("</FieldData>")
     head.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" '
                 'NumberOfStrips="0" NumberOfPolys="0">')
-    pd_attrs = (f' Scalars="{scal}"' if scal else "") + (f' Vectors="{vec}"' if vec else "")
+    pd_attrs = (f" Scalars={quoteattr(scal)}" if scal else "") + (
+        f" Vectors={quoteattr(vec)}" if vec else "")
     head.append(f"<PointData{pd_attrs}>")
     for k, v in point_data.items():
         head.append(array_xml(k, v))
@@ -192,24 +215,49 @@ def read_vtp(path: str | Path) -> dict:
     htype = np.dtype(">u8" if big else "<u8") if root.get("header_type") == "UInt64" else \
         np.dtype(">u4" if big else "<u4")
 
-    def values(el) -> np.ndarray:
+    def values(el, rows: int | None = None) -> np.ndarray:
+        name = el.get("Name")
+
+        def bad(what: str) -> ValueError:
+            return ValueError(f"{path}: DataArray {name!r}: {what}")
+
+        if el.get("type") not in _NP_TYPES:
+            raise bad(f"unsupported type {el.get('type')!r}")
         dt = _NP_TYPES[el.get("type")]
         if big:
             dt = dt.newbyteorder(">")
-        comps = int(el.get("NumberOfComponents", "1"))
+        try:
+            comps = int(el.get("NumberOfComponents", "1"))
+        except ValueError:
+            raise bad(f"NumberOfComponents {el.get('NumberOfComponents')!r}") from None
+        if comps < 1:
+            raise bad(f"NumberOfComponents {comps}")
         fmt = el.get("format")
         if fmt == "appended":
-            off = int(el.get("offset"))
+            try:
+                off = int(el.get("offset"))
+            except (TypeError, ValueError):
+                raise bad(f"offset {el.get('offset')!r}") from None
+            if not 0 <= off <= len(raw) - htype.itemsize:
+                raise bad("its data runs past the end of the file (truncated?)")
             nbytes = int(np.frombuffer(raw, htype, 1, off)[0])
             start = off + htype.itemsize
-            if start + nbytes > len(raw):
-                raise ValueError(f"{path}: array {el.get('Name')!r} runs past the end of the file")
+            if nbytes % dt.itemsize or start + nbytes > len(raw):
+                raise bad("its data runs past the end of the file (truncated?)")
             a = np.frombuffer(raw, dt, nbytes // dt.itemsize, start).copy()
         elif fmt == "ascii":
-            a = np.array((el.text or "").split(), dtype=dt)
+            try:
+                a = np.array((el.text or "").split(), dtype=dt)
+            except ValueError as exc:
+                raise bad(f"not numbers: {exc}") from None
         else:
-            raise ValueError(f"{path}: unsupported DataArray format {fmt!r}")
-        return a.reshape(-1, comps) if comps > 1 else a
+            raise bad(f"unsupported format {fmt!r}")
+        if a.size % comps:
+            raise bad(f"{a.size} values do not make rows of {comps}")
+        a = a.reshape(-1, comps) if comps > 1 else a
+        if rows is not None and a.shape[0] != rows:
+            raise bad(f"{a.shape[0]} rows for {rows} points")
+        return a
 
     out: dict = {"point_data": {}, "field_data": {}}
     fd = root.find("PolyData/FieldData")
@@ -219,15 +267,21 @@ def read_vtp(path: str | Path) -> dict:
     piece = root.find("PolyData/Piece")
     if piece is None:
         raise ValueError(f"{path}: no Piece")
-    n = int(piece.get("NumberOfPoints"))
-    pts = values(piece.find("Points/DataArray"))
+    try:
+        n = int(piece.get("NumberOfPoints"))
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: Piece NumberOfPoints {piece.get('NumberOfPoints')!r}") from None
+    el = piece.find("Points/DataArray")
+    if el is None:
+        raise ValueError(f"{path}: no Points array")
+    pts = values(el, n)
     if pts.shape != (n, 3):
         raise ValueError(f"{path}: Points has shape {pts.shape}, expected ({n}, 3)")
     out["points"] = pts
     for el in piece.findall("PointData/DataArray"):
-        out["point_data"][el.get("Name")] = values(el)
+        out["point_data"][el.get("Name")] = values(el, n)
     for el in piece.findall("Verts/DataArray"):
-        out[el.get("Name")] = values(el)
+        out[el.get("Name")] = values(el, n)
     return out
 
 
@@ -237,7 +291,7 @@ def write_pvd(path: str | Path, entries: Iterable[tuple[float, str]]) -> Path:
              '<VTKFile type="Collection" version="1.0" byte_order="LittleEndian">',
              "<Collection>"]
     for t, f in entries:
-        lines.append(f'<DataSet timestep="{float(t)!r}" part="0" file="{f}"/>')
+        lines.append(f'<DataSet timestep="{float(t)!r}" part="0" file={quoteattr(str(f))}/>')
     lines += ["</Collection>", "</VTKFile>", ""]
     return atomic_write(path, lambda fh: fh.write("\n".join(lines)), mode="w")
 
@@ -245,9 +299,18 @@ def write_pvd(path: str | Path, entries: Iterable[tuple[float, str]]) -> Path:
 def read_pvd(path: str | Path) -> list[tuple[float, Path]]:
     """(time, absolute path of the frame) per entry of a ``.pvd`` index."""
     path = Path(path)
-    root = ET.parse(path).getroot()
-    return [(float(d.get("timestep")), path.parent / d.get("file"))
-            for d in root.iter("DataSet")]
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"{path}: not a ParaView collection (.pvd): {exc}") from None
+    out = []
+    for d in root.iter("DataSet"):
+        try:
+            out.append((float(d.get("timestep")), path.parent / d.get("file")))
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: a DataSet without a numeric timestep and a file: "
+                             f"{ET.tostring(d, encoding='unicode').strip()}") from None
+    return out
 
 
 def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
@@ -280,7 +343,7 @@ class VTKSeries:
     def __init__(self, out_dir: str | Path, name: str, entries=(), keep_until: int | None = None,
                  binary: bool = True):
         self.dir = Path(out_dir)
-        self.name = name
+        self.name = check_file_name("VTKSeries name", name)
         self.binary = binary
         self.entries: list[list] = [list(e) for e in entries
                                     if keep_until is None or int(e[0]) <= keep_until]
@@ -304,9 +367,20 @@ class VTKSeries:
 # time series
 
 
+def _series_rows(rows, what: str = "series") -> np.ndarray:
+    """``rows`` as a (k, 6) float array of :data:`SERIES_COLUMNS`, or a ValueError."""
+    a = np.asarray(rows, dtype=float)
+    if a.size == 0:
+        return np.zeros((0, len(SERIES_COLUMNS)))
+    if a.ndim != 2 or a.shape[1] != len(SERIES_COLUMNS):
+        raise ValueError(f"{what}: expected rows of {len(SERIES_COLUMNS)} values "
+                         f"({', '.join(SERIES_COLUMNS)}), got an array of shape {a.shape}")
+    return a
+
+
 def write_series(path: str | Path, rows) -> Path:
     """Write ``series.csv`` (header :data:`SERIES_COLUMNS`) atomically."""
-    rows = np.asarray(rows, dtype=float).reshape(-1, len(SERIES_COLUMNS))
+    rows = _series_rows(rows)
 
     def write(fh):
         fh.write(",".join(SERIES_COLUMNS) + "\n")
@@ -323,8 +397,7 @@ def _series_line(r) -> str:
 
 def read_series(path: str | Path) -> np.ndarray:
     """The rows of a ``series.csv`` as an (k, 6) float array."""
-    a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return a.reshape(-1, len(SERIES_COLUMNS))
+    return _series_rows(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2), str(path))
 
 
 # --------------------------------------------------------------------------
@@ -352,6 +425,10 @@ class Checkpoint:
     def caller_order(self, key: str) -> np.ndarray:
         """A per-particle state array (internal order) put in caller order."""
         ids = np.asarray(self.state["ids"], dtype=np.int64)
+        rows = [k for k, v in self.state.items() if np.ndim(v) >= 1 and len(v) == len(ids)]
+        if key not in rows:
+            raise KeyError(f"{key!r} is not a per-particle array of this checkpoint; it has "
+                           f"{', '.join(sorted(rows))}")
         a = np.asarray(self.state[key])
         out = np.empty_like(a)
         out[ids] = a
@@ -382,11 +459,16 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     """Write ``system``'s exact state and the run's bookkeeping to ``path`` atomically."""
     from . import __version__
 
+    from .system import _refuse_escaped
+
     state = system.get_state()
+    # what could not be loaded again is refused now, not found at the restart
+    _refuse_escaped(state, system.box, system.n)
+    clash = sorted(set(extra or {}) & set(_META_KEYS))
+    if clash:
+        raise ValueError(f"extra: the keys {', '.join(clash)} are the checkpoint's own")
     arrays = {f"state.{k}": np.asarray(v) for k, v in state.items()}
-    arrays["series"] = np.asarray(series if series is not None else
-                                  np.zeros((0, len(SERIES_COLUMNS))), dtype=float
-                                  ).reshape(-1, len(SERIES_COLUMNS))
+    arrays["series"] = _series_rows([] if series is None else series)
     meta = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "dempar": __version__,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -425,6 +507,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         meta = json.loads(arrays.pop("meta").tobytes().decode())
     except ValueError as exc:
         raise CheckpointError(f"{path}: unreadable metadata: {exc}") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: unreadable metadata: not a table")
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a dempar checkpoint")
     if meta.get("version") != CHECKPOINT_VERSION:

@@ -88,7 +88,8 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, method_name
+from .output import check_file_name
+from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, step_method
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
 
@@ -123,8 +124,37 @@ class RunSettings:
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunSettings":
+        """Settings from :meth:`to_dict` (a checkpoint's), checked as a scene's are:
+        a ValueError names the first bad ``settings.<key>``."""
+        if not isinstance(d, dict):
+            raise ValueError(f"settings: expected a table, got {type(d).__name__}")
+        missing = [k for k in ("name", "steps") if k not in d]
+        if missing:
+            raise ValueError(f"settings: missing {', '.join(missing)}")
         known = {f for f in cls.__dataclass_fields__}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        new = cls(**{k: v for k, v in d.items() if k in known})
+        check_file_name("settings.name", new.name)
+
+        def integer(key: str, lo: int) -> None:
+            v = getattr(new, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"settings.{key}: expected an integer >= {lo}, got {v!r}")
+
+        integer("steps", 0)
+        integer("series_every", 1)
+        integer("vtk_every", 0)
+        integer("checkpoint_every", 0)
+        if new.threads is not None:
+            integer("threads", 1)
+        try:
+            new.method = step_method(new.method)
+        except ValueError as exc:
+            raise ValueError(f"settings.{exc}") from None
+        if not isinstance(new.out_dir, str) or not new.out_dir:
+            raise ValueError(f"settings.out_dir: expected a folder name, got {new.out_dir!r}")
+        if not isinstance(new.plot, bool):
+            raise ValueError(f"settings.plot: expected true or false, got {new.plot!r}")
+        return new
 
 
 @dataclass
@@ -746,8 +776,10 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     top = _Table(ctx, (), data)
     stem = Path(path).stem if path != "<string>" else "scene"
     name = top.string("name", stem)
-    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name) or not name.strip("."):
-        raise top.err("name", f"use letters, digits and _ . + - only (it names files), got {name!r}")
+    try:
+        check_file_name("name", name)
+    except ValueError as exc:
+        raise top.err("name", str(exc).removeprefix("name: ")) from None
     description = top.string("description", "")
     gravity = tuple(top.vector("gravity", [0.0, 0.0, 0.0]))
 
@@ -795,7 +827,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         steps = int(math.ceil(duration / dt - 1e-9))
     method = run.string("method", "multicolour")
     try:
-        method = method_name(method)
+        method = step_method(method)
     except ValueError as exc:
         raise run.err("method", str(exc).removeprefix("method: ")) from None
     threads = run.get("threads", "auto")

@@ -64,6 +64,13 @@ def method_name(method: Union[str, int]) -> str:
     return key
 
 
+def step_method(method: Union[str, int]) -> str:
+    """Canonical name of a method that :meth:`ParticleSystem.step` runs (every one but
+    the racy test variant)."""
+    _method_code(method)
+    return method_name(method)
+
+
 def _method_code(method: Union[str, int], racy_ok: bool = False) -> int:
     name = method_name(method)
     if name == "unprotected" and not racy_ok:
@@ -236,6 +243,18 @@ def _check_inside(name: str, box: "Box", x: np.ndarray) -> None:
             k = int(np.argmax(x[:, col]))
             if x[k, col] > ax.hi:
                 raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is above the {axis} wall at {ax.hi}")
+
+
+def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
+    """Refuse a state whose particles (now or at the last list build) lie beyond a wall:
+    what a step that raised SimulationError 'escaped' leaves, and no system can hold."""
+    for key in ("x", "x0"):
+        try:
+            _check_inside(f"state {key}", box, _array(f"state {key}", state[key], (3,), n))
+        except ValueError as exc:
+            raise ValueError(f"{exc}; a particle beyond a wall is what a failed step (a "
+                             "SimulationError 'escaped') leaves, and it cannot be restored, "
+                             "copied or checkpointed: use a state from before the failure") from None
 
 
 def _serialised(method):
@@ -726,7 +745,7 @@ class ParticleSystem:
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
         contact = ContactModel(kn, gn, mu, gt if mu > 0 else None)
         steps = field("steps", 1)
-        if not (steps >= 0 and steps == int(steps)):
+        if not (0 <= steps < 2.0**62 and steps == int(steps)):
             raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
         try:
             ids = np.asarray(state["ids"], dtype=np.int64)
@@ -737,6 +756,7 @@ class ParticleSystem:
         n = ids.shape[0]
         if contact.has_friction and ("omega" not in state or "torque" not in state):
             raise ValueError("state: a frictional state needs omega and torque")
+        _refuse_escaped(state, Box(*axes), n)
         # build from the saved list positions in the saved order: the stable counting
         # sort then keeps that order and reproduces the saved neighbour list
         new = cls(state["x0"], state["radius"], state["mass"],
@@ -747,7 +767,6 @@ class ParticleSystem:
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
             _array(f"state {name}", state[name], (3,), n)
-        _check_inside("state x", new._box, _array("state x", state["x"], (3,), n))
         new._engine.load_state_arrays(state)
         # the Python-side copies are kept in caller order
         new._radii = np.empty(n)

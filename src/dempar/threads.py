@@ -39,6 +39,10 @@ def physical_cores() -> int:
     return usable_cores()
 
 
+#: the most threads a kernel call takes (the kernels' per-thread tables)
+MAX_THREADS = 1024
+
+
 def resolve_threads(threads: int | None) -> int:
     """Effective thread count for a kernel call.
 
@@ -62,8 +66,8 @@ def resolve_threads(threads: int | None) -> int:
     threads = int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    if threads > 1024:
-        raise ValueError(f"threads must be <= 1024, got {threads}")
+    if threads > MAX_THREADS:
+        raise ValueError(f"threads must be <= {MAX_THREADS}, got {threads}")
     if not _kernels.openmp_enabled():
         return 1
     return threads

@@ -49,7 +49,7 @@ def _memory_methods(text: str) -> tuple[str, ...]:
 
 
 def _threads(text: str) -> tuple[int, ...]:
-    return tuple(sorted(set(argtypes.int_list(text))))
+    return tuple(sorted(set(argtypes.thread_list(text))))
 
 
 _positive = argtypes.positive_int
@@ -102,15 +102,15 @@ def scaling_parser() -> argparse.ArgumentParser:
     run.add_argument("--repeats", type=_positive, default=3,
                      help="timings per method and thread count; the median is reported and "
                           "min-max kept (default: 3)")
-    run.add_argument("--max-foreign-load", type=float, default=0.25, metavar="CORES",
+    run.add_argument("--max-foreign-load", type=argtypes.nonneg_float, default=0.25, metavar="CORES",
                      help="a sample during which other processes used more than this many "
                           "cores (from /proc/stat) is retaken (default: 0.25)")
     run.add_argument("--retries", type=_nonneg, default=3,
                      help="retakes of a sample taken on a busy machine; the last one is kept "
                           "and marked contended (default: 3)")
-    run.add_argument("--retry-wait", type=float, default=1.0, metavar="SECONDS",
+    run.add_argument("--retry-wait", type=argtypes.nonneg_float, default=1.0, metavar="SECONDS",
                      help="pause before a retake, to let a burst of other work pass (default: 1)")
-    run.add_argument("--wait-quiet", type=float, default=0.0, metavar="SECONDS",
+    run.add_argument("--wait-quiet", type=argtypes.nonneg_float, default=0.0, metavar="SECONDS",
                      help="before starting, wait up to this long for other processes to use at "
                           "most --max-foreign-load cores (default: 0, do not wait)")
     run.add_argument("--model-max-threads", type=_nonneg, default=64, metavar="T",
@@ -146,6 +146,17 @@ def scaling_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_out(p: argparse.ArgumentParser, outdir: Path) -> None:
+    """Create the output folder before measuring, so a bad --out costs no measurement."""
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        probe = outdir / ".dempar-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        p.error(f"--out {outdir}: cannot write there ({exc.strerror or exc})")
+
+
 def _log(quiet: bool):
     def say(text: str) -> None:
         if not quiet:
@@ -163,7 +174,10 @@ def scaling_main(argv) -> int:
     say = _log(args.quiet)
     t0 = time.perf_counter()
     if args.from_json:
-        result = report.load(args.from_json)
+        try:
+            result = report.load(args.from_json)
+        except ValueError as exc:
+            p.error(f"--from-json: {exc}")
         outdir = Path(args.out) if args.out else Path(args.from_json).resolve().parent
     else:
         if (args.nx is None) != (args.nz is None):
@@ -177,6 +191,7 @@ def scaling_main(argv) -> int:
         elif size is None:
             size = "small"
         outdir = Path(args.out) if args.out else Path("bench-out") / machine_slug()
+        _check_out(p, outdir)
         import dempar
         cfg = ScalingConfig(
             size=size, nx=nx, nz=nz, methods=args.methods or tuple(dempar.METHODS),
@@ -219,7 +234,11 @@ def plot_main(argv) -> int:
 
     src = Path(args.json)
     out = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
-    for f in plots(src, out):
+    try:
+        figs = plots(src, out)
+    except ValueError as exc:
+        p.error(str(exc))
+    for f in figs:
         print(f)
     return 0
 

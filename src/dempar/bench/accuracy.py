@@ -658,7 +658,12 @@ def plot(json_path, outdir) -> list[Path]:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    res = json.loads(Path(json_path).read_text())
+    try:
+        res = json.loads(Path(json_path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{json_path}: not a readable accuracy JSON ({exc})") from None
+    if not isinstance(res, dict):
+        raise ValueError(f"{json_path}: not an accuracy JSON of python -m dempar.bench accuracy")
     sw = res.get("sweep")
     if not sw:
         return []
@@ -763,7 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
                "  python -m dempar.bench accuracy --plot docs/results/accuracy/accuracy.json\n")
     p.add_argument("--out", default="accuracy-out", metavar="DIR",
                    help="output folder (default: accuracy-out)")
-    p.add_argument("--threads", type=_pos_int, default=1, metavar="T",
+    p.add_argument("--threads", type=argtypes.threads, default=1, metavar="T",
                    help="threads for the sweep and the LAMMPS comparison (default 1)")
     p.add_argument("--repeats", type=_pos_int, default=3, metavar="R",
                    help="timing rounds (every row once per round, rounds as the outer loop); "
@@ -793,7 +798,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "one repeat")
     p.add_argument("--determinism", action="store_true",
                    help="also measure run-to-run and across-thread determinism per method")
-    p.add_argument("--det-threads", type=_int_list, default=DEFAULT_DET_THREADS, metavar="LIST",
+    p.add_argument("--det-threads", type=argtypes.thread_list, default=DEFAULT_DET_THREADS,
+                   metavar="LIST",
                    help="thread counts for --determinism (default 1,2,3,4,8)")
     p.add_argument("--det-repeats", type=_pos_int, default=2, metavar="R",
                    help="runs per (method, threads) for --determinism (default 2)")
@@ -862,27 +868,44 @@ def main(argv=None) -> int:
     parser = build_parser()
     cfg = parser.parse_args(argv)
     cfg.argv = argv
+
+    def given(option: str) -> bool:
+        return any(a == option or a.startswith(option + "=") for a in argv)
     if cfg.plot_json:
         src = Path(cfg.plot_json)
         if not src.exists():
             parser.error(f"--plot: no such file {src}")
-        out = Path(cfg.out) if "--out" in argv else src.resolve().parent
-        for path in plot(src, out):
+        out = Path(cfg.out) if given("--out") else src.resolve().parent
+        try:
+            paths = plot(src, out)
+        except ValueError as exc:
+            parser.error(f"--plot: {exc}")
+        if not paths:
+            parser.error(f"--plot: {src} holds no error-against-cost sweep to draw")
+        for path in paths:
             print(path)
         return 0
     if cfg.quick:
-        cfg.dt_fracs = (10, 25, 50, 100)
-        cfg.skins = (0.1, 0.5)
-        cfg.phases = min(cfg.phases, 4)
-        cfg.settle_nx, cfg.settle_nz = min(cfg.settle_nx, 5), min(cfg.settle_nz, 3)
-        cfg.settle_time = min(cfg.settle_time, 0.5)
-        cfg.ref_frac = min(cfg.ref_frac, 400.0)
-        cfg.repeats = 1
-        cfg.det_threads = tuple(t for t in cfg.det_threads if t <= 2) or (1,)
-        cfg.det_steps, cfg.det_warmup = min(cfg.det_steps, 100), min(cfg.det_warmup, 100)
-        cfg.det_nx, cfg.det_nz = min(cfg.det_nx, 5), min(cfg.det_nz, 3)
+        # a smaller run in every option the command line leaves at its default
+        quick = dict(dt_fracs=(10, 25, 50, 100), skins=(0.1, 0.5),
+                     phases=min(cfg.phases, 4), settle_nx=min(cfg.settle_nx, 5),
+                     settle_nz=min(cfg.settle_nz, 3), settle_time=min(cfg.settle_time, 0.5),
+                     ref_frac=min(cfg.ref_frac, 400.0), repeats=1,
+                     det_threads=tuple(t for t in cfg.det_threads if t <= 2) or (1,),
+                     det_steps=min(cfg.det_steps, 100), det_warmup=min(cfg.det_warmup, 100),
+                     det_nx=min(cfg.det_nx, 5), det_nz=min(cfg.det_nz, 3))
+        for key, val in quick.items():
+            if not given("--" + key.replace("_", "-")):
+                setattr(cfg, key, val)
     if cfg.settle_time <= 0 or not math.isfinite(cfg.settle_time):
         parser.error("--settle-time must be > 0")
+    if not (math.isfinite(cfg.ref_frac) and cfg.ref_frac > 0):
+        parser.error(f"--ref-frac must be a finite number > 0, got {cfg.ref_frac}")
+    try:
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        # before the run, so a bad --out costs no measurement
+        parser.error(f"--out {cfg.out}: cannot create the folder ({exc.strerror or exc})")
     if cfg.ref_frac < max(cfg.dt_fracs):
         parser.error("--ref-frac must be at least the largest of --dt-fracs")
     if cfg.det_warmup < 0:

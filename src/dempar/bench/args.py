@@ -14,9 +14,12 @@ def methods(text: str) -> tuple[str, ...]:
     if text.strip().lower() == "all":
         return tuple(dempar.METHODS)
     try:
-        return tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
+        names = tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    if not names:
+        raise argparse.ArgumentTypeError(f"no method named in {text!r}")
+    return names
 
 
 def int_list(text: str, lo: int = 1) -> tuple[int, ...]:
@@ -28,6 +31,37 @@ def int_list(text: str, lo: int = 1) -> tuple[int, ...]:
     if not vals or min(vals) < lo:
         raise argparse.ArgumentTypeError(f"expected integers >= {lo}, got {text!r}")
     return vals
+
+
+def thread_list(text: str) -> tuple[int, ...]:
+    """Comma-separated thread counts, 1 to the kernels' maximum."""
+    from ..threads import MAX_THREADS
+
+    vals = int_list(text)
+    if max(vals) > MAX_THREADS:
+        raise argparse.ArgumentTypeError(f"thread counts go up to {MAX_THREADS}, got {max(vals)}")
+    return vals
+
+
+def threads(text: str) -> int:
+    """One thread count, 1 to the kernels' maximum."""
+    from ..threads import MAX_THREADS
+
+    v = _one_int(text, 1)
+    if v > MAX_THREADS:
+        raise argparse.ArgumentTypeError(f"thread counts go up to {MAX_THREADS}, got {v}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """One finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
 
 
 def float_list(text: str) -> tuple[float, ...]:

@@ -68,8 +68,16 @@ def load(path) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / JSON_NAME
-    with open(path) as fh:
-        return json.load(fh)
+    try:
+        with open(path) as fh:
+            result = json.load(fh)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(result, dict) or not {"run", "rows"} <= set(result):
+        raise ValueError(f"{path}: not a results JSON of python -m dempar.bench (no run/rows)")
+    return result
 
 
 def _rows(result) -> dict[tuple[str, int], dict]:
