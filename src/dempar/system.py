@@ -627,7 +627,8 @@ class ParticleSystem:
         Raises :class:`SimulationError` when a particle leaves the box through a
         wall, two particles overlap by more than half the smaller radius, or a
         velocity becomes non-finite; the system then holds the state at the end of
-        the step that failed.
+        the step that failed.  Ctrl-C (KeyboardInterrupt) stops a long call within
+        about 0.1 s, between two whole steps; :attr:`steps_done` says how many ran.
         """
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
             raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
