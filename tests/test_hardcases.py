@@ -103,6 +103,20 @@ def assert_forces_match_reference(s, methods=METHODS, threads=THREADS, rtol=1e-1
                 assert terr < rtol, f"{m} T={t}: torques differ by {terr:.3g}"
 
 
+def every_method_one_trajectory(s, steps, tol=1e-10) -> dict:
+    """Step a copy of s with each method (1 thread); they follow one trajectory.
+
+    Returns the stepped copies by method.
+    """
+    runs = {}
+    for m in METHODS:
+        runs[m] = s.copy()
+        runs[m].step(steps, m, 1)
+        first = runs[METHODS[0]]
+        assert np.abs(runs[m].positions - first.positions).max() < tol, m
+    return runs
+
+
 def fcc_crystal(contact, dt_fraction, cells=4, squeeze=0.999, seed=0, speed=0.05):
     """A periodic FCC crystal (12 contacts each, overlaps 1e-3), random velocities."""
     a = math.sqrt(2.0) * squeeze
@@ -318,18 +332,12 @@ def test_clump_in_one_cell(friction):
         assert schedule.speedup_bound(s, "multicolour", t) == pytest.approx(1.0, abs=0.05)
         assert not schedule.check(s, "multicolour", t)
     # and every method follows one trajectory
-    ref = None
-    for m in METHODS:
-        r = s.copy()
-        r.step(200, m, 1)
-        if ref is None:
-            ref = r
-        assert np.abs(r.positions - ref.positions).max() < 1e-10, m
-        if m == "multicolour":
-            # the team that builds the one block's sweep: more threads than blocks
-            r8 = s.copy()
-            r8.step(200, m, 8)
-            assert np.array_equal(r8.positions, r.positions)
+    runs = every_method_one_trajectory(s, 200)
+    ref = runs[METHODS[0]]
+    # the team that builds the one block's sweep: more threads than blocks
+    r8 = s.copy()
+    r8.step(200, "multicolour", 8)
+    assert np.array_equal(r8.positions, runs["multicolour"].positions)
     assert ref.engine.grid()[0] == (1, 1, 1)
     assert_forces_match_reference(ref)
 
@@ -422,13 +430,7 @@ def test_single_cell_along_an_axis():
                        contact=SETTLE_CONTACT, gravity=(0, 0, -1), dt=1e-3)
     assert s.engine.grid()[0][2] == 1
     assert_forces_match_reference(s)
-    ref = None
-    for m in METHODS:
-        r = s.copy()
-        r.step(300, m, 1)
-        if ref is None:
-            ref = r
-        assert np.abs(r.positions - ref.positions).max() < 1e-10, m
+    ref = every_method_one_trajectory(s, 300)[METHODS[0]]
     assert ref.engine.grid()[0][2] == 1
     assert_forces_match_reference(ref)
 
@@ -492,13 +494,7 @@ def test_extremely_polydisperse_bed(friction):
         s.contact.contact_time(m.min() / 2) / 10, rel=1e-14)
     assert brute_contacts(s) == s.contacts()
     assert_forces_match_reference(s)
-    ref = None
-    for meth in METHODS:
-        r = s.copy()
-        r.step(400, meth, 1)
-        if ref is None:
-            ref = r
-        assert np.abs(r.positions - ref.positions).max() < 1e-10, meth
+    ref = every_method_one_trajectory(s, 400)[METHODS[0]]
     assert brute_contacts(ref) == ref.contacts()
     assert_forces_match_reference(ref)
 
