@@ -93,6 +93,55 @@ def test_omp_num_threads_zero_is_an_error(monkeypatch):
         dempar.resolve_threads(None)
 
 
+@pytest.mark.parametrize("value", ["2_0", "\u0663", "4.5"])
+def test_omp_num_threads_is_read_as_the_runtime_reads_it(monkeypatch, value):
+    """Python's int() took '2_0' as 20 and an Arabic-Indic 3 as 3; libgomp refuses both."""
+    monkeypatch.setenv("OMP_NUM_THREADS", value)
+    with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
+        dempar.resolve_threads(None)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(nx=2**31), "above the"),                 # allocated ~1 GB every 3 s
+    (dict(nx=5, nz=6 * 10**6), "above the"),       # checked after GBs of arrays
+    (dict(nx=5.9), "nx must be an integer"),       # built a 6 x 6 grid in a 6.49 box
+    (dict(nz=2.5), "nz must be an integer"),       # 3 layers
+    (dict(nz=True), "nz must be an integer"),
+    (dict(nx=None), "nx must be an integer"),
+    (dict(nx=3), "nx must be >= 4"),               # blamed the box length
+    (dict(friction=0.3), "friction is a flag"),    # gave Coulomb 0.5
+    (dict(seed=-1), "seed"),
+    (dict(size=["small"]), "size"),
+])
+def test_settle_arguments(kw, words):
+    with pytest.raises(ValueError, match=words):
+        dempar.settle(**kw)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(spacing=0.0), "spacing"), (dict(spacing=np.nan), "spacing"),
+    (dict(jitter=-1.0), "jitter"), (dict(jitter=np.nan), "jitter"),
+])
+def test_settle_positions_arguments(kw, words):
+    from dempar.scenes import settle_positions
+
+    with pytest.raises(ValueError, match=words):
+        settle_positions(2, 2, **kw)
+
+
+def test_random_dense_refuses_more_particles_than_a_system_holds():
+    with pytest.raises(ValueError, match="above the"):
+        dempar.random_dense(10**9)
+
+
+@pytest.mark.parametrize("cost", [np.nan, -1.0, np.inf, "x", None])
+def test_lock_cost_is_checked(cost):
+    """nan acted as 0, inf gave a bound of 0, 'x' a bare TypeError."""
+    s = dempar.settle(4, 2)
+    with pytest.raises(ValueError, match="lock_cost"):
+        dempar.schedule.speedup_bound(s, "critical", 2, lock_cost=cost)
+
+
 def test_escape_through_wall_reports_step_and_particle():
     # a fast particle tunnels through the floor in one step
     s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]], velocities=[[0, 0, -400.0], [0, 0, 0]],

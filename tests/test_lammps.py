@@ -114,6 +114,40 @@ def test_bad_scene_is_refused(tmp_path):
         lammps.write_inputs(pair_scene(), tmp_path, 0, 0)
 
 
+WALLS_Z = {"kind": "walls", "lo": 0.0, "hi": None}
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(gravity=(0.0, 0.0, math.nan)), "gravity"),     # fix gravity was left out
+    (dict(axes=[WALLS_Z, WALLS_Z, {"kind": "walls", "lo": 10.0, "hi": 0.0}]), "above lo"),
+    (dict(axes=[{"kind": "periodic", "lo": 0.0, "hi": 0.5}, OPEN, OPEN]), "periodic length"),
+    (dict(axes=[{"kind": "walls", "lo": 0.5, "hi": None}, OPEN, OPEN]), "beyond a wall"),
+    (dict(kn=0.0), "kn"), (dict(dt=0.0), "dt"), (dict(dt=-1e-4), "dt"),
+    (dict(gamma_t="abc", friction=0.5), "gamma_t"),
+    (dict(positions=[[math.nan, 0.0, 0.0], [1.1, 0.0, 0.0]]), "positions"),
+    (dict(kn=None), "kn"),
+])
+def test_a_scene_dempar_would_refuse_is_refused(tmp_path, change, words):
+    """These ran in LAMMPS without a word (or failed there with a bare KeyError)."""
+    scene = pair_scene()
+    scene.update(change)
+    with pytest.raises(ValueError, match=words):
+        lammps.write_inputs(scene, tmp_path, 0, 1)
+    del scene["kn"]
+    with pytest.raises(ValueError, match="missing kn"):
+        lammps.write_inputs(scene, tmp_path, 0, 1)
+
+
+@pytest.mark.parametrize("kw", [dict(threads=2.5), dict(threads=True), dict(measured_steps=2.5),
+                                dict(warmup_steps=None), dict(dump=0)])
+def test_deck_counts_are_integers(tmp_path, kw):
+    """threads=True was written as 'package omp True', steps=2.5 as 'run 2.5'."""
+    args = dict(warmup_steps=0, measured_steps=1)
+    args.update(kw)
+    with pytest.raises(ValueError, match="expected an integer"):
+        lammps.write_inputs(pair_scene(), tmp_path, **args)
+
+
 def test_head_on_restitution(tmp_path):
     needs_lammps()
     res = lammps.run(pair_scene(), 0, 2000, threads=1, workdir=tmp_path,

@@ -263,14 +263,27 @@ def test_checkpoint_metadata_is_its_own(tmp_path, bed):
 
 
 def test_a_failed_state_is_refused_with_its_reason(tmp_path):
-    """After an 'escaped' SimulationError, save_checkpoint wrote a file that could not
-    be loaded, and copy() blamed 'positions' the caller never passed."""
-    s = dempar.ParticleSystem([[0.5, 0.5, 0.6]], [0.5], [1.0], [[0.0, 0.0, -1e3]],
-                              box=dempar.Box(z=dempar.Walls(lo=0.0)),
-                              contact=dempar.ContactModel(2000.0, 50.0), dt=0.001)
-    with pytest.raises(dempar.SimulationError):
-        s.step(10)
-    for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy):
-        with pytest.raises(ValueError, match="below the z wall.*failed step"):
-            call()
-    assert not (tmp_path / "e.npz").exists()
+    """After an 'escaped' or 'overlap' SimulationError, save_checkpoint wrote a file that
+    could not be loaded, and copy() blamed 'positions' (the caller passed none) with
+    internal row numbers for particle ids."""
+    box, contact = dempar.Box(z=dempar.Walls(lo=0.0)), dempar.ContactModel(2000.0, 50.0)
+    escaped = dempar.ParticleSystem([[0.5, 0.5, 0.6]], [0.5], [1.0], [[0.0, 0.0, -1e3]],
+                                    box=box, contact=contact, dt=0.001)
+    g = np.stack(np.meshgrid(*[np.arange(4) * 1.5] * 3, indexing="ij"), -1).reshape(-1, 3)
+    v = np.zeros_like(g)
+    v[4] = (0.0, 0.0, 400.0)                       # into particle 5 within two steps
+    overlap = dempar.ParticleSystem(g, np.full(64, 0.5), np.ones(64), v, contact=contact,
+                                    dt=0.001)
+    for s, words in ((escaped, "crossed the z wall"), (overlap, "particles 4 and 5 overlap")):
+        with pytest.raises(dempar.SimulationError):
+            s.step(10)
+        for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy):
+            with pytest.raises(ValueError, match=f"last step failed.*{words}"):
+                call()
+        assert not (tmp_path / "e.npz").exists()
+    # the same states handed to from_state (a tampered checkpoint) name the reason too,
+    # with the caller's ids
+    with pytest.raises(ValueError, match="below the z wall.*failed step"):
+        dempar.ParticleSystem.from_state(escaped.get_state())
+    with pytest.raises(ValueError, match="particles 4 and 5 overlap.*failed step"):
+        dempar.ParticleSystem.from_state(overlap.get_state())

@@ -196,8 +196,35 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
+def _number(key: str, val, lo: float | None = None, open_lo: bool = False) -> float:
+    """A finite float (>= lo, or > lo with open_lo), else a ValueError naming key."""
+    try:
+        x = float(val)
+    except (TypeError, ValueError):
+        raise ValueError(f"scene {key}: expected a number, got {val!r}") from None
+    if not math.isfinite(x) or (lo is not None and (x <= lo if open_lo else x < lo)):
+        bound = "" if lo is None else f" {'>' if open_lo else '>='} {lo:g}"
+        raise ValueError(f"scene {key}: expected a finite number{bound}, got {val!r}")
+    return x
+
+
+def _count(key: str, val, lo: int) -> int:
+    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
+        raise ValueError(f"{key}: expected an integer >= {lo}, got {val!r}")
+    return int(val)
+
+
 def _check_scene(scene: dict) -> dict:
-    pos = np.ascontiguousarray(scene["positions"], dtype=float)
+    """The scene checked as dempar checks a system (a deck of a scene that dempar would
+    refuse runs in LAMMPS without a word: NaN gravity dropped, walls lo > hi...)."""
+    missing = [k for k in ("positions", "radii", "masses", "axes", "kn", "gamma_n", "dt", "skin")
+               if k not in scene]
+    if missing:
+        raise ValueError(f"scene: missing {', '.join(missing)}")
+    try:
+        pos = np.ascontiguousarray(scene["positions"], dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("scene positions: expected an (N, 3) array of numbers") from None
     if pos.ndim != 2 or pos.shape[1] != 3 or len(pos) == 0:
         raise ValueError(f"positions must be (N, 3) with N >= 1, got {pos.shape}")
     n = len(pos)
@@ -206,37 +233,62 @@ def _check_scene(scene: dict) -> dict:
         val = scene.get(key, default)
         if val is None:
             return np.zeros(shape)
-        arr = np.ascontiguousarray(val, dtype=float)
+        try:
+            arr = np.ascontiguousarray(val, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"scene {key}: expected an array of numbers") from None
         if arr.shape != shape:
             raise ValueError(f"{key} must have shape {shape}, got {arr.shape}")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"scene {key}: row {int(np.argwhere(~np.isfinite(arr))[0][0])} "
+                             "is not finite")
         return arr
 
+    pos = per_atom("positions", (n, 3))
     radii = per_atom("radii", (n,))
     masses = per_atom("masses", (n,))
     if np.any(radii <= 0) or np.any(masses <= 0):
         raise ValueError("radii and masses must be positive")
+    skin = _number("skin", scene["skin"], 0.0, open_lo=True)
     axes = scene["axes"]
-    if len(axes) != 3:
-        raise ValueError("axes must hold three dicts (x, y, z)")
-    for ax in axes:
+    if not isinstance(axes, (list, tuple)) or len(axes) != 3 or \
+            not all(isinstance(ax, dict) and "kind" in ax for ax in axes):
+        raise ValueError("axes must hold three dicts (x, y, z) with a 'kind'")
+    cell = 2.0 * float(radii.max()) + skin
+    for d, (name, ax) in enumerate(zip("xyz", axes)):
         if ax["kind"] == "periodic":
-            if not ax["hi"] > ax["lo"]:
-                raise ValueError(f"periodic axis needs hi > lo: {ax}")
-        elif ax["kind"] != "walls":
+            lo, hi = (_number(f"axes {name} {k}", ax.get(k)) for k in ("lo", "hi"))
+            if not hi - lo >= 3.0 * cell:
+                raise ValueError(f"scene axes {name}: periodic length {hi - lo:g} is shorter "
+                                 f"than 3 cells of {cell:g} (largest diameter + skin), as "
+                                 "dempar requires")
+        elif ax["kind"] == "walls":
+            lo, hi = (None if ax.get(k) is None else _number(f"axes {name} {k}", ax[k])
+                      for k in ("lo", "hi"))
+            if lo is not None and hi is not None and not hi > lo:
+                raise ValueError(f"scene axes {name}: wall hi={hi} must be above lo={lo}")
+            if (lo is not None and pos[:, d].min() < lo) or (hi is not None and pos[:, d].max() > hi):
+                raise ValueError(f"scene axes {name}: a particle centre lies beyond a wall")
+        else:
             raise ValueError(f"axis kind must be 'periodic' or 'walls': {ax}")
-    friction = float(scene.get("friction", 0.0) or 0.0)
-    if friction < 0:
-        raise ValueError("friction must be >= 0")
+    friction = _number("friction", scene.get("friction", 0.0) or 0.0, 0.0)
+    gamma_t = scene.get("gamma_t")
+    if gamma_t is not None:
+        gamma_t = _number("gamma_t", gamma_t, 0.0)
     gravity = scene.get("gravity")
-    gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float)
-    if gravity.shape != (3,):
-        raise ValueError("gravity must be a 3-vector")
+    try:
+        gravity = np.zeros(3) if gravity is None else np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"scene gravity: expected 3 numbers, got {gravity!r}") from None
+    if gravity.shape != (3,) or not np.isfinite(gravity).all():
+        raise ValueError(f"scene gravity must be a finite 3-vector, got {scene.get('gravity')!r}")
     return dict(
         positions=pos, velocities=per_atom("velocities", (n, 3)),
         omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
-        kn=float(scene["kn"]), gamma_n=float(scene["gamma_n"]), friction=friction,
-        gamma_t=scene.get("gamma_t"), gravity=gravity, dt=float(scene["dt"]),
-        skin=float(scene["skin"]),
+        kn=_number("kn", scene["kn"], 0.0, open_lo=True),
+        gamma_n=_number("gamma_n", scene["gamma_n"], 0.0), friction=friction,
+        gamma_t=gamma_t, gravity=gravity, dt=_number("dt", scene["dt"], 0.0, open_lo=True),
+        skin=skin,
     )
 
 
@@ -302,14 +354,15 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
     ``traj.dump`` every k steps of the whole run (step 0 included).
     Returns the deck's path.
     """
-    if warmup_steps < 0 or measured_steps < 1:
-        raise ValueError("need warmup_steps >= 0 and measured_steps >= 1")
-    if threads < 0:
-        raise ValueError("threads must be >= 0")
-    if dump is not None and dump < 1:
-        raise ValueError("dump interval must be >= 1")
+    warmup_steps = _count("warmup_steps", warmup_steps, 0)
+    measured_steps = _count("measured_steps", measured_steps, 1)
+    threads = _count("threads", threads, 0)
+    if dump is not None:
+        dump = _count("dump interval", dump, 1)
     sc = _check_scene(scene)
     outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise ValueError(f"{outdir}: exists and is not a folder")
     outdir.mkdir(parents=True, exist_ok=True)
     bounds, boundary = _box(sc)
     _write_data(sc, outdir / DATA_NAME, bounds)
@@ -438,8 +491,9 @@ def run(scene: dict, warmup_steps: int, measured_steps: int, threads: int = 1,
     ok, why = find_lammps()
     if not ok:
         raise RuntimeError(f"LAMMPS is not usable: {why}")
-    n = len(scene["positions"])
-    friction = float(scene.get("friction", 0.0) or 0.0) > 0.0
+    sc = _check_scene(scene)
+    n = len(sc["positions"])
+    friction = sc["friction"] > 0.0
     if workdir is None:
         workdir = tempfile.mkdtemp(prefix="dempar-lammps-")
     workdir = Path(workdir).resolve()

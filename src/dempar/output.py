@@ -461,8 +461,9 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
 
     from .system import _refuse_escaped
 
-    state = system.get_state()
     # what could not be loaded again is refused now, not found at the restart
+    system._check_restorable("save_checkpoint")
+    state = system.get_state()
     _refuse_escaped(state, system.box, system.n)
     clash = sorted(set(extra or {}) & set(_META_KEYS))
     if clash:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .system import Box, ContactModel, ParticleSystem, Periodic, Walls
+from .system import MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
 SIZES: dict[str, tuple[int, int]] = {"small": (25, 10), "large": (40, 40), "huge": (80, 80)}
@@ -25,8 +25,16 @@ def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
     uniform jitter in ``[-jitter, jitter)`` per coordinate from
     ``numpy.random.default_rng(seed)``.
     """
-    if nx < 1 or nz < 1:
-        raise ValueError(f"settle: nx and nz must be >= 1, got nx={nx}, nz={nz}")
+    nx, nz = _integer("settle: nx", nx, 1), _integer("settle: nz", nz, 1)
+    _integer("settle: seed", seed, 0)
+    if nx * nx * nz > MAX_PARTICLES:
+        raise ValueError(f"settle: nx * nx * nz = {nx * nx * nz} particles, above the "
+                         f"{MAX_PARTICLES} a system holds")
+    for name, val, lo in (("spacing", spacing, 0.0), ("jitter", jitter, -1.0)):
+        if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)) \
+                or not (math.isfinite(val) and val > lo):
+            raise ValueError(f"settle: {name} must be a finite number "
+                             f"{'> 0' if lo == 0 else '>= 0'}, got {val!r}")
     iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(nx), indexing="ij")
     lattice = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1) * spacing + 0.5 * spacing
     rng = np.random.default_rng(seed)
@@ -40,9 +48,16 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
     ``size`` ("small", "large", "huge") overrides nx and nz.
     """
     if size is not None:
-        if size not in SIZES:
+        if not isinstance(size, str) or size not in SIZES:
             raise ValueError(f"size: unknown settle size {size!r}; choose one of {', '.join(SIZES)}")
         nx, nz = SIZES[size]
+    if not isinstance(friction, (bool, np.bool_)):
+        raise ValueError(f"settle: friction is a flag (True: the friction variant, Coulomb "
+                         f"0.5), got {friction!r}")
+    # the x-y periodic box of 1.1 nx must hold 3 cells of a diameter plus the skin
+    if _integer("settle: nx", nx, 1) < 4 and skin is None:
+        raise ValueError(f"settle: nx must be >= 4 (the periodic box needs 3 neighbour "
+                         f"cells across), got {nx}")
     x = settle_positions(nx, nz, seed)
     n = x.shape[0]
     length = 1.1 * nx
@@ -50,6 +65,14 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
     contact = SETTLE_FRICTION if friction else SETTLE_CONTACT
     return ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact,
                           gravity=(0.0, 0.0, -1.0), dt=dt, skin=skin)
+
+
+def _integer(name: str, value, lo: int) -> int:
+    """``value`` as an int >= lo (numpy ints too), else a ValueError naming it."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)
 
 
 class _CellTable:
@@ -101,8 +124,11 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     sequential: a candidate is rejected when it would overlap an earlier sphere by
     more than a third of the smaller radius.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
-        raise ValueError(f"random_dense: n must be an integer >= 0, got {n!r}")
+    n = _integer("random_dense: n", n, 0)
+    _integer("random_dense: seed", seed, 0)
+    if n > MAX_PARTICLES:
+        raise ValueError(f"random_dense: n = {n} is above the {MAX_PARTICLES} particles a "
+                         "system holds")
     try:
         rmin, rmax = (float(r) for r in radius_range)
     except (TypeError, ValueError):

@@ -128,6 +128,9 @@ def speedup_bound(system: ParticleSystem, method: str, threads: int,
     the schedule, not a prediction of seconds.
     """
     code, threads = _method_code(method, racy_ok=True), _count("threads", threads)
+    if isinstance(lock_cost, bool) or not isinstance(lock_cost, (int, float, np.integer, np.floating)) \
+            or not (0 <= lock_cost < float("inf")):
+        raise ValueError(f"lock_cost must be a finite number >= 0, got {lock_cost!r}")
     name = method_name(method)
     with system._lock:
         eng = system.engine

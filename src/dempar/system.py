@@ -31,6 +31,9 @@ METHODS: tuple[str, ...] = (
     "private",
 )
 
+#: the most particles a system holds (list entries carry a particle index in 27 bits)
+MAX_PARTICLES = 2**27 - 1
+
 # step() hands the kernels batches of steps that take about _BATCH_SECONDS, so that
 # Ctrl-C (seen only between batches) stops a run promptly; the kernels count in an int
 _FIRST_BATCH = 16
@@ -245,12 +248,26 @@ def _check_inside(name: str, box: "Box", x: np.ndarray) -> None:
                 raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is above the {axis} wall at {ax.hi}")
 
 
+class _Overlap(ValueError):
+    """Construction refused two centres closer than half the smaller radius allows."""
+
+    def __init__(self, message: str, pair: tuple[int, int], depth: float):
+        super().__init__(message)
+        self.pair, self.depth = pair, depth
+
+
 def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
     """Refuse a state whose particles (now or at the last list build) lie beyond a wall:
     what a step that raised SimulationError 'escaped' leaves, and no system can hold."""
+    ids = np.asarray(state.get("ids", ()))
+    caller = ids.shape == (n,) and np.array_equal(np.sort(ids), np.arange(n))
     for key in ("x", "x0"):
+        x = _array(f"state {key}", state[key], (3,), n)
+        if caller:
+            # rows in the caller's order, so that a message names the caller's particle
+            x = x[np.argsort(ids)]
         try:
-            _check_inside(f"state {key}", box, _array(f"state {key}", state[key], (3,), n))
+            _check_inside(f"state {key}", box, x)
         except ValueError as exc:
             raise ValueError(f"{exc}; a particle beyond a wall is what a failed step (a "
                              "SimulationError 'escaped') leaves, and it cannot be restored, "
@@ -305,8 +322,8 @@ class ParticleSystem:
         self._lock = threading.RLock()
         x = _array("positions", positions, (3,), None)
         n = x.shape[0]
-        if n >= 2**27:
-            raise ValueError(f"positions: at most {2**27 - 1} particles are supported, got {n}")
+        if n > MAX_PARTICLES:
+            raise ValueError(f"positions: at most {MAX_PARTICLES} particles are supported, got {n}")
         r = _array("radii", radii, (), n)
         _positive("radii", r, 1e75)
         if (masses is None) == (density is None):
@@ -380,13 +397,15 @@ class ParticleSystem:
             contact.tangential_damping, g, dt, self._skin)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
-            raise ValueError(
+            raise _Overlap(
                 f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
-                "smaller radius (coincident or nearly coincident centres)")
+                "smaller radius (coincident or nearly coincident centres)", (a, b), val)
         self._forces_valid = False
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those
         self._kept: tuple | None = None
+        # why the last step failed (a SimulationError's message), until one succeeds
+        self._failure: str | None = None
 
     # ---------------------------------------------------------------- checks
 
@@ -611,7 +630,7 @@ class ParticleSystem:
         self._engine.compute_forces(code, t)
         err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
-            raise self._error(err)
+            raise self._failed(err)
         return self._engine.forces()
 
     def _use_kept_forces(self) -> None:
@@ -662,8 +681,23 @@ class ParticleSystem:
             if err[0] in (_kernels.ERR_NOMEM, _kernels.ERR_LISTSIZE):
                 # the step stopped before its forces: recompute them before going on
                 self._forces_valid = False
-            raise self._error(err)
+            raise self._failed(err)
+        if steps:
+            self._failure = None
         return self
+
+    def _failed(self, err) -> SimulationError:
+        exc = self._error(err)
+        self._failure = str(exc)
+        return exc
+
+    def _check_restorable(self, what: str) -> None:
+        """Refuse to copy or checkpoint the state a failed step left (no system can
+        hold an overlap beyond half a radius, a particle beyond a wall or a NaN)."""
+        if self._failure is not None:
+            raise ValueError(f"{what}: the last step failed ({self._failure}); that state "
+                             "cannot be restored, copied or checkpointed: use a state from "
+                             "before the failure, or step on once the cause is fixed")
 
     def _error(self, err) -> SimulationError:
         code, a, b, val = err
@@ -687,6 +721,7 @@ class ParticleSystem:
         The copy continues bit for bit like the original would (forces, list and
         internal order are carried over), like LAMMPS ``run N pre no``.
         """
+        self._check_restorable("copy")
         return ParticleSystem.from_state(self.get_state())
 
     @_serialised
@@ -760,10 +795,17 @@ class ParticleSystem:
         _refuse_escaped(state, Box(*axes), n)
         # build from the saved list positions in the saved order: the stable counting
         # sort then keeps that order and reproduces the saved neighbour list
-        new = cls(state["x0"], state["radius"], state["mass"],
-                  angular_velocities=state.get("omega") if contact.has_friction else None,
-                  box=Box(*axes), contact=contact, gravity=state["gravity"],
-                  dt=field("dt", 1), skin=field("skin", 1))
+        try:
+            new = cls(state["x0"], state["radius"], state["mass"],
+                      angular_velocities=state.get("omega") if contact.has_friction else None,
+                      box=Box(*axes), contact=contact, gravity=state["gravity"],
+                      dt=field("dt", 1), skin=field("skin", 1))
+        except _Overlap as exc:
+            a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.pair)
+            raise ValueError(f"state x0: particles {a} and {b} overlap by {exc.depth:.4g}, more "
+                             "than half the smaller radius: what a failed step (a "
+                             "SimulationError 'overlap') leaves, and it cannot be restored; "
+                             "use a state from before the failure") from None
         if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):

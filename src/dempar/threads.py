@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import re
+
+import numpy as np
 
 from .build import kernels as _kernels
 
@@ -53,15 +56,15 @@ def resolve_threads(threads: int | None) -> int:
     if threads is None:
         env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
         if env:
-            try:
-                threads = int(env)
-            except ValueError:
-                raise ValueError(f"OMP_NUM_THREADS={env!r} is not an integer") from None
+            # ASCII digits only, as the OpenMP runtime reads it ('2_0' is not 20 there)
+            if not re.fullmatch(r"[+-]?[0-9]+", env):
+                raise ValueError(f"OMP_NUM_THREADS={env!r} is not an integer")
+            threads = int(env)
             if threads < 1:
                 raise ValueError(f"OMP_NUM_THREADS must be >= 1, got {threads}")
         else:
             threads = usable_cores()
-    if isinstance(threads, bool) or not isinstance(threads, (int,)) and not hasattr(threads, "__index__"):
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     threads = int(threads)
     if threads < 1:
