@@ -68,3 +68,20 @@ def test_links_resolve(md):
     if pending:
         pytest.skip(f"{md}: pages from other issues not written yet: "
                     f"{', '.join(sorted(set(pending)))}")
+
+
+def _python_blocks(page: Path) -> list[str]:
+    return re.findall(r"^```python\n(.*?)^```", page.read_text(), flags=re.S | re.M)
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/getting-started.md"])
+def test_python_examples_run(page, tmp_path, monkeypatch, capsys):
+    """Every Python block of the pages a new user reads first runs as written (from a
+    folder holding the examples, as the repository root does)."""
+    blocks = _python_blocks(ROOT / page)
+    assert blocks, f"{page} has no Python block"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    for code in blocks:
+        exec(compile(code, page, "exec"), {"__name__": "__doc_example__"})
+    assert capsys.readouterr().out.strip()
