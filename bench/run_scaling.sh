@@ -25,6 +25,14 @@ STEPS=${STEPS:-200}
 REPEATS=${REPEATS:-3}
 THREADS=${THREADS:-1,2,4,8,16}
 
+# what a failed build or an odd table needs explained, before anything runs
+echo "== $("$PY" -V 2>&1); $(gcc --version 2>/dev/null | head -1 || echo 'no gcc'); $(nproc) CPUs" >&2
+"$PY" - <<'PY' >&2 || true
+import importlib.metadata as m
+print("== build tools:", ", ".join(f"{p} {m.version(p)}" if p in {d.metadata["Name"].lower() for d in m.distributions()} else f"{p} missing"
+                                  for p in ("setuptools", "cython", "numpy", "matplotlib")))
+PY
+
 if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
     echo "== building dempar (pip install -e .)" >&2
     # offline machines build with the installed setuptools (>= 77 needed);

@@ -1,6 +1,9 @@
 """Bad input is refused with a message naming the field, before any state changes."""
 
 import _thread
+import os
+import subprocess
+import sys
 import threading
 
 import numpy as np
@@ -99,6 +102,21 @@ def test_omp_num_threads_is_read_as_the_runtime_reads_it(monkeypatch, value):
     monkeypatch.setenv("OMP_NUM_THREADS", value)
     with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
         dempar.resolve_threads(None)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 usable CPUs")
+def test_thread_binding_does_not_shrink_the_core_count():
+    """With OMP_PROC_BIND set, libgomp binds the main thread to one CPU when the
+    kernels load: the default thread count and the benchmark's core count became 1
+    (bench/run_scaling.sh sets it, so a 16-core table would have been all
+    'oversubscribed')."""
+    code = ("import os; before = len(os.sched_getaffinity(0)); import dempar; "
+            "print(before, dempar.threads.usable_cores(), dempar.resolve_threads(None))")
+    env = dict(os.environ, OMP_PROC_BIND="close", OMP_PLACES="cores")
+    env.pop("OMP_NUM_THREADS", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[0] == out[1] == out[2], out
 
 
 @pytest.mark.parametrize("kw, words", [

@@ -13,6 +13,7 @@ Quick start::
     print(bed.kinetic_energy(), bed.contacts())
 """
 
+from . import _affinity  # noqa: F401  (first: before the OpenMP runtime binds this thread)
 from .build import kernels as _kernels
 from .scenes import SIZES, random_dense, settle
 from .system import (

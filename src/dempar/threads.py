@@ -7,11 +7,15 @@ import re
 
 import numpy as np
 
+from . import _affinity
 from .build import kernels as _kernels
 
 
 def usable_cores() -> int:
-    """CPUs this process may run on (affinity mask), at least 1."""
+    """CPUs this process may run on (its affinity mask when dempar was imported, before
+    an ``OMP_PROC_BIND`` binding narrowed the main thread's), at least 1."""
+    if _affinity.CPUS:
+        return len(_affinity.CPUS)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
