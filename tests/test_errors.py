@@ -475,5 +475,106 @@ def test_random_dense_refuses_bad_arguments(kw, words):
 def test_random_dense_tiny_spheres_in_a_skin_sized_box():
     """The placement grid had a cell per 2 r_max of a box set by the skin: (1e-6, 1e-6)
     asked for 3e16 cells."""
-    s = dempar.random_dense(50, radius_range=(1e-6, 1e-6))
+    with pytest.warns(RuntimeWarning, match="skin"):      # 0.2 is 1e5 diameters
+        s = dempar.random_dense(50, radius_range=(1e-6, 1e-6))
     assert s.n == 50
+
+
+def test_a_periodic_length_that_overflows_is_refused():
+    """-1e308..1e308 passed (both ends finite), its length overflowed to inf, and the
+    overlapping pair below got no force and counted no contact."""
+    with pytest.raises(ValueError, match="finite length"):
+        ParticleSystem([[1.0, 1, 1], [1.95, 1, 1]], [0.5, 0.5], [1.0, 1.0],
+                       box=Box(x=Periodic(-1e308, 1e308)), contact=C, dt=1e-3)
+
+
+def test_periodic_positions_come_back_as_stored():
+    """The getter returned lo + mod(x - lo, L) for every centre, rounding them to the
+    size of lo: 1.95 came back as 1.949951171875 in a box from -1e12."""
+    for lo in (-1e6, -1e12, -1e17):
+        s = ParticleSystem([[1.0, 1, 1], [1.95, 1, 1]], [0.5, 0.5], [1.0, 1.0],
+                           box=Box(x=Periodic(lo, -lo)), contact=C, dt=1e-3)
+        assert s.positions[:, 0].tolist() == [1.0, 1.95]
+        s.positions = s.positions                  # refused as an overlap at 1e17
+
+
+def test_a_failed_system_is_not_stepped_on():
+    """Retrying carried an escaped sphere further beyond its wall each call (z = -9.4,
+    -19.4, ...), and after an overlap the two spheres passed through each other."""
+    s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]],
+             velocities=[[0, 0, -1e4], [0, 0, 0]], gravity=(0, 0, 0))
+    with pytest.raises(SimulationError):
+        s.step(5)
+    x, done = s.positions, s.steps_done
+    with pytest.raises(SimulationError, match="not stepped") as e:
+        s.step(5)
+    assert e.value.reason == "escaped" and e.value.particles == (0,)
+    assert np.array_equal(s.positions, x) and s.steps_done == done
+    x[0, 2] = 0.6                                 # put it back: the run goes on
+    s.positions = x
+    s.velocities = np.zeros((2, 3))
+    s.step(5)
+    assert s.steps_done == done + 5
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(kn=np.float32(2000.0)), None),           # refused as "not a finite number"
+    (dict(kn=np.int64(2000)), None),
+    (dict(kn=True), "kn must be a number"),        # taken as 1
+    (dict(friction=True), "friction must be a number"),   # Coulomb 1
+    (dict(gamma_t="1", friction=0.5), "gamma_t must be a number"),   # TypeError
+    (dict(kn=10**400), "does not fit a double"),   # OverflowError
+])
+def test_contact_model_numbers(kw, words):
+    args = dict(kn=2000.0, gamma_n=50.0)
+    args.update(kw)
+    if words is None:
+        c = ContactModel(**args)
+        assert c == ContactModel(2000.0, 50.0) and type(c.kn) is float
+    else:
+        with pytest.raises(ValueError, match=words):
+            ContactModel(**args)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(dt=np.float32(0.001)), None),
+    (dict(skin=np.float32(0.2)), None),
+    (dict(box=Box(z=Walls(lo=True))), "box.z.lo"),
+    (dict(box=Box(z=Walls(lo="0"))), "box.z.lo"),  # TypeError
+    (dict(box=Box(x=Periodic("0", "10"))), "box.x.lo"),   # accepted
+    (dict(gravity=(0, 0, "-1")), r"gravity\[2\]"),       # accepted
+    (dict(gravity=(0, 0, True)), r"gravity\[2\]"),
+    (dict(gravity=(0, 0, 10**400)), "does not fit"),
+    (dict(masses=None, density=True), "density"),
+])
+def test_system_numbers(kw, words):
+    if words is None:
+        make(**kw).step(1)
+    else:
+        with pytest.raises(ValueError, match=words):
+            make(**kw)
+
+
+@pytest.mark.parametrize("m", [0, -1.0, np.nan, np.inf, "1"])
+def test_contact_formulas_check_the_mass(m):
+    """0 and inf divided by zero, -1 gave 'math domain error' or a restitution of 0,
+    nan returned nan, '1' was taken as a number."""
+    for f in (C.contact_time, C.max_stable_dt, C.restitution):
+        with pytest.raises(ValueError):
+            f(m)
+    with pytest.raises(ValueError):           # half of it rounds to 0: ZeroDivisionError
+        C.max_stable_dt(5e-324)
+
+
+def test_stable_dt_of_extreme_stiffness_and_mass():
+    """kn / m overflowed (max_stable_dt 0: every dt refused) or underflowed (ZeroDivision)."""
+    assert 0 < ContactModel(1e308, 50.0).max_stable_dt(2.0) < 1e-150
+    s = ParticleSystem([[0.0, 0, 0]], [0.5], [1e150], contact=ContactModel(1e-200, 0.0), dt=1e-3)
+    assert s.max_stable_dt() > 1e100
+
+
+def test_a_copy_has_an_equal_contact_model():
+    """gamma_t came back resolved (None -> 25) or dropped (frictionless 10 -> None)."""
+    for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.0, 10.0)):
+        s = make(contact=c)
+        assert s.copy().contact == c

@@ -2391,7 +2391,7 @@ cdef class Engine:
     cdef int busy
     # steps done by run() since construction (or as set): counted here, where no
     # KeyboardInterrupt can fall between a run's return and the count
-    cdef public long long steps_total
+    cdef readonly long long steps_total
 
     def __cinit__(self):
         memset(&self.st, 0, sizeof(State))
@@ -2594,10 +2594,14 @@ cdef class Engine:
         out = self._get3(self.st.x)
         for a in range(3):
             if self.st.periodic[a]:
-                w = self.st.lo[a] + np.mod(out[:, a] - self.st.lo[a], self.st.L[a])
+                # only centres outside [lo, hi) move: lo + mod(x - lo, L) would round
+                # the others to the size of lo (x = 1.95 read 1.94995 with lo = -1e12)
+                c = out[:, a]
+                outside = (c < self.st.lo[a]) | (c >= self.st.hi[a])
+                w = self.st.lo[a] + np.mod(c[outside] - self.st.lo[a], self.st.L[a])
                 # a hair below lo rounds up to hi: that is lo
                 w[w >= self.st.hi[a]] = self.st.lo[a]
-                out[:, a] = w
+                c[outside] = w
         return out
 
     def velocities(self):
@@ -2816,6 +2820,13 @@ cdef class Engine:
         """Neighbour-list builds so far."""
         self._enter()
         return self.st.nbuild
+
+    def set_steps_total(self, long long k):
+        """Start the step count at k (a restored state's)."""
+        self._enter()
+        if k < 0:
+            raise ValueError(f"steps must be >= 0, got {k}")
+        self.steps_total = k
 
     def counters(self):
         """The rebuild count, phase timings and per-thread busy times, for set_counters."""

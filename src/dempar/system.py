@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Union
 
@@ -82,6 +84,19 @@ def _method_code(method: Union[str, int], racy_ok: bool = False) -> int:
     return _CODES[name]
 
 
+def _real(name: str, value) -> float:
+    """``value`` as a finite float: an int, float or numpy number (not a bool or a string)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ValueError(f"{name} = {value!r} does not fit a double") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
 @dataclass(frozen=True)
 class Periodic:
     """A periodic axis spanning ``[lo, hi)``."""
@@ -137,10 +152,9 @@ class ContactModel:
     gamma_t: float | None = None
 
     def __post_init__(self):
-        for name in ("kn", "gamma_n", "friction"):
-            val = getattr(self, name)
-            if not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ValueError(f"ContactModel.{name} must be a finite number, got {val!r}")
+        for name in ("kn", "gamma_n", "friction") + (("gamma_t",) if self.gamma_t is not None else ()):
+            # stored as floats: numpy scalars and ints compare and hash as the same model
+            object.__setattr__(self, name, _real(f"ContactModel.{name}", getattr(self, name)))
         if self.kn <= 0:
             raise ValueError(f"ContactModel.kn must be > 0, got {self.kn}")
         if self.gamma_n < 0:
@@ -159,13 +173,21 @@ class ContactModel:
         """gamma_t actually used (gamma_n / 2 when not given)."""
         return 0.5 * self.gamma_n if self.gamma_t is None else float(self.gamma_t)
 
+    def _frequencies(self, m_eff) -> tuple[float, float]:
+        """(omega_0, omega_d) for effective mass m_eff, without forming kn / m_eff (it
+        over- or underflows for stiff or soft contacts of extreme masses)."""
+        m = _real("m_eff", m_eff)
+        if not m > 0:
+            raise ValueError(f"m_eff must be > 0, got {m_eff!r}")
+        w0 = math.sqrt(self.kn) / math.sqrt(m)
+        q = 0.5 * self.gamma_n / w0 if w0 > 0 else math.inf
+        return w0, (w0 * math.sqrt((1.0 - q) * (1.0 + q)) if q < 1.0 else 0.0)
+
     def contact_time(self, m_eff: float) -> float:
         """Duration of a head-on contact, pi / omega_d (pi / omega_0 when overdamped)."""
-        w0sq = self.kn / m_eff
-        beta = 0.5 * self.gamma_n
-        if beta * beta < w0sq:
-            return math.pi / math.sqrt(w0sq - beta * beta)
-        return math.pi / math.sqrt(w0sq)
+        w0, wd = self._frequencies(m_eff)
+        w = wd if wd > 0 else w0
+        return math.pi / w if w > 0 else math.inf
 
     def max_stable_dt(self, min_mass: float) -> float:
         """Largest accepted time step for particles of at least ``min_mass``.
@@ -174,18 +196,17 @@ class ContactModel:
         contact (effective mass half the lightest particle's); see
         :meth:`ParticleSystem.max_stable_dt`.
         """
-        limit = self.contact_time(0.5 * float(min_mass)) / 10.0
+        limit = self.contact_time(0.5 * _real("min_mass", min_mass)) / 10.0
         if self.gamma_n > 0:
             limit = min(limit, 0.25 / self.gamma_n)
         return limit
 
     def restitution(self, m_eff: float) -> float:
         """Normal coefficient of restitution exp(-pi beta / omega_d) (0 when overdamped)."""
-        w0sq = self.kn / m_eff
-        beta = 0.5 * self.gamma_n
-        if beta * beta >= w0sq:
+        _, wd = self._frequencies(m_eff)
+        if wd == 0:
             return 0.0
-        return math.exp(-math.pi * beta / math.sqrt(w0sq - beta * beta))
+        return math.exp(-math.pi * 0.5 * self.gamma_n / wd)
 
 
 class SimulationError(RuntimeError):
@@ -329,8 +350,9 @@ class ParticleSystem:
         if (masses is None) == (density is None):
             raise ValueError("give exactly one of masses or density")
         if masses is None:
-            if not (isinstance(density, (int, float)) and math.isfinite(density) and density > 0):
+            if not _real("density", density) > 0:
                 raise ValueError(f"density must be a finite number > 0, got {density!r}")
+            density = float(density)
             m = density * (4.0 / 3.0) * math.pi * r**3
             _positive("masses (density x volume)", m, 1e150)
         else:
@@ -352,11 +374,18 @@ class ParticleSystem:
             g3 = np.reshape(np.asarray(gravity, dtype=object), (1, 3))
         except ValueError:
             raise ValueError(f"gravity: expected 3 components, got {gravity!r}") from None
-        g = _array("gravity", g3, (3,), 1)[0]
+        g = np.array([_real(f"gravity[{k}]", c) for k, c in enumerate(g3[0])])
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
-        if not (isinstance(skin, (int, float)) and math.isfinite(skin) and skin > 0):
+        if not _real("skin", skin) > 0:
             raise ValueError(f"skin must be a finite number > 0, got {skin!r}")
+        skin = float(skin)
+        if n and skin > 10.0 * 2.0 * float(r.max()):
+            # every pair within the skin is a list entry: N^2 / 2 of them for a skin
+            # beyond the bed's extent (8,000 spheres: 0.6 GB)
+            warnings.warn(f"skin = {skin:g} is more than 10 largest diameters: the neighbour "
+                          "list holds every pair that close (memory and time grow as their "
+                          "number); 0.1-1 diameter is usual", RuntimeWarning, stacklevel=2)
         self._box = box
         self._contact = contact
         self._radii = r.copy()
@@ -368,9 +397,11 @@ class ParticleSystem:
         periodic, has_lo, has_hi, lo, hi = [], [], [], [], []
         for name, ax, col in zip("xyz", box.axes, range(3)):
             if isinstance(ax, Periodic):
-                a_lo, a_hi = float(ax.lo), float(ax.hi)
-                if not (math.isfinite(a_lo) and math.isfinite(a_hi) and a_hi > a_lo):
-                    raise ValueError(f"box.{name}: periodic bounds must be finite with hi > lo, got {ax}")
+                a_lo, a_hi = (_real(f"box.{name}.{k}", getattr(ax, k)) for k in ("lo", "hi"))
+                # the length too: -1e308..1e308 overflows it, and contacts were then missed
+                if not (a_hi > a_lo and math.isfinite(a_hi - a_lo)):
+                    raise ValueError(f"box.{name}: periodic bounds need hi > lo and a finite "
+                                     f"length hi - lo, got {ax}")
                 if a_hi - a_lo < 3.0 * edge:
                     raise ValueError(
                         f"box.{name}: periodic length {a_hi - a_lo:g} is shorter than 3 cells of "
@@ -379,8 +410,8 @@ class ParticleSystem:
                 lo.append(a_lo); hi.append(a_hi)
             elif isinstance(ax, Walls):
                 for side, val in (("lo", ax.lo), ("hi", ax.hi)):
-                    if val is not None and not math.isfinite(val):
-                        raise ValueError(f"box.{name}.{side} must be finite or None, got {val}")
+                    if val is not None:
+                        _real(f"box.{name}.{side} (or None)", val)
                 if ax.lo is not None and ax.hi is not None and ax.hi <= ax.lo:
                     raise ValueError(f"box.{name}: wall hi={ax.hi} must be above lo={ax.lo}")
                 periodic.append(False); has_lo.append(ax.lo is not None)
@@ -404,8 +435,8 @@ class ParticleSystem:
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those
         self._kept: tuple | None = None
-        # why the last step failed (a SimulationError's message), until one succeeds
-        self._failure: str | None = None
+        # the SimulationError of the last step, until a setter changes the state
+        self._failure: SimulationError | None = None
 
     # ---------------------------------------------------------------- checks
 
@@ -424,7 +455,7 @@ class ParticleSystem:
         return self._contact.max_stable_dt(float(self._masses.min()))
 
     def _check_dt(self, dt) -> float:
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        if _real("dt", dt) <= 0:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         limit = self.max_stable_dt()
         if dt > limit:
@@ -495,7 +526,7 @@ class ParticleSystem:
             self._restore(before, counters)
             raise ValueError(f"positions: particles {a} and {b} overlap by {val:.4g}, more than "
                              "half the smaller radius; the positions were not changed")
-        self._forces_valid = False
+        self._forces_valid, self._failure = False, None
 
     def _restore(self, state: dict, counters: tuple) -> None:
         """Put back a state of this system from :meth:`get_state` and its engine's
@@ -513,7 +544,7 @@ class ParticleSystem:
     @_serialised
     def velocities(self, value) -> None:
         self._engine.set_velocities(_array("velocities", value, (3,), self.n))
-        self._forces_valid, self._kept = False, None
+        self._forces_valid, self._kept, self._failure = False, None, None
 
     @property
     @_serialised
@@ -527,7 +558,7 @@ class ParticleSystem:
         if not self._contact.has_friction:
             raise ValueError("angular_velocities: a frictionless system carries no rotation")
         self._engine.set_angular_velocities(_array("angular_velocities", value, (3,), self.n))
-        self._forces_valid, self._kept = False, None
+        self._forces_valid, self._kept, self._failure = False, None, None
 
     @property
     @_serialised
@@ -646,13 +677,21 @@ class ParticleSystem:
         Raises :class:`SimulationError` when a particle leaves the box through a
         wall, two particles overlap by more than half the smaller radius, or a
         velocity becomes non-finite; the system then holds the state at the end of
-        the step that failed.  Ctrl-C (KeyboardInterrupt) stops a long call within
+        the step that failed, and is not stepped again until a setter changes its
+        state (or use a state from before).  Ctrl-C (KeyboardInterrupt) stops a long call within
         about 0.1 s, between two whole steps; :attr:`steps_done` says how many ran.
         """
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
             raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
         code = _method_code(method)
         t = resolve_threads(threads)
+        f = self._failure
+        if f is not None:
+            # stepping on would carry a sphere further beyond its wall, or two through
+            # each other, as if nothing had happened
+            raise SimulationError(f"not stepped: the last step failed ({f}); change the state "
+                                  "with the positions or velocities setters, or restore one "
+                                  "from before the failure", f.step, f.particles, f.reason)
         self._use_kept_forces()
         if not self._forces_valid:
             # forces of the current state, as LAMMPS computes them in run setup
@@ -682,14 +721,11 @@ class ParticleSystem:
                 # the step stopped before its forces: recompute them before going on
                 self._forces_valid = False
             raise self._failed(err)
-        if steps:
-            self._failure = None
         return self
 
     def _failed(self, err) -> SimulationError:
-        exc = self._error(err)
-        self._failure = str(exc)
-        return exc
+        self._failure = self._error(err)
+        return self._failure
 
     def _check_restorable(self, what: str) -> None:
         """Refuse to copy or checkpoint the state a failed step left (no system can
@@ -744,8 +780,11 @@ class ParticleSystem:
                           np.nan if isinstance(a, Walls) and a.hi is None else a.hi]
                          for a in self._box.axes], dtype=float)
         st.update(axes=axes, gravity=self._gravity.copy(),
+                  # gamma_t as given (NaN: None, the default), so a copy's model is equal
                   contact=np.array([self._contact.kn, self._contact.gamma_n,
-                                    self._contact.friction, self._contact.tangential_damping]),
+                                    self._contact.friction,
+                                    np.nan if self._contact.gamma_t is None
+                                    else self._contact.gamma_t]),
                   dt=np.float64(self._dt), skin=np.float64(self._skin),
                   steps=np.int64(self._engine.steps_total), time=np.float64(self.time),
                   forces_valid=np.bool_(self._forces_valid))
@@ -779,7 +818,7 @@ class ParticleSystem:
             return val if size > 1 else float(val[0])
 
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
-        contact = ContactModel(kn, gn, mu, gt if mu > 0 else None)
+        contact = ContactModel(kn, gn, mu, None if math.isnan(gt) else gt)
         steps = field("steps", 1)
         if not (0 <= steps < 2.0**62 and steps == int(steps)):
             raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
@@ -816,7 +855,7 @@ class ParticleSystem:
         new._radii[ids] = np.asarray(state["radius"], dtype=float)
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
-        new._engine.steps_total = int(steps)
+        new._engine.set_steps_total(int(steps))
         new._forces_valid = bool(state["forces_valid"])
         return new
 
