@@ -6,7 +6,10 @@
 Warms a ``settle`` bed natively, then runs ``--steps`` steps (or ``--rebuild N``
 neighbour-list rebuilds) of it at one thread under ``valgrind --tool=callgrind
 --branch-sim=yes``, collecting only inside the engine's ``run``/``rebuild``, and
-prints callgrind_annotate's per-function table.  Needs valgrind.
+prints callgrind_annotate's per-function table.  Needs valgrind.  With
+``--steps N`` the counts cover N + 1 steps: the step before them, which builds
+the method's plan, runs inside ``run`` too (every published count was taken so,
+so they compare with each other).
 """
 
 from __future__ import annotations
@@ -41,6 +44,18 @@ def main(argv=None) -> int:
     p.add_argument("--friction", action="store_true")
     args = p.parse_args(argv)
     import dempar
+    from dempar.scenes import SIZES
+
+    # checked here: the child's errors would surface only as valgrind's exit status
+    if args.size not in SIZES:
+        p.error(f"--size: choose one of {', '.join(SIZES)}, got {args.size!r}")
+    try:
+        dempar.system.step_method(args.method)
+    except ValueError as exc:
+        p.error(f"--method: {exc}")
+    for name in ("steps", "rebuild", "warmup"):
+        if getattr(args, name) < 0:
+            p.error(f"--{name}: expected an integer >= 0, got {getattr(args, name)}")
     bed = dempar.settle(size=args.size, friction=args.friction)
     bed.step(args.warmup, "multicolour", 2)
     with tempfile.TemporaryDirectory(prefix="dempar-cg-") as tmp:
@@ -48,11 +63,15 @@ def main(argv=None) -> int:
         state.write_bytes(pickle.dumps(bed.get_state()))
         out = Path(tmp) / "cg.out"
         toggle = "*Engine_*rebuild*" if args.rebuild else "*Engine_*run*"
-        subprocess.run(["valgrind", "--tool=callgrind", "--branch-sim=yes", f"--callgrind-out-file={out}",
+        run = subprocess.run(["valgrind", "--tool=callgrind", "--branch-sim=yes", f"--callgrind-out-file={out}",
                         f"--toggle-collect={toggle}", sys.executable, "-c", CHILD, str(state), args.method,
                         str(args.steps), str(args.rebuild)],
-                       check=True, env=dict(os.environ, OMP_NUM_THREADS="1"),
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                       check=False, env=dict(os.environ, OMP_NUM_THREADS="1"),
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if run.returncode != 0:
+            print(f"callgrind.py: the run under valgrind failed (rc {run.returncode}):\n"
+                  + "\n".join(run.stderr.splitlines()[-15:]), file=sys.stderr)
+            return 1
         table = subprocess.run(["callgrind_annotate", "--inclusive=no", str(out)], check=True,
                                capture_output=True, text=True).stdout
     print("\n".join(line[:160] for line in table.splitlines()[:40]))

@@ -24,7 +24,7 @@ import numpy as np
 
 import dempar
 import dempar.schedule
-from dempar.bench.args import int_list, side_by_side_parser, warmup_steps
+from dempar.bench.args import output_paths, side_by_side_parser, thread_list, warmup_steps
 from dempar.bench.machine import software_info
 
 ORDERS = {"most cells": -1, "z (before 7087c8d)": 2}
@@ -47,9 +47,10 @@ def buffered_rows(s: dempar.ParticleSystem, chunks: int) -> float:
 
 def main(argv=None) -> int:
     p = side_by_side_parser(__doc__, methods_default="multicolour,private", repeats_default=9)
-    p.add_argument("--chunks", type=int_list, default="2,4,8,16,32",
+    p.add_argument("--chunks", type=thread_list, default="2,4,8,16,32",
                    help="chunk counts of the band and model rows")
     args = p.parse_args(argv)
+    json_path, md_path = output_paths(p, args.out)
     methods, threads, chunks, warmup = args.methods, args.threads, args.chunks, warmup_steps(args)
     bed = dempar.settle(size=args.size)
     bed.step(warmup, "multicolour", max(threads))
@@ -77,10 +78,9 @@ def main(argv=None) -> int:
     res = {"command": "python " + " ".join([sys.argv[0]] + (argv or sys.argv[1:])),
            "software": software_info(), "size": args.size, "n": bed.n, "warmup": warmup,
            "steps": args.steps, "repeats": args.repeats, "layout": layout, "samples": samples}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(res, indent=1))
-    args.out.with_suffix(".md").write_text(markdown(res, methods, threads, chunks))
-    print(args.out.with_suffix(".md").read_text())
+    json_path.write_text(json.dumps(res, indent=1))
+    md_path.write_text(markdown(res, methods, threads, chunks))
+    print(md_path.read_text())
     return 0
 
 

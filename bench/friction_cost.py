@@ -18,7 +18,7 @@ import sys
 import time
 
 import dempar
-from dempar.bench.args import side_by_side_parser, warmup_steps
+from dempar.bench.args import output_paths, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
 
 
@@ -32,8 +32,10 @@ def time_once(bed, method: str, threads: int, steps: int) -> float:
 
 
 def main(argv=None) -> int:
-    args = side_by_side_parser(__doc__, methods_default="multicolour,private,hybrid",
-                               repeats_default=7).parse_args(argv)
+    p = side_by_side_parser(__doc__, methods_default="multicolour,private,hybrid",
+                            repeats_default=7)
+    args = p.parse_args(argv)
+    json_path, md_path = output_paths(p, args.out)
     methods, threads, warmup = args.methods, args.threads, warmup_steps(args)
     beds = {}
     for fr in (False, True):
@@ -58,8 +60,7 @@ def main(argv=None) -> int:
               "repeats": args.repeats, "software": software_info(),
               "contacts_per_particle": {k: b.contacts() / b.n for k, b in beds.items()},
               "rows": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+    json_path.write_text(json.dumps(result, indent=2))
     cpp = result["contacts_per_particle"]
     lines = [f"settle {args.size} (N = {result['n']}), {args.steps} steps after {warmup} warm-up steps, "
              f"median of {args.repeats} interleaved repeats (min-max), ns per particle-step; "
@@ -73,7 +74,7 @@ def main(argv=None) -> int:
         a, b = row["frictionless"], row["friction"]
         lines.append(f"| {row['method']} | {row['threads']} | {a['median']:.1f} ({a['min']:.1f}-{a['max']:.1f}) "
                      f"| {b['median']:.1f} ({b['min']:.1f}-{b['max']:.1f}) | {row['ratio_of_medians']:.2f} |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    md_path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

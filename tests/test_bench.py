@@ -487,3 +487,74 @@ def test_default_warmup_scales_with_the_bed_height():
     assert [scaling.default_warmup(nz) for nz in (1, 10, 40, 80)] == [5000, 5000, 20000, 40000]
     cfg = scaling.ScalingConfig(size="large")
     assert cfg.warmup is None      # resolved by run() from the bed height
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--steps", "0"], "--steps"),                   # ZeroDivisionError after the warm-up
+    (["--repeats", "0"], "--repeats"),               # StatisticsError, .json without .md
+    (["--threads", "1,2000"], "up to 1024"),         # after the warm-up
+    (["--chunks", "100000"], "up to 1024"),          # named 'threads'
+    (["--out", "."], "give a file prefix"),          # ValueError after measuring
+])
+def test_side_by_side_scripts_refuse_before_measuring(tmp_path, capsys, argv, words):
+    mod = _bench_script("cell_order")
+    args = ["--out", str(tmp_path / "co"), "--steps", "5", "--warmup", "0"] + argv
+    with pytest.raises(SystemExit):
+        mod.main(args)
+    assert words in capsys.readouterr().err and not list(tmp_path.iterdir())
+
+
+def test_side_by_side_out_keeps_a_dotted_prefix(tmp_path):
+    """with_suffix turned res.v1.final into res.v1.json."""
+    from dempar.bench.args import output_paths
+
+    paths = output_paths(None, tmp_path / "d" / "res.v1.final")
+    assert [p.name for p in paths] == ["res.v1.final.json", "res.v1.final.md"]
+    assert (tmp_path / "d").is_dir()
+
+
+def test_model_threads_beyond_the_kernels_are_refused(capsys):
+    """Accepted, then the finished run was lost to 'threads must be ... got 1025'."""
+    with pytest.raises(SystemExit):
+        cli.main(["--n", "200", "--steps", "2", "--model-max-threads", "2000"])
+    assert "--model-max-threads" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("change", [
+    dict(threads=(1025,)), dict(threads=2), dict(threads=(1.7,)), dict(retries=-1),
+    dict(retry_wait=-1.0), dict(memory=("bogus",)), dict(warmup=7.5), dict(repeats=2.5),
+    dict(model_max_threads=2000),
+])
+def test_scaling_config_is_checked_before_the_warm_up(change):
+    cfg = scaling.ScalingConfig(size="small", **change)
+    with pytest.raises(ValueError):
+        cfg.validate()
+
+
+def test_edited_results_leave_the_folder_as_it_was(tiny, tmp_path, capsys):
+    """A row of an unknown method, a NaN median or no rows wrote some files and then
+    raised KeyError/ValueError/TypeError tracebacks (and plot left some figures)."""
+    out, res = tiny
+    for edit in ("extra-row", "nan", "no-rows"):
+        r = json.loads(json.dumps(res))
+        if edit == "extra-row":
+            r["rows"].append(dict(r["rows"][0], method="newmethod"))
+        elif edit == "nan":
+            r["rows"][0]["seconds"]["median"] = float("nan")
+        else:
+            r["rows"] = []
+        folder = tmp_path / edit
+        folder.mkdir()
+        (folder / "scaling.json").write_text(json.dumps(r))
+        before = sorted(p.name for p in folder.iterdir())
+        for argv in (["--from-json", str(folder / "scaling.json"), "--paper", "--no-plots"],
+                     ["plot", str(folder / "scaling.json")]):
+            try:
+                rc = cli.main(argv)
+            except SystemExit as exc:
+                rc = exc.code
+            err = capsys.readouterr().err
+            # the tables cannot be written from any of these; the figures can from some
+            if argv[0] != "plot" or rc != 0:
+                assert rc == 2 and "do not fit together" in err and "Traceback" not in err
+                assert sorted(p.name for p in folder.iterdir()) == before, (edit, argv)

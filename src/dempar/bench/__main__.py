@@ -56,6 +56,10 @@ _positive = argtypes.positive_int
 _nonneg = argtypes.nonneg_int
 
 
+def _model_threads(text: str) -> int:
+    return 0 if text.strip() == "0" else argtypes.threads(text)
+
+
 def scaling_parser() -> argparse.ArgumentParser:
     from dempar.scenes import SIZES
 
@@ -113,7 +117,7 @@ def scaling_parser() -> argparse.ArgumentParser:
     run.add_argument("--wait-quiet", type=argtypes.nonneg_float, default=0.0, metavar="SECONDS",
                      help="before starting, wait up to this long for other processes to use at "
                           "most --max-foreign-load cores (default: 0, do not wait)")
-    run.add_argument("--model-max-threads", type=_nonneg, default=64, metavar="T",
+    run.add_argument("--model-max-threads", type=_model_threads, default=64, metavar="T",
                      help="compute the schedule model's speed-up bound for 1..T threads "
                           "(default: 64; 0 skips it)")
     extra = p.add_argument_group("beside the measurement")
@@ -209,7 +213,10 @@ def scaling_main(argv) -> int:
             return 2
         result["command"] = "python -m dempar.bench " + " ".join(argv)
         result["run"]["total_seconds"] = time.perf_counter() - t0
-    files = report.write_outputs(result, outdir, paper=args.paper)
+    try:
+        files = report.write_outputs(result, outdir, paper=args.paper)
+    except ValueError as exc:
+        p.error(f"{args.from_json or 'the results'}: {exc}")
     print(report.markdown(result))
     if args.paper:
         print()
@@ -230,14 +237,15 @@ def plot_main(argv) -> int:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="folder for the figures (default: the JSON's folder)")
     args = p.parse_args(argv)
+    from . import report
     from .plots import plots
 
     src = Path(args.json)
     out = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
     try:
         figs = plots(src, out)
-    except ValueError as exc:
-        p.error(str(exc))
+    except (ValueError, KeyError, TypeError, ZeroDivisionError) as exc:
+        p.error(f"{src}: {exc if isinstance(exc, ValueError) else report.misfit(exc)}")
     for f in figs:
         print(f)
     return 0

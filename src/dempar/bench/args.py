@@ -37,7 +37,7 @@ def thread_list(text: str) -> tuple[int, ...]:
     """Comma-separated thread counts, 1 to the kernels' maximum."""
     from ..threads import MAX_THREADS
 
-    vals = int_list(text)
+    vals = tuple(dict.fromkeys(int_list(text)))        # each count timed once
     if max(vals) > MAX_THREADS:
         raise argparse.ArgumentTypeError(f"thread counts go up to {MAX_THREADS}, got {max(vals)}")
     return vals
@@ -106,14 +106,37 @@ def side_by_side_parser(doc: str, *, methods_default: str, repeats_default: int)
     p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
     p.add_argument("--size", default="small", choices=list(SIZES), help="settle size (default small)")
-    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
-    p.add_argument("--warmup", type=int, default=None,
+    p.add_argument("--steps", type=positive_int, default=1000,
+                   help="timed steps per sample (default 1000)")
+    p.add_argument("--warmup", type=nonneg_int, default=None,
                    help="warm-up steps (default: the benchmark's, 5000 at small)")
     p.add_argument("--methods", type=methods, default=methods_default, help="comma-separated methods")
-    p.add_argument("--threads", type=int_list, default="1,2", help="comma-separated thread counts timed")
-    p.add_argument("--repeats", type=int, default=repeats_default,
+    p.add_argument("--threads", type=thread_list, default="1,2",
+                   help="comma-separated thread counts timed")
+    p.add_argument("--repeats", type=positive_int, default=repeats_default,
                    help=f"interleaved repeats (default {repeats_default})")
     return p
+
+
+def output_paths(p: argparse.ArgumentParser, out: Path) -> tuple[Path, Path]:
+    """``--out`` PREFIX as (PREFIX.json, PREFIX.md), its folder made and written to
+    once before anything is measured (a bad prefix used to cost the whole run)."""
+    if out.suffix in (".json", ".md"):
+        out = out.with_suffix("")
+    if not out.name or out.name in (".", ".."):
+        p.error(f"--out {str(out)!r}: give a file prefix, e.g. results/cell-order-small")
+    paths = (out.with_name(out.name + ".json"), out.with_name(out.name + ".md"))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        for path in paths:
+            if path.is_dir():
+                raise IsADirectoryError(f"{path} is a folder")
+        probe = out.parent / f".{out.name}.write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        p.error(f"--out {out}: cannot write there ({exc.strerror or exc})")
+    return paths
 
 
 def warmup_steps(args: argparse.Namespace) -> int:

@@ -190,8 +190,12 @@ def plots(json_path, outdir) -> list[Path]:
     result = report.load(json_path)
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    paths = _save(fig_time(result), outdir, "fig7_time")
-    paths += _save(fig_speedup(result), outdir, "fig8_speedup")
+    # every figure drawn before any is saved: results that do not fit together leave
+    # the folder's figures as they were
+    figs = [(fig_time(result), "fig7_time"), (fig_speedup(result), "fig8_speedup")]
     if result.get("model"):
-        paths += _save(fig_model(result), outdir, "fig9_model")
+        figs.append((fig_model(result), "fig9_model"))
+    paths = []
+    for fig, name in figs:
+        paths += _save(fig, outdir, name)
     return paths

@@ -628,23 +628,33 @@ def write_outputs(result: dict, outdir, paper: bool = False) -> dict[str, Path]:
     outdir.mkdir(parents=True, exist_ok=True)
     if paper and not result.get("study"):
         result["study"] = study_section(result)
+    # every text first: results that do not fit together (an edited JSON) leave the
+    # folder as it was instead of half rewritten
+    try:
+        texts = {JSON_NAME: json.dumps(result, indent=1, default=_json_default,
+                                       allow_nan=False) + "\n",
+                 MD_NAME: markdown(result), CSV_NAME: long_csv(result),
+                 TABLE3_CSV: wide_csv(result, medians(result)),
+                 TABLE4_CSV: wide_csv(result, speedups(result)),
+                 NS_CSV: wide_csv(result, _ns_medians(result))}
+        if result.get("model"):
+            texts[MODEL_CSV] = model_csv(result)
+        if result.get("peer") and result["peer"].get("available"):
+            texts[PEER_CSV] = peer_csv(result)
+        if paper:
+            texts[PAPER_MD] = paper_markdown(result)
+    except (KeyError, TypeError, ZeroDivisionError, ValueError, IndexError) as exc:
+        raise ValueError(misfit(exc)) from None
     files = {}
-
-    def put(name, text):
-        path = outdir / name
-        path.write_text(text)
-        files[name] = path
-
-    put(JSON_NAME, json.dumps(result, indent=1, default=_json_default, allow_nan=False) + "\n")
-    put(MD_NAME, markdown(result))
-    put(CSV_NAME, long_csv(result))
-    put(TABLE3_CSV, wide_csv(result, medians(result)))
-    put(TABLE4_CSV, wide_csv(result, speedups(result)))
-    put(NS_CSV, wide_csv(result, _ns_medians(result)))
-    if result.get("model"):
-        put(MODEL_CSV, model_csv(result))
-    if result.get("peer") and result["peer"].get("available"):
-        put(PEER_CSV, peer_csv(result))
-    if paper:
-        put(PAPER_MD, paper_markdown(result))
+    for name, text in texts.items():
+        files[name] = outdir / name
+        files[name].write_text(text)
     return files
+
+
+def misfit(exc: Exception) -> str:
+    """What to say of results whose parts do not fit together (KeyError: 'x' and such)."""
+    what = f"no entry {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+    return (f"the results do not fit together ({what}): a row, method or model bound "
+            "missing or edited, or a median that is not a positive number; rerun the benchmark "
+            "or restore the file")

@@ -40,8 +40,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 import dempar
 from dempar import schedule, threads as _threads
+from dempar.threads import MAX_THREADS
 from dempar.scenes import SIZES
 
 from . import machine
@@ -75,6 +78,10 @@ def default_steps(n: int) -> int:
     rebuilds; at large (64,000) 100; at huge (512,000) 20.
     """
     return int(max(20, min(1000, round(6.25e6 / max(n, 1), -1))))
+
+
+def _is_int(v) -> bool:
+    return not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, np.integer))
 
 
 def grid_for(n: int) -> tuple[int, int]:
@@ -127,16 +134,27 @@ class ScalingConfig:
                              f"got nx={nx}, nz={nz}")
         if not self.methods:
             raise ValueError("methods: give at least one method")
-        if not self.threads or min(self.threads) < 1:
-            raise ValueError(f"threads: give thread counts >= 1, got {self.threads}")
-        if self.steps is not None and self.steps < 1:
-            raise ValueError(f"steps must be >= 1, got {self.steps}")
-        if self.warmup is not None and self.warmup < 0:
-            raise ValueError(f"warmup must be >= 0, got {self.warmup}")
-        if self.repeats < 1:
-            raise ValueError(f"repeats must be >= 1, got {self.repeats}")
-        if self.model_max_threads < 0:
-            raise ValueError("model_max_threads must be >= 0")
+        for m in tuple(self.methods) + tuple(self.memory):
+            dempar.method_name(m)
+        # everything a run would trip on after its warm-up is checked before it
+        for name in ("threads", "peer_threads"):
+            counts = getattr(self, name)
+            if not isinstance(counts, (tuple, list)) or not counts or not all(
+                    _is_int(t) and 1 <= t <= MAX_THREADS for t in counts):
+                raise ValueError(f"{name}: give thread counts 1..{MAX_THREADS}, got {counts!r}")
+        for name, lo in (("steps", 1), ("warmup", 0), ("repeats", 1), ("retries", 0),
+                         ("model_max_threads", 0)):
+            val = getattr(self, name)
+            if not (val is None and name in ("steps", "warmup")) and not (_is_int(val) and val >= lo):
+                raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
+        if self.model_max_threads > MAX_THREADS:
+            raise ValueError(f"model_max_threads must be at most {MAX_THREADS}, got "
+                             f"{self.model_max_threads}")
+        for name in ("max_foreign_load", "retry_wait", "wait_quiet"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+                    math.isfinite(val) and val >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
         if self.peer not in (None, "lammps"):
             raise ValueError(f"peer: only 'lammps' is known, got {self.peer!r}")
 
