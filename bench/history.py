@@ -30,6 +30,8 @@ import tempfile
 import textwrap
 from pathlib import Path
 
+from dempar.bench import args as argtypes
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: (commit, what it changed), oldest first
@@ -134,11 +136,16 @@ def main(argv=None) -> int:
     p.add_argument("--dense", action="store_true",
                    help="a fully periodic random_dense bed of --size spheres instead of settle "
                         "(made once by this checkout, the same arrays for every commit)")
-    p.add_argument("--steps", type=int, default=1000, help="timed steps per sample (default 1000)")
-    p.add_argument("--warmup", type=int, default=3000, help="warm-up steps (default 3000)")
-    p.add_argument("--methods", default="multicolour,private", help="comma-separated methods")
-    p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
-    p.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default 5)")
+    p.add_argument("--steps", type=argtypes.positive_int, default=1000,
+                   help="timed steps per sample (default 1000)")
+    p.add_argument("--warmup", type=argtypes.nonneg_int, default=3000,
+                   help="warm-up steps (default 3000)")
+    p.add_argument("--methods", type=argtypes.methods, default="multicolour,private",
+                   help="comma-separated methods")
+    p.add_argument("--threads", type=argtypes.thread_list, default="1,2",
+                   help="comma-separated thread counts")
+    p.add_argument("--repeats", type=argtypes.positive_int, default=5,
+                   help="interleaved repeats (default 5)")
     p.add_argument("--commits", nargs="*", help="commits to compare (default: the optimisation steps)")
     p.add_argument("--friction", action="store_true", help="the friction variant of settle")
     p.add_argument("--rebuild", action="store_true",
@@ -152,7 +159,13 @@ def main(argv=None) -> int:
         p.error("--phase times phases of steps; --rebuild times rebuilds alone: give one of them")
     known = dict(DEFAULT_COMMITS)
     if args.render:
-        result = json.loads(args.out.with_suffix(".json").read_text())
+        src = args.out.with_suffix(".json")
+        try:
+            result = json.loads(src.read_text())
+            if not isinstance(result, dict) or not result.get("commits"):
+                raise ValueError("no commits in it")
+        except (OSError, ValueError) as exc:
+            p.error(f"--render: {src} is not a history result ({exc})")
         for row in result["commits"]:
             row["change"] = known.get(row["commit"], row["change"])
         args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
@@ -161,6 +174,16 @@ def main(argv=None) -> int:
     commits = [(c, known.get(c, "")) for c in args.commits] if args.commits else DEFAULT_COMMITS
     if args.dense and args.friction:
         p.error("--dense beds are frictionless")
+    # everything the children would trip on, checked before any commit is built
+    if args.dense and not (args.size.isdigit() and int(args.size) >= 1):
+        p.error(f"--size: with --dense, a particle count >= 1, got {args.size!r}")
+    if not args.dense and args.size not in ("small", "large", "huge"):
+        p.error(f"--size: small, large or huge, got {args.size!r}")
+    for c, _ in commits:
+        if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet",
+                           f"{c}^{{commit}}"], capture_output=True).returncode != 0:
+            p.error(f"--commits: {c!r} is not a commit of this repository")
+    args.methods, args.threads = ",".join(args.methods), ",".join(map(str, args.threads))
     samples: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory(prefix="dempar-history-") as tmp:
         bed_file = ""
@@ -180,7 +203,10 @@ def main(argv=None) -> int:
                                           str(args.warmup), args.methods, args.threads, "1",
                                           "1" if args.friction else "0", "1" if args.rebuild else "0",
                                           args.phase, bed_file],
-                                         env=env, capture_output=True, text=True, check=True, cwd=tmp)
+                                         env=env, capture_output=True, text=True, cwd=tmp)
+                    if res.returncode != 0:
+                        sys.exit(f"history.py: timing {c} failed (rc {res.returncode}):\n"
+                                 + "\n".join(res.stderr.splitlines()[-15:]))
                     for k, v in json.loads(res.stdout).items():
                         samples.setdefault(c, {}).setdefault(k, []).append(v)
                 print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)

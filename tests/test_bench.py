@@ -449,6 +449,7 @@ def _bench_script(name: str) -> types.ModuleType:
     """bench/<name>.py loaded as a module (the scripts are not part of the package)."""
     loader = importlib.machinery.SourceFileLoader(name, str(ROOT / "bench" / f"{name}.py"))
     mod = types.ModuleType(loader.name)
+    mod.__file__ = loader.path
     loader.exec_module(mod)
     return mod
 
@@ -558,3 +559,17 @@ def test_edited_results_leave_the_folder_as_it_was(tiny, tmp_path, capsys):
             if argv[0] != "plot" or rc != 0:
                 assert rc == 2 and "do not fit together" in err and "Traceback" not in err
                 assert sorted(p.name for p in folder.iterdir()) == before, (edit, argv)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--render"], "not a history result"),          # FileNotFoundError
+    (["--commits", "zzzznotacommit"], "not a commit"),  # CalledProcessError
+    (["--dense", "--size", "small"], "particle count"),  # int() ValueError
+    (["--repeats", "0"], "--repeats"),              # StopIteration after every build
+    (["--methods", "bogus"], "unknown method"),      # after every build
+])
+def test_history_refuses_before_building(tmp_path, capsys, argv, words):
+    mod = _bench_script("history")
+    with pytest.raises(SystemExit):
+        mod.main(["--out", str(tmp_path / "h")] + argv)
+    assert words in capsys.readouterr().err
