@@ -573,3 +573,17 @@ def test_history_refuses_before_building(tmp_path, capsys, argv, words):
     with pytest.raises(SystemExit):
         mod.main(["--out", str(tmp_path / "h")] + argv)
     assert words in capsys.readouterr().err
+
+
+def test_memory_worker_arguments(tmp_path, capsys):
+    """A missing, folder or foreign --state gave FileNotFoundError, IsADirectoryError or
+    KeyError tracebacks; --method was checked only after the system was built."""
+    import pickle
+
+    (tmp_path / "foreign.pkl").write_bytes(pickle.dumps({"x": 1}))
+    for argv in (["--state", str(tmp_path / "none.pkl")], ["--state", str(tmp_path)],
+                 ["--state", str(tmp_path / "foreign.pkl")], ["--method", "nope"]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(["memory"] + argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and ("--state" in err or "--method" in err), err

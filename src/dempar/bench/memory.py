@@ -25,6 +25,7 @@ import sys
 import numpy as np  # noqa: F401  (part of the baseline)
 
 import dempar
+from dempar.bench import args as argtypes
 
 
 def _peak_bytes() -> tuple[int, str]:
@@ -66,19 +67,37 @@ def parser() -> argparse.ArgumentParser:
                    "(default: a fresh settle bed of --size)")
     p.add_argument("--size", default="small", choices=sorted(dempar.SIZES),
                    help="settle size when no --state is given (default: small)")
-    p.add_argument("--method", default="multicolour", help="force method (default: multicolour)")
-    p.add_argument("--threads", type=int, default=1, help="thread count (default: 1)")
-    p.add_argument("--steps", type=int, default=20, help="steps to run (default: 20)")
+    p.add_argument("--method", type=_method, default="multicolour",
+                   help="force method (default: multicolour)")
+    p.add_argument("--threads", type=argtypes.threads, default=1, help="thread count (default: 1)")
+    p.add_argument("--steps", type=argtypes.nonneg_int, default=20,
+                   help="steps to run (default: 20)")
     return p
 
 
+def _method(text: str) -> str:
+    try:
+        return dempar.system.step_method(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_KEYS = ("positions", "radii", "masses", "velocities", "angular_velocities")
+
+
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
     exact = _reset_peak()
     baseline, source = _peak_bytes()
     if args.state:
-        with open(args.state, "rb") as fh:
-            state = pickle.load(fh)
+        try:
+            with open(args.state, "rb") as fh:
+                state = pickle.load(fh)
+            if not isinstance(state, dict) or not set(_KEYS) <= set(state):
+                raise ValueError(f"it lacks {', '.join(_KEYS)}")
+        except (OSError, pickle.UnpicklingError, EOFError, ValueError, AttributeError) as exc:
+            p.error(f"--state {args.state}: not a state the scaling benchmark writes ({exc})")
         input_bytes = sum(v.nbytes for v in state.values() if isinstance(v, np.ndarray))
         system = dempar.ParticleSystem(
             state.pop("positions"), state.pop("radii"), state.pop("masses"),
@@ -87,7 +106,7 @@ def main(argv=None) -> int:
     else:
         system = dempar.settle(size=args.size)
         input_bytes = 0
-    method = dempar.method_name(args.method)
+    method = args.method
     system.step(args.steps, method=method, threads=args.threads)
     peak, _ = _peak_bytes()
     out = {"method": method, "threads": args.threads, "steps": args.steps, "n": system.n,
