@@ -578,3 +578,16 @@ def test_a_copy_has_an_equal_contact_model():
     for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.0, 10.0)):
         s = make(contact=c)
         assert s.copy().contact == c
+
+
+def test_an_overlap_names_its_pair_the_same_way_for_every_method():
+    """The pair is named lower id first whichever side a method's loop reaches first (a
+    probe reported both orders; the cases here gave one order before the sort too)."""
+    g = np.stack(np.meshgrid(*[np.arange(4) * 1.5] * 3, indexing="ij"), -1).reshape(-1, 3)
+    v = np.zeros_like(g)
+    v[5] = (0.0, 0.0, -400.0)                      # down onto particle 4
+    for m in dempar.METHODS:
+        s = ParticleSystem(g, np.full(64, 0.5), np.ones(64), v, contact=C, dt=1e-3)
+        with pytest.raises(SimulationError) as e:
+            s.step(50, m, 2)
+        assert e.value.particles == (4, 5) and "particles 4 and 5" in str(e.value), m

@@ -739,6 +739,8 @@ class ParticleSystem:
         code, a, b, val = err
         s = self._engine.steps_total
         if code == _kernels.ERR_OVERLAP:
+            # lower id first: which of the two a method's loop saw first is not news
+            a, b = min(a, b), max(a, b)
             return SimulationError(
                 f"step {s}: particles {a} and {b} overlap by {val:.4g}, more than half the "
                 "smaller radius; reduce dt or the impact speed, or raise kn", s, (a, b), "overlap")
