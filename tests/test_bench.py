@@ -454,33 +454,35 @@ def _bench_script(name: str) -> types.ModuleType:
     return mod
 
 
+def _run_script(name: str, tmp_path, *args: str) -> tuple[dict, str]:
+    """Run bench/<name>.py with --out in tmp_path and a few steps; (its JSON, its Markdown)."""
+    out = tmp_path / name
+    assert _bench_script(name).main(["--out", str(out), "--steps", "5", "--warmup", "20",
+                                     *args]) == 0
+    return json.loads(out.with_suffix(".json").read_text()), out.with_suffix(".md").read_text()
+
+
 def test_friction_cost_script_writes_both_scenes_side_by_side(tmp_path):
     """bench/friction_cost.py end to end on a few steps: one row per method and thread count."""
-    mod = _bench_script("friction_cost")
-    out = tmp_path / "fc"
-    assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "2",
-                     "--methods", "private,multicolour", "--threads", "1"]) == 0
-    res = json.loads(out.with_suffix(".json").read_text())
+    res, md = _run_script("friction_cost", tmp_path, "--repeats", "2",
+                          "--methods", "private,multicolour", "--threads", "1")
     assert [(r["method"], r["threads"]) for r in res["rows"]] == [("private", 1), ("multicolour", 1)]
     for r in res["rows"]:
         assert r["friction"]["median"] > 0 and r["frictionless"]["median"] > 0
         assert r["ratio_of_medians"] == pytest.approx(r["friction"]["median"] / r["frictionless"]["median"])
-    assert "friction / frictionless" in out.with_suffix(".md").read_text()
+    assert "friction / frictionless" in md
 
 
 def test_cell_order_script_compares_the_two_orders(tmp_path):
     """bench/cell_order.py end to end on a few steps: the shallow small bed is cut
     across y by default and across z when forced, with more buffered rows."""
-    mod = _bench_script("cell_order")
-    out = tmp_path / "co"
-    assert mod.main(["--out", str(out), "--steps", "5", "--warmup", "20", "--repeats", "1",
-                     "--threads", "1", "--chunks", "2,16"]) == 0
-    res = json.loads(out.with_suffix(".json").read_text())
+    res, md = _run_script("cell_order", tmp_path, "--repeats", "1", "--threads", "1",
+                          "--chunks", "2,16")
     auto, z = res["layout"].values()
     assert auto["outer"] == "y" and z["outer"] == "z"
     assert auto["buffered_rows_per_particle"]["16"] < z["buffered_rows_per_particle"]["16"]
     assert all(len(v) == 1 for d in res["samples"].values() for v in d.values())
-    assert "buffered rows / particle" in out.with_suffix(".md").read_text()
+    assert "buffered rows / particle" in md
 
 
 def test_default_warmup_scales_with_the_bed_height():
@@ -587,3 +589,12 @@ def test_memory_worker_arguments(tmp_path, capsys):
             cli.main(["memory"] + argv)
         err = capsys.readouterr().err
         assert exc.value.code == 2 and ("--state" in err or "--method" in err), err
+
+
+def test_thread_balance_script_keeps_every_threads_busy_time(tmp_path):
+    """bench/thread_balance.py end to end: one sample per repeat, one busy time per thread."""
+    res, md = _run_script("thread_balance", tmp_path, "--repeats", "2", "--methods", "private",
+                          "--threads", "1,2")
+    assert [len(res["samples"][k]) for k in ("private@1", "private@2")] == [2, 2]
+    assert all(len(r["busy"]) == 2 and r["force"] > 0 for r in res["samples"]["private@2"])
+    assert "busiest / mean" in md
