@@ -89,7 +89,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from .output import check_file_name
-from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, step_method
+from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, _integer, step_method
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
 
@@ -134,18 +134,9 @@ class RunSettings:
         known = {f for f in cls.__dataclass_fields__}
         new = cls(**{k: v for k, v in d.items() if k in known})
         check_file_name("settings.name", new.name)
-
-        def integer(key: str, lo: int) -> None:
-            v = getattr(new, key)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"settings.{key}: expected an integer >= {lo}, got {v!r}")
-
-        integer("steps", 0)
-        integer("series_every", 1)
-        integer("vtk_every", 0)
-        integer("checkpoint_every", 0)
-        if new.threads is not None:
-            integer("threads", 1)
+        for key, lo in (("steps", 0), ("series_every", 1), ("vtk_every", 0),
+                        ("checkpoint_every", 0)) + ((("threads", 1),) if new.threads is not None else ()):
+            _integer(f"settings.{key}", getattr(new, key), lo)
         try:
             new.method = step_method(new.method)
         except ValueError as exc:

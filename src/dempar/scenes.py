@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from .system import MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls
+from .system import (MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls,
+                     _integer, _real)
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
 SIZES: dict[str, tuple[int, int]] = {"small": (25, 10), "large": (40, 40), "huge": (80, 80)}
@@ -30,11 +31,10 @@ def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
     if nx * nx * nz > MAX_PARTICLES:
         raise ValueError(f"settle: nx * nx * nz = {nx * nx * nz} particles, above the "
                          f"{MAX_PARTICLES} a system holds")
-    for name, val, lo in (("spacing", spacing, 0.0), ("jitter", jitter, -1.0)):
-        if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)) \
-                or not (math.isfinite(val) and val > lo):
-            raise ValueError(f"settle: {name} must be a finite number "
-                             f"{'> 0' if lo == 0 else '>= 0'}, got {val!r}")
+    if not _real("settle: spacing", spacing) > 0:
+        raise ValueError(f"settle: spacing must be a finite number > 0, got {spacing!r}")
+    if not _real("settle: jitter", jitter) >= 0:
+        raise ValueError(f"settle: jitter must be a finite number >= 0, got {jitter!r}")
     iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(nx), indexing="ij")
     lattice = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1) * spacing + 0.5 * spacing
     rng = np.random.default_rng(seed)
@@ -65,14 +65,6 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
     contact = SETTLE_FRICTION if friction else SETTLE_CONTACT
     return ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact,
                           gravity=(0.0, 0.0, -1.0), dt=dt, skin=skin)
-
-
-def _integer(name: str, value, lo: int) -> int:
-    """``value`` as an int >= lo (numpy ints too), else a ValueError naming it."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
-            or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
-    return int(value)
 
 
 class _CellTable:

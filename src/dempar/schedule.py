@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .system import ParticleSystem, _method_code, method_name
+from .system import ParticleSystem, _is_int, _method_code, _real, method_name
 
 PLAIN, ATOMIC, LOCKED = 0, 1, 2
 
@@ -37,7 +37,7 @@ class Conflicts:
 
 
 def _count(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= 1024:
+    if not _is_int(value) or not 1 <= value <= 1024:
         raise ValueError(f"{name} must be an integer in 1..1024, got {value!r}")
     return int(value)
 
@@ -128,8 +128,7 @@ def speedup_bound(system: ParticleSystem, method: str, threads: int,
     the schedule, not a prediction of seconds.
     """
     code, threads = _method_code(method, racy_ok=True), _count("threads", threads)
-    if isinstance(lock_cost, bool) or not isinstance(lock_cost, (int, float, np.integer, np.floating)) \
-            or not (0 <= lock_cost < float("inf")):
+    if not _real("lock_cost", lock_cost) >= 0:
         raise ValueError(f"lock_cost must be a finite number >= 0, got {lock_cost!r}")
     name = method_name(method)
     with system._lock:

@@ -84,6 +84,18 @@ def _method_code(method: Union[str, int], racy_ok: bool = False) -> int:
     return _CODES[name]
 
 
+def _is_int(value) -> bool:
+    """An int or numpy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _integer(name: str, value, lo: int) -> int:
+    """``value`` as an int >= lo (numpy ints too), else a ValueError naming it."""
+    if not _is_int(value) or value < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
 def _real(name: str, value) -> float:
     """``value`` as a finite float: an int, float or numpy number (not a bool or a string)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
@@ -350,9 +362,8 @@ class ParticleSystem:
         if (masses is None) == (density is None):
             raise ValueError("give exactly one of masses or density")
         if masses is None:
-            if not _real("density", density) > 0:
+            if not (density := _real("density", density)) > 0:
                 raise ValueError(f"density must be a finite number > 0, got {density!r}")
-            density = float(density)
             m = density * (4.0 / 3.0) * math.pi * r**3
             _positive("masses (density x volume)", m, 1e150)
         else:
@@ -377,9 +388,8 @@ class ParticleSystem:
         g = np.array([_real(f"gravity[{k}]", c) for k, c in enumerate(g3[0])])
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
-        if not _real("skin", skin) > 0:
+        if not (skin := _real("skin", skin)) > 0:
             raise ValueError(f"skin must be a finite number > 0, got {skin!r}")
-        skin = float(skin)
         if n and skin > 10.0 * 2.0 * float(r.max()):
             # every pair within the skin is a list entry: N^2 / 2 of them for a skin
             # beyond the bed's extent (8,000 spheres: 0.6 GB)
@@ -681,8 +691,7 @@ class ParticleSystem:
         state (or use a state from before).  Ctrl-C (KeyboardInterrupt) stops a long call within
         about 0.1 s, between two whole steps; :attr:`steps_done` says how many ran.
         """
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-            raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+        _integer("steps", steps, 0)
         code = _method_code(method)
         t = resolve_threads(threads)
         f = self._failure

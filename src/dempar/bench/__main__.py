@@ -150,17 +150,6 @@ def scaling_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_out(p: argparse.ArgumentParser, outdir: Path) -> None:
-    """Create the output folder before measuring, so a bad --out costs no measurement."""
-    try:
-        outdir.mkdir(parents=True, exist_ok=True)
-        probe = outdir / ".dempar-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        p.error(f"--out {outdir}: cannot write there ({exc.strerror or exc})")
-
-
 def _log(quiet: bool):
     def say(text: str) -> None:
         if not quiet:
@@ -195,7 +184,7 @@ def scaling_main(argv) -> int:
         elif size is None:
             size = "small"
         outdir = Path(args.out) if args.out else Path("bench-out") / machine_slug()
-        _check_out(p, outdir)
+        argtypes.writable_folder(p, outdir)
         import dempar
         cfg = ScalingConfig(
             size=size, nx=nx, nz=nz, methods=args.methods or tuple(dempar.METHODS),
@@ -244,7 +233,7 @@ def plot_main(argv) -> int:
     out = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
     try:
         figs = plots(src, out)
-    except (ValueError, KeyError, TypeError, ZeroDivisionError) as exc:
+    except report.MISFITS as exc:
         p.error(f"{src}: {exc if isinstance(exc, ValueError) else report.misfit(exc)}")
     for f in figs:
         print(f)

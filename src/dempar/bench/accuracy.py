@@ -901,11 +901,7 @@ def main(argv=None) -> int:
         parser.error("--settle-time must be > 0")
     if not (math.isfinite(cfg.ref_frac) and cfg.ref_frac > 0):
         parser.error(f"--ref-frac must be a finite number > 0, got {cfg.ref_frac}")
-    try:
-        Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        # before the run, so a bad --out costs no measurement
-        parser.error(f"--out {cfg.out}: cannot create the folder ({exc.strerror or exc})")
+    argtypes.writable_folder(parser, Path(cfg.out))
     if cfg.ref_frac < max(cfg.dt_fracs):
         parser.error("--ref-frac must be at least the largest of --dt-fracs")
     if cfg.det_warmup < 0:

@@ -118,24 +118,30 @@ def side_by_side_parser(doc: str, *, methods_default: str, repeats_default: int)
     return p
 
 
+def writable_folder(p: argparse.ArgumentParser, folder: Path, extra=()) -> None:
+    """Make ``folder`` and write to it once before anything is measured (a bad --out
+    used to cost the whole run); ``extra`` paths in it must not be folders."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        for path in extra:
+            if path.is_dir():
+                raise IsADirectoryError(f"{path} is a folder")
+        probe = folder / ".dempar-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        p.error(f"--out {folder}: cannot write there ({exc.strerror or exc})")
+
+
 def output_paths(p: argparse.ArgumentParser, out: Path) -> tuple[Path, Path]:
-    """``--out`` PREFIX as (PREFIX.json, PREFIX.md), its folder made and written to
-    once before anything is measured (a bad prefix used to cost the whole run)."""
+    """``--out`` PREFIX as (PREFIX.json, PREFIX.md), its folder checked by
+    :func:`writable_folder`."""
     if out.suffix in (".json", ".md"):
         out = out.with_suffix("")
     if not out.name or out.name in (".", ".."):
         p.error(f"--out {str(out)!r}: give a file prefix, e.g. results/cell-order-small")
     paths = (out.with_name(out.name + ".json"), out.with_name(out.name + ".md"))
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        for path in paths:
-            if path.is_dir():
-                raise IsADirectoryError(f"{path} is a folder")
-        probe = out.parent / f".{out.name}.write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        p.error(f"--out {out}: cannot write there ({exc.strerror or exc})")
+    writable_folder(p, out.parent, paths)
     return paths
 
 

@@ -643,13 +643,17 @@ def write_outputs(result: dict, outdir, paper: bool = False) -> dict[str, Path]:
             texts[PEER_CSV] = peer_csv(result)
         if paper:
             texts[PAPER_MD] = paper_markdown(result)
-    except (KeyError, TypeError, ZeroDivisionError, ValueError, IndexError) as exc:
+    except MISFITS as exc:
         raise ValueError(misfit(exc)) from None
     files = {}
     for name, text in texts.items():
         files[name] = outdir / name
         files[name].write_text(text)
     return files
+
+
+#: what tables and figures raise on results whose parts do not fit together
+MISFITS = (KeyError, TypeError, ZeroDivisionError, ValueError, IndexError)
 
 
 def misfit(exc: Exception) -> str:

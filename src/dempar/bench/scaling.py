@@ -40,10 +40,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
 import dempar
 from dempar import schedule, threads as _threads
+from dempar.system import _is_int, _real
 from dempar.threads import MAX_THREADS
 from dempar.scenes import SIZES
 
@@ -78,10 +77,6 @@ def default_steps(n: int) -> int:
     rebuilds; at large (64,000) 100; at huge (512,000) 20.
     """
     return int(max(20, min(1000, round(6.25e6 / max(n, 1), -1))))
-
-
-def _is_int(v) -> bool:
-    return not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, np.integer))
 
 
 def grid_for(n: int) -> tuple[int, int]:
@@ -151,10 +146,8 @@ class ScalingConfig:
             raise ValueError(f"model_max_threads must be at most {MAX_THREADS}, got "
                              f"{self.model_max_threads}")
         for name in ("max_foreign_load", "retry_wait", "wait_quiet"):
-            val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
-                    math.isfinite(val) and val >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {val!r}")
+            if not _real(name, getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         if self.peer not in (None, "lammps"):
             raise ValueError(f"peer: only 'lammps' is known, got {self.peer!r}")
 
