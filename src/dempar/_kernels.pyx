@@ -240,8 +240,6 @@ cdef struct State:
     double *pbuf         # T * 3n
     double *ptq          # T * 3n (friction)
     Py_ssize_t pcap
-    int psplit           # private: chunks per thread of the plan (T = psplit * threads)
-    int *ptake           # private: 2 * 16 T/psplit next-chunk counters (force, reduce), a line each
     int ncol
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
@@ -269,8 +267,6 @@ cdef struct State:
 
 # tests only (fail_allocations): growths allowed (-1: all) and growths counted since
 cdef int ALLOC_BUDGET = -1
-# private's chunks per thread (experiment hook: set_private_split)
-cdef int PRIVATE_SPLIT = 1
 cdef int ALLOC_USED = 0
 
 
@@ -881,7 +877,7 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     Runs as a function so that every local is private to the calling thread
     (Cython does not privatise structs or variables written through pointers).
     """
-    cdef int ch, k, u, p, b, nb
+    cdef int ch, k, u, p
     cdef int* take
     cdef Direct d
     cdef Py_ssize_t lo, hi
@@ -916,51 +912,27 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
                 st.ctake[16 * (<Py_ssize_t>k * T + ch)] = 0
                 ch = ch + nth
     elif method == PRIVATE:
-        nb = T // st.psplit
-        # the reduction's counters, last taken before the previous call's final barrier
-        b = tid
-        while b < nb:
-            st.ptake[16 * (nb + b)] = 0
-            b = b + nth
-        # this thread's block of chunks first, then what is left of the others':
-        # a chunk's writes do not depend on which thread runs it
-        for u in range(nb):
-            b = (tid + u) % nb
-            take = st.ptake + 16 * b
-            while True:
-                p = dp_fetch_inc(take) if nb > 1 or st.psplit > 1 else 0
-                if p >= st.psplit:
-                    break
-                ch = b * st.psplit + p
-                if st.pbuf != NULL and T > 1:
-                    zero_private_bands(tag, st, ch)
-                    d.BF = st.pbuf + <Py_ssize_t>ch * n3
-                    if model_t is Frictional:
-                        d.BTQ = st.ptq + <Py_ssize_t>ch * n3
-                d.lo = st.pc[ch]
-                d.hi = st.pc[ch + 1]
-                chunk_work(tag, &d, st, method, ch, T)
-                if nb == 1 and st.psplit == 1:
-                    break
+        ch = tid
+        while ch < T:
+            if st.pbuf != NULL:
+                zero_private_bands(tag, st, ch)
+                d.BF = st.pbuf + <Py_ssize_t>ch * n3
+                if model_t is Frictional:
+                    d.BTQ = st.ptq + <Py_ssize_t>ch * n3
+            d.lo = st.pc[ch]
+            d.hi = st.pc[ch + 1]
+            chunk_work(tag, &d, st, method, ch, T)
+            ch = ch + nth
         if T > 1:
             busy += dp_now() - t0
             dp_barrier()
             t0 = dp_now()
-            b = tid
-            while b < nb:
-                st.ptake[16 * b] = 0
-                b = b + nth
             d.lo = 0
             d.hi = st.n
-            for u in range(nb):
-                b = (tid + u) % nb
-                take = st.ptake + 16 * (nb + b)
-                while True:
-                    p = dp_fetch_inc(take)
-                    if p >= st.psplit:
-                        break
-                    ch = b * st.psplit + p
-                    reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
+            ch = tid
+            while ch < T:
+                reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
+                ch = ch + nth
     else:
         ch = tid
         while ch < T:
@@ -1999,11 +1971,6 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             st.roff[i] = st.roff[i - 1]
         st.roff[0] = 0
     elif method == PRIVATE:
-        st.psplit = PRIVATE_SPLIT if T > 1 and T % PRIVATE_SPLIT == 0 else 1
-        st.ptake = <int*>grow(st.ptake, 32 * T * sizeof(int), &st.err)
-        if st.err == E_NOMEM:
-            return -1
-        memset(st.ptake, 0, 32 * T * sizeof(int))
         if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
             st.pcap = <Py_ssize_t>T * 3 * n
             st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
@@ -2298,10 +2265,6 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     cdef int t
     cdef bint rebuild_now = False, current
     cdef double t1 = 0.0, t2 = 0.0, tk
-    cdef int R = T
-    # private's chunks: a thread that finishes its own takes what is left of others'
-    if method == PRIVATE and T > 1:
-        T = T * PRIVATE_SPLIT
     # every thread reads the same flags (written before the caller's barrier) and the
     # same list and plan versions (changed only past the barrier below), so the team
     # agrees without a barrier on whether this step needs a rebuild or a new plan
@@ -2318,10 +2281,10 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         # thread has read them for its `current`
         dp_barrier()
         if rebuild_now:
-            rebuild_team(st, R, tid, nth)
+            rebuild_team(st, T, tid, nth)
             dp_barrier()
         if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
-            build_list_team(st, R, False, tid, nth)
+            build_list_team(st, T, False, tid, nth)
             dp_barrier()
             if tid == 0:
                 st.full_version = st.list_version
@@ -2451,7 +2414,7 @@ cdef class Engine:
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
-                  <size_t>s.band, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.ptake, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
+                  <size_t>s.band, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
                   <size_t>s.coff, <size_t>s.cchunk, <size_t>s.ctake, <size_t>s.mrow, <size_t>s.ext,
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
@@ -3095,11 +3058,3 @@ def cpu_has_avx2():
 def built_for_avx2():
     """Whether this build of the kernels was compiled for AVX2 (it then needs it to run)."""
     return bool(dp_built_for_avx2())
-
-
-def set_private_split(int k):
-    """Experiments only: run private on k chunks per thread (taken dynamically)."""
-    global PRIVATE_SPLIT
-    if k < 1 or k > 64:
-        raise ValueError(f"k must be in 1..64, got {k}")
-    PRIVATE_SPLIT = k
