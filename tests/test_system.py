@@ -181,3 +181,27 @@ def test_state_round_trip_continues_bitwise(friction):
     assert np.array_equal(a.positions, b.positions)
     assert np.array_equal(a.velocities, b.velocities)
     assert a.steps_done == b.steps_done == 1400
+
+
+def test_unknown_attribute_is_refused_not_stored():
+    # `s.threads = 4` or a misspelt `s.dT = ...` used to be stored and silently ignored
+    s = dempar.settle(5, 4)
+    before = s.positions
+    for name in ("threads", "method", "dT"):
+        with pytest.raises(AttributeError, match=rf"no attribute '{name}'.*arguments of step\(\)"):
+            setattr(s, name, 1)
+        assert not hasattr(s, name)
+    with pytest.raises(AttributeError, match="'dt'.*no setter"):
+        s.dt = 1e-5
+    assert s.dt == dempar.settle(5, 4).dt
+    np.testing.assert_array_equal(s.positions, before)
+    s.velocities = s.velocities  # the state setters still work
+    import weakref
+    assert weakref.ref(s)() is s
+
+    class Tagged(dempar.ParticleSystem):
+        pass
+
+    t = Tagged.from_state(s.get_state())
+    t.label = "a subclass may add its own attributes"
+    assert t.step(2).label.startswith("a subclass")

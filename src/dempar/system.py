@@ -348,6 +348,24 @@ class ParticleSystem:
     separate systems run in parallel.
     """
 
+    # a misspelt or made-up attribute (``s.dT = 1e-5``, ``s.threads = 4``) raises
+    # AttributeError instead of being stored and silently ignored
+    __slots__ = ("_lock", "_box", "_contact", "_radii", "_masses", "_gravity", "_skin",
+                 "_dt", "_engine", "_forces_valid", "_kept", "_failure", "__weakref__")
+
+    def __setattr__(self, name: str, value) -> None:
+        try:
+            object.__setattr__(self, name, value)
+        except AttributeError:
+            if name.startswith("_") or hasattr(type(self), name):
+                raise
+            raise AttributeError(
+                f"ParticleSystem has no attribute {name!r}: the state that can be set is "
+                "positions, velocities and angular_velocities; method and threads are "
+                "arguments of step(), and the other settings are fixed when the system is "
+                "made (to change one, edit the dict of get_state() and pass it to "
+                "ParticleSystem.from_state)") from None
+
     def __init__(self, positions, radii, masses=None, velocities=None,
                  angular_velocities=None, *, box: Box = Box(), contact: ContactModel,
                  gravity=(0.0, 0.0, 0.0), dt: float, skin: float | None = None,
