@@ -233,3 +233,30 @@ def test_a_forced_outer_axis_changes_the_cut_not_the_forces():
         assert not schedule.check(s, "private", 4)
     with pytest.raises(ValueError, match="axis"):
         s.engine.force_outer_axis(3)
+
+
+def test_find_conflicts_refuses_malformed_schedules():
+    # a negative loc or phase folded two locations into one key (a race reported
+    # where there is none, or hidden); float columns were truncated
+    ok = {"loc": np.array([3, 3]), "chunk": np.array([0, 1]), "phase": np.array([0, 0]),
+          "mode": np.array([0, 0], dtype=np.uint8)}
+    assert len(schedule.find_conflicts(ok)) == 1
+    # loc 1 in phase 0 and loc -1 in phase 1 shared a key: a race reported
+    folded = {"loc": np.array([1, -1]), "chunk": np.array([0, 1]), "phase": np.array([0, 1]),
+              "mode": np.array([0, 0])}
+    bad = [
+        (folded, r"events\['loc'\] must be >= 0, got -1"),
+        ({**ok, "phase": np.array([0, -1])}, r"events\['phase'\] must be >= 0"),
+        ({**ok, "loc": np.array([3.0, 3.5])}, r"events\['loc'\] must be a 1-D integer array"),
+        ({**ok, "chunk": np.array([[0, 1]])}, r"events\['chunk'\] must be a 1-D"),
+        ({**ok, "mode": np.array([0, 7])}, r"events\['mode'\] must be 0 \(plain\)"),
+        ({**ok, "chunk": np.array([0, 1, 2])}, "must have one length, got 2, 3, 2, 2"),
+        ({k: v for k, v in ok.items() if k != "phase"}, "no 'phase' array"),
+        ({**ok, "loc": np.array([2**62, 1]), "phase": np.array([0, 3])}, "too large to key"),
+        ({**ok, "loc": np.array([2**63, 1], dtype=np.uint64)}, r"must be < 2\*\*63"),
+    ]
+    for events, message in bad:
+        with pytest.raises(ValueError, match=message):
+            schedule.find_conflicts(events)
+    with pytest.raises(TypeError, match="dict of arrays"):
+        schedule.find_conflicts([1, 2])

@@ -49,15 +49,47 @@ def record(system: ParticleSystem, method: str, chunks: int) -> dict[str, np.nda
         return system.engine.schedule(code, chunks)
 
 
+def _events(events) -> tuple[np.ndarray, ...]:
+    """The four columns of a write schedule as int64 arrays, checked.
+
+    A hand-made schedule with a negative location or phase would fold two
+    locations into one key, and a float column would be truncated: either
+    could hide a race or invent one, so they are refused.
+    """
+    if not isinstance(events, dict):
+        raise TypeError(f"events must be a dict of arrays loc, chunk, phase, mode, got {type(events).__name__}")
+    cols = []
+    for name in ("loc", "chunk", "phase", "mode"):
+        if name not in events:
+            raise ValueError(f"events: no {name!r} array (a schedule has loc, chunk, phase and mode)")
+        a = np.asarray(events[name])
+        if a.ndim != 1 or (a.size and a.dtype.kind not in "iub"):
+            raise ValueError(f"events[{name!r}] must be a 1-D integer array, got "
+                             f"shape {a.shape} of {a.dtype}")
+        if a.size and a.dtype.kind == "u" and int(a.max()) >= 2**63:
+            raise ValueError(f"events[{name!r}] must be < 2**63, got {int(a.max())}")
+        a = a.astype(np.int64)
+        if a.size and a.min() < 0:
+            raise ValueError(f"events[{name!r}] must be >= 0, got {int(a.min())}")
+        cols.append(a)
+    if len({c.size for c in cols}) > 1:
+        raise ValueError("events: loc, chunk, phase and mode must have one length, got "
+                         + ", ".join(str(c.size) for c in cols))
+    if cols[3].size and cols[3].max() > LOCKED:
+        raise ValueError(f"events['mode'] must be {PLAIN} (plain), {ATOMIC} (atomic) or "
+                         f"{LOCKED} (locked), got {int(cols[3].max())}")
+    if cols[0].size and (int(cols[2].max()) + 1) * (int(cols[0].max()) + 1) >= 2**63:
+        raise ValueError("events: phase and loc too large to key together "
+                         f"(max phase {int(cols[2].max())}, max loc {int(cols[0].max())})")
+    return tuple(cols)
+
+
 def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
     """Check a write schedule (arrays ``loc``, ``chunk``, ``phase``, ``mode``)."""
-    loc = np.asarray(events["loc"], dtype=np.int64)
+    loc, chunk, phase, mode = _events(events)
     if loc.size == 0:
         e = np.empty(0, dtype=np.int64)
         return Conflicts(e, e, e)
-    phase = np.asarray(events["phase"], dtype=np.int64)
-    chunk = np.asarray(events["chunk"], dtype=np.int64)
-    mode = np.asarray(events["mode"], dtype=np.int64)
     key = phase * (int(loc.max()) + 1) + loc
     order = np.lexsort((chunk, key))
     key, chunk, mode = key[order], chunk[order], mode[order]
@@ -74,7 +106,7 @@ def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
     excluded = (mmin == mmax) & (mmin != PLAIN)
     bad = shared & ~excluded
     k = key[starts][bad]
-    width = int(np.asarray(events["loc"]).max()) + 1
+    width = int(loc.max()) + 1
     return Conflicts(phase=k // width, loc=k % width, chunks=nchunks[bad])
 
 
