@@ -5,6 +5,9 @@ Environment switches (read at build time):
 * ``DEMPAR_NATIVE=1``      add ``-march=native`` (fast, not portable to other CPUs);
   the AVX2 build below is then not made (the native one already uses what the CPU has).
 * ``DEMPAR_BOUNDSCHECK=1`` compile the kernels with Cython bounds checks (debugging).
+* ``DEMPAR_SANITIZE=address,undefined`` compile and link the kernels with these
+  gcc/clang sanitizers (debugging; see docs/accuracy.md "Sanitizer runs" for how
+  to load them into an uninstrumented Python).
 * ``DEMPAR_ALLOW_SERIAL=1`` build without OpenMP when the compiler has none; the
   package then reports ``openmp_enabled() == False`` and the benchmark refuses to
   print parallel timings.
@@ -78,6 +81,15 @@ compile_args = ["-O3", "-fno-math-errno", "-fno-trapping-math"]
 if _flag("DEMPAR_NATIVE"):
     compile_args.append("-march=native")
 link_args = []
+sanitize = os.environ.get("DEMPAR_SANITIZE", "").strip()
+if sanitize:
+    if not all(part.isalpha() for part in sanitize.split(",")):
+        sys.exit(f"dempar: DEMPAR_SANITIZE must be a comma-separated list of sanitizer names "
+                 f"(e.g. address,undefined), got {sanitize!r}")
+    # every undefined-behaviour report aborts, so a test run cannot pass over one
+    san = [f"-fsanitize={sanitize}", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+    compile_args += san
+    link_args += san
 if openmp:
     compile_args.append("-fopenmp")
     link_args.append("-fopenmp")
