@@ -75,7 +75,6 @@ cdef extern from "_omp.h" nogil:
     void dp_barrier()
     int dp_fetch_inc(int *p)
     double dp_now()
-    void dp_big_pages(void* p, size_t nbytes)
     void dp_set_error(int *err, int *ea, int *eb, double *ev, int code, int a, int b, double v)
 
 # method codes; the Python layer maps names to these
@@ -279,25 +278,16 @@ cdef inline void* try_realloc(void* p, Py_ssize_t nbytes) noexcept nogil:
     return realloc(p, nbytes if nbytes > 0 else 8)
 
 
-cdef inline void* grow_sparse(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
+cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
     """realloc that records an out-of-memory error instead of losing the pointer.
 
     The caller may already have raised the array's capacity: forget_capacities
-    sets every capacity back before the state is used again.  For arrays of
-    which only parts are ever touched (private's buffers: their bands).
+    sets every capacity back before the state is used again.
     """
     cdef void* q = try_realloc(p, nbytes)
     if q == NULL:
         err[0] = E_NOMEM
         return p
-    return q
-
-
-cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
-    """grow_sparse for an array used from end to end: large ones get huge pages."""
-    cdef void* q = grow_sparse(p, nbytes, err)
-    if q != p or err[0] != E_NOMEM:
-        dp_big_pages(q, <size_t>nbytes)
     return q
 
 
@@ -1983,11 +1973,9 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
     elif method == PRIVATE:
         if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
             st.pcap = <Py_ssize_t>T * 3 * n
-            # every chunk touches only its bands of its T x 3n doubles: no huge
-            # pages, which would make each touched band occupy 2 MB
-            st.pbuf = <double*>grow_sparse(st.pbuf, st.pcap * sizeof(double), &st.err)
+            st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
             if st.friction:
-                st.ptq = <double*>grow_sparse(st.ptq, st.pcap * sizeof(double), &st.err)
+                st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
             if st.err == E_NOMEM:
                 return -1
         return 2
@@ -2491,13 +2479,6 @@ cdef class Engine:
                 or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.foff == NULL
                 or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))):
             raise MemoryError(f"cannot allocate the state of {n} particles")
-        cdef size_t b3 = 3 * m * sizeof(double)
-        for p, nb in ((<size_t>s.x, b3), (<size_t>s.v, b3), (<size_t>s.f, b3), (<size_t>s.x0, b3),
-                      (<size_t>s.tmp, b3), (<size_t>s.om, b3), (<size_t>s.tq, b3),
-                      (<size_t>s.rad, m * sizeof(double)), (<size_t>s.mass, m * sizeof(double)),
-                      (<size_t>s.ids, m * sizeof(int64_t)), (<size_t>s.tmpi, m * sizeof(int64_t)),
-                      (<size_t>s.seg, (8 * m + 1) * sizeof(int))):
-            dp_big_pages(<void*><size_t>p, <size_t>nb)
         if n:
             memcpy(s.x, &x[0, 0], 3 * n * sizeof(double))
             memcpy(s.v, &v[0, 0], 3 * n * sizeof(double))

@@ -1,6 +1,5 @@
-/* What Cython cannot say: OpenMP critical sections, atomics, barriers, the
- * compiler's CPU-feature builtins (they take only a string literal), and the
- * platform test around madvise (a preprocessor #if).
+/* What Cython cannot say: OpenMP critical sections, atomics, barriers, and the
+ * compiler's CPU-feature builtins (they take only a string literal).
  *
  * Orphaned directives (outside the lexical parallel region) bind to the
  * innermost enclosing region, so these static inline functions may be called
@@ -21,33 +20,6 @@ static inline int omp_get_num_threads(void) { return 1; }
 static inline int omp_get_max_threads(void) { return 1; }
 static inline double omp_get_wtime(void) { return 0.0; }
 #endif
-
-#include <stddef.h>
-#include <stdint.h>
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
-
-/* Ask the kernel for transparent huge pages on the 2 MB-aligned interior of a
- * large, densely used array.  Where THP is set to "madvise" (Debian's default)
- * the arrays otherwise get 4 kB pages, and a step that streams through some
- * 100 MB of them (settle huge) spends its time in TLB misses.  A hint only:
- * refused or unsupported, nothing changes. */
-static inline void dp_big_pages(void *p, size_t nbytes) {
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-    const uintptr_t huge = (uintptr_t)2 << 20;
-    uintptr_t lo, hi;
-    if (p == NULL || nbytes < 2 * huge)
-        return;
-    lo = ((uintptr_t)p + huge - 1) & ~(huge - 1);
-    hi = ((uintptr_t)p + nbytes) & ~(huge - 1);
-    if (hi > lo)
-        (void)madvise((void *)lo, hi - lo, MADV_HUGEPAGE);
-#else
-    (void)p;
-    (void)nbytes;
-#endif
-}
 
 static inline int dp_openmp_enabled(void) {
 #ifdef _OPENMP
