@@ -6,8 +6,8 @@ Environment switches (read at build time):
   the AVX2 build below is then not made (the native one already uses what the CPU has).
 * ``DEMPAR_BOUNDSCHECK=1`` compile the kernels with Cython bounds checks (debugging).
 * ``DEMPAR_SANITIZE=address,undefined`` compile and link the kernels with these
-  gcc/clang sanitizers (debugging; see docs/accuracy.md "Sanitizer runs" for how
-  to load them into an uninstrumented Python).
+  gcc/clang sanitizers (debugging; .ci/sanitize builds and runs the tests so, see
+  docs/accuracy.md "Sanitizer and memcheck runs").
 * ``DEMPAR_ALLOW_SERIAL=1`` build without OpenMP when the compiler has none; the
   package then reports ``openmp_enabled() == False`` and the benchmark refuses to
   print parallel timings.

@@ -90,7 +90,8 @@ def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
     if loc.size == 0:
         e = np.empty(0, dtype=np.int64)
         return Conflicts(e, e, e)
-    key = phase * (int(loc.max()) + 1) + loc
+    width = int(loc.max()) + 1
+    key = phase * width + loc
     order = np.lexsort((chunk, key))
     key, chunk, mode = key[order], chunk[order], mode[order]
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
@@ -106,7 +107,6 @@ def find_conflicts(events: dict[str, np.ndarray]) -> Conflicts:
     excluded = (mmin == mmax) & (mmin != PLAIN)
     bad = shared & ~excluded
     k = key[starts][bad]
-    width = int(loc.max()) + 1
     return Conflicts(phase=k // width, loc=k % width, chunks=nchunks[bad])
 
 
