@@ -246,14 +246,19 @@ assert np.isfinite(s.positions).all() and np.isfinite(s.velocities).all()
 """)
 
 
-def test_out_of_memory_anywhere_raises_and_recovers():
+@pytest.mark.parametrize("only", [False, True], ids=["the rest fail", "one fails"])
+def test_out_of_memory_anywhere_raises_and_recovers(only):
     """Fail each array growth of a build and step sequence in turn (fault injection).
 
     Every failure must raise MemoryError, and the system must go on afterwards with
     forces equal to the serial reference: capacities raised before a failed growth
-    must not be trusted, nor a half-built list.
+    must not be trusted, nor a half-built list.  With ``only`` the failed growth is
+    the only one: when every later growth failed too, a later one raised the error
+    that a list build's own chunk flag had dropped.
     """
-    _survives("""
+    _survives(f"""
+ONLY = {only}
+""" + """
 import numpy as np, dempar, dempar.reference
 from dempar.build import kernels as K
 METHODS = ("multicolour", "private", "hybrid", "full-list", "critical-boundary")
@@ -274,7 +279,7 @@ assert growths > 10
 raised = 0
 for k in range(growths + 1):
     s = None
-    K.fail_allocations(k)
+    K.fail_allocations(k, ONLY)
     try:
         s = scenario()
     except MemoryError:

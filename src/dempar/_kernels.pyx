@@ -139,10 +139,14 @@ cdef struct EntryBuf:
     entry_t *ci
     unsigned char *co
     Py_ssize_t ccap
+    # this chunk's scan ran out of memory: its own flag, because the shared st.err
+    # is written meanwhile by other threads' overlap reports (a plain write or read
+    # of it there was a data race that ThreadSanitizer found, .ci/tsan)
+    int nomem
     # to 128 bytes: each thread writes its own buffer's len at every entry, and with
     # 56-byte buffers two threads' fields shared a cache line wherever malloc put the
     # array (rebuilds at 2 threads on large took 8.5 or 9.7 ms by that placement)
-    char pad[72]
+    char pad[68]
 
 
 cdef struct State:
@@ -268,13 +272,17 @@ cdef struct State:
 # tests only (fail_allocations): growths allowed (-1: all) and growths counted since
 cdef int ALLOC_BUDGET = -1
 cdef int ALLOC_USED = 0
+cdef bint ALLOC_ONLY = False
 
 
 cdef inline void* try_realloc(void* p, Py_ssize_t nbytes) noexcept nogil:
-    """realloc, or NULL once the test budget of fail_allocations is spent."""
+    """realloc, or NULL for the growths that fail_allocations picks (tests)."""
     # threads of a list build grow their buffers at once: count atomically
-    if ALLOC_BUDGET >= 0 and dp_fetch_inc(&ALLOC_USED) >= ALLOC_BUDGET:
-        return NULL
+    cdef int k
+    if ALLOC_BUDGET >= 0:
+        k = dp_fetch_inc(&ALLOC_USED)
+        if k == ALLOC_BUDGET or (k > ALLOC_BUDGET and not ALLOC_ONLY):
+            return NULL
     return realloc(p, nbytes if nbytes > 0 else 8)
 
 
@@ -1312,6 +1320,9 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
     is kept, so a branch per candidate mispredicted too.  The image shifts are
     columns too (the same for one neighbour cell's candidates) so that the loop
     loads no shift through the entry's code.
+
+    err is this chunk's own out-of-memory flag (set to E_NOMEM); overlaps found
+    go to st.err through set_err.
     """
     cdef int c, cx, cy, cz, k, nq, i, j, q, h, nh, o
     cdef Py_ssize_t m, ncand, cap, before
@@ -1512,9 +1523,17 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         if half:
             memset(st.touch + i0 + 1, 0, (i1 - i0) * sizeof(int))
         st.bufs[ch].len = 0
-        scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch], &st.err)
+        st.bufs[ch].nomem = 0
+        scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch],
+                   &st.bufs[ch].nomem)
         ch = ch + nth
     dp_barrier()
+    for c in range(T):
+        if st.bufs[c].nomem:
+            # every thread reads the same flags and returns; only thread 0 writes
+            if tid == 0:
+                st.err = E_NOMEM
+            return
     if fatal(st.err):
         return
     ch = tid
@@ -3022,16 +3041,19 @@ cdef class Engine:
         return locked / total if total else 0.0
 
 
-def fail_allocations(int k):
+def fail_allocations(int k, bint only=False):
     """Tests only: let the next k array growths succeed and fail the rest (-1: none fail).
 
-    Exercises the out-of-memory paths, which real machines rarely reach.  Returns
-    the growths attempted under the previous setting.
+    With ``only``, fail the growth after those k alone and let all later ones
+    succeed: a single failure that a later one cannot cover for.  Exercises the
+    out-of-memory paths, which real machines rarely reach.  Returns the growths
+    attempted under the previous setting.
     """
-    global ALLOC_BUDGET, ALLOC_USED
+    global ALLOC_BUDGET, ALLOC_USED, ALLOC_ONLY
     used = ALLOC_USED
     ALLOC_BUDGET = k
     ALLOC_USED = 0
+    ALLOC_ONLY = only
     return used
 
 
