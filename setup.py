@@ -7,7 +7,9 @@ Environment switches (read at build time):
 * ``DEMPAR_BOUNDSCHECK=1`` compile the kernels with Cython bounds checks (debugging).
 * ``DEMPAR_SANITIZE=address,undefined`` compile and link the kernels with these
   gcc/clang sanitizers (debugging; .ci/sanitize builds and runs the tests so, see
-  docs/accuracy.md "Sanitizer and memcheck runs").
+  docs/accuracy.md "Sanitizer and memcheck runs").  ``DEMPAR_SANITIZE=thread`` needs
+  clang (``CC=clang``) and LLVM's OpenMP runtime, whose archer tool tells
+  ThreadSanitizer what OpenMP synchronises; .ci/tsan builds and runs it so.
 * ``DEMPAR_ALLOW_SERIAL=1`` build without OpenMP when the compiler has none; the
   package then reports ``openmp_enabled() == False`` and the benchmark refuses to
   print parallel timings.
@@ -67,6 +69,14 @@ def _accepts(cc: str, flags: list[str]) -> bool:
         return r.returncode == 0
 
 
+def _is_clang(cc: str) -> bool:
+    try:
+        r = subprocess.run([cc, "--version"], capture_output=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return b"clang" in r.stdout
+
+
 cc = _compiler()
 openmp = _has_openmp(cc) if shutil.which(cc) else False
 if not openmp and not _flag("DEMPAR_ALLOW_SERIAL"):
@@ -86,6 +96,9 @@ if sanitize:
     if not all(part.isalpha() for part in sanitize.split(",")):
         sys.exit(f"dempar: DEMPAR_SANITIZE must be a comma-separated list of sanitizer names "
                  f"(e.g. address,undefined), got {sanitize!r}")
+    if "thread" in sanitize.split(",") and not _is_clang(cc):
+        # libgomp is not instrumented: ThreadSanitizer would take every barrier for a race
+        sys.exit(f"dempar: DEMPAR_SANITIZE=thread needs clang with libomp (CC=clang), not {cc!r}")
     # every undefined-behaviour report aborts, so a test run cannot pass over one
     san = [f"-fsanitize={sanitize}", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
     compile_args += san

@@ -1,0 +1,126 @@
+"""Drive dempar's compiled kernels through every phase on small beds, for the
+checkers that watch a run from outside (.ci/memcheck, .ci/tsan).
+
+    python .ci/exercise.py 1            # every method at 1 thread
+    python .ci/exercise.py 2,3          # ... at 2 and 3 threads
+    python .ci/exercise.py 2,4 --racy   # only the unprotected test kernel's forces
+
+Each method steps each bed (the first step bins, sorts and builds the list, so
+the rebuild phases run too), evaluates forces again and reads every accessor;
+the write schedules of all methods, the unprotected one included, are recorded
+on 1, 2 and 5 chunks, and a state round trip steps again.  Then the error paths
+run on a team: a deep overlap, an escape through the floor, and each array
+growth of a short run failed alone.  ``--racy`` runs the kernel that races on
+purpose instead, for a checker to show it can see a race.
+"""
+import argparse
+
+import numpy as np
+
+import dempar
+from dempar import scenes, schedule
+from dempar.build import kernels
+
+BEDS = {"settle 5x4": lambda: scenes.settle(5, 4),
+        "random_dense 120, friction": lambda: scenes.random_dense(120, seed=1, friction=0.5),
+        "random_dense 120": lambda: scenes.random_dense(120, seed=2)}
+
+
+def exercise(threads: list[int]) -> None:
+    """Every method on every bed at each thread count, then the serial tools."""
+    for name, make in BEDS.items():
+        for method in dempar.METHODS:
+            for t in threads:
+                s = make()
+                s.step(25, method, t)
+                s.compute_forces(method, t)
+                _ = s.forces, s.positions, s.velocities, s.contacts()
+        s = make()
+        for method in list(dempar.METHODS) + ["unprotected"]:
+            for chunks in (1, 2, 5):
+                schedule.record(s, method, chunks)
+        schedule.speedup_bound(s, "multicolour", 16)
+        copy = dempar.ParticleSystem.from_state(s.get_state())
+        copy.step(10, "private", threads[-1])
+        copy.positions = copy.positions
+        copy.step(5)
+        print("exercised", name, flush=True)
+
+
+def expect_error(s: dempar.ParticleSystem, method: str, threads: int, reason: str) -> None:
+    """Step until the error that the bed was set up for; anything else is a failure."""
+    try:
+        s.step(5, method, threads)
+    except dempar.SimulationError as e:
+        if e.reason != reason:
+            raise
+    else:
+        raise AssertionError(f"{method} at {threads} threads: no {reason!r} error")
+
+
+def faults(threads: list[int]) -> None:
+    """The error paths of every method on a team: errors found by several threads."""
+    fresh = scenes.random_dense(120, seed=2).get_state()
+    for method in dempar.METHODS:
+        for t in threads:
+            # two neighbours driven into each other: a deep overlap at the rebuild
+            s = scenes.settle(5, 4)
+            x, v = s.positions, s.velocities.copy()
+            d = np.linalg.norm(x - x[40], axis=1)
+            d[40] = np.inf
+            j = int(np.argmin(d))
+            u = (x[j] - x[40]) / d[j]
+            v[40], v[j] = u * 0.4 / s.dt, -u * 0.4 / s.dt
+            s.velocities = v
+            expect_error(s, method, t, "overlap")
+            # a sphere of every thread's share through the floor in one step
+            s = scenes.settle(5, 4)
+            v = s.velocities.copy()
+            v[::7, 2] = -2.0 / s.dt
+            s.velocities = v
+            expect_error(s, method, t, "escaped")
+        # each growth of a fresh system's first steps failed alone: each must raise
+        t = threads[-1]
+        s = dempar.ParticleSystem.from_state(fresh)
+        kernels.fail_allocations(10**9)
+        s.step(5, method, t)
+        growths = kernels.fail_allocations(-1)
+        for k in range(growths):
+            s = dempar.ParticleSystem.from_state(fresh)
+            kernels.fail_allocations(k, True)
+            try:
+                s.step(5, method, t)
+            except MemoryError:
+                pass
+            else:
+                raise AssertionError(f"{method}: growth {k} of {growths} failed, nothing raised")
+            finally:
+                kernels.fail_allocations(-1)
+            s.step(5, method, t)
+    print("exercised the error paths", flush=True)
+
+
+def racy(threads: list[int]) -> None:
+    """The unprotected kernel's forces on every bed: plain writes from several threads."""
+    for name, make in BEDS.items():
+        s = make()
+        for t in threads:
+            s.compute_forces("unprotected", t)
+        print("ran the unprotected kernel on", name, flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("threads", help="comma-separated thread counts, e.g. 2,3")
+    p.add_argument("--racy", action="store_true", help="run only the unprotected kernel")
+    a = p.parse_args()
+    threads = [int(t) for t in a.threads.split(",")]
+    if a.racy:
+        racy(threads)
+    else:
+        exercise(threads)
+        faults(threads)
+
+
+if __name__ == "__main__":
+    main()
