@@ -4,6 +4,7 @@ checkers that watch a run from outside (.ci/memcheck, .ci/tsan).
     python .ci/exercise.py 1            # every method at 1 thread
     python .ci/exercise.py 2,3          # ... at 2 and 3 threads
     python .ci/exercise.py 2,4 --racy   # only the unprotected test kernel's forces
+    python .ci/exercise.py 16 --large   # and every method on a 3,000-sphere bed
 
 Each method steps each bed (the first step bins, sorts and builds the list, so
 the rebuild phases run too), evaluates forces again and reads every accessor;
@@ -11,7 +12,9 @@ the write schedules of all methods, the unprotected one included, are recorded
 on 1, 2 and 5 chunks, and a state round trip steps again.  Then the error paths
 run on a team: a deep overlap, an escape through the floor, and each array
 growth of a short run failed alone.  ``--racy`` runs the kernel that races on
-purpose instead, for a checker to show it can see a race.
+purpose instead, for a checker to show it can see a race.  ``--large`` adds a
+bed on which each of 16 threads' chunks holds rows far from its boundaries too
+(the small beds give 16 threads 6 to 8 rows each).
 """
 import argparse
 
@@ -45,6 +48,17 @@ def exercise(threads: list[int]) -> None:
         copy.positions = copy.positions
         copy.step(5)
         print("exercised", name, flush=True)
+
+
+def exercise_large(threads: list[int]) -> None:
+    """Every method on a 3,000-sphere frictional bed at each thread count."""
+    bed = scenes.random_dense(3000, seed=4, friction=0.5).get_state()
+    for method in dempar.METHODS:
+        for t in threads:
+            s = dempar.ParticleSystem.from_state(bed)
+            s.step(20, method, t)
+            s.compute_forces(method, t)
+    print("exercised random_dense 3000, friction", flush=True)
 
 
 def expect_error(s: dempar.ParticleSystem, method: str, threads: int, reason: str) -> None:
@@ -113,12 +127,15 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("threads", help="comma-separated thread counts, e.g. 2,3")
     p.add_argument("--racy", action="store_true", help="run only the unprotected kernel")
+    p.add_argument("--large", action="store_true", help="add a 3,000-sphere bed")
     a = p.parse_args()
     threads = [int(t) for t in a.threads.split(",")]
     if a.racy:
         racy(threads)
     else:
         exercise(threads)
+        if a.large:
+            exercise_large(threads)
         faults(threads)
 
 
