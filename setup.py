@@ -93,10 +93,11 @@ if _flag("DEMPAR_NATIVE"):
 link_args = []
 sanitize = os.environ.get("DEMPAR_SANITIZE", "").strip()
 if sanitize:
-    if not all(part.isalpha() for part in sanitize.split(",")):
+    sanitizers = sanitize.split(",")
+    if not all(part.isalpha() for part in sanitizers):
         sys.exit(f"dempar: DEMPAR_SANITIZE must be a comma-separated list of sanitizer names "
                  f"(e.g. address,undefined), got {sanitize!r}")
-    if "thread" in sanitize.split(",") and not _is_clang(cc):
+    if "thread" in sanitizers and not _is_clang(cc):
         # libgomp is not instrumented: ThreadSanitizer would take every barrier for a race
         sys.exit(f"dempar: DEMPAR_SANITIZE=thread needs clang with libomp (CC=clang), not {cc!r}")
     # every undefined-behaviour report aborts, so a test run cannot pass over one

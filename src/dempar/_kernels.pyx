@@ -1534,8 +1534,6 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
             if tid == 0:
                 st.err = E_NOMEM
             return
-    if fatal(st.err):
-        return
     ch = tid
     while ch < T:
         list_chunk_rows(st, ch, &i0, &i1)
