@@ -153,11 +153,12 @@ def test_random_dense_refuses_more_particles_than_a_system_holds():
 
 
 @pytest.mark.parametrize("cost", [np.nan, -1.0, np.inf, "x", None])
-def test_lock_cost_is_checked(cost):
+@pytest.mark.parametrize("name", ["lock_cost", "touch_cost"])
+def test_model_costs_are_checked(cost, name):
     """nan acted as 0, inf gave a bound of 0, 'x' a bare TypeError."""
     s = dempar.settle(4, 2)
-    with pytest.raises(ValueError, match="lock_cost"):
-        dempar.schedule.speedup_bound(s, "critical", 2, lock_cost=cost)
+    with pytest.raises(ValueError, match=name):
+        dempar.schedule.speedup_bound(s, "critical", 2, **{name: cost})
 
 
 def test_escape_through_wall_reports_step_and_particle():

@@ -156,7 +156,59 @@ def test_multicolour_sweep_visits_every_list_entry_once(scene):
     total = scene.engine.half_list()[0].size
     for t in (1, 5, 64):
         code = dempar.system._method_code("multicolour")
-        assert scene.engine.chunk_work_counts(code, t).sum() == total
+        assert scene.engine.work_counts(code, t)[0].sum() == total
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+def test_work_counts_are_the_entries_and_contacts_each_chunk_walks(scene, method):
+    """The replay counts what the force loop walks: every entry once (hybrid: its
+    cross-chunk pairs once more), the touching ones among them, and the locked ones."""
+    code = dempar.system._method_code(method)
+    total = scene.engine.half_list()[0].size
+    pairs = scene.engine.contacts()[0]
+    if method == "full-list":
+        total, pairs = 2 * total, 2 * pairs
+    for t in (1, 3, 16):
+        w = scene.engine.work_counts(code, t)
+        assert w.shape[0] == 3 and w.shape[2] == t
+        entries, touching, locked = w.sum(axis=(1, 2))
+        if method == "hybrid":
+            assert entries >= total and touching >= pairs
+            assert (entries == total) == (t == 1)
+        else:
+            assert (entries, touching) == (total, pairs)
+        if method == "critical":
+            assert locked == touching
+        elif method == "critical-boundary":
+            assert 0 < locked <= touching if t > 1 else locked == 0
+        else:
+            assert locked == 0
+
+
+def test_model_serialises_the_locked_updates():
+    """critical takes the lock for every touching pair: however many threads, the
+    locked updates' total bounds it, at lock_cost entry-units each."""
+    s = dempar.settle(12, 6)
+    s.step(3000)
+    e, c = s.engine.half_list()[0].size, s.engine.contacts()[0]
+    for lock in (1.0, schedule.LOCK_COST, 10.0):
+        cap = (e + (schedule.TOUCH_COST + lock) * c) / (lock * c)
+        assert schedule.speedup_bound(s, "critical", 64, lock_cost=lock) == pytest.approx(min(cap, 64), rel=0.02)
+    # without a lock cost, critical shares out like the other row methods
+    assert schedule.speedup_bound(s, "critical", 4, lock_cost=0) == pytest.approx(
+        schedule.speedup_bound(s, "atomic", 4))
+
+
+def test_model_weighs_touching_entries():
+    """With touch_cost 0 the model counts entries alone, as it did before 2026-12-15."""
+    s = dempar.settle(12, 6)
+    s.step(3000)
+    code = dempar.system._method_code("private")
+    w = s.engine.work_counts(code, 8)
+    assert schedule.speedup_bound(s, "private", 8, touch_cost=0) == pytest.approx(
+        w[0].sum() / w[0].max(axis=1).sum())
+    assert schedule.speedup_bound(s, "private", 8, touch_cost=5) == pytest.approx(
+        (w[0] + 5 * w[1]).sum() / (w[0] + 5 * w[1]).max(axis=1).sum())
 
 
 def test_multicolour_schedule_is_recorded_per_piece(scene):

@@ -80,7 +80,7 @@ def test_rebuild_is_the_same_on_any_team(scene, request):
     for t in (1, 2, 3, 8):
         s = base.copy()
         s.engine.rebuild(t)
-        runs.append((s.engine.half_list(), s.engine.chunk_work_counts(code, 4), s.positions))
+        runs.append((s.engine.half_list(), s.engine.work_counts(code, 4), s.positions))
     for lists, work, x in runs[1:]:
         for a, b in zip(lists, runs[0][0]):
             assert np.array_equal(a, b)

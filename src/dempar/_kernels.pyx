@@ -441,6 +441,10 @@ cdef struct Recorder:
     int cur_chunk, cur_phase, buf, n
     int lo, hi           # as Direct: particles lo..hi are recorded as shared writes
     int err
+    bint store           # keep the writes (schedule) or only count the work (chunk_work)
+    # the work walked since replay's last tally: entries, touching ones, touching
+    # ones whose writes take the lock
+    Py_ssize_t entries, touching, locked
 
 ctypedef fused sink_t:
     Direct
@@ -448,6 +452,8 @@ ctypedef fused sink_t:
 
 
 cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
+    if not s.store:
+        return
     if s.len == s.cap:
         s.cap = 2 * s.cap + 1024
         s.loc = <int64_t*>grow(s.loc, s.cap * sizeof(int64_t), &s.err)
@@ -706,6 +712,7 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
     """Contact law and force writes for the kept entries of a slab, under `rule`."""
     cdef int k, i, j
     cdef double ri, rj
+    cdef bint touching = True
     cdef Pair p
     # The frictional law is long enough to pay for its columns; the frictionless
     # one runs faster evaluated entry by entry, inside the write loop.
@@ -722,7 +729,13 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
                 slab_gather(tag, c, b, k, k + 1, uniform)
                 slab_law(tag, c, b, k, k + 1, uniform)
             slab_pair(tag, c, b, k, i, j, ri, rj, uniform, &p)
+        else:
+            # the recorder keeps every entry; count the ones the kernel would keep
+            touching = not (b.rsq[k] >= (ri + rj) * (ri + rj))
+            s.touching += touching
         if rule == W_LOCKED or (rule == W_BOUNDARY and (st.flag[i] or st.flag[j])):
+            if sink_t is Recorder:
+                s.locked += touching
             put_pair_locked(tag, s, i, j, &p, ri, rj)
         else:
             put(tag, s, i, 1.0, &p, ri, mode, False)
@@ -751,6 +764,8 @@ cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx*
                             int rule, int mode, int bound, bint uniform) noexcept nogil:
     """walk's slab loop, on walk's slab."""
     cdef Py_ssize_t e = e0, stop
+    if sink_t is Recorder:
+        s.entries += e1 - e0
     while e < e1:
         stop = e + SLAB if e + SLAB < e1 else e1
         slab_fill(s, cx, row, ent, e, stop, b, uniform)
@@ -2397,6 +2412,61 @@ cdef void forces_now(model_t* tag, State* st, int method, int T) noexcept nogil:
         forces_team(tag, st, method, T, tid, nth, False)
 
 
+cdef inline void tally(Recorder* r, int64_t* work, Py_ssize_t slot, Py_ssize_t slots) noexcept nogil:
+    """Add the recorder's counts since the last tally to slot of work[3, slots] (if given)."""
+    if work != NULL:
+        work[slot] += r.entries
+        work[slots + slot] += r.touching
+        work[2 * slots + slot] += r.locked
+    r.entries = 0
+    r.touching = 0
+    r.locked = 0
+
+
+cdef void replay(State* st, int method, int T, Recorder* r, int64_t* work) noexcept nogil:
+    """Run method's chunk loops for T chunks, in chunk order, into the recorder.
+
+    The schedule tools' one copy of how a force evaluation splits into chunks.
+    work (or NULL): counts of shape (3, phases, T), phase-major, by chunk; a
+    multicolour piece counts for the chunk that owns it (piece // PIECES).
+    Private's reduction is recorded as phase 1 and walks no entries.
+    """
+    cdef Frictionless* tag = NULL
+    cdef int ch, k
+    cdef Py_ssize_t slots
+    r.n = st.n
+    r.lo = 0
+    r.hi = st.n
+    if plan(st, method, T) != 0:
+        return
+    if method == COLOUR:
+        slots = <Py_ssize_t>st.ncol * T
+        # pieces, not chunks: any thread may run any piece of a colour
+        for k in range(st.ncol):
+            r.cur_phase = k
+            for ch in range(PIECES * T):
+                r.cur_chunk = ch
+                colour_piece(tag, r, st, k, ch, T)
+                tally(r, work, k * T + ch // PIECES, slots)
+        return
+    for ch in range(T):
+        r.cur_chunk = ch
+        if method == PRIVATE:
+            r.buf = 1 + ch
+            r.lo = st.pc[ch]
+            r.hi = st.pc[ch + 1]
+        chunk_work(tag, r, st, method, ch, T)
+        tally(r, work, ch, T)
+    r.lo = 0
+    r.hi = st.n
+    if method == PRIVATE and T > 1:
+        r.cur_phase = 1
+        r.buf = 0
+        for ch in range(T):
+            r.cur_chunk = ch
+            reduce_private(tag, r, st, st.pc[ch], st.pc[ch + 1], T)
+
+
 cdef class Engine:
     """Owner of the compiled state; use it through :class:`dempar.ParticleSystem`.
 
@@ -2918,39 +2988,12 @@ cdef class Engine:
         ``mode`` (0 plain, 1 atomic, 2 critical).
         """
         cdef Recorder r
-        cdef Frictionless* tag = NULL
-        cdef State* st = &self.st
-        cdef int ch, k, b
         memset(&r, 0, sizeof(Recorder))
-        r.n = st.n
-        r.hi = st.n
+        r.store = True
         self._enter(True, method, T)
         try:
             with nogil:
-                if plan(st, method, T) == 0:
-                    if method == COLOUR:
-                        # pieces, not chunks: any thread may run any piece of a colour
-                        for k in range(st.ncol):
-                            r.cur_phase = k
-                            for ch in range(PIECES * T):
-                                r.cur_chunk = ch
-                                colour_piece(tag, &r, st, k, ch, T)
-                    else:
-                        for ch in range(T):
-                            r.cur_chunk = ch
-                            if method == PRIVATE:
-                                r.buf = 1 + ch
-                                r.lo = st.pc[ch]
-                                r.hi = st.pc[ch + 1]
-                            chunk_work(tag, &r, st, method, ch, T)
-                        r.lo = 0
-                        r.hi = st.n
-                        if method == PRIVATE and T > 1:
-                            r.cur_phase = 1
-                            r.buf = 0
-                            for ch in range(T):
-                                r.cur_chunk = ch
-                                reduce_private(tag, &r, st, st.pc[ch], st.pc[ch + 1], T)
+                replay(&self.st, method, T, &r, NULL)
         finally:
             self.busy = 0
         self._check_error()
@@ -2980,32 +3023,31 @@ cdef class Engine:
         self._check_error()
         return 0
 
-    def chunk_work_counts(self, int method, int T):
-        """Pair entries per chunk (and per colour for multicolour) for the schedule model.
+    def work_counts(self, int method, int T):
+        """The pair-loop work of each chunk, for the schedule model.
 
-        Returns an array of shape (phases, T): list entries each chunk evaluates.
+        Replays method's chunk loops on T chunks (as :meth:`schedule` does) and
+        returns an int64 array of shape (3, phases, T): list entries walked,
+        entries touching in the current state (the ones that run the contact
+        law and write), and touching entries whose writes take the critical
+        section.  Phases are the colours for multicolour (a chunk's own pieces),
+        else one; private's reduction is not counted.
         """
-        cdef State* st = &self.st
-        cdef int ch, k
-        cdef int64_t[:, ::1] w
+        cdef Recorder r
+        cdef int64_t[:, :, ::1] w
         self._plan(method, T)
-        if method == COLOUR:
-            out = np.zeros((st.ncol, T), dtype=np.int64)
-            w = out
-            for k in range(st.ncol):
-                for ch in range(T):
-                    # the chunk's own pieces (no thread taking pieces of another)
-                    w[k, ch] = (st.cchunk[k * (PIECES * T + 1) + PIECES * (ch + 1)]
-                                - st.cchunk[k * (PIECES * T + 1) + PIECES * ch])
+        out = np.zeros((3, self.st.ncol if method == COLOUR else 1, T), dtype=np.int64)
+        if out.size == 0:
             return out
-        out = np.zeros((1, T), dtype=np.int64)
-        for ch in range(T):
-            if method == FULL:
-                out[0, ch] = st.foff[st.fc[ch + 1]] - st.foff[st.fc[ch]]
-            else:
-                out[0, ch] = st.seg[8 * st.pc[ch + 1]] - st.seg[8 * st.pc[ch]]
-                if method == HYBRID:
-                    out[0, ch] += st.roff[st.pc[ch + 1]] - st.roff[st.pc[ch]]
+        w = out
+        memset(&r, 0, sizeof(Recorder))
+        self._enter(True, method, T)
+        try:
+            with nogil:
+                replay(&self.st, method, T, &r, &w[0, 0, 0])
+        finally:
+            self.busy = 0
+        self._check_error()
         return out
 
     def private_bands(self, int T):
@@ -3023,21 +3065,6 @@ cdef class Engine:
             for h in range(4):
                 out[t, h // 2, h % 2] = st.band[4 * t + h]
         return out
-
-    def locked_fraction(self, int T):
-        """Share of half-list pairs that critical-boundary evaluates inside the lock."""
-        cdef State* st = &self.st
-        cdef int i, j
-        cdef Py_ssize_t e, locked = 0
-        self._plan(BOUNDARY, T)
-        for i in range(st.n):
-            for e in range(st.seg[8*i], st.seg[8*i + 8]):
-                j = st.hent[e] >> 5
-                if st.flag[i] or st.flag[j]:
-                    locked += 1
-        total = st.seg[8 * st.n] if st.n else 0
-        return locked / total if total else 0.0
-
 
 def fail_allocations(int k, bint only=False):
     """Tests only: let the next k array growths succeed and fail the rest (-1: none fail).

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .system import ParticleSystem, _is_int, _method_code, _real, method_name
+from .system import ParticleSystem, _is_int, _method_code, _real
 
 PLAIN, ATOMIC, LOCKED = 0, 1, 2
 
@@ -147,31 +147,43 @@ def naive_colouring(system: ParticleSystem) -> dict[str, np.ndarray]:
             "mode": np.zeros(loc.size, dtype=np.uint8)}
 
 
+#: extra entry-units a touching entry costs: the contact law and its writes
+#: (callgrind: ~46 instructions an entry, ~90 more a touching one); the kernels
+#: balance their chunks with the same weight
+TOUCH_COST = 2.0
+#: entry-units one locked pair update holds the critical section: what the lock
+#: adds per touching pair at 1 thread (uncontended), measured by bench/lock_cost.py
+LOCK_COST = 4.0
+
+
 def speedup_bound(system: ParticleSystem, method: str, threads: int,
-                  lock_cost: float = 0.5) -> float:
+                  lock_cost: float = LOCK_COST, touch_cost: float = TOUCH_COST) -> float:
     """Model: the pair-loop speed-up that load balance and serialised locks allow.
 
-    Work is counted in list entries from the kernels' own chunks.  Per phase the
-    slowest chunk sets the time; a method's time is the sum over phases (colours
-    are separated by barriers).  Locked pair updates are serialised: they cost
-    ``lock_cost`` entry-units each and cannot overlap, so the time is at least
-    their total.  The bound is the method's 1-thread work over that time.  It
-    ignores memory bandwidth, lock latency and fork/join costs: it is a model of
-    the schedule, not a prediction of seconds.
+    Work is counted from a replay of the kernels' own chunks in the current
+    state, in entry-units: an entry costs 1 (its distance test), a touching one
+    ``touch_cost`` more, and a locked pair update ``lock_cost`` more, the time
+    it holds the critical section.  Per phase the slowest chunk sets the time;
+    a method's time is the sum over phases (colours are separated by barriers).
+    Locked updates are serialised, so the time is also at least their total.
+    The bound is the method's 1-thread work over that time.  It ignores memory
+    bandwidth, lock contention and fork/join costs: it is a model of the
+    schedule, not a prediction of seconds.
     """
     code, threads = _method_code(method, racy_ok=True), _count("threads", threads)
-    if not _real("lock_cost", lock_cost) >= 0:
-        raise ValueError(f"lock_cost must be a finite number >= 0, got {lock_cost!r}")
-    name = method_name(method)
+    for name, value in (("lock_cost", lock_cost), ("touch_cost", touch_cost)):
+        if not _real(name, value) >= 0:
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     with system._lock:
         eng = system.engine
-        one = eng.chunk_work_counts(code, 1).sum()
-        if one == 0:
-            return 1.0
-        work = eng.chunk_work_counts(code, threads)
-        span = float(work.max(axis=1).sum())
-        if name == "critical":
-            span = max(span, lock_cost * float(work.sum()))
-        elif name == "critical-boundary":
-            span = max(span, lock_cost * eng.locked_fraction(threads) * float(work.sum()))
-    return float(one) / span if span > 0 else float(threads)
+        one = eng.work_counts(code, 1)
+        work = eng.work_counts(code, threads)
+
+    def cost(w):
+        return w[0] + touch_cost * w[1] + lock_cost * w[2]
+
+    total = float(cost(one).sum())
+    if total == 0:
+        return 1.0
+    span = max(float(cost(work).max(axis=1).sum()), lock_cost * float(work[2].sum()))
+    return total / span

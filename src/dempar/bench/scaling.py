@@ -411,11 +411,13 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
                 bar.advance(1, f"{method} T={t}")
     return {
         "label": "schedule model (upper bound, not a measurement)",
-        "description": ("dempar.schedule.speedup_bound on the packed start state: per colour "
-                        "phase the slowest chunk's list entries set the time, locked updates "
-                        "are serialised at lock_cost entry-units each; it ignores memory "
-                        "bandwidth, lock latency and fork/join costs"),
-        "lock_cost": 0.5, "threads": ts, "bound": bound,
+        "description": ("dempar.schedule.speedup_bound on the packed start state: work in "
+                        "entry-units (an entry 1, a touching one touch_cost more, a locked "
+                        "update lock_cost more) from a replay of the kernels' chunks; per "
+                        "colour phase the slowest chunk sets the time, locked updates are "
+                        "serialised; it ignores memory bandwidth, lock contention and "
+                        "fork/join costs"),
+        "lock_cost": schedule.LOCK_COST, "touch_cost": schedule.TOUCH_COST, "threads": ts, "bound": bound,
     }
 
 
