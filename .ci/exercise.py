@@ -53,6 +53,13 @@ def exercise(threads: list[int]) -> None:
 def exercise_large(threads: list[int]) -> None:
     """Every method on a 3,000-sphere frictional bed at each thread count."""
     bed = scenes.random_dense(3000, seed=4, friction=0.5).get_state()
+    # multicolour's pieces run concurrently only where a colour has work for every chunk
+    s = dempar.ParticleSystem.from_state(bed)
+    w = s.engine.work_counts(dempar.system._method_code("multicolour"), max(threads))
+    idle = int((w[0] == 0).sum())
+    if idle:
+        raise AssertionError(f"the large bed leaves {idle} multicolour chunks (colour x chunk) "
+                             f"without work at {max(threads)} threads")
     for method in dempar.METHODS:
         for t in threads:
             s = dempar.ParticleSystem.from_state(bed)
