@@ -2126,23 +2126,6 @@ cdef int colour_prepare(State* st, int T) noexcept nogil:
     return 0
 
 
-cdef void colour_count(State* st, int idx0, int idx1) noexcept nogil:
-    """Entries of blocks idx0..idx1 of the sorted blocks, into bstart[idx + 1]."""
-    cdef int idx, o, q, i
-    cdef int m
-    cdef int cells[8]
-    for idx in range(idx0, idx1):
-        m = 0
-        block_cells(st, st.blk[idx], cells)
-        for o in range(8):
-            q = cells[o]
-            if q < 0:
-                continue
-            for i in range(st.cell_start[q], st.cell_start[q + 1]):
-                m += st.seg[8*i + o + 1] - st.seg[8*i + o]
-        st.bstart[idx + 1] = m
-
-
 cdef void colour_offsets(State* st) noexcept nogil:
     """Block counts to offsets in the colour sweep (serial, O(cells))."""
     cdef int idx
@@ -2151,12 +2134,20 @@ cdef void colour_offsets(State* st) noexcept nogil:
         st.bstart[idx + 1] += st.bstart[idx]
 
 
-cdef void colour_fill(State* st, int idx0, int idx1, bint count) noexcept nogil:
-    """The sweep of blocks idx0..idx1, and each block's weight into bw[idx + 1].
+# what colour_sweep does with the blocks it visits
+cdef enum:
+    SWEEP_COUNT = 0   # only count each block's entries, into bstart[idx + 1]
+    SWEEP_FILL = 1    # fill the sweep at the offsets in bstart, weights into bw[idx + 1]
+    SWEEP_SERIAL = 2  # one thread: fill all blocks and set bstart as it goes
 
-    Each (i, o) segment of the half list belongs to one block, so blocks fill
-    disjoint ranges (from bstart) and any thread may fill any of them.  count:
-    one thread fills all blocks and sets bstart as it goes (no counting pass).
+
+cdef void colour_sweep(State* st, int idx0, int idx1, int mode) noexcept nogil:
+    """Blocks idx0..idx1 of the sorted blocks: their entry counts, or their sweep.
+
+    The sweep holds each block's half-list segments, and each block's weight goes
+    into bw[idx + 1].  Each (i, o) segment of the half list belongs to one block,
+    so blocks fill disjoint ranges (from bstart) and any thread may fill any of
+    them.
     """
     cdef int idx, o, q, i
     cdef int cells[8]
@@ -2173,9 +2164,9 @@ cdef void colour_fill(State* st, int idx0, int idx1, bint count) noexcept nogil:
     cdef const entry_t* hent = st.hent
     cdef int* mrow = st.mrow
     cdef entry_t* ment = st.ment
-    m = 0 if count else st.bstart[idx0]
+    m = st.bstart[idx0] if mode == SWEEP_FILL else 0
     for idx in range(idx0, idx1):
-        if count:
+        if mode == SWEEP_SERIAL:
             st.bstart[idx] = <int>m
         w = 0
         block_cells(st, st.blk[idx], cells)
@@ -2184,6 +2175,9 @@ cdef void colour_fill(State* st, int idx0, int idx1, bint count) noexcept nogil:
             if q < 0:
                 continue
             for i in range(st.cell_start[q], st.cell_start[q + 1]):
+                if mode == SWEEP_COUNT:
+                    w += seg[8*i + o + 1] - seg[8*i + o]
+                    continue
                 xi = x + 3 * i
                 ri = rad[i]
                 for e in range(seg[8*i + o], seg[8*i + o + 1]):
@@ -2199,8 +2193,11 @@ cdef void colour_fill(State* st, int idx0, int idx1, bint count) noexcept nogil:
                     dz = xi[2] - xj[2] - sh[2]
                     rs = ri + rad[qe >> 5]
                     w += 1 + 2 * (dx*dx + dy*dy + dz*dz < rs * rs)
-        st.bw[idx + 1] = w
-    if count:
+        if mode == SWEEP_COUNT:
+            st.bstart[idx + 1] = <int>w
+        else:
+            st.bw[idx + 1] = w
+    if mode == SWEEP_SERIAL:
         st.bstart[st.ncell] = <int>m
 
 
@@ -2261,17 +2258,18 @@ cdef void colour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
     """
     cdef Py_ssize_t lo, hi
     if nth == 1:
-        colour_fill(st, 0, st.ncell, True)
+        colour_sweep(st, 0, st.ncell, SWEEP_SERIAL)
         return
     thread_range(st.ncell, tid, nth, &lo, &hi)
-    colour_count(st, <int>lo, <int>hi)
+    colour_sweep(st, <int>lo, <int>hi, SWEEP_COUNT)
     dp_barrier()
     if tid == 0:
         colour_offsets(st)
     dp_barrier()
     thread_range(st.bstart[st.ncell], tid, nth, &lo, &hi)
     # the last thread also takes the empty blocks at the end (their weight is 0)
-    colour_fill(st, entry_block(st, lo), st.ncell if tid == nth - 1 else entry_block(st, hi), False)
+    colour_sweep(st, entry_block(st, lo), st.ncell if tid == nth - 1 else entry_block(st, hi),
+                 SWEEP_FILL)
     dp_barrier()
 
 
