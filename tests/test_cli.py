@@ -313,6 +313,13 @@ def test_odd_arguments_of_the_python_api(tmp_path):
     scene = small_scene(tmp_path, steps=10, vtk=0)
     res = cli.run_scene(scene, steps=np.int64(5), out_dir=tmp_path / "o")  # was refused
     assert res.system.steps_done == 5
+    # ran to the end, then could not write the checkpoint (numpy int in its JSON)
+    res = cli.run_scene(scene, threads=np.int64(2), out_dir=tmp_path / "t")
+    assert load_checkpoint(tmp_path / "t" / "checkpoint.npz").meta["settings"]["threads"] == 2
+    # was taken as true, and the checkpoint it wrote could not be restarted
+    for plot in ("no", 0):
+        with pytest.raises(cli.CLIError, match="plot"):
+            cli.run_scene(scene, plot=plot, out_dir=tmp_path / "p")
     with pytest.raises(cli.CLIError, match="races on purpose"):
         cli.run_scene(scene, method="unprotected", out_dir=tmp_path / "u")
     assert not (tmp_path / "u").exists()

@@ -46,6 +46,10 @@ def make(**kw):
     (dict(masses=[1e160, 1e160]), ["masses[0]", "rescale"]),
     (dict(radii=[0.5, 1e-80]), ["radii[1]", "rescale"]),
     (dict(gravity=(0.0, 0.0, 0.0, -1.0)), ["gravity", "3 components"]),
+    # numpy took True as 1.0, and dropped an imaginary part with only a warning
+    (dict(positions=[[0.5 + 1j, 0.5, 0.5], [1.6, 0.5, 0.5]]), ["positions", "complex"]),
+    (dict(masses=[True, True]), ["masses", "booleans"]),
+    (dict(radii=np.array([0.5, 0.5], dtype=complex)), ["radii", "complex"]),
 ])
 def test_bad_construction(kw, words):
     with pytest.raises(ValueError) as e:
@@ -77,17 +81,71 @@ def test_bad_contact_model():
     (lambda s: dempar.schedule.speedup_bound(s, "multicolour", -1), ["threads", "-1"]),
     (lambda s: s.engine.compute_forces(42, 1), ["method code", "42"]),
     (lambda s: s.engine.run(1, 4, 0), ["threads", "0"]),
+    # the expert interface: these read past a tuple's end or a per-thread array
+    (lambda s: s.engine.set_counters(()), ["counters", "6-tuple"]),
+    (lambda s: s.engine.set_counters((1,)), ["counters", "6-tuple"]),
+    (lambda s: s.engine.set_counters((0, 100000) + s.engine.counters()[2:]), ["threads", "100000"]),
+    (lambda s: s.engine.set_positions(np.full((2, 3), np.nan)), ["positions", "not finite"]),
+    (lambda s: s.engine.set_velocities(np.full((2, 3), np.inf)), ["velocities", "not finite"]),
+    (lambda s: s.engine.set_forces(np.zeros((3, 3))), ["forces", "shape"]),
+    (lambda s: s.engine.load_state_arrays(dict(s.engine.state_arrays(), ids=np.zeros(2))), ["ids"]),
+    (lambda s: s.engine.load_state_arrays(dict(s.engine.state_arrays(), v=np.zeros((3, 3)))),
+     ["state v", "(2, 3)", "(3, 3)"]),
+    (lambda s: s.engine.set_steps_total(2**63 - 1), ["steps"]),
 ])
 def test_bad_calls_change_nothing(call, words):
     s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])
     s.step(10)
-    before = (s.positions, s.velocities, s.steps_done)
+    eng = s.engine
+    before = (s.positions, s.velocities, s.forces, s.steps_done, eng.counters())
     with pytest.raises(ValueError) as e:
         call(s)
     for w in words:
         assert w in str(e.value)
     assert np.array_equal(s.positions, before[0]) and np.array_equal(s.velocities, before[1])
-    assert s.steps_done == before[2]
+    assert np.array_equal(s.forces, before[2])
+    assert s.steps_done == before[3] and eng.counters() == before[4]
+    # a refused change put back in place: whoever holds the engine holds the system's
+    assert s.engine is eng
+
+
+def test_frictional_set_forces_needs_torques_before_it_writes():
+    s = make(contact=ContactModel(2000.0, 50.0, friction=0.5))
+    s.step(5)
+    f = s.forces
+    with pytest.raises(ValueError, match="torques"):
+        s.engine.set_forces(np.ones((2, 3)))
+    with pytest.raises(ValueError, match="torques"):
+        s.engine.set_forces(np.ones((2, 3)), np.ones((1, 3)))
+    assert np.array_equal(s.forces, f)
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(has_lo=(True,)), ["has_lo", "3 long"]),
+    (dict(lo=[0.0]), ["3 long"]),
+    (dict(x=np.array([[np.nan, 0.5, 0.5], [1.6, 0.5, 0.5]])), ["finite"]),
+    (dict(radius=np.array([0.5, -1.0])), ["radii"]),
+    (dict(skin=float("nan")), ["skin"]),
+    (dict(periodic=(True, False, False), hi=[1.0, 0.0, 0.0]), ["periodic axis 0", "3 cells"]),
+    (dict(periodic=(True, False, False), hi=[-10.0, 0.0, 0.0]), ["periodic axis 0"]),
+    (dict(friction=0.5), ["angular velocities"]),
+])
+def test_raw_engine_checks_the_kernels_invariants(change, words):
+    """Engine is the expert interface: built by hand, it must refuse what would crash
+    the kernels (short axis tuples were read past their end, tiny periodic boxes
+    overran the grid)."""
+    from dempar.build import kernels
+    args = dict(x=np.array([[0.5, 0.5, 0.5], [1.6, 0.5, 0.5]]), v=np.zeros((2, 3)),
+                radius=np.full(2, 0.5), mass=np.ones(2), omega=None,
+                periodic=(False,) * 3, has_lo=(False,) * 3, has_hi=(False,) * 3,
+                lo=[0.0] * 3, hi=[0.0] * 3, kn=2000.0, gamma_n=50.0, friction=0.0,
+                gamma_t=25.0, gravity=(0.0,) * 3, dt=1e-3, skin=0.3)
+    kernels.Engine(*args.values())
+    args.update(change)
+    with pytest.raises(ValueError) as e:
+        kernels.Engine(*args.values())
+    for w in words:
+        assert w in str(e.value)
 
 
 def test_omp_num_threads_zero_is_an_error(monkeypatch):
@@ -426,6 +484,15 @@ def test_read_only_arrays_are_accepted():
     ("contact", [2000.0, 50.0], ["contact", "4"]),
     ("dt", [0.001, 0.002], ["dt"]),
     ("ids", [[0, 1]], ["ids", "shape"]),
+    # each of these was accepted: truncated, taken as true, or ignored
+    ("ids", np.array([0.4, 1.4]), ["ids", "integers"]),
+    ("steps", True, ["steps", "integers"]),
+    ("axes", np.array([[0.5, np.nan, np.nan]] * 2 + [[0, 0.0, np.nan]]), ["axes", "periodic"]),
+    ("time", "abc", ["time"]),
+    ("time", 5.0, ["time", "steps x dt"]),
+    ("forces_valid", "no", ["forces_valid"]),
+    ("forces_valid", None, ["forces_valid"]),
+    ("forces_valid", np.array([True, False]), ["forces_valid"]),
 ])
 def test_tampered_state_is_refused(key, value, words):
     state = make().get_state()

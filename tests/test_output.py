@@ -287,3 +287,39 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
         dempar.ParticleSystem.from_state(escaped.get_state())
     with pytest.raises(ValueError, match="particles 4 and 5 overlap.*failed step"):
         dempar.ParticleSystem.from_state(overlap.get_state())
+
+
+def _resealed(path, dest, change):
+    """A copy of checkpoint ``path`` with ``change(meta, arrays)`` applied and the
+    checksum recomputed: what a tool that rewrites checkpoints could leave."""
+    from dempar.output import _digest
+
+    arrays = {k: v for k, v in np.load(path).items()}
+    meta = json.loads(arrays["meta"].tobytes())
+    change(meta, arrays)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    arrays.pop("checksum")
+    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
+    np.savez(dest, **arrays)
+    return dest
+
+
+@pytest.mark.parametrize("change, words", [
+    (lambda m, a: m.update(frames=5), ["frames", "[step, time, file]"]),
+    (lambda m, a: m.update(frames=[[10]]), ["frames"]),
+    (lambda m, a: m.update(frames=[[0, 0.0, "x.vtp"], ["x", 0.0, "y.vtp"]]), ["frames"]),
+    (lambda m, a: m.update(settings="abc"), ["settings", "table"]),
+    (lambda m, a: m.update(scene_text=3), ["scene_text"]),
+    (lambda m, a: a.update(series=np.arange(6.0)), ["series", "rows of 6"]),
+    (lambda m, a: a.update(series=np.array(["a"])), ["series", "numbers"]),
+])
+def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, change, words):
+    """The metadata a restart reads was trusted: tracebacks (TypeError, IndexError,
+    AttributeError) instead of a CheckpointError naming the field."""
+    path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
+                           series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]])
+    bad = _resealed(path, tmp_path / "bad.npz", change)
+    with pytest.raises(CheckpointError) as e:
+        load_checkpoint(bad)
+    for w in words:
+        assert w in str(e.value), str(e.value)

@@ -206,6 +206,10 @@ def test_unknown_key_names_file_line_and_key():
     ("dt = 0.001", "dt = 0.001\nsteps_per_contact = 40", 22, "run.steps_per_contact", "not both"),
     ("steps = 20", "steps = 20.5", 22, "run.steps", "integer"),
     ("[run]", "[output]\nvtk_every = -1\n[run]", 21, "output.vtk_every", ">= 0"),
+    # these gave tracebacks (OverflowError) or failed only when the run started
+    ("jitter = 0.01", "jitter = 1e308", 7, "particles.jitter", "lattice would be lost"),
+    ("dt = 0.001\nsteps = 20", "dt = 5e-324\nduration = 1.0", 22, "run.duration", "2**62 steps"),
+    ("steps = 20", "steps = 20\nthreads = 1025", 23, "run.threads", "1..1024"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
     assert old in BASE
@@ -227,3 +231,27 @@ def test_missing_tables_and_bad_toml():
 def test_load_scene_missing_file(tmp_path):
     with pytest.raises(SceneError, match="cannot read the scene file"):
         load_scene(tmp_path / "nope.toml")
+
+
+def test_an_impossible_random_fill_is_refused_at_once():
+    """2,000 spheres of radius 0.5 in a 10^3 region (a volume fraction of 1.05) took
+    15 s of placement attempts before the error, 200,000 about 25 minutes."""
+    text = ('[particles]\nkind = "random"\ncount = 2000\nlo = [0.0, 0.0, 0.0]\n'
+            'hi = [10.0, 10.0, 10.0]\nradius = 0.5\nmass = 1.0\n'
+            '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 1\n')
+    e = where(text)
+    assert "particles.count" in str(e) and "would fill 1.05" in str(e), str(e)
+    with pytest.raises(ValueError, match="box_length"):
+        dempar.random_dense(20000, box_length=2.0)
+
+
+def test_files_that_are_not_utf8_are_named(tmp_path):
+    (tmp_path / "bed.csv").write_bytes(b"x,y,z,radius\n0,0,0.5,\xff\n")
+    text = ('[particles]\nkind = "file"\npath = "bed.csv"\nmass = 1.0\n'
+            '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 5\n')
+    with pytest.raises(SceneError, match="bed.csv: not UTF-8"):
+        parse_scene(text, str(tmp_path / "a.toml"))
+    scene = tmp_path / "s.toml"
+    scene.write_bytes(BASE.encode().replace(b"jitter", b"jitter\xfe"))
+    with pytest.raises(SceneError, match="s.toml: not UTF-8"):
+        load_scene(scene)

@@ -149,6 +149,11 @@ cdef struct EntryBuf:
     char pad[68]
 
 
+# the largest team: _enter's thread limit, and tbusy's 8 slots per thread
+cdef enum:
+    MAX_TEAM = 1024
+
+
 cdef struct State:
     int n
     int friction
@@ -182,10 +187,10 @@ cdef struct State:
     int ib[1025]
     int ib_n             # team size ib is for (0: none yet, an equal split is used)
     int ib_steps         # steps timed since the last rebalance
-    double itime[8192]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
+    double itime[8 * MAX_TEAM]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
     # thread t's busy seconds since reset_timings, barrier waits left out: tbusy[8 t]
     # in the force phase, tbusy[8 t + 1] in the per-particle phases (a line each)
-    double tbusy[8192]
+    double tbusy[8 * MAX_TEAM]
     double skin
     double edge          # minimum cell edge: largest contact distance + skin
     double max_cells     # cap on cell count for open axes
@@ -527,6 +532,7 @@ cdef inline void put_pair_locked(model_t* tag, sink_t* s, int i, int j, const Pa
 
 cdef enum:
     SLAB = 128
+
 
 # write rules of a chunk
 cdef enum:
@@ -2512,9 +2518,36 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
         cdef double rmax = 0.0
+        # the kernels' invariants; ParticleSystem checks them first, with its own messages
+        periodic, has_lo, has_hi, lo, hi, gravity = (
+            tuple(q) for q in (periodic, has_lo, has_hi, lo, hi, gravity))
         if (x.shape[1] != 3 or v.shape[0] != n or v.shape[1] != 3 or radius.shape[0] != n
-                or mass.shape[0] != n or len(periodic) != 3 or len(gravity) != 3):
-            raise ValueError("Engine: x, v must be (n, 3), radius and mass (n,), axes and gravity 3 long")
+                or mass.shape[0] != n
+                or any(len(q) != 3 for q in (periodic, has_lo, has_hi, lo, hi, gravity))):
+            raise ValueError("Engine: x, v must be (n, 3), radius and mass (n,); periodic, "
+                             "has_lo, has_hi, lo, hi and gravity 3 long")
+        if not (np.isfinite(x).all() and np.isfinite(v).all()):
+            raise ValueError("Engine: positions and velocities must be finite")
+        if not ((np.asarray(radius) > 0).all() and (np.asarray(mass) > 0).all()
+                and np.isfinite(radius).all() and np.isfinite(mass).all()):
+            raise ValueError("Engine: radii and masses must be finite and > 0")
+        for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
+                          ("gamma_t", gamma_t), ("skin", skin)):
+            if not (0.0 <= val < INFINITY):
+                raise ValueError(f"Engine: {name} must be finite and >= 0, got {val!r}")
+        if not (0.0 < dt < INFINITY) or not all(np.isfinite(gravity)):
+            raise ValueError(f"Engine: dt must be finite and > 0 (got {dt!r}), gravity finite")
+        edge = 2.0 * (float(np.max(radius)) if n else 0.0) + skin
+        for a in range(3):
+            if not (np.isfinite(lo[a]) and np.isfinite(hi[a])):
+                raise ValueError(f"Engine: axis {a}: lo and hi must be finite")
+            if periodic[a] and not hi[a] - lo[a] >= 3.0 * edge:
+                raise ValueError(f"Engine: periodic axis {a} is {hi[a] - lo[a]!r} long, under 3 cells of {edge!r}")
+            if has_lo[a] and has_hi[a] and not hi[a] > lo[a]:
+                raise ValueError(f"Engine: axis {a}: walls need hi > lo")
+        if friction > 0.0 and (omega is None or np.shape(omega) != (n, 3)
+                               or not np.isfinite(omega).all()):
+            raise ValueError("Engine: a frictional system needs finite angular velocities, (n, 3)")
         cdef double[:, ::1] om
         cdef Py_ssize_t m
         s.n = n
@@ -2608,8 +2641,8 @@ cdef class Engine:
                                "calls on one system must not overlap (ParticleSystem serialises them)")
         if not (CRITICAL <= method <= UNPROTECTED):
             raise ValueError(f"method code must be {CRITICAL}..{UNPROTECTED}, got {method}")
-        if not (1 <= threads <= 1024):
-            raise ValueError(f"threads must be 1..1024, got {threads}")
+        if not (1 <= threads <= MAX_TEAM):
+            raise ValueError(f"threads must be 1..{MAX_TEAM}, got {threads}")
         if hold:
             self.busy = 1
         return 0
@@ -2653,6 +2686,14 @@ cdef class Engine:
             o[self.st.ids[i], 1] = p[3*i+1]
             o[self.st.ids[i], 2] = p[3*i+2]
         return out
+
+    cdef int _check3(self, str name, double[:, ::1] val) except -1:
+        """Refuse an (n, 3) array of the wrong shape or with a non-finite value."""
+        if val.shape[0] != self.st.n or val.shape[1] != 3:
+            raise ValueError(f"{name}: expected shape ({self.st.n}, 3), got ({val.shape[0]}, {val.shape[1]})")
+        if not np.isfinite(val).all():
+            raise ValueError(f"{name}: not finite")
+        return 0
 
     cdef int _set3(self, double* p, double[:, ::1] val) except -1:
         cdef int i
@@ -2711,24 +2752,29 @@ cdef class Engine:
         These are what the next step's first half-kick uses.
         """
         self._enter()
-        self._set3(self.st.f, f)
+        self._check3("forces", f)
         if self.st.tq != NULL:
             if tq is None:
                 raise ValueError("set_forces: a frictional system needs its torques too")
+            self._check3("torques", tq)
             self._set3(self.st.tq, tq)
+        self._set3(self.st.f, f)
 
     def set_velocities(self, double[:, ::1] v):
         self._enter()
+        self._check3("velocities", v)
         self._set3(self.st.v, v)
 
     def set_angular_velocities(self, double[:, ::1] w):
         self._enter()
         if self.st.om == NULL:
             raise ValueError("angular velocities: a frictionless system carries no rotation")
+        self._check3("angular velocities", w)
         self._set3(self.st.om, w)
 
     def set_positions(self, double[:, ::1] x):
         self._enter()
+        self._check3("positions", x)
         self._set3(self.st.x, x)
         self.busy = 1
         try:
@@ -2782,15 +2828,20 @@ cdef class Engine:
         names = [("x", <size_t>s.x), ("v", <size_t>s.v), ("f", <size_t>s.f)]
         if s.friction:
             names += [("omega", <size_t>s.om), ("torque", <size_t>s.tq)]
+        arrays = []
         for name, p in names:
-            a = np.ascontiguousarray(d[name], dtype=np.float64)
-            if a.shape[0] != n or a.shape[1] != 3:
-                raise ValueError(f"state {name}: expected shape ({n}, 3), got {tuple(a.shape)}")
-            if n:
-                memcpy(<void*><size_t>p, &a[0, 0], 3 * n * sizeof(double))
+            arr = np.ascontiguousarray(d[name], dtype=np.float64)
+            if arr.shape != (n, 3):
+                raise ValueError(f"state {name}: expected shape ({n}, 3), got {arr.shape}")
+            if not np.isfinite(arr).all():
+                raise ValueError(f"state {name}: not finite")
+            arrays.append((arr, p))
         if ids.shape[0] != n or (n and (np.sort(np.asarray(ids)) != np.arange(n)).any()):
             raise ValueError("state ids: not a permutation of the particle indices")
         if n:
+            for arr, p in arrays:
+                a = arr
+                memcpy(<void*><size_t>p, &a[0, 0], 3 * n * sizeof(double))
             memcpy(s.ids, &ids[0], n * sizeof(int64_t))
 
     # ------------------------------------------------------------ kernels
@@ -2890,7 +2941,7 @@ cdef class Engine:
         accumulation) and ``integrate`` (drift, walls, gravity and kicks).
         """
         self._enter()
-        cdef int t, T = self.st.threads_used if self.st.threads_used > 0 else 1
+        cdef int t, T = min(max(self.st.threads_used, 1), MAX_TEAM)
         return {"force": np.array([self.st.tbusy[8 * t] for t in range(T)]),
                 "integrate": np.array([self.st.tbusy[8 * t + 1] for t in range(T)])}
 
@@ -2909,9 +2960,23 @@ cdef class Engine:
     def set_steps_total(self, long long k):
         """Start the step count at k (a restored state's)."""
         self._enter()
-        if k < 0:
-            raise ValueError(f"steps must be >= 0, got {k}")
+        if not 0 <= k <= 2**62:
+            raise ValueError(f"steps must be in 0..2**62, got {k}")
         self.steps_total = k
+
+    def take_state(self, Engine other):
+        """Take other's whole state (other gets this one's), so that a system can put
+        back a saved state without replacing the engine object its users hold."""
+        cdef State tmp
+        cdef long long k
+        self._enter()
+        other._enter()
+        memcpy(&tmp, &self.st, sizeof(State))
+        memcpy(&self.st, &other.st, sizeof(State))
+        memcpy(&other.st, &tmp, sizeof(State))
+        k = self.steps_total
+        self.steps_total = other.steps_total
+        other.steps_total = k
 
     def counters(self):
         """The rebuild count, phase timings and per-thread busy times, for set_counters."""
@@ -2922,12 +2987,19 @@ cdef class Engine:
     def set_counters(self, c):
         """Put back counters() (a system restored after a refused change keeps them)."""
         self._enter()
+        c = tuple(c)
+        if len(c) != 6 or not isinstance(c[5], bytes):
+            raise ValueError("counters: expected the 6-tuple that counters() returns")
         cdef bytes tb = c[5]
         if len(tb) != sizeof(self.st.tbusy):
             raise ValueError(f"counters: thread times of {len(tb)} bytes, expected "
                              f"{sizeof(self.st.tbusy)}")
-        self.st.nbuild, self.st.threads_used = c[0], c[1]
-        self.st.t_integrate, self.st.t_neigh, self.st.t_force = c[2], c[3], c[4]
+        cdef int nbuild = c[0], used = c[1]
+        cdef double ti = c[2], tn = c[3], tf = c[4]
+        if nbuild < 0 or not 0 <= used <= MAX_TEAM:
+            raise ValueError(f"counters: builds {nbuild} must be >= 0 and threads {used} in 0..{MAX_TEAM}")
+        self.st.nbuild, self.st.threads_used = nbuild, used
+        self.st.t_integrate, self.st.t_neigh, self.st.t_force = ti, tn, tf
         memcpy(self.st.tbusy, <char*>tb, sizeof(self.st.tbusy))
 
     def force_outer_axis(self, int axis):

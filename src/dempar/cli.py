@@ -264,11 +264,12 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             raise CLIError(str(exc)) from None
     if threads is not None:
         try:
-            resolve_threads(threads)
+            settings.threads = resolve_threads(threads)
         except ValueError as exc:
             raise CLIError(f"--threads: {exc}") from None
-        settings.threads = threads
     if plot is not None:
+        if not isinstance(plot, bool):
+            raise CLIError(f"plot: expected True or False, got {plot!r}")
         settings.plot = plot
     if out_dir is not None:
         settings.out_dir = str(out_dir)

@@ -517,4 +517,28 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                               f"supported (this dempar reads version {CHECKPOINT_VERSION})")
     state = {k[len("state."):]: v for k, v in arrays.items() if k.startswith("state.")}
     series = arrays.get("series", np.zeros((0, len(SERIES_COLUMNS))))
+    if series.dtype.kind not in "iuf":
+        raise CheckpointError(f"{path}: series: expected numbers, got {series.dtype}")
+    try:
+        series = _series_rows(series)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+    _check_bookkeeping(path, meta)
     return Checkpoint(path=path, state=state, meta=meta, series=series)
+
+
+def _check_bookkeeping(path: Path, meta: dict) -> None:
+    """The run bookkeeping a restart reads: settings a table, frames (step, time, file) rows."""
+    if not isinstance(meta.get("settings", {}), dict):
+        raise CheckpointError(f"{path}: settings: expected a table, got {meta['settings']!r}")
+    frames = meta.get("frames", [])
+    ok = isinstance(frames, list) and all(
+        isinstance(e, list) and len(e) == 3 and isinstance(e[0], int) and not isinstance(e[0], bool)
+        and isinstance(e[1], (int, float)) and not isinstance(e[1], bool) and isinstance(e[2], str)
+        for e in frames)
+    if not ok:
+        raise CheckpointError(f"{path}: frames: expected a list of [step, time, file] rows, "
+                              f"got {str(frames)[:80]}")
+    for key in ("scene_text", "scene_path"):
+        if not isinstance(meta.get(key, ""), str):
+            raise CheckpointError(f"{path}: {key}: expected text, got {type(meta[key]).__name__}")

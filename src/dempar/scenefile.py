@@ -90,6 +90,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .output import check_file_name
 from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, _integer, step_method
+from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
 
@@ -136,7 +137,10 @@ class RunSettings:
         check_file_name("settings.name", new.name)
         for key, lo in (("steps", 0), ("series_every", 1), ("vtk_every", 0),
                         ("checkpoint_every", 0)) + ((("threads", 1),) if new.threads is not None else ()):
-            _integer(f"settings.{key}", getattr(new, key), lo)
+            # plain ints: the settings go into a checkpoint's JSON
+            setattr(new, key, _integer(f"settings.{key}", getattr(new, key), lo))
+        if new.threads is not None and new.threads > MAX_THREADS:
+            raise ValueError(f"settings.threads must be <= {MAX_THREADS}, got {new.threads}")
         try:
             new.method = step_method(new.method)
         except ValueError as exc:
@@ -500,9 +504,16 @@ def _lattice(t: _Table):
         pos = idx * spacing + 0.5 * spacing
     else:
         pos = idx * np.asarray(spacing) + origin
+    if jitter > 0.5 * float(np.min(spacing)) * 1e6:
+        # also keeps the uniform draw's width 2 jitter finite
+        raise t.err("jitter", f"{jitter:g} is over 10^6 half-spacings: the lattice would be lost")
     rng = np.random.default_rng(seed)
     pos = pos + rng.uniform(-jitter, jitter, size=pos.shape)
     return pos, np.full(len(pos), radius), None, None
+
+
+#: random sequential addition of equal spheres jams at a volume fraction of ~0.38
+RANDOM_FILL_LIMIT = 0.38
 
 
 def _random(t: _Table, box: Box):
@@ -532,6 +543,12 @@ def _random(t: _Table, box: Box):
     radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
     cell = 2.0 * rmax + gap
     ext = hi - lo
+    # refuse at once what sequential placement cannot reach (it would try for hours)
+    frac = 4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)) / math.prod(ext.tolist())
+    if frac > RANDOM_FILL_LIMIT:
+        raise t.err("count", f"{count} spheres would fill {frac:.3g} of the region's volume; "
+                    f"random sequential placement stops near {RANDOM_FILL_LIMIT} (and slows "
+                    "well before it): enlarge the region, place fewer spheres or use a lattice")
     # in floats first: a huge region's cell count overflows an int
     ncell_f = np.maximum(1.0, np.floor(ext / cell))
     csize = ext / ncell_f
@@ -552,8 +569,8 @@ def _random(t: _Table, box: Box):
         batches += 1
         if batches > max_batches:
             raise t.err("count", f"placed only {placed} of {count} spheres in the region "
-                        "(random sequential placement reaches a volume fraction of about "
-                        "0.3); enlarge the region or use a lattice")
+                        f"(random sequential placement jams near a volume fraction of "
+                        f"{RANDOM_FILL_LIMIT}); enlarge the region or use a lattice")
         r = radii[placed]
         margin = np.where(per, 0.0, r)
         c = lo + margin + rng.random((batch, 3)) * (ext - 2 * margin)
@@ -614,8 +631,11 @@ def _read_file(t: _Table):
 
         pos, rad, mass, vel = real("positions"), real("radii"), real("masses"), real("velocities")
     elif p.suffix.lower() == ".csv":
-        with open(p, newline="") as fh:
-            rows = list(csv.reader(fh))
+        try:
+            with open(p, newline="", encoding="utf-8") as fh:
+                rows = list(csv.reader(fh))
+        except UnicodeDecodeError as exc:
+            raise t.err("path", f"{p}: not UTF-8 text (byte {exc.start})") from None
         rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
         if not rows:
             raise t.err("path", f"{p} is empty")
@@ -815,7 +835,10 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         steps = run.integer("steps", lo=0)
     else:
         duration = run.number("duration", lo=0)
-        steps = int(math.ceil(duration / dt - 1e-9))
+        steps_f = math.ceil(duration / dt - 1e-9) if duration / dt < 2.0**62 else math.inf
+        if steps_f > 2**62:
+            raise run.err("duration", f"{duration:g} at dt = {dt:g} is more than 2**62 steps")
+        steps = int(steps_f)
     method = run.string("method", "multicolour")
     try:
         method = step_method(method)
@@ -824,8 +847,8 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     threads = run.get("threads", "auto")
     if threads == "auto":
         threads = None
-    elif isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise run.err("threads", f"expected \"auto\" or an integer >= 1, got {_show(threads)}")
+    elif isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_THREADS:
+        raise run.err("threads", f"expected \"auto\" or an integer in 1..{MAX_THREADS}, got {_show(threads)}")
     skin = run.number("skin", None, lo=0, lo_open=True)
     run.finish()
 
@@ -853,4 +876,7 @@ def load_scene(path: str | Path) -> Scene:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise SceneError(f"{p}: cannot read the scene file: {exc.strerror or exc}", file=str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{p}: not UTF-8 text (byte {exc.start}): a scene file is TOML, "
+                         "which is UTF-8", file=str(p)) from None
     return parse_scene(text, str(p), p.parent)

@@ -236,6 +236,10 @@ class SimulationError(RuntimeError):
 
 
 def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
+    kind = np.asarray(value).dtype.kind if not isinstance(value, np.ndarray) else value.dtype.kind
+    if kind in "bc":
+        # numpy would take True as 1.0 and drop an imaginary part with only a warning
+        raise ValueError(f"{name}: expected real numbers, got {'booleans' if kind == 'b' else 'complex numbers'}")
     try:
         arr = np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -559,7 +563,8 @@ class ParticleSystem:
     def _restore(self, state: dict, counters: tuple) -> None:
         """Put back a state of this system from :meth:`get_state` and its engine's
         counters (rebuilds, timings) after a refused change."""
-        self._engine = ParticleSystem.from_state(state)._engine
+        # into the same engine object, which callers of .engine may hold
+        self._engine.take_state(ParticleSystem.from_state(state)._engine)
         self._engine.set_counters(counters)
 
     @property
@@ -830,6 +835,8 @@ class ParticleSystem:
         ax = np.asarray(state["axes"], dtype=float)
         if ax.shape != (3, 3):
             raise ValueError(f"state axes: expected shape (3, 3), got {ax.shape}")
+        if not np.isin(ax[:, 0], (0.0, 1.0)).all():
+            raise ValueError(f"state axes: the first column flags periodic axes (1) or not (0), got {ax[:, 0]}")
         axes = []
         for p_, lo, hi in ax:
             if p_:
@@ -848,13 +855,22 @@ class ParticleSystem:
 
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
         contact = ContactModel(kn, gn, mu, None if math.isnan(gt) else gt)
+        for key in ("steps", "ids"):
+            a = np.asarray(state[key])
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"state {key}: expected integers, got {a.dtype}"
+                                 + (f" {state[key]!r}" if a.ndim == 0 else ""))
         steps = field("steps", 1)
         if not (0 <= steps < 2.0**62 and steps == int(steps)):
             raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
-        try:
-            ids = np.asarray(state["ids"], dtype=np.int64)
-        except (TypeError, ValueError):
-            raise ValueError("state ids: cannot be read as integers") from None
+        t = field("time", 1)
+        if not math.isclose(t, int(steps) * field("dt", 1), rel_tol=1e-12, abs_tol=0.0):
+            raise ValueError(f"state time: {t!r} is not steps x dt ({int(steps)} x {field('dt', 1)!r})")
+        fv = state["forces_valid"]
+        if not (isinstance(fv, (bool, np.bool_)) or (isinstance(fv, np.ndarray) and fv.shape == ()
+                                                      and fv.dtype.kind == "b")):
+            raise ValueError(f"state forces_valid: expected True or False, got {state['forces_valid']!r}")
+        ids = np.asarray(state["ids"], dtype=np.int64)
         if ids.ndim != 1:
             raise ValueError(f"state ids: expected shape (N,), got {ids.shape}")
         n = ids.shape[0]
