@@ -285,8 +285,8 @@ def superlinear_note(result) -> str | None:
     if not hits:
         return None
     return ("Speed-up above the thread count or above the schedule model's bound: "
-            + "; ".join(hits) + ". The model counts list entries per chunk only; a speed-up "
-            "beyond it comes from what the model leaves out (caches: each thread's share of "
+            + "; ".join(hits) + ". The model counts the work of each chunk's list entries only; "
+            "a speed-up beyond it comes from what the model leaves out (caches: each thread's share of "
             "the data fits its core's cache better, or a slower 1-thread path).")
 
 
