@@ -312,3 +312,22 @@ def test_find_conflicts_refuses_malformed_schedules():
             schedule.find_conflicts(events)
     with pytest.raises(TypeError, match="dict of arrays"):
         schedule.find_conflicts([1, 2])
+
+
+@pytest.mark.parametrize("method", ["full-list", "private", "atomic"])
+def test_row_chunks_are_balanced_by_the_models_weight(method):
+    """The row chunks are cut so that entries plus TOUCH_COST x touching ones are even:
+    each chunk within two rows' cost of the ideal share (the full list's chunks
+    were cut by entries alone, 2% uneven at 16 on a settled bed)."""
+    s = dempar.settle(12, 6)
+    s.step(3000)
+    s.engine.rebuild(1)          # the chunks' touching counts are those of now
+    i, j, _, _ = s.engine.half_list()
+    per_row = np.bincount(i, minlength=s.n) + (np.bincount(j, minlength=s.n)
+                                               if method == "full-list" else 0)
+    row_max = (1 + schedule.TOUCH_COST) * per_row.max()
+    code = dempar.system._method_code(method)
+    for t in (4, 16):
+        w = s.engine.work_counts(code, t)[:, 0, :]
+        cost = w[0] + schedule.TOUCH_COST * w[1]
+        assert np.abs(cost - cost.sum() / t).max() <= 2 * row_max, (t, cost)

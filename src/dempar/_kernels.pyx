@@ -9,7 +9,7 @@ action-reaction, ``F[j] -= f``.  Particles are kept in cell-sorted order and the
 half list stores each pair once, under its lower index ``i < j``.  Work is cut
 into *chunks*: contiguous particle ranges for the row methods, contiguous runs of
 same-colour blocks for multicolour.  Chunks are computed here, balanced by list
-entries (touching ones twice), and handed to threads round-robin (chunk ``c`` to thread ``c mod
+entries (a touching one weighing 3), and handed to threads round-robin (chunk ``c`` to thread ``c mod
 nthreads``); every argument below is about chunks, so it holds whatever number of
 threads the OpenMP runtime really grants.  ``schedule()`` replays the very same
 chunk functions with a recording sink instead of force arrays, so the race checker
@@ -221,6 +221,7 @@ cdef struct State:
     entry_t *hent
     int *hrow            # row particle of each half-list entry (chunks are flat entry ranges)
     int *touch           # n + 1: touching half-list entries of rows 0..i at the last build
+    int *ftouch          # n + 1: the same for the full list
     Py_ssize_t hcap
     # full list (built on demand)
     int *foff
@@ -1369,6 +1370,7 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
     cdef unsigned char *G
     cdef bint keep, interior
     cdef int dlin[27]
+    cdef int* tch = st.touch if half else st.ftouch
     for k in range(27):
         dlin[k] = cell_index(st, OFFS[k][0], OFFS[k][1], OFFS[k][2])
     for c in range(c0, c1):
@@ -1432,11 +1434,11 @@ cdef void scan_cells(State* st, int c0, int c1, bint half, int* rowcount, EntryB
                 m = H[h]
                 rsq = D[h]
                 buf_push(out, J[m], err)
+                rj = R[m]
+                tch[i + 1] += rsq < (ri + rj) * (ri + rj)
                 if half:
                     j = <int>(J[m] >> 5)
-                    rj = R[m]
                     rowcount[8*i + G[m] + 1] += 1
-                    st.touch[i + 1] += rsq < (ri + rj) * (ri + rj)
                     # overlap beyond half the smaller radius: centres closer than
                     # ri + rj - min(ri, rj) / 2
                     deep = ri + rj - 0.5 * (ri if ri < rj else rj)
@@ -1486,6 +1488,7 @@ cdef void forget_capacities(State* st) noexcept nogil:
     memset(st.seg, 0, (8 * <Py_ssize_t>st.n + 1) * sizeof(int))
     memset(st.foff, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
     memset(st.touch, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
+    memset(st.ftouch, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
     for t in range(8):
         st.plan_version[t] = -1
     st.full_version = -1
@@ -1527,22 +1530,21 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     """
     cdef int ch, c, n = st.n
     cdef int* off = st.seg if half else st.foff
+    cdef int* tch = st.touch if half else st.ftouch
     cdef int stride = 8 if half else 1
     cdef Py_ssize_t e, i0, i1, total, base, tbase
     cdef Py_ssize_t* tsum = st.tsum
     if tid == 0:
         balanced_chunks(st.cell_start, 1, NULL, 1.0, st.ncell, T, st.lchunk)
         off[0] = 0
-        if half:
-            st.touch[0] = 0
+        tch[0] = 0
     dp_barrier()
     ch = tid
     while ch < T:
         # chunk ch's scan writes only its own rows' counts
         list_chunk_rows(st, ch, &i0, &i1)
         memset(off + stride * i0 + 1, 0, stride * (i1 - i0) * sizeof(int))
-        if half:
-            memset(st.touch + i0 + 1, 0, (i1 - i0) * sizeof(int))
+        memset(tch + i0 + 1, 0, (i1 - i0) * sizeof(int))
         st.bufs[ch].len = 0
         st.bufs[ch].nomem = 0
         scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch],
@@ -1560,9 +1562,8 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         list_chunk_rows(st, ch, &i0, &i1)
         tsum[2 * ch] = st.bufs[ch].len
         tsum[2 * ch + 1] = 0
-        if half:
-            for e in range(i0, i1):
-                tsum[2 * ch + 1] += st.touch[e + 1]
+        for e in range(i0, i1):
+            tsum[2 * ch + 1] += tch[e + 1]
         ch = ch + nth
     dp_barrier()
     total = 0
@@ -1584,10 +1585,9 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
             for e in range(stride * i0, stride * i1):
                 base += off[e + 1]
                 off[e + 1] = <int>base
-            if half:
-                for e in range(i0, i1):
-                    tbase += st.touch[e + 1]
-                    st.touch[e + 1] = <int>tbase
+            for e in range(i0, i1):
+                tbase += tch[e + 1]
+                tch[e + 1] = <int>tbase
             ch = ch + nth
         if tid == 0:
             if half:
@@ -1959,15 +1959,15 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             return -1
     if st.plan_version[method] == st.list_version:
         return 0
-    if method == FULL:
-        if build_full(st, T) < 0:
-            return -1
-        balanced_chunks(st.foff, 1, NULL, 1.0, n, T, st.fc)
-        st.plan_version[method] = st.list_version
-        return 0
     # an entry costs its distance test, a touching one also the contact law and
     # its writes, about twice as much (callgrind: ~46 and ~90 instructions); rows
     # cost nothing apart (the walk runs over flat entry ranges)
+    if method == FULL:
+        if build_full(st, T) < 0:
+            return -1
+        balanced_chunks(st.foff, 1, st.ftouch, 2.0, n, T, st.fc)
+        st.plan_version[method] = st.list_version
+        return 0
     balanced_chunks(st.seg, 8, st.touch, 2.0, n, T, st.pc)
     if method == BOUNDARY:
         # flag particles that receive writes from more than one chunk
@@ -2502,7 +2502,7 @@ cdef class Engine:
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
                   <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
                   <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.hist, <size_t>s.tsum, <size_t>s.cell_of,
-                  <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch,
+                  <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch, <size_t>s.ftouch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
                   <size_t>s.fc, <size_t>s.flag, <size_t>s.roff, <size_t>s.rent,
                   <size_t>s.band, <size_t>s.pbuf, <size_t>s.ptq, <size_t>s.blk, <size_t>s.bstart, <size_t>s.bw,
@@ -2586,6 +2586,7 @@ cdef class Engine:
         s.perm = <int*>malloc(m * sizeof(int))
         s.seg = <int*>malloc((8 * m + 1) * sizeof(int))
         s.touch = <int*>malloc((m + 1) * sizeof(int))
+        s.ftouch = <int*>malloc((m + 1) * sizeof(int))
         s.foff = <int*>malloc((m + 1) * sizeof(int))
         s.roff = <int*>malloc((m + 1) * sizeof(int))
         s.flag = <unsigned char*>malloc(m)
@@ -2594,7 +2595,7 @@ cdef class Engine:
             s.tq = <double*>malloc(3 * m * sizeof(double))
         if (s.x == NULL or s.v == NULL or s.f == NULL or s.x0 == NULL or s.tmp == NULL
                 or s.rad == NULL or s.mass == NULL or s.ids == NULL or s.tmpi == NULL
-                or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.foff == NULL
+                or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.ftouch == NULL or s.foff == NULL
                 or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))):
             raise MemoryError(f"cannot allocate the state of {n} particles")
         if n:
