@@ -664,3 +664,15 @@ def test_an_overlap_names_its_pair_the_same_way_for_every_method():
         with pytest.raises(SimulationError) as e:
             s.step(50, m, 2)
         assert e.value.particles == (4, 5) and "particles 4 and 5" in str(e.value), m
+
+
+def test_coordinates_far_from_the_origin_warn():
+    """At 1e15 a double resolves 1/8: a unit sphere's position read back rounded, and
+    a step's displacement below half of that was lost without a word."""
+    with pytest.warns(RuntimeWarning, match="coordinates reach"):
+        make(box=Box(x=Periodic(1e15, 1e15 + 10.0)),
+             positions=[[1e15 + 0.5, 0.5, 0.5], [1e15 + 1.6, 0.5, 0.5]])
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(positions=[[1e4 + 0.5, 0.5, 0.5], [1e4 + 1.6, 0.5, 0.5]])   # 2e-12 of a diameter

@@ -453,6 +453,15 @@ class ParticleSystem:
             else:
                 raise ValueError(f"box.{name} must be Periodic or Walls, got {ax!r}")
         _check_inside("positions", box, x)
+        if n:
+            far = float(np.abs(x).max())
+            if np.spacing(far) > 1e-8 * 2.0 * float(r.min()):
+                # 1e15 away from the origin a unit sphere's position is kept to 1/8
+                warnings.warn(f"coordinates reach {far:g}, where a double resolves only "
+                              f"{np.spacing(far):.3g} ({np.spacing(far) / (2.0 * float(r.min())):.2g} "
+                              "of the smallest diameter): positions and each step's small "
+                              "displacements are rounded; put the origin near the spheres",
+                              RuntimeWarning, stacklevel=2)
         self._dt = dt
         self._engine = _kernels.Engine(
             x, v, r, m, w, periodic, has_lo, has_hi, lo, hi,
