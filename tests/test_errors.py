@@ -92,6 +92,10 @@ def test_bad_contact_model():
     (lambda s: s.engine.load_state_arrays(dict(s.engine.state_arrays(), v=np.zeros((3, 3)))),
      ["state v", "(2, 3)", "(3, 3)"]),
     (lambda s: s.engine.set_steps_total(2**63 - 1), ["steps"]),
+    # C int arguments took 1.5 as 1 and True as 1
+    (lambda s: s.engine.run(1.5, 4, 1), ["nsteps", "1.5"]),
+    (lambda s: s.engine.run(1, 4, True), ["threads", "True"]),
+    (lambda s: s.engine.schedule(4.0, 2), ["method", "4.0"]),
 ])
 def test_bad_calls_change_nothing(call, words):
     s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])

@@ -2471,6 +2471,13 @@ cdef void replay(State* st, int method, int T, Recorder* r, int64_t* work) noexc
             reduce_private(tag, r, st, st.pc[ch], st.pc[ch + 1], T)
 
 
+def _int_arg(name, value):
+    """value as a Python int; the C int arguments took 2.5 as 2 and True as 1."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
 cdef class Engine:
     """Owner of the compiled state; use it through :class:`dempar.ParticleSystem`.
 
@@ -2847,8 +2854,10 @@ cdef class Engine:
 
     # ------------------------------------------------------------ kernels
 
-    def run(self, int nsteps, int method, int threads):
+    def run(self, nsteps_, method_, threads_):
         """Advance up to nsteps; returns steps done. Errors stop after the failing step."""
+        cdef int nsteps = _int_arg("nsteps", nsteps_), method = _int_arg("method", method_)
+        cdef int threads = _int_arg("threads", threads_)
         cdef int done = 0, rc
         cdef Frictionless* a = NULL
         cdef Frictional* b = NULL
@@ -2865,8 +2874,9 @@ cdef class Engine:
         self._check_error()
         return done
 
-    def compute_forces(self, int method, int threads):
+    def compute_forces(self, method_, threads_):
         """Rebuild the list if needed and evaluate all forces for the current state."""
+        cdef int method = _int_arg("method", method_), threads = _int_arg("threads", threads_)
         cdef Frictionless* a = NULL
         cdef Frictional* b = NULL
         self._enter(True, method, threads)
@@ -2880,8 +2890,9 @@ cdef class Engine:
             self.busy = 0
         self._check_error()
 
-    def rebuild(self, int threads=1):
+    def rebuild(self, threads_=1):
         """Force a neighbour-list rebuild now (reorders the internal arrays)."""
+        cdef int threads = _int_arg("threads", threads_)
         self._enter(True, CRITICAL, threads)
         try:
             with nogil:
@@ -2958,8 +2969,9 @@ cdef class Engine:
         self._enter()
         return self.st.nbuild
 
-    def set_steps_total(self, long long k):
+    def set_steps_total(self, k_):
         """Start the step count at k (a restored state's)."""
+        cdef long long k = _int_arg("steps", k_)
         self._enter()
         if not 0 <= k <= 2**62:
             raise ValueError(f"steps must be in 0..2**62, got {k}")
@@ -3003,11 +3015,12 @@ cdef class Engine:
         self.st.t_integrate, self.st.t_neigh, self.st.t_force = ti, tn, tf
         memcpy(self.st.tbusy, <char*>tb, sizeof(self.st.tbusy))
 
-    def force_outer_axis(self, int axis):
+    def force_outer_axis(self, axis_):
         """Cut the rows across ``axis`` (0, 1, 2) from the next rebuild on, or -1: the
         axis with the most cells (the default).  For experiments such as
         bench/cell_order.py; results differ at the last bit from the default order.
         """
+        cdef int axis = _int_arg("axis", axis_)
         self._enter()
         if not -1 <= axis <= 2:
             raise ValueError(f"axis must be -1, 0, 1 or 2, got {axis}")
@@ -3049,7 +3062,7 @@ cdef class Engine:
                 cv[e] = s.hent[e] & 31
         return ii, jj, cc, cells
 
-    def schedule(self, int method, int T):
+    def schedule(self, method_, T_):
         """Replay method's chunk loops for T chunks, recording every force write.
 
         Returns a dict of arrays, one row per write: ``loc`` (buffer * n + internal
@@ -3058,6 +3071,7 @@ cdef class Engine:
         (colour for multicolour; 0 accumulate and 1 reduce for private; else 0),
         ``mode`` (0 plain, 1 atomic, 2 critical).
         """
+        cdef int method = _int_arg("method", method_), T = _int_arg("T", T_)
         cdef Recorder r
         memset(&r, 0, sizeof(Recorder))
         r.store = True
@@ -3094,7 +3108,7 @@ cdef class Engine:
         self._check_error()
         return 0
 
-    def work_counts(self, int method, int T):
+    def work_counts(self, method_, T_):
         """The pair-loop work of each chunk, for the schedule model.
 
         Replays method's chunk loops on T chunks (as :meth:`schedule` does) and
@@ -3104,6 +3118,7 @@ cdef class Engine:
         section.  Phases are the colours for multicolour (a chunk's own pieces),
         else one; private's reduction is not counted.
         """
+        cdef int method = _int_arg("method", method_), T = _int_arg("T", T_)
         cdef Recorder r
         cdef int64_t[:, :, ::1] w
         self._plan(method, T)
@@ -3121,13 +3136,14 @@ cdef class Engine:
         self._check_error()
         return out
 
-    def private_bands(self, int T):
+    def private_bands(self, T_):
         """Rows that each chunk of ``private`` on T chunks collects in its buffer.
 
         Returns an int array of shape (T, 2, 2): chunk t buffers the internal rows
         ``[b[t, 0, 0], b[t, 0, 1])`` and ``[b[t, 1, 0], b[t, 1, 1])`` (empty when
         start == end), which its buffer zeroing and the reduction cover.
         """
+        cdef int T = _int_arg("T", T_)
         cdef State* st = &self.st
         cdef int t, h
         self._plan(PRIVATE, T)
