@@ -2,6 +2,7 @@
 
 import _thread
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -413,6 +414,9 @@ def test_ctrl_c_stops_a_long_step_and_the_count_matches_the_state():
     was seen only after all of them, and then between the run and the step count,
     so steps_done and time stayed behind the state."""
     s = ParticleSystem([[0.0, 0.0, 0.0]], [0.5], [1.0], [[1.0, 0.0, 0.0]], contact=C, dt=0.001)
+    # a process started in the background inherits SIGINT ignored, and then
+    # interrupt_main does nothing: the step ran its 10**9 steps (hours under TSan)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, _thread.interrupt_main)
     timer.start()
     try:
@@ -420,6 +424,7 @@ def test_ctrl_c_stops_a_long_step_and_the_count_matches_the_state():
             s.step(10**9)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, old)
     assert 0 < s.steps_done < 10**9
     # free flight at unit speed: the state says how many steps were done
     assert s.positions[0, 0] == pytest.approx(s.steps_done * 0.001, rel=1e-9)
