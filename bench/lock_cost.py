@@ -55,6 +55,9 @@ def main(argv=None) -> int:
     bed.step(warmup, "multicolour", 2)
     w = bed.engine.work_counts(_method_code("critical"), 1)
     entries, touching, locked = (int(w[k].sum()) for k in range(3))
+    if locked == 0:
+        p.error(f"after {warmup} warm-up steps no spheres touch, so no update takes the lock; "
+                "warm up longer (the default packs the bed)")
     samples: dict[str, list[float]] = {"unprotected": [], "critical": []}
     for r in range(args.repeats):
         for m in samples:

@@ -9,6 +9,7 @@ import csv
 import importlib.machinery
 import io
 import json
+import statistics
 import sys
 import types
 from pathlib import Path
@@ -598,3 +599,21 @@ def test_thread_balance_script_keeps_every_threads_busy_time(tmp_path):
     assert [len(res["samples"][k]) for k in ("private@1", "private@2")] == [2, 2]
     assert all(len(r["busy"]) == 2 and r["force"] > 0 for r in res["samples"]["private@2"])
     assert "busiest / mean" in md
+
+
+def test_lock_cost_script_counts_the_locked_updates(tmp_path):
+    """bench/lock_cost.py end to end: every touching pair of critical takes the lock,
+    and the reported cost is the one its own medians give."""
+    out = tmp_path / "lock"
+    with pytest.raises(SystemExit):       # 20 steps: the lattice has not yet fallen together
+        _bench_script("lock_cost").main(["--out", str(out), "--warmup", "20"])
+    assert _bench_script("lock_cost").main(["--out", str(out), "--warmup", "1000", "--evals", "3",
+                                            "--repeats", "2"]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert res["locked_pair_updates"] == res["touching"] > 0 and res["entries"] > res["touching"]
+    assert [len(v) for v in res["seconds_per_evaluation"].values()] == [2, 2]
+    med = {k: statistics.median(v) for k, v in res["seconds_per_evaluation"].items()}
+    unit = med["unprotected"] / (res["entries"] + res["touch_cost"] * res["touching"])
+    assert res["lock_cost_entry_units"] == pytest.approx(
+        (med["critical"] - med["unprotected"]) / res["touching"] / unit)
+    assert "Lock cost per pair update" in out.with_suffix(".md").read_text()
