@@ -447,7 +447,7 @@ cdef struct Recorder:
     int cur_chunk, cur_phase, buf, n
     int lo, hi           # as Direct: particles lo..hi are recorded as shared writes
     int err
-    bint store           # keep the writes (schedule) or only count the work (chunk_work)
+    bint store           # keep the writes (schedule) or only count the work (work_counts)
     # the work walked since replay's last tally: entries, touching ones, touching
     # ones whose writes take the lock
     Py_ssize_t entries, touching, locked
