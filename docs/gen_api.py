@@ -33,7 +33,7 @@ SECTIONS = [
         "write_vtp", "read_vtp", "write_pvd", "read_pvd", "frame_arrays", "write_series",
         "read_series", "atomic_write", "SERIES_COLUMNS"]),
     ("dempar.schedule", "Race checking", [
-        "check", "record", "find_conflicts", "naive_colouring", "speedup_bound"]),
+        "check", "record", "find_conflicts", "naive_colouring", "speedup_bound", "speedup_bounds"]),
     ("dempar.lammps", "LAMMPS side by side", ["find_lammps", "write_inputs", "run"]),
 ]
 

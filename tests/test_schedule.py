@@ -331,3 +331,13 @@ def test_row_chunks_are_balanced_by_the_models_weight(method):
         w = s.engine.work_counts(code, t)[:, 0, :]
         cost = w[0] + schedule.TOUCH_COST * w[1]
         assert np.abs(cost - cost.sum() / t).max() <= 2 * row_max, (t, cost)
+
+
+def test_bounds_for_many_thread_counts_are_the_single_bounds():
+    s = dempar.settle(12, 6)
+    s.step(3000)
+    for method in ("critical-boundary", "hybrid", "multicolour"):
+        assert schedule.speedup_bounds(s, method, [1, 3, 16]) == [
+            schedule.speedup_bound(s, method, t) for t in (1, 3, 16)]
+    with pytest.raises(ValueError, match="list of thread counts"):
+        schedule.speedup_bounds(s, "private", 4)

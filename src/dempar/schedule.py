@@ -170,20 +170,31 @@ def speedup_bound(system: ParticleSystem, method: str, threads: int,
     bandwidth, lock contention and fork/join costs: it is a model of the
     schedule, not a prediction of seconds.
     """
-    code, threads = _method_code(method, racy_ok=True), _count("threads", threads)
+    return speedup_bounds(system, method, [threads], lock_cost, touch_cost)[0]
+
+
+def speedup_bounds(system: ParticleSystem, method: str, threads, lock_cost: float = LOCK_COST,
+                   touch_cost: float = TOUCH_COST) -> list[float]:
+    """:func:`speedup_bound` for each thread count of ``threads``, with one 1-thread replay."""
+    code = _method_code(method, racy_ok=True)
+    if isinstance(threads, (str, bytes)) or not hasattr(threads, "__iter__"):
+        raise ValueError(f"threads: expected a list of thread counts, got {threads!r}")
+    ts = [_count("threads", t) for t in threads]
     for name, value in (("lock_cost", lock_cost), ("touch_cost", touch_cost)):
         if not _real(name, value) >= 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    with system._lock:
-        eng = system.engine
-        one = eng.work_counts(code, 1)
-        work = eng.work_counts(code, threads)
 
     def cost(w):
         return w[0] + touch_cost * w[1] + lock_cost * w[2]
 
-    total = float(cost(one).sum())
-    if total == 0:
-        return 1.0
-    span = max(float(cost(work).max(axis=1).sum()), lock_cost * float(work[2].sum()))
-    return total / span
+    with system._lock:
+        eng = system.engine
+        total = float(cost(eng.work_counts(code, 1)).sum())
+        if total == 0:
+            return [1.0] * len(ts)
+        out = []
+        for t in ts:
+            work = eng.work_counts(code, t)
+            span = max(float(cost(work).max(axis=1).sum()), lock_cost * float(work[2].sum()))
+            out.append(total / span)
+    return out

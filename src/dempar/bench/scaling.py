@@ -405,10 +405,8 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
     bound = {}
     with Progress(len(cfg.methods) * len(ts), "model", cfg.progress) as bar:
         for method in cfg.methods:
-            bound[method] = []
-            for t in ts:
-                bound[method].append(float(schedule.speedup_bound(probe, method, t)))
-                bar.advance(1, f"{method} T={t}")
+            bound[method] = schedule.speedup_bounds(probe, method, ts)
+            bar.advance(len(ts), method)
     return {
         "label": "schedule model (upper bound, not a measurement)",
         "description": ("dempar.schedule.speedup_bound on the packed start state: work in "
