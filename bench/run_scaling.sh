@@ -7,7 +7,8 @@
 # (the bench's warm-up once, 20,000 steps at large so the bed is packed, then
 # 7 x 5 x 3 timed segments of 200 steps, the schedule model for 1..64 threads,
 # peak memory of every method; then bench/cell_order.py, the two cell orders
-# side by side at the same thread counts, another warm-up and ~1 minute).
+# side by side at the same thread counts, another warm-up and ~1 minute; then
+# bench/lock_cost.py, the critical section's cost for the schedule model, ~1 minute).
 #
 #   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/
 #   PEER=lammps bench/run_scaling.sh     # also LAMMPS at 1 and 2 threads (+3 min)
@@ -78,4 +79,12 @@ if [[ -n "${WARMUP:-}" ]]; then
 fi
 echo "== python bench/cell_order.py ${CO[*]}" >&2
 "$PY" bench/cell_order.py "${CO[@]}" > /dev/null
+# what a locked pair update costs on this machine: the schedule model above
+# charges schedule.LOCK_COST, measured on the 2-core development guest
+LC=(--size "$SIZE" --out "$OUT/lock-cost")
+if [[ -n "${WARMUP:-}" ]]; then
+    LC+=(--warmup "$WARMUP")
+fi
+echo "== python bench/lock_cost.py ${LC[*]}" >&2
+"$PY" bench/lock_cost.py "${LC[@]}" > /dev/null
 echo "== done in $(( $(date +%s) - start )) s; results in $OUT/" >&2
