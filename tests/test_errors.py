@@ -685,3 +685,19 @@ def test_coordinates_far_from_the_origin_warn():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make(positions=[[1e4 + 0.5, 0.5, 0.5], [1e4 + 1.6, 0.5, 0.5]])   # 2e-12 of a diameter
+
+
+def test_take_state_refuses_none_and_keeps_both_engines_usable():
+    """take_state(None) segfaulted (a typed argument accepts None unless told not to)."""
+    s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])
+    s.step(3)
+    with pytest.raises(TypeError):
+        s.engine.take_state(None)
+    other = make().engine
+    eng = s.engine
+    eng.take_state(other)              # the two swap whole states
+    assert eng.steps_total == 0 and np.array_equal(eng.velocities(), np.zeros((2, 3)))
+    assert other.steps_total == 3
+    eng.take_state(other)
+    s.step(5)
+    assert s.steps_done == 8 and s.velocities[0, 0] > 0

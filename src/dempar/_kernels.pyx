@@ -2977,7 +2977,7 @@ cdef class Engine:
             raise ValueError(f"steps must be in 0..2**62, got {k}")
         self.steps_total = k
 
-    def take_state(self, Engine other):
+    def take_state(self, Engine other not None):
         """Take other's whole state (other gets this one's), so that a system can put
         back a saved state without replacing the engine object its users hold."""
         cdef State tmp
