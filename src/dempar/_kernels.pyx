@@ -2524,7 +2524,7 @@ cdef class Engine:
                  gravity, double dt, double skin):
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
-        cdef double rmax = 0.0
+        cdef double edge
         # the kernels' invariants; ParticleSystem checks them first, with its own messages
         periodic, has_lo, has_hi, lo, hi, gravity = (
             tuple(q) for q in (periodic, has_lo, has_hi, lo, hi, gravity))
@@ -2574,10 +2574,7 @@ cdef class Engine:
             if s.has_lo[a] or s.has_hi[a]:
                 s.wall_axis[s.nwall] = a
                 s.nwall += 1
-        for i in range(n):
-            if radius[i] > rmax:
-                rmax = radius[i]
-        s.edge = 2.0 * rmax + skin
+        s.edge = edge
         s.max_cells = 8.0 * n + 4096
         m = max(n, 1)
         s.x = <double*>malloc(3 * m * sizeof(double))
@@ -2704,9 +2701,8 @@ cdef class Engine:
         return 0
 
     cdef int _set3(self, double* p, double[:, ::1] val) except -1:
+        """p[internal row] = val[caller row], for a val that _check3 accepted."""
         cdef int i
-        if val.shape[0] != self.st.n or val.shape[1] != 3:
-            raise ValueError(f"expected shape ({self.st.n}, 3), got ({val.shape[0]}, {val.shape[1]})")
         for i in range(self.st.n):
             p[3*i] = val[self.st.ids[i], 0]
             p[3*i+1] = val[self.st.ids[i], 1]

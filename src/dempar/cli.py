@@ -268,11 +268,14 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         except ValueError as exc:
             raise CLIError(f"--threads: {exc}") from None
     if plot is not None:
-        if not isinstance(plot, bool):
-            raise CLIError(f"plot: expected True or False, got {plot!r}")
         settings.plot = plot
     if out_dir is not None:
         settings.out_dir = str(out_dir)
+    try:
+        # the overridden settings go into every checkpoint: check them as a restart will
+        RunSettings.from_dict(settings.to_dict())
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     target = settings.steps

@@ -835,10 +835,9 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         steps = run.integer("steps", lo=0)
     else:
         duration = run.number("duration", lo=0)
-        steps_f = math.ceil(duration / dt - 1e-9) if duration / dt < 2.0**62 else math.inf
-        if steps_f > 2**62:
+        if not duration / dt < 2.0**62:
             raise run.err("duration", f"{duration:g} at dt = {dt:g} is more than 2**62 steps")
-        steps = int(steps_f)
+        steps = int(math.ceil(duration / dt - 1e-9))
     method = run.string("method", "multicolour")
     try:
         method = step_method(method)

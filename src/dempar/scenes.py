@@ -140,10 +140,10 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
         vol = (4.0 / 3.0) * np.pi * np.sum(radii**3) / fill
         box_length = max(vol ** (1.0 / 3.0), 3.2 * (2 * rmax + skin))
     L = float(box_length)
-    if (4.0 / 3.0) * np.pi * np.sum(radii**3) > 0.6 * L**3:
-        raise ValueError(f"random_dense: {n} spheres in a box of {L:g} would fill "
-                         f"{(4.0 / 3.0) * np.pi * np.sum(radii**3) / L**3:.3g} of it, above "
-                         "the 0.6 that fill allows; enlarge box_length or lower n")
+    frac = (4.0 / 3.0) * np.pi * np.sum(radii**3) / L**3
+    if frac > 0.6:
+        raise ValueError(f"random_dense: {n} spheres in a box of {L:g} would fill {frac:.3g} "
+                         "of it, above the 0.6 that fill allows; enlarge box_length or lower n")
     pos = np.empty((n, 3))
     placed = 0
     tries = 0

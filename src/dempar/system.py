@@ -236,14 +236,16 @@ class SimulationError(RuntimeError):
 
 
 def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
-    kind = np.asarray(value).dtype.kind if not isinstance(value, np.ndarray) else value.dtype.kind
-    if kind in "bc":
-        # numpy would take True as 1.0 and drop an imaginary part with only a warning
-        raise ValueError(f"{name}: expected real numbers, got {'booleans' if kind == 'b' else 'complex numbers'}")
     try:
-        arr = np.ascontiguousarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        kind = raw.dtype.kind
+        arr = None if kind in "bc" else np.ascontiguousarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: cannot be read as an array of floats") from None
+    if arr is None:
+        # numpy would take True as 1.0 and drop an imaginary part with only a warning
+        raise ValueError(f"{name}: expected real numbers, got "
+                         f"{'booleans' if kind == 'b' else 'complex numbers'}")
     if not arr.flags.writeable:
         # the kernels take writable buffers; a read-only input is copied, never changed
         arr = arr.copy()
@@ -865,19 +867,21 @@ class ParticleSystem:
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
         contact = ContactModel(kn, gn, mu, None if math.isnan(gt) else gt)
         for key in ("steps", "ids"):
-            a = np.asarray(state[key])
+            try:
+                a = np.asarray(state[key])
+            except (TypeError, ValueError):
+                raise ValueError(f"state {key}: cannot be read as integers") from None
             if a.dtype.kind not in "iu":
                 raise ValueError(f"state {key}: expected integers, got {a.dtype}"
                                  + (f" {state[key]!r}" if a.ndim == 0 else ""))
         steps = field("steps", 1)
         if not (0 <= steps < 2.0**62 and steps == int(steps)):
             raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
-        t = field("time", 1)
-        if not math.isclose(t, int(steps) * field("dt", 1), rel_tol=1e-12, abs_tol=0.0):
-            raise ValueError(f"state time: {t!r} is not steps x dt ({int(steps)} x {field('dt', 1)!r})")
-        fv = state["forces_valid"]
-        if not (isinstance(fv, (bool, np.bool_)) or (isinstance(fv, np.ndarray) and fv.shape == ()
-                                                      and fv.dtype.kind == "b")):
+        dt, t = field("dt", 1), field("time", 1)
+        if not math.isclose(t, int(steps) * dt, rel_tol=1e-12, abs_tol=0.0):
+            raise ValueError(f"state time: {t!r} is not steps x dt ({int(steps)} x {dt!r})")
+        fv = np.asarray(state["forces_valid"])
+        if fv.dtype.kind != "b" or fv.ndim != 0:
             raise ValueError(f"state forces_valid: expected True or False, got {state['forces_valid']!r}")
         ids = np.asarray(state["ids"], dtype=np.int64)
         if ids.ndim != 1:
@@ -892,7 +896,7 @@ class ParticleSystem:
             new = cls(state["x0"], state["radius"], state["mass"],
                       angular_velocities=state.get("omega") if contact.has_friction else None,
                       box=Box(*axes), contact=contact, gravity=state["gravity"],
-                      dt=field("dt", 1), skin=field("skin", 1))
+                      dt=dt, skin=field("skin", 1))
         except _Overlap as exc:
             a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.pair)
             raise ValueError(f"state x0: particles {a} and {b} overlap by {exc.depth:.4g}, more "
