@@ -21,7 +21,8 @@ API = Path(__file__).resolve().parent / "api.md"
 SECTIONS = [
     ("dempar", "The particle system", [
         "ParticleSystem", "Box", "Periodic", "Walls", "ContactModel", "SimulationError",
-        "METHODS", "method_name", "resolve_threads", "openmp_enabled", "openmp_version"]),
+        "METHODS", "method_name", "resolve_threads", "openmp_enabled", "openmp_version",
+        "build_info"]),
     ("dempar.scenes", "Reference scenes", [
         "settle", "settle_positions", "random_dense", "SIZES"]),
     ("dempar.scenefile", "Scene files", [

@@ -88,3 +88,11 @@ def test_unknown_choice_is_refused_with_the_variable_named():
 def test_system_runs_on_the_selected_build():
     s = dempar.settle(4, 2)
     assert type(s.engine).__module__ == build.kernels.__name__
+
+
+def test_build_info_names_the_running_build():
+    info = dempar.build_info()
+    assert info["kernels"] == build.name
+    assert info["openmp_enabled"] == dempar.openmp_enabled()
+    expected = info["avx2_cflags"] if build.name == "avx2" else info["cflags"]
+    assert info["running_cflags"] == expected

@@ -85,3 +85,32 @@ def test_python_examples_run(page, tmp_path, monkeypatch, capsys):
     for code in blocks:
         exec(compile(code, page, "exec"), {"__name__": "__doc_example__"})
     assert capsys.readouterr().out.strip()
+
+
+def _resolves(dotted: str) -> bool:
+    """Whether dempar.a.b... names a module or an attribute of one."""
+    parts = dotted.split(".")
+    obj = importlib.import_module(parts[0])
+    for i, part in enumerate(parts[1:], start=1):
+        if hasattr(obj, part):
+            obj = getattr(obj, part)
+            continue
+        try:
+            obj = importlib.import_module(".".join(parts[:i + 1]))
+        except ImportError:
+            return False
+    return True
+
+
+DOC_PAGES = sorted(["README.md"] + [p.relative_to(ROOT).as_posix() for p in DOCS.glob("*.md")])
+
+
+@pytest.mark.parametrize("md", DOC_PAGES)
+def test_named_dempar_objects_exist(md):
+    """Every ``dempar.x.y`` the docs name (in prose or code) is something a user can import:
+    a renamed or never-written function is not left behind in the text."""
+    names = set(re.findall(r"\bdempar(?:\.[A-Za-z_]\w*)+", (ROOT / md).read_text()))
+    # a trailing file suffix (dempar.bench.md is a page, dempar.scenefile.py a file) is not a name
+    names = {re.sub(r"\.(md|py|pyx|h|json|csv)$", "", n) for n in names}
+    missing = sorted(n for n in names if not _resolves(n))
+    assert not missing, f"{md} names what dempar does not have: {missing}"

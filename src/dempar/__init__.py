@@ -14,6 +14,7 @@ Quick start::
 """
 
 from . import _affinity  # noqa: F401  (first: before the OpenMP runtime binds this thread)
+from .build import build_info
 from .build import kernels as _kernels
 from .scenes import SIZES, random_dense, settle
 from .system import (
@@ -35,6 +36,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "METHODS", "Box", "ContactModel", "ParticleSystem", "Periodic", "SimulationError",
-    "Walls", "SIZES", "method_name", "openmp_enabled", "openmp_version", "random_dense",
+    "Walls", "SIZES", "build_info", "method_name", "openmp_enabled", "openmp_version", "random_dense",
     "resolve_threads", "settle", "__version__",
 ]

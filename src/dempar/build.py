@@ -17,6 +17,8 @@ it), ``portable`` or ``avx2``.
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 from types import ModuleType
 
 from . import _kernels as _portable
@@ -24,11 +26,13 @@ from . import _kernels as _portable
 CHOICES = ("auto", "portable", "avx2")
 
 try:
-    from ._buildinfo import CFLAGS as _CFLAGS
+    from . import _buildinfo
+    _BUILDINFO = {k: getattr(_buildinfo, k, None)
+                  for k in ("COMPILER", "CFLAGS", "OPENMP", "AVX2_CFLAGS")}
 except ImportError:              # a build tree without setup.py's record
-    _CFLAGS = ""
+    _BUILDINFO = {}
 # DEMPAR_NATIVE=1 compiles the base build for the build machine's CPU
-_BASE = "native" if "-march=native" in _CFLAGS else "portable"
+_BASE = "native" if "-march=native" in (_BUILDINFO.get("CFLAGS") or "") else "portable"
 
 
 def _avx2_module() -> ModuleType | None:
@@ -60,3 +64,32 @@ def select(choice: str | None = None) -> tuple[str, ModuleType]:
 
 #: the build in use: "avx2", "portable" or "native" (a DEMPAR_NATIVE=1 build)
 name, kernels = select()
+
+
+def build_info() -> dict:
+    """How the kernels were compiled and which build this process runs.
+
+    Keys: ``compiler``, ``compiler_version`` (the first line of its ``--version``,
+    or None where it is not on PATH), ``cflags`` and ``avx2_cflags`` (the two
+    builds' flags; None where the AVX2 build was not made), ``kernels`` (the build
+    in use: "avx2", "portable" or "native"), ``running_cflags`` (that build's
+    flags), ``openmp_build`` (whether setup.py compiled with OpenMP) and
+    ``openmp_enabled`` (whether the running kernels have it).  The benchmark JSON
+    records this dict as its ``build``.
+    """
+    compiler = _BUILDINFO.get("COMPILER")
+    version = None
+    if compiler and shutil.which(compiler):
+        try:
+            out = subprocess.run([compiler, "--version"], capture_output=True, text=True,
+                                 timeout=10).stdout
+            version = out.splitlines()[0].strip() if out else None
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+    avx2_cflags = _BUILDINFO.get("AVX2_CFLAGS")
+    cflags = _BUILDINFO.get("CFLAGS")
+    return {"compiler": compiler, "compiler_version": version, "cflags": cflags,
+            "avx2_cflags": avx2_cflags, "kernels": name,
+            "running_cflags": avx2_cflags if name == "avx2" else cflags,
+            "openmp_build": _BUILDINFO.get("OPENMP"),
+            "openmp_enabled": bool(kernels.openmp_enabled())}

@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dempar.build import build_info  # noqa: F401  (the bench JSON's "build" record)
+
 #: environment variables that change how the OpenMP runtime places and waits
 OMP_ENV = ("OMP_NUM_THREADS", "OMP_PROC_BIND", "OMP_PLACES", "OMP_WAIT_POLICY",
            "OMP_DYNAMIC", "GOMP_CPU_AFFINITY", "GOMP_SPINCOUNT", "KMP_AFFINITY",
@@ -120,31 +122,6 @@ def _int(text: str | None) -> int | None:
         return int(text) if text is not None else None
     except ValueError:
         return None
-
-
-def build_info() -> dict:
-    """How the kernels were compiled (dempar._buildinfo, written by setup.py) and which build runs."""
-    import dempar
-    from dempar import build
-
-    try:
-        from dempar import _buildinfo as bi
-        compiler, cflags, openmp = bi.COMPILER, bi.CFLAGS, bi.OPENMP
-        avx2_cflags = getattr(bi, "AVX2_CFLAGS", None)
-    except ImportError:
-        compiler = cflags = openmp = avx2_cflags = None
-    version = None
-    if compiler and shutil.which(compiler):
-        try:
-            out = subprocess.run([compiler, "--version"], capture_output=True, text=True,
-                                 timeout=10).stdout
-            version = out.splitlines()[0].strip() if out else None
-        except (OSError, subprocess.TimeoutExpired):
-            pass
-    return {"compiler": compiler, "compiler_version": version, "cflags": cflags,
-            "avx2_cflags": avx2_cflags, "kernels": build.name,
-            "running_cflags": avx2_cflags if build.name == "avx2" else cflags,
-            "openmp_build": openmp, "openmp_enabled": bool(dempar.openmp_enabled())}
 
 
 def software_info() -> dict:
