@@ -13,7 +13,7 @@ import pytest
 
 import dempar
 from dempar import cli, lammps
-from dempar.output import load_checkpoint, read_pvd, read_series, read_vtp
+from dempar.output import CheckpointError, load_checkpoint, read_pvd, read_series, read_vtp
 from dempar.scenefile import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,6 +149,10 @@ def test_restart_errors(tmp_path, capsys):
     ck = tmp_path / "o" / "checkpoint.npz"
     assert cli.main(["run", "--restart", str(ck), "--steps", "5"]) == 2
     assert "past the end step 5" in capsys.readouterr().err
+    # a finished run restarted without --steps ran 0 steps and printed "nan ns"
+    assert cli.main(["run", "--restart", str(ck)]) == 2
+    err = capsys.readouterr().err
+    assert "at the end step 10 of the run that wrote it: nothing to run; give --steps" in err
     raw = ck.read_bytes()
     ck.write_bytes(raw[: len(raw) // 3])
     assert cli.main(["run", "--restart", str(ck)]) == 2
@@ -338,3 +342,77 @@ def test_demo_refuses_negative_steps(capsys):
     with pytest.raises(SystemExit):
         main(["--steps", "-10"])
     assert "--steps" in capsys.readouterr().err
+
+
+def test_restart_goes_on_to_the_end_step_of_its_run(tmp_path, capsys):
+    """A run stopped early with --steps, restarted plainly: its own end step, not 0 steps."""
+    scene = small_scene(tmp_path, steps=40, vtk=0)
+    ck = tmp_path / "o" / "checkpoint.npz"
+    assert cli.main(["run", str(scene), "--steps", "20", "--out", str(ck.parent), "-q"]) == 0
+    capsys.readouterr()
+    assert cli.main(["run", "--restart", str(ck), "-q"]) == 2
+    assert "at the end step 20" in capsys.readouterr().err
+    assert cli.main(["run", "--restart", str(ck), "--steps", "40", "-q"]) == 0
+    assert load_checkpoint(ck).steps == 40 and "nan" not in capsys.readouterr().out
+
+
+def test_a_run_of_no_steps_prints_no_rate(tmp_path):
+    res = cli.run_scene(small_scene(tmp_path, steps=0, vtk=0), out_dir=tmp_path / "o")
+    assert res.steps_run == 0
+    assert "nan" not in res.summary() and "0 steps in" in res.summary()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--out", "{scene}"], "exists and is not a folder"),          # was [Errno 17]
+    (["--restart", "{scene}"], "is a scene file, not a checkpoint"),
+])
+def test_run_options_pointing_at_the_wrong_file(tmp_path, capsys, args, words):
+    scene = small_scene(tmp_path, steps=5, vtk=0)
+    argv = ["run"] + ([str(scene)] if args[0] != "--restart" else [])
+    argv += [a.format(scene=scene) for a in args]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Errno" not in err
+
+
+def test_a_file_that_is_not_a_checkpoint(tmp_path):
+    """np.load answered a text file with its allow_pickle advice."""
+    f = tmp_path / "notes.npz"
+    f.write_text("not a checkpoint\n")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint") as e:
+        load_checkpoint(f)
+    assert "pickle" not in str(e.value)
+
+
+def test_threads_auto_on_the_command_line(tmp_path, capsys):
+    """Scene files take threads = "auto"; --threads auto was refused by argparse."""
+    scene = small_scene(tmp_path, steps=5, vtk=0, threads=1)
+    out = tmp_path / "o"
+    assert cli.main(["run", str(scene), "--threads", "auto", "--out", str(out), "-q"]) == 0
+    assert load_checkpoint(out / "checkpoint.npz").meta["settings"]["threads"] is None
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", str(scene), "--threads", "many", "--out", str(out)])
+    assert e.value.code == 2 and "integer or auto, got 'many'" in capsys.readouterr().err
+
+
+def test_top_level_help_names_the_commands(capsys):
+    """python -m dempar --help showed the demo's options only, and 'runn' was answered
+    with the demo's 'unrecognized arguments'."""
+    from dempar.__main__ import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0
+    assert all(f"  {c} " in out for c in ("run", "plot", "export-lammps"))
+    assert main(["runn", "examples/settle.toml"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown command 'runn' (did you mean 'run'?)" in err
+
+
+def test_cli_errors_are_value_errors(tmp_path):
+    """plot_run's CLIError could not be caught as every other input error is."""
+    empty = tmp_path / "nothing"
+    empty.mkdir()
+    with pytest.raises(ValueError):
+        cli.plot_run(empty)

@@ -1,7 +1,9 @@
 """ParaView output read back, and checkpoints: exact, atomic, and refused when damaged."""
 
+import copy
 import json
 import os
+import pickle
 
 import numpy as np
 import pytest
@@ -277,16 +279,19 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     for s, words in ((escaped, "crossed the z wall"), (overlap, "particles 4 and 5 overlap")):
         with pytest.raises(dempar.SimulationError):
             s.step(10)
-        for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy):
+        # get_state, to_scene and pickle were ways around copy's refusal: from_state
+        # took the state and stepped it into the same failure
+        for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy, s.get_state,
+                     s.to_scene, lambda: pickle.dumps(s), lambda: copy.deepcopy(s)):
             with pytest.raises(ValueError, match=f"last step failed.*{words}"):
                 call()
         assert not (tmp_path / "e.npz").exists()
     # the same states handed to from_state (a tampered checkpoint) name the reason too,
     # with the caller's ids
     with pytest.raises(ValueError, match="below the z wall.*failed step"):
-        dempar.ParticleSystem.from_state(escaped.get_state())
+        dempar.ParticleSystem.from_state(escaped._state())
     with pytest.raises(ValueError, match="particles 4 and 5 overlap.*failed step"):
-        dempar.ParticleSystem.from_state(overlap.get_state())
+        dempar.ParticleSystem.from_state(overlap._state())
 
 
 def _resealed(path, dest, change):

@@ -210,6 +210,10 @@ def test_unknown_key_names_file_line_and_key():
     ("jitter = 0.01", "jitter = 1e308", 7, "particles.jitter", "lattice would be lost"),
     ("dt = 0.001\nsteps = 20", "dt = 5e-324\nduration = 1.0", 22, "run.duration", "2**62 steps"),
     ("steps = 20", "steps = 20\nthreads = 1025", 23, "run.threads", "1..1024"),
+    # an empty folder name passed parse and build and failed only at the run, unplaced
+    ("[run]", '[output]\ndir = ""\n[run]', 21, "output.dir", "folder name"),
+    ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
+    ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
     assert old in BASE
@@ -255,3 +259,21 @@ def test_files_that_are_not_utf8_are_named(tmp_path):
     scene.write_bytes(BASE.encode().replace(b"jitter", b"jitter\xfe"))
     with pytest.raises(SceneError, match="s.toml: not UTF-8"):
         load_scene(scene)
+
+
+def test_method_by_the_studys_number():
+    """The docs say run.method takes the study's 1-5, as step() does; the number 5 was
+    refused ('expected a string')."""
+    sc = parse(BASE.replace("steps = 20", "steps = 20\nmethod = 5"))
+    assert sc.settings.method == "multicolour"
+    assert parse(BASE.replace("steps = 20", 'steps = 20\nmethod = "3"')).settings.method \
+        == "critical-boundary"
+
+
+def test_run_settings_refuse_unknown_keys():
+    """RunSettings.from_dict (a checkpoint's settings) dropped a misspelt key silently."""
+    from dempar.scenefile import RunSettings
+    good = parse(BASE).settings.to_dict()
+    assert RunSettings.from_dict(good) == parse(BASE).settings
+    with pytest.raises(ValueError, match="unknown keys bogus, setps; known: .*steps"):
+        RunSettings.from_dict({**good, "setps": 10, "bogus": 1})

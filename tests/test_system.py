@@ -205,3 +205,49 @@ def test_unknown_attribute_is_refused_not_stored():
     t = Tagged.from_state(s.get_state())
     t.label = "a subclass may add its own attributes"
     assert t.step(2).label.startswith("a subclass")
+
+
+def test_copy_deepcopy_and_pickle_continue_bitwise():
+    """copy.deepcopy and pickle raised TypeError (the system's lock), so a system could
+    not go to another process; each now gives a whole system that runs on bit for bit."""
+    import copy
+    import pickle
+    a = dempar.settle(6, 4, friction=True)
+    a.step(300, "private", 2)
+    others = [copy.copy(a), copy.deepcopy(a), pickle.loads(pickle.dumps(a))]
+    a.step(300, "private", 2)
+    for b in others:
+        assert b is not a and b.engine is not a.engine
+        b.step(300, "private", 2)
+        assert np.array_equal(a.positions, b.positions)
+        assert np.array_equal(a.angular_velocities, b.angular_velocities)
+        assert b.steps_done == a.steps_done
+
+
+def test_one_radius_or_mass_for_every_sphere():
+    """radii=0.5 was refused with 'expected shape (N,), got ()'."""
+    x = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]]
+    c = dempar.ContactModel(2000.0, 50.0)
+    a = dempar.ParticleSystem(x, 0.5, 2.0, contact=c, dt=1e-3)
+    b = dempar.ParticleSystem(x, [0.5] * 3, [2.0] * 3, contact=c, dt=1e-3)
+    assert np.array_equal(a.radii, b.radii) and np.array_equal(a.masses, b.masses)
+    with pytest.raises(ValueError, match="radii.*> 0"):
+        dempar.ParticleSystem(x, -0.5, 1.0, contact=c, dt=1e-3)
+    # a state is never filled out from one number
+    st = a.get_state()
+    st["radius"] = 0.5
+    with pytest.raises(ValueError, match="radius"):
+        dempar.ParticleSystem.from_state(st)
+
+
+def test_submodules_come_with_the_package():
+    """api.md presents dempar.schedule, dempar.lammps, ... as parts of the package; they
+    needed an import of their own."""
+    import subprocess
+    import sys
+    code = ("import dempar; print(dempar.schedule.speedup_bound.__name__, "
+            "dempar.scenefile.load_scene.__name__, dempar.output.read_vtp.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.split() == ["speedup_bound", "load_scene", "read_vtp"], out.stderr
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        dempar.nothing

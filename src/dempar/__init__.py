@@ -13,6 +13,8 @@ Quick start::
     print(bed.kinetic_energy(), bed.contacts())
 """
 
+import importlib
+
 from . import _affinity  # noqa: F401  (first: before the OpenMP runtime binds this thread)
 from .build import build_info
 from .build import kernels as _kernels
@@ -28,6 +30,16 @@ from .system import (
     method_name,
 )
 from .threads import resolve_threads
+
+#: the submodules ``dempar.<name>`` gives without an import of its own (loaded on first use)
+_SUBMODULES = ("bench", "cli", "lammps", "output", "reference", "scenefile", "schedule")
+
+
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module 'dempar' has no attribute {name!r}")
+
 
 openmp_enabled = _kernels.openmp_enabled
 openmp_version = _kernels.openmp_version

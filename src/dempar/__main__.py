@@ -7,6 +7,7 @@ dispatched from here when present.
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import sys
 import time
@@ -19,7 +20,13 @@ _SUBCOMMANDS = {"run": "dempar.cli", "plot": "dempar.cli", "export-lammps": "dem
 def demo(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m dempar",
-        description="Settle a small bed of spheres onto a floor and report what happened.")
+        description="Settle a small bed of spheres onto a floor and report what happened.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="commands (each has its own --help):\n"
+               "  run SCENE.toml | --restart CHECKPOINT   run a scene file, or continue a run\n"
+               "  plot SOURCE                             picture of a run, checkpoint or scene\n"
+               "  export-lammps SCENE.toml OUT            the same scene as a LAMMPS input deck\n"
+               "benchmarks: python -m dempar.bench --help")
     p.add_argument("--nx", type=int, default=10, help="particles per side of the bed (default 10)")
     p.add_argument("--nz", type=int, default=10, help="layers (default 10)")
     p.add_argument("--steps", type=int, default=5000, help="time steps of 0.001 (default 5000)")
@@ -56,7 +63,16 @@ def demo(argv: list[str] | None = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m dempar [COMMAND]``: a sub-command, or with none (only options) the demo."""
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if argv and not argv[0].startswith("-") and argv[0] not in _SUBCOMMANDS:
+        # the demo takes no positional arguments: a word first is a mistyped command
+        near = difflib.get_close_matches(argv[0], list(_SUBCOMMANDS), n=1)
+        print(f"python -m dempar: unknown command {argv[0]!r}"
+              + (f" (did you mean {near[0]!r}?)" if near else "")
+              + f"; commands: {', '.join(_SUBCOMMANDS)}, or none for the demo (see --help)",
+              file=sys.stderr)
+        return 2
     if argv and argv[0] in _SUBCOMMANDS:
         try:
             mod = importlib.import_module(_SUBCOMMANDS[argv[0]])

@@ -47,8 +47,9 @@ SNAPSHOT_NAME = "snapshot.png"
 EXIT_INTERRUPTED = 130
 
 
-class CLIError(Exception):
-    """A user error worth one line on stderr and exit status 2."""
+class CLIError(ValueError):
+    """A user error worth one line on stderr and exit status 2 (a ValueError, as every
+    input error of dempar's Python interface)."""
 
 
 @dataclass
@@ -83,9 +84,11 @@ class RunResult:
     def summary(self) -> str:
         """The one-line summary printed at the end of a run."""
         state = "interrupted at" if self.interrupted else "done:"
+        # no rate for a run stopped before its first step
+        rate = (f"{self.ns_per_particle_step:.1f} ns per particle-step " if self.steps_run
+                else "")
         return (f"{self.name} {state} step {self.steps} (t = {self.system.time:.6g}); "
-                f"{self.steps_run} steps in {self.wall_seconds:.2f} s, "
-                f"{self.ns_per_particle_step:.1f} ns per particle-step "
+                f"{self.steps_run} steps in {self.wall_seconds:.2f} s, {rate}"
                 f"({self.system.n} particles, {self.method}, {self.threads} threads); "
                 f"{self.contacts} contacts, {self.wall_contacts} wall contacts, "
                 f"kinetic energy {self.kinetic_energy:.6g}")
@@ -207,15 +210,19 @@ class _Interrupt:
 
 
 def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | None = None,
-              steps: int | None = None, method: str | None = None, threads: int | None = None,
-              out_dir: str | Path | None = None, quiet: bool = True, plot: bool | None = None,
+              steps: int | None = None, method: str | None = None,
+              threads: int | str | None = None, out_dir: str | Path | None = None,
+              quiet: bool = True, plot: bool | None = None,
               vtk_every: int | None = None, checkpoint_every: int | None = None,
               series_every: int | None = None) -> RunResult:
     """Run a scene (a :class:`Scene` or a path to a TOML file) or continue a checkpoint.
 
-    ``steps`` is the step number to stop at (the scene's own by default), so
+    ``steps`` is the step number to stop at: by default the scene's own, or on
+    restart the end step of the run that wrote the checkpoint (the scene's, or the
+    ``steps`` given to it), so an interrupted run goes on to where it was going.
     ``run_scene(restart=ck, steps=2 * n)`` after a run to ``n`` steps ends where a
-    single run of ``2 * n`` steps ends, with a bitwise identical state.  The other
+    single run of ``2 * n`` steps ends, with a bitwise identical state.  ``threads``
+    is an integer or ``"auto"`` (as a scene file's ``run.threads``).  The other
     keywords override the scene's ``[run]``/``[output]`` settings.  The output
     folder defaults to the scene's ``output.dir``, or on restart to the
     checkpoint's folder.  Raises :class:`~dempar.scenefile.SceneError`,
@@ -227,6 +234,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
                        "holds its scene)")
     t_start = time.perf_counter()
     if restart is not None:
+        if Path(restart).suffix.lower() == ".toml":
+            raise CLIError(f"{restart} is a scene file, not a checkpoint: run it without "
+                           "--restart, or give the run's OUT/checkpoint.npz")
         ck = load_checkpoint(restart)
         if not ck.meta.get("settings"):
             raise CLIError(f"{restart}: this checkpoint has no run settings (save_checkpoint "
@@ -264,7 +274,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             raise CLIError(str(exc)) from None
     if threads is not None:
         try:
-            settings.threads = resolve_threads(threads)
+            # "auto" as in a scene file: OMP_NUM_THREADS or every usable core, at each step
+            auto = isinstance(threads, str) and threads == "auto"
+            settings.threads = None if auto else resolve_threads(threads)
         except ValueError as exc:
             raise CLIError(f"--threads: {exc}") from None
     if plot is not None:
@@ -277,11 +289,17 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     out = Path(settings.out_dir)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"output folder {str(out)!r} exists and is not a folder; give another "
+                       "with --out")
     out.mkdir(parents=True, exist_ok=True)
     target = settings.steps
-    if system.steps_done > target:
-        raise CLIError(f"the checkpoint is at step {system.steps_done}, past the end step "
-                       f"{target}; give --steps above {system.steps_done} to go on")
+    if restart is not None and system.steps_done >= target:
+        where = "past" if system.steps_done > target else "at"
+        given = "" if steps is not None else " of the run that wrote it"
+        raise CLIError(f"the checkpoint is at step {system.steps_done}, {where} the end step "
+                       f"{target}{given}: nothing to run; give --steps above "
+                       f"{system.steps_done} to go on")
     start = system.steps_done
     name = settings.name
     ckpath = out / CHECKPOINT_NAME
@@ -526,6 +544,16 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
 # argument parsing
 
 
+def _threads_arg(text: str) -> int | str:
+    """--threads: an integer, or "auto" as a scene file's run.threads takes."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
+
+
 def _parser_run() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m dempar run",
@@ -537,7 +565,8 @@ def _parser_run() -> argparse.ArgumentParser:
     p.add_argument("--restart", metavar="CHECKPOINT", help="continue from this checkpoint .npz")
     p.add_argument("--steps", type=int, help="stop at this step number (default: the scene's)")
     p.add_argument("--method", help="force method (default: the scene's run.method)")
-    p.add_argument("--threads", type=int, help="OpenMP threads (default: the scene's, or all)")
+    p.add_argument("--threads", type=_threads_arg, metavar="T",
+                   help="OpenMP threads, or auto (default: the scene's run.threads)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: the scene's output.dir)")
     p.add_argument("--vtk-every", type=int, metavar="K", help="ParaView frame every K steps (0: none)")
     p.add_argument("--checkpoint-every", type=int, metavar="K",

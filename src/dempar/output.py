@@ -297,7 +297,7 @@ def write_pvd(path: str | Path, entries: Iterable[tuple[float, str]]) -> Path:
 
 
 def read_pvd(path: str | Path) -> list[tuple[float, Path]]:
-    """(time, absolute path of the frame) per entry of a ``.pvd`` index."""
+    """(time, path of the frame) per entry of a ``.pvd`` index; the paths start where ``path`` does."""
     path = Path(path)
     try:
         root = ET.parse(path).getroot()
@@ -489,6 +489,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint")
+    if not zipfile.is_zipfile(path):
+        # np.load would try it as a pickle and answer with allow_pickle advice
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt, or "
+                              "not a .npz archive at all)")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

@@ -132,8 +132,12 @@ class RunSettings:
         missing = [k for k in ("name", "steps") if k not in d]
         if missing:
             raise ValueError(f"settings: missing {', '.join(missing)}")
-        known = {f for f in cls.__dataclass_fields__}
-        new = cls(**{k: v for k, v in d.items() if k in known})
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(map(str, set(d) - known))
+        if unknown:
+            raise ValueError(f"settings: unknown key{'s' * (len(unknown) > 1)} "
+                             f"{', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        new = cls(**d)
         check_file_name("settings.name", new.name)
         for key, lo in (("steps", 0), ("series_every", 1), ("vtk_every", 0),
                         ("checkpoint_every", 0)) + ((("threads", 1),) if new.threads is not None else ()):
@@ -145,7 +149,7 @@ class RunSettings:
             new.method = step_method(new.method)
         except ValueError as exc:
             raise ValueError(f"settings.{exc}") from None
-        if not isinstance(new.out_dir, str) or not new.out_dir:
+        if not isinstance(new.out_dir, str) or not new.out_dir.strip():
             raise ValueError(f"settings.out_dir: expected a folder name, got {new.out_dir!r}")
         if not isinstance(new.plot, bool):
             raise ValueError(f"settings.plot: expected true or false, got {new.plot!r}")
@@ -838,7 +842,11 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         if not duration / dt < 2.0**62:
             raise run.err("duration", f"{duration:g} at dt = {dt:g} is more than 2**62 steps")
         steps = int(math.ceil(duration / dt - 1e-9))
-    method = run.string("method", "multicolour")
+    method = run.get("method", "multicolour")
+    # a name, or the study's number 1-5 as ParticleSystem.step takes it
+    if isinstance(method, bool) or not isinstance(method, (str, int)):
+        raise run.err("method", f"expected a method name or the study's number 1-5, got "
+                      f"{_show(method)}")
     try:
         method = step_method(method)
     except ValueError as exc:
@@ -852,9 +860,12 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     run.finish()
 
     out = top.table("output") or _Table(ctx, ("output",), {})
+    out_dir = out.string("dir", f"out/{name}")
+    if not out_dir.strip():
+        raise out.err("dir", f"expected a folder name, got {out_dir!r}")
     settings = RunSettings(
         name=name, steps=steps, method=method, threads=threads,
-        out_dir=out.string("dir", f"out/{name}"),
+        out_dir=out_dir,
         series_every=out.integer("series_every", max(1, steps // 200), lo=1),
         vtk_every=out.integer("vtk_every", 0, lo=0),
         checkpoint_every=out.integer("checkpoint_every", 0, lo=0),

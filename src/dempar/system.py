@@ -235,9 +235,13 @@ class SimulationError(RuntimeError):
         self.reason = reason
 
 
-def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
+def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
+           scalar_ok: bool = False) -> np.ndarray:
     try:
         raw = np.asarray(value)
+        if scalar_ok and raw.ndim == 0 and not shape_tail and n is not None:
+            # one value for every particle (radii=0.5)
+            raw = np.full(n, raw)
         kind = raw.dtype.kind
         arr = None if kind in "bc" else np.ascontiguousarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
@@ -339,8 +343,9 @@ class ParticleSystem:
     Parameters
     ----------
     positions : (N, 3) array
-    radii : (N,) array, > 0
-    masses : (N,) array, > 0; or give ``density`` instead (mass = density * volume)
+    radii : (N,) array, > 0, or one number for every sphere
+    masses : (N,) array, > 0, or one number; or give ``density`` instead (mass =
+        density * volume)
     velocities, angular_velocities : (N, 3) arrays, default zero (angular only with friction)
     box : :class:`Box`
     contact : :class:`ContactModel`
@@ -351,7 +356,8 @@ class ParticleSystem:
     All arrays go in and come out in the caller's particle order; internally the
     particles are reordered by cell at each neighbour-list rebuild.  Calls on one
     system from several Python threads are serialised (each waits for the other);
-    separate systems run in parallel.
+    separate systems run in parallel.  ``copy.copy``, ``copy.deepcopy`` and pickle
+    give independent systems that continue bit for bit (see :meth:`copy`).
     """
 
     # a misspelt or made-up attribute (``s.dT = 1e-5``, ``s.threads = 4``) raises
@@ -381,7 +387,7 @@ class ParticleSystem:
         n = x.shape[0]
         if n > MAX_PARTICLES:
             raise ValueError(f"positions: at most {MAX_PARTICLES} particles are supported, got {n}")
-        r = _array("radii", radii, (), n)
+        r = _array("radii", radii, (), n, scalar_ok=True)
         _positive("radii", r, 1e75)
         if (masses is None) == (density is None):
             raise ValueError("give exactly one of masses or density")
@@ -391,7 +397,7 @@ class ParticleSystem:
             m = density * (4.0 / 3.0) * math.pi * r**3
             _positive("masses (density x volume)", m, 1e150)
         else:
-            m = _array("masses", masses, (), n)
+            m = _array("masses", masses, (), n, scalar_ok=True)
             _positive("masses", m, 1e150)
         v = np.zeros((n, 3)) if velocities is None else _array("velocities", velocities, (3,), n)
         if not isinstance(contact, ContactModel):
@@ -558,7 +564,8 @@ class ParticleSystem:
         self._use_kept_forces()
         # an overlap is only found by the list build, after the copy: keep what
         # puts the old state back exactly (the engine's arrays, list and order)
-        before, counters = self.get_state(), self._engine.counters()
+        # (a failed step's state too: the new positions may be what fixes it)
+        before, counters = self._state(), self._engine.counters()
         try:
             self._engine.set_positions(x)
             code, a, b, val = self._engine.pop_error()
@@ -607,7 +614,13 @@ class ParticleSystem:
     @property
     @_serialised
     def forces(self) -> np.ndarray:
-        """(N, 3) total forces of the last evaluation (pairs, walls, gravity)."""
+        """(N, 3) total forces of the last evaluation (pairs, walls, gravity).
+
+        Zero on a new system until its first :meth:`step` or :meth:`compute_forces`
+        (as LAMMPS's forces before its first ``run``); after a setter they are still
+        those of the last evaluation.  ``compute_forces`` evaluates them for the
+        state as it is.
+        """
         return self._engine.forces()
 
     @property
@@ -805,6 +818,16 @@ class ParticleSystem:
         self._check_restorable("copy")
         return ParticleSystem.from_state(self.get_state())
 
+    # the engine and the lock cannot be pickled or shared: every copy is a whole system
+    def __copy__(self) -> "ParticleSystem":
+        return self.copy()
+
+    def __deepcopy__(self, memo) -> "ParticleSystem":
+        return self.copy()
+
+    def __reduce__(self):
+        return (ParticleSystem.from_state, (self.get_state(),))
+
     @_serialised
     def get_state(self) -> dict:
         """Everything needed to continue this run bit for bit (see :meth:`from_state`).
@@ -812,8 +835,14 @@ class ParticleSystem:
         Arrays are in the kernels' internal (cell-sorted) order with ``ids`` mapping
         rows to caller indices; forces and the positions at the last list build are
         included, so a restored system neither recomputes forces nor rebuilds its
-        list at a different step than the original would.
+        list at a different step than the original would.  The state a failed step
+        left is refused (ValueError), as by :meth:`copy`.
         """
+        self._check_restorable("get_state")
+        return self._state()
+
+    def _state(self) -> dict:
+        """get_state's dict, whatever the last step did."""
         st = self._engine.state_arrays()
         if self._kept is not None:
             # a checkpoint continues from the forces the next step would use
@@ -890,6 +919,9 @@ class ParticleSystem:
         if contact.has_friction and ("omega" not in state or "torque" not in state):
             raise ValueError("state: a frictional state needs omega and torque")
         _refuse_escaped(state, Box(*axes), n)
+        for name in ("radius", "mass"):
+            # one value per row, as get_state wrote it (the constructor would spread one number)
+            _array(f"state {name}", state[name], (), n)
         # build from the saved list positions in the saved order: the stable counting
         # sort then keeps that order and reproduces the saved neighbour list
         try:
@@ -926,7 +958,9 @@ class ParticleSystem:
 
     @_serialised
     def to_scene(self) -> dict:
-        """The current state as a plain scene dict (see :mod:`dempar.lammps`)."""
+        """The current state as a plain scene dict (see :mod:`dempar.lammps`); refused
+        (ValueError) for the state a failed step left, as by :meth:`copy`."""
+        self._check_restorable("to_scene")
         axes = []
         for ax in self._box.axes:
             if isinstance(ax, Periodic):
