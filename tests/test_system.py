@@ -251,3 +251,50 @@ def test_submodules_come_with_the_package():
     assert out.stdout.split() == ["speedup_bound", "load_scene", "read_vtp"], out.stderr
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         dempar.nothing
+
+
+def _bouncing_box(dt):
+    """36 polydisperse spheres thrown about in a closed-bottom walled box under gravity,
+    no damping: kinetic + potential energy is conserved up to velocity Verlet's error."""
+    rng = np.random.default_rng(1)
+    g = np.stack(np.meshgrid(np.arange(3), np.arange(3), np.arange(4), indexing="ij"),
+                 -1).reshape(-1, 3) * 1.3 + 0.8
+    g = g + rng.uniform(-0.1, 0.1, g.shape)
+    box = dempar.Box(x=dempar.Walls(0.0, 4.2), y=dempar.Walls(0.0, 4.2), z=dempar.Walls(lo=0.0))
+    return dempar.ParticleSystem(g, rng.uniform(0.4, 0.5, len(g)), density=1.9,
+                                 velocities=rng.normal(0.0, 1.0, g.shape), box=box,
+                                 contact=dempar.ContactModel(2000.0, 0.0), gravity=(0, 0, -1),
+                                 dt=dt)
+
+
+def test_energy_is_conserved_without_damping_to_second_order():
+    """Without the springs' energy the total drifts by ~5% at every contact; with it the
+    drift is velocity Verlet's and shrinks as dt^2 (by 21x from dt = 2e-3 to 5e-4)."""
+    worst = {}
+    for dt in (2e-3, 5e-4):
+        s = _bouncing_box(dt)
+        e0 = s.kinetic_energy() + s.potential_energy()
+        drift = []
+        for _ in range(20):
+            s.step(round(0.2 / dt), "private", 2)
+            drift.append(abs(s.kinetic_energy() + s.potential_energy() - e0) / e0)
+            assert s.contacts() + s.wall_contacts() <= 36 * 6
+        worst[dt] = max(drift)
+    assert worst[2e-3] < 2e-3
+    assert worst[5e-4] < worst[2e-3] / 6
+
+
+def test_elastic_energy_of_two_overlapping_spheres_and_a_wall():
+    c = dempar.ContactModel(2000.0, 50.0)
+    s = dempar.ParticleSystem([[0.0, 0.0, 0.45], [0.95, 0.0, 0.45]], 0.5, 1.0,
+                              box=dempar.Box(z=dempar.Walls(lo=0.0)), contact=c,
+                              gravity=(0.0, 0.0, -2.0), dt=1e-4)
+    spring = 0.5 * 2000.0 * 3 * 0.05**2                  # the pair, and each on the floor
+    assert s.elastic_energy() == pytest.approx(spring, rel=1e-12)
+    assert s.potential_energy() == pytest.approx(spring + 2.0 * (0.45 + 0.45), rel=1e-12)
+    periodic = dempar.settle(4, 2)
+    periodic.potential_energy()                           # gravity along z, a wall axis
+    tilted = dempar.ParticleSystem.from_state({**periodic.get_state(),
+                                               "gravity": np.array([0.1, 0.0, -1.0])})
+    with pytest.raises(ValueError, match="periodic x axis"):
+        tilted.potential_energy()

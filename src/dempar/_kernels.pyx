@@ -2898,12 +2898,15 @@ cdef class Engine:
         self._check_error()
 
     def contacts(self):
-        """(pair contacts, wall contacts) with overlap > 0 in the current state."""
+        """(pair contacts, wall contacts, sum of squared pair overlaps, sum of squared wall
+        overlaps) in the current state: contacts have overlap > 0; the sums give the
+        normal springs' energy (kn / 2 times each)."""
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e
         cdef entry_t code
-        cdef double dx, dy, dz, rs, d, del1, del2
+        cdef double dx, dy, dz, rs, d, del1, del2, r
+        cdef double sq_pair = 0.0, sq_wall = 0.0
         cdef long long npair = 0, nwall = 0
         self._enter(True)
         try:
@@ -2916,8 +2919,11 @@ cdef class Engine:
                         dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
                         dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
                         rs = s.rad[i] + s.rad[j]
-                        if dx*dx + dy*dy + dz*dz < rs * rs:
+                        r = dx*dx + dy*dy + dz*dz
+                        if r < rs * rs:
                             npair += 1
+                            r = rs - sqrt(r)
+                            sq_pair += r * r
                     for a in range(3):
                         if s.has_lo[a] or s.has_hi[a]:
                             del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
@@ -2925,9 +2931,11 @@ cdef class Engine:
                             d = del1 if del1 < del2 else del2
                             if d * d <= s.rad[i] * s.rad[i]:
                                 nwall += 1
+                                r = s.rad[i] - fabs(d)
+                                sq_wall += r * r
         finally:
             self.busy = 0
-        return int(npair), int(nwall)
+        return int(npair), int(nwall), sq_pair, sq_wall
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""

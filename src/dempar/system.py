@@ -693,6 +693,36 @@ class ParticleSystem:
         return 0.5 * _sum_weighted(0.4 * self._masses * self._radii**2, w)
 
     @_serialised
+    def elastic_energy(self) -> float:
+        """Energy in the normal springs of the current contacts, ``kn / 2`` times the
+        squared overlap summed over touching pairs and wall contacts.
+
+        gran/hooke has no tangential spring (its friction is a damper capped by
+        Coulomb), so this is all the elastic energy the model stores.
+        """
+        _, _, sq_pair, sq_wall = self._engine.contacts()
+        return 0.5 * self._contact.kn * (sq_pair + sq_wall)
+
+    @_serialised
+    def potential_energy(self) -> float:
+        """:meth:`elastic_energy` plus the gravitational potential energy, ``-sum m g.x``
+        (zero at the origin).
+
+        Without damping (``gamma_n = 0``, no friction) kinetic + rotational + potential
+        energy is conserved up to velocity Verlet's O(dt^2) error.  Gravity along a
+        periodic axis has no potential (positions wrap): a ValueError.
+        """
+        periodic = [a for a, ax in zip("xyz", self._box.axes) if isinstance(ax, Periodic)]
+        for a in periodic:
+            g = self._gravity["xyz".index(a)]
+            if g != 0.0:
+                raise ValueError(f"potential_energy: gravity has a component along the periodic "
+                                 f"{a} axis ({g:g}), where the positions wrap and no potential "
+                                 "exists; use elastic_energy() and kinetic_energy() there")
+        x = self._engine.positions()
+        return self.elastic_energy() - float(self._masses @ (x @ self._gravity))
+
+    @_serialised
     def contacts(self) -> int:
         """Number of touching particle pairs (overlap > 0)."""
         return self._engine.contacts()[0]
