@@ -395,6 +395,9 @@ def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path)
     (["--ref-frac", "nan"], "--ref-frac"),
     (["--methods", ","], "no method named"),                 # ran with no methods
     (["--det-threads", "2000"], "up to 1024"),
+    # compared nothing and reported "bitwise" for it
+    (["--determinism", "--det-repeats", "1"], "--det-repeats must be >= 2"),
+    (["--determinism", "--det-threads", "2"], "two thread counts or more"),
     (["--plot", "{bogus}"], "accuracy JSON"),                # exited 0, drew nothing
     (["--plot", "{empty}"], "no error-against-cost sweep"),
 ])

@@ -9,6 +9,7 @@ import csv
 import importlib.machinery
 import io
 import json
+import os
 import statistics
 import sys
 import types
@@ -202,6 +203,11 @@ def test_from_json_rewrites_without_measuring(tiny, tmp_path, capsys):
     assert rc == 0
     assert "Table 3" in cap.out and "The study beside this measurement" in cap.out
     assert report.load(tmp_path)["rows"] == res["rows"]
+    # measurement options beside it were taken and silently ignored
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--from-json", str(out / "scaling.json"), "--threads", "1,4", "--steps", "9"])
+    assert e.value.code == 2
+    assert "--threads, --steps would have no effect" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------- oversubscription
@@ -617,3 +623,15 @@ def test_lock_cost_script_counts_the_locked_updates(tmp_path):
     assert res["lock_cost_entry_units"] == pytest.approx(
         (med["critical"] - med["unprotected"]) / res["touching"] / unit)
     assert "Lock cost per pair update" in out.with_suffix(".md").read_text()
+
+
+def test_foreign_load_allows_for_the_clock_tick(monkeypatch):
+    """/proc/stat counts 10 ms ticks: one tick in a 0.1 ms sample read as 100 foreign cores
+    on a 2-CPU machine (and the sample was retaken)."""
+    from dempar.bench.scaling import foreign_load
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    assert foreign_load((0.0, 100.0, 1.0), (1e-4, 100.0 + tick, 1.0))["foreign_cores"] == 0.0
+    busy = foreign_load((0.0, 100.0, 1.0), (1.0, 102.0, 1.5))["foreign_cores"]
+    assert busy == pytest.approx(1.5 - 2 * tick)
+    assert foreign_load((0.0, 100.0, 1.0), (0.5, 110.0, 1.0))["foreign_cores"] == 2.0

@@ -159,12 +159,19 @@ def test_omp_num_threads_zero_is_an_error(monkeypatch):
         dempar.resolve_threads(None)
 
 
-@pytest.mark.parametrize("value", ["2_0", "\u0663", "4.5"])
+@pytest.mark.parametrize("value", ["2_0", "\u0663", "4.5", "2,", ",2"])
 def test_omp_num_threads_is_read_as_the_runtime_reads_it(monkeypatch, value):
-    """Python's int() took '2_0' as 20 and an Arabic-Indic 3 as 3; libgomp refuses both."""
+    """Python's int() took '2_0' as 20 and an Arabic-Indic 3 as 3; libgomp refuses both,
+    and '2,' and ',2' too (dempar read ',2' as unset: all usable cores)."""
     monkeypatch.setenv("OMP_NUM_THREADS", value)
     with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
         dempar.resolve_threads(None)
+
+
+@pytest.mark.parametrize("value, threads", [("3,1", 3), (" 3 ", 3), ("3, 1", 3)])
+def test_omp_num_threads_lists_libgomp_takes(monkeypatch, value, threads):
+    monkeypatch.setenv("OMP_NUM_THREADS", value)
+    assert dempar.resolve_threads(None) == threads
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 usable CPUs")

@@ -58,12 +58,14 @@ def resolve_threads(threads: int | None) -> int:
     the answer is always 1.
     """
     if threads is None:
-        env = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
-        if env:
-            # ASCII digits only, as the OpenMP runtime reads it ('2_0' is not 20 there)
-            if not re.fullmatch(r"[+-]?[0-9]+", env):
-                raise ValueError(f"OMP_NUM_THREADS={env!r} is not an integer")
-            threads = int(env)
+        full = os.environ.get("OMP_NUM_THREADS", "")
+        if full.strip():
+            # a list of ASCII integers, as the OpenMP runtime reads it ('2_0' is not 20
+            # there, and '2,' or ',2' are refused rather than read as the default)
+            if not re.fullmatch(r"\s*[+-]?[0-9]+\s*(,\s*[+-]?[0-9]+\s*)*", full):
+                what = "an integer" if "," not in full else "a list of integers"
+                raise ValueError(f"OMP_NUM_THREADS={full!r} is not {what}")
+            threads = int(full.split(",")[0])
             if threads < 1:
                 raise ValueError(f"OMP_NUM_THREADS must be >= 1, got {threads}")
         else:

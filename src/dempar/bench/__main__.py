@@ -57,7 +57,13 @@ _nonneg = argtypes.nonneg_int
 
 
 def _model_threads(text: str) -> int:
-    return 0 if text.strip() == "0" else argtypes.threads(text)
+    """--model-max-threads: 0 (skip the model) or a thread count."""
+    if text.strip() == "0":
+        return 0
+    try:
+        return argtypes.threads(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (or 0 to skip the model)") from None
 
 
 def scaling_parser() -> argparse.ArgumentParser:
@@ -80,7 +86,8 @@ def scaling_parser() -> argparse.ArgumentParser:
                        + " (default: small, the study's size)")
     which.add_argument("--n", type=_positive, metavar="N",
                        help="about N particles instead of a named size: a roughly cubic bed, "
-                            "nx = nz = N^(1/3) (at least 4)")
+                            "nx = N^(1/3) rounded (at least 4) and nz = N / nx^2 rounded "
+                            "(at least 1)")
     scene.add_argument("--nx", type=_positive, help="columns per horizontal axis (with --nz; "
                        "overrides --size/--n)")
     scene.add_argument("--nz", type=_positive, help="layers (with --nx)")
@@ -167,6 +174,15 @@ def scaling_main(argv) -> int:
     say = _log(args.quiet)
     t0 = time.perf_counter()
     if args.from_json:
+        # what would change a measurement changes nothing in a re-report: say so
+        keep = {"from_json", "out", "no_plots", "quiet", "paper", "help"}
+        ignored = [act.option_strings[0] for act in p._actions
+                   if act.dest not in keep and act.option_strings
+                   and getattr(args, act.dest, act.default) != act.default]
+        if ignored:
+            p.error(f"--from-json re-reports a finished run and measures nothing: "
+                    f"{', '.join(ignored)} would have no effect; leave "
+                    f"{'it' if len(ignored) == 1 else 'them'} out")
         try:
             result = report.load(args.from_json)
         except ValueError as exc:

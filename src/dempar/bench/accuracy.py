@@ -913,6 +913,13 @@ def main(argv=None) -> int:
                      "(diameter + skin); raise --settle-nx or lower --skins")
     if cfg.determinism and 1.1 * cfg.det_nx < 3 * 1.3:
         parser.error("--det-nx must be at least 4 (3 cells of diameter + skin across the box)")
+    # one run or one thread count compares nothing, and would report "bitwise" for it
+    if cfg.determinism and cfg.det_repeats < 2:
+        parser.error(f"--det-repeats must be >= 2 (run to run compares two runs), got "
+                     f"{cfg.det_repeats}")
+    if cfg.determinism and len(set(cfg.det_threads)) < 2:
+        parser.error(f"--det-threads needs two thread counts or more to compare across "
+                     f"threads, got {','.join(map(str, cfg.det_threads))}")
 
     def log(msg):
         if not cfg.quiet:

@@ -445,6 +445,9 @@ def study_checks(seconds: dict[str, dict[int, float]], real: list[int]) -> list[
         ans = all(w == "multicolour" for w in winners.values())
         detail = "fastest of M1-M5 per thread count: " + ", ".join(
             f"T={t}: {lab(w)}" for t, w in winners.items())
+    elif ts:
+        ans, detail = None, ("M1-M5 not all measured (" + ", ".join(lab(m) for m in have)
+                             + " only)")
     else:
         ans, detail = None, "no thread count of 2 or more within the physical cores"
     checks.append({"id": "fastest_from_2_threads",

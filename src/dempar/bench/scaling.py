@@ -187,11 +187,18 @@ def cpu_snapshot() -> tuple[float, float | None, float]:
 
 
 def foreign_load(a, b) -> dict:
-    """CPU time other processes used between two snapshots (a shared machine's noise)."""
+    """CPU time other processes used between two snapshots (a shared machine's noise).
+
+    /proc/stat counts in clock ticks (10 ms) per CPU, so the machine's busy time is
+    known to one tick per CPU: that much is not counted as foreign (a 1 ms sample
+    read 53 "foreign cores" on a 2-CPU machine), and no more than every CPU can be.
+    """
     wall = b[0] - a[0]
     if a[1] is None or b[1] is None or wall <= 0:
         return {"wall_seconds": wall, "foreign_cpu_seconds": None, "foreign_cores": None}
-    foreign = max(0.0, (b[1] - a[1]) - (b[2] - a[2]))
+    cpus = os.cpu_count() or 1
+    foreign = (b[1] - a[1]) - (b[2] - a[2]) - cpus / os.sysconf("SC_CLK_TCK")
+    foreign = min(max(0.0, foreign), cpus * wall)
     return {"wall_seconds": wall, "machine_busy_cpu_seconds": b[1] - a[1],
             "own_cpu_seconds": b[2] - a[2], "foreign_cpu_seconds": foreign,
             "foreign_cores": foreign / wall}
