@@ -635,3 +635,10 @@ def test_foreign_load_allows_for_the_clock_tick(monkeypatch):
     busy = foreign_load((0.0, 100.0, 1.0), (1.0, 102.0, 1.5))["foreign_cores"]
     assert busy == pytest.approx(1.5 - 2 * tick)
     assert foreign_load((0.0, 100.0, 1.0), (0.5, 110.0, 1.0))["foreign_cores"] == 2.0
+
+
+def test_seconds_of_a_tiny_run_are_not_printed_as_zero():
+    """Table 3 of a 5-step run read 0.000 in every cell."""
+    assert report._fmt(0.000159) == "0.000159" and report._fmt(9.99e-05) == "9.99e-05"
+    assert report._fmt(2.5) == "2.500" and report._fmt(0.0) == "0.000"
+    assert report._fmt(1.234, "{:.1f}") == "1.2"

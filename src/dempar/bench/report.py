@@ -128,11 +128,18 @@ def thread_label(t: int, physical: int) -> str:
 # ---------------------------------------------------------------- formatting
 
 
-def _fmt(v, fmt: str = "{:.3f}") -> str:
+#: the seconds tables' format: milliseconds, and 3 significant digits below 0.1 s (a tiny
+#: run's rows all read 0.000 with a fixed 3 decimals)
+SECONDS = "seconds"
+
+
+def _fmt(v, fmt: str = SECONDS) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "—"
     if isinstance(v, str):
         return v
+    if fmt == SECONDS:
+        return f"{v:.3f}" if abs(v) >= 0.1 or v == 0 else f"{v:.3g}"
     return fmt.format(v)
 
 
@@ -156,7 +163,7 @@ CONTENDED_MARK = " !"
 
 
 def method_table(result, values: dict[str, dict[int, float]], methods=None, threads=None,
-                 fmt="{:.3f}", labels=None, mark=True) -> str:
+                 fmt=SECONDS, labels=None, mark=True) -> str:
     """Rows: thread counts (oversubscribed ones marked); columns: methods.
 
     With ``mark``, a cell whose row kept a contended sample gets `` !``.
