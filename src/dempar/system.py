@@ -712,10 +712,8 @@ class ParticleSystem:
         energy is conserved up to velocity Verlet's O(dt^2) error.  Gravity along a
         periodic axis has no potential (positions wrap): a ValueError.
         """
-        periodic = [a for a, ax in zip("xyz", self._box.axes) if isinstance(ax, Periodic)]
-        for a in periodic:
-            g = self._gravity["xyz".index(a)]
-            if g != 0.0:
+        for a, ax, g in zip("xyz", self._box.axes, self._gravity):
+            if isinstance(ax, Periodic) and g != 0.0:
                 raise ValueError(f"potential_energy: gravity has a component along the periodic "
                                  f"{a} axis ({g:g}), where the positions wrap and no potential "
                                  "exists; use elastic_energy() and kinetic_energy() there")
