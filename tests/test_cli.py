@@ -416,3 +416,18 @@ def test_cli_errors_are_value_errors(tmp_path):
     empty.mkdir()
     with pytest.raises(ValueError):
         cli.plot_run(empty)
+
+
+def test_the_first_frame_carries_the_first_forces(tmp_path):
+    """The step-0 frame's force column was all zeros: the frame was written before any
+    force evaluation.  Evaluating them leaves the run bit for bit as it was."""
+    from dempar.reference import forces
+
+    scene = small_scene(tmp_path, steps=20, vtk=10)
+    res = cli.run_scene(scene, out_dir=tmp_path / "o")
+    first = read_vtp(read_pvd(tmp_path / "o" / "small.pvd")[0][1])
+    ref, _ = forces(load_scene(scene).build())
+    assert np.abs(first["point_data"]["force"] - ref).max() < 1e-9
+    plain = cli.run_scene(scene, out_dir=tmp_path / "p", vtk_every=0)
+    assert np.array_equal(res.system.positions, plain.system.positions)
+    assert np.array_equal(res.system.velocities, plain.system.velocities)

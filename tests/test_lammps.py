@@ -177,3 +177,16 @@ def test_warmup_then_pre_no_matches_one_run(tmp_path):
     np.testing.assert_array_equal(split["positions"], whole["positions"])
     assert split["ke"] == whole["ke"]
     assert split["loop_seconds"] > 0 and split["ns_per_particle_step"] > 0
+
+
+def test_walls_friction_and_no_normal_damping_are_refused_for_lammps(tmp_path):
+    """LAMMPS's fix wall/gran hooke stops with 'Non-numeric atom coords' for gamma_n = 0
+    with friction (dempar runs it): refused with the way out instead of a LAMMPS error."""
+    scene = settle_scene(friction=0.5)
+    scene["gamma_n"] = 0.0
+    with pytest.raises(ValueError, match=r"gamma_n > 0 \(e.g. 1e-12\)"):
+        lammps.write_inputs(scene, tmp_path, 0, 1)
+    for gamma_n, friction, floor in ((1e-12, 0.5, 0.0), (0.0, 0.0, 0.0), (0.0, 0.5, None)):
+        scene.update(gamma_n=gamma_n, friction=friction)
+        scene["axes"] = scene["axes"][:2] + [{"kind": "walls", "lo": floor, "hi": None}]
+        lammps.write_inputs(scene, tmp_path / f"{gamma_n}-{friction}-{floor}", 0, 1)

@@ -239,12 +239,13 @@ def test_load_scene_missing_file(tmp_path):
 
 def test_an_impossible_random_fill_is_refused_at_once():
     """2,000 spheres of radius 0.5 in a 10^3 region (a volume fraction of 1.05) took
-    15 s of placement attempts before the error, 200,000 about 25 minutes."""
+    15 s of placement attempts before the error, 200,000 about 25 minutes (1.22 of the
+    room left by its walls)."""
     text = ('[particles]\nkind = "random"\ncount = 2000\nlo = [0.0, 0.0, 0.0]\n'
             'hi = [10.0, 10.0, 10.0]\nradius = 0.5\nmass = 1.0\n'
             '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 1\n')
     e = where(text)
-    assert "particles.count" in str(e) and "would fill 1.05" in str(e), str(e)
+    assert "particles.count" in str(e) and "would fill 1.22 of the room" in str(e), str(e)
     with pytest.raises(ValueError, match="box_length"):
         dempar.random_dense(20000, box_length=2.0)
 
@@ -277,3 +278,18 @@ def test_run_settings_refuse_unknown_keys():
     assert RunSettings.from_dict(good) == parse(BASE).settings
     with pytest.raises(ValueError, match="unknown keys bogus, setps; known: .*steps"):
         RunSettings.from_dict({**good, "setps": 10, "bogus": 1})
+
+
+def test_random_fill_counts_the_room_walls_leave():
+    """630 spheres of radius 0.5 in a walled 10^3 region (0.33 of its volume) passed the
+    up-front check and were refused after ~10 s of search: centres keep a radius from
+    each wall, and the search jams at ~0.32 of such a region."""
+    def scene(count, box):
+        return ('[particles]\nkind = "random"\ncount = %d\nlo = [0.0, 0.0, 0.0]\n'
+                'hi = [%s, %s, %s]\nradius = 0.5\nmass = 1.0\n'
+                '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[box]\n%s[run]\nsteps = 1\n'
+                % ((count,) + (box[0],) * 3 + (box[1],)))
+    e = where(scene(630, ("10.0", "")))
+    assert "particles.count" in str(e) and "would fill 0.385 of the room" in str(e), str(e)
+    periodic = "".join(f'{a} = {{ kind = "periodic", lo = 0.0, hi = 5.0 }}\n' for a in "xyz")
+    assert parse(scene(81, ("5.0", periodic))).n == 81          # 0.34 of a periodic box

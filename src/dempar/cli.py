@@ -324,6 +324,10 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     if not rows or rows[-1][0] != start:
         record()
     if settings.vtk_every and not any(int(e[0]) == start for e in vtk.entries):
+        if restart is None:
+            # a new system has evaluated no forces yet (a checkpoint carries its own); a
+            # query, so the run that follows is bit for bit the same
+            system.compute_forces(settings.method, settings.threads)
         vtk.add(start, system.time, system, radii, masses)
 
     chunk = _chunk(system.n)

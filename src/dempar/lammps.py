@@ -282,11 +282,20 @@ def _check_scene(scene: dict) -> dict:
         raise ValueError(f"scene gravity: expected 3 numbers, got {gravity!r}") from None
     if gravity.shape != (3,) or not np.isfinite(gravity).all():
         raise ValueError(f"scene gravity must be a finite 3-vector, got {scene.get('gravity')!r}")
+    gamma_n = _number("gamma_n", scene["gamma_n"], 0.0)
+    walled = any(ax["kind"] == "walls" and (ax.get("lo") is not None or ax.get("hi") is not None)
+                 for ax in axes)
+    if walled and friction > 0.0 and gamma_n == 0.0:
+        # measured with the PyPI wheel (22 Jul 2025): LAMMPS stops with "Non-numeric atom
+        # coords" within steps, where dempar runs the scene; gamma_n = 1e-12 runs in both
+        raise ValueError("LAMMPS's fix wall/gran hooke fails with gamma_n = 0 and friction > 0 "
+                         "(non-numeric coordinates within steps); give gamma_n > 0 (e.g. 1e-12) "
+                         "for a side-by-side run")
     return dict(
         positions=pos, velocities=per_atom("velocities", (n, 3)),
         omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
         kn=_number("kn", scene["kn"], 0.0, open_lo=True),
-        gamma_n=_number("gamma_n", scene["gamma_n"], 0.0), friction=friction,
+        gamma_n=gamma_n, friction=friction,
         gamma_t=gamma_t, gravity=gravity, dt=_number("dt", scene["dt"], 0.0, open_lo=True),
         skin=skin,
     )

@@ -516,8 +516,11 @@ def _lattice(t: _Table):
     return pos, np.full(len(pos), radius), None, None
 
 
-#: random sequential addition of equal spheres jams at a volume fraction of ~0.38
-RANDOM_FILL_LIMIT = 0.38
+#: the largest volume fraction a random group is placed at: random sequential addition
+#: of equal spheres jams near 0.38, and this search (batches of candidates, a bounded
+#: number of tries) reached 0.35 in seconds but not 0.36 in a periodic 10^3 box of
+#: radius-0.5 spheres
+RANDOM_FILL_LIMIT = 0.35
 
 
 def _random(t: _Table, box: Box):
@@ -547,12 +550,17 @@ def _random(t: _Table, box: Box):
     radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
     cell = 2.0 * rmax + gap
     ext = hi - lo
-    # refuse at once what sequential placement cannot reach (it would try for hours)
-    frac = 4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)) / math.prod(ext.tolist())
+    # refuse at once what sequential placement cannot reach (it would try for hours).  A
+    # wall keeps centres a radius away, so each walled axis loses half a diameter of room
+    # (a walled 10^3 box of radius-0.5 spheres jammed at 0.32 of its whole volume, 0.375
+    # of this one)
+    room = np.where(periodic, ext, ext - float(np.mean(radii)) - 0.5 * gap)
+    frac = 4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)) / math.prod(room.tolist())
     if frac > RANDOM_FILL_LIMIT:
-        raise t.err("count", f"{count} spheres would fill {frac:.3g} of the region's volume; "
-                    f"random sequential placement stops near {RANDOM_FILL_LIMIT} (and slows "
-                    "well before it): enlarge the region, place fewer spheres or use a lattice")
+        raise t.err("count", f"{count} spheres would fill {frac:.3g} of the room the region "
+                    f"gives them (less half a diameter per walled axis); random sequential "
+                    f"placement stops near {RANDOM_FILL_LIMIT} (and slows well before it): "
+                    "enlarge the region, place fewer spheres or use a lattice")
     # in floats first: a huge region's cell count overflows an int
     ncell_f = np.maximum(1.0, np.floor(ext / cell))
     csize = ext / ncell_f
@@ -574,7 +582,8 @@ def _random(t: _Table, box: Box):
         if batches > max_batches:
             raise t.err("count", f"placed only {placed} of {count} spheres in the region "
                         f"(random sequential placement jams near a volume fraction of "
-                        f"{RANDOM_FILL_LIMIT}); enlarge the region or use a lattice")
+                        f"{RANDOM_FILL_LIMIT} of the room the region gives); enlarge the "
+                        "region or use a lattice")
         r = radii[placed]
         margin = np.where(per, 0.0, r)
         c = lo + margin + rng.random((batch, 3)) * (ext - 2 * margin)
