@@ -213,6 +213,8 @@ def test_unknown_key_names_file_line_and_key():
     # an empty folder name passed parse and build and failed only at the run, unplaced
     ("[run]", '[output]\ndir = ""\n[run]', 21, "output.dir", "folder name"),
     ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
+    # a misspelt required key was 'missing', at the table's header, with no hint
+    ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of it"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):

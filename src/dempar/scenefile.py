@@ -64,7 +64,8 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
 
 ``steps_per_contact`` sets ``dt`` from the contact time of the stiffest contact
 (the smallest effective mass, half the lightest particle's), as
-:meth:`ParticleSystem.max_stable_dt` does; it must be at least 10.
+:meth:`ParticleSystem.max_stable_dt` does; it must be at least 10.  With neither
+``dt`` nor ``steps_per_contact`` the time step is ``t_c / 50``.
 
 Use :func:`load_scene` (a path) or :func:`parse_scene` (text); ``Scene.build()``
 makes the :class:`~dempar.system.ParticleSystem`, ``Scene.settings`` holds the run
@@ -357,7 +358,13 @@ class _Table:
         if name in self.data:
             return True
         if required:
-            raise self.err(None, missing or f"missing key '{name}'")
+            msg = missing or f"missing key '{name}'"
+            # a misspelt key ('cont' for 'count') is the usual cause: name it
+            near = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str)],
+                                             n=1)
+            if near:
+                raise self.err(near[0], f"{msg} (is '{near[0]}' a misspelling of it?)")
+            raise self.err(None, msg)
         return False
 
     def get(self, name: str, default=None):
