@@ -215,6 +215,7 @@ def test_unknown_key_names_file_line_and_key():
     ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
     # a misspelt required key was 'missing', at the table's header, with no hint
     ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of it"),
+    ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of it"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):

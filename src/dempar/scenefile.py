@@ -360,10 +360,11 @@ class _Table:
         if required:
             msg = missing or f"missing key '{name}'"
             # a misspelt key ('cont' for 'count') is the usual cause: name it
-            near = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str)],
-                                             n=1)
+            given = {k.lower(): k for k in self.data if isinstance(k, str) and k not in self.seen}
+            near = difflib.get_close_matches(name.lower(), list(given), n=1)
             if near:
-                raise self.err(near[0], f"{msg} (is '{near[0]}' a misspelling of it?)")
+                key = given[near[0]]
+                raise self.err(key, f"{msg} (is '{key}' a misspelling of it?)")
             raise self.err(None, msg)
         return False
 
