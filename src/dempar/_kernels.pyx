@@ -2905,7 +2905,7 @@ cdef class Engine:
         cdef int i, j, a
         cdef Py_ssize_t e
         cdef entry_t code
-        cdef double dx, dy, dz, rs, d, del1, del2, r
+        cdef double dx, dy, dz, rs, d, del1, del2, rsq, ov
         cdef double sq_pair = 0.0, sq_wall = 0.0
         cdef long long npair = 0, nwall = 0
         self._enter(True)
@@ -2919,11 +2919,11 @@ cdef class Engine:
                         dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
                         dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
                         rs = s.rad[i] + s.rad[j]
-                        r = dx*dx + dy*dy + dz*dz
-                        if r < rs * rs:
+                        rsq = dx*dx + dy*dy + dz*dz
+                        if rsq < rs * rs:
                             npair += 1
-                            r = rs - sqrt(r)
-                            sq_pair += r * r
+                            ov = rs - sqrt(rsq)
+                            sq_pair += ov * ov
                     for a in range(3):
                         if s.has_lo[a] or s.has_hi[a]:
                             del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
@@ -2931,8 +2931,8 @@ cdef class Engine:
                             d = del1 if del1 < del2 else del2
                             if d * d <= s.rad[i] * s.rad[i]:
                                 nwall += 1
-                                r = s.rad[i] - fabs(d)
-                                sq_wall += r * r
+                                ov = s.rad[i] - fabs(d)
+                                sq_wall += ov * ov
         finally:
             self.busy = 0
         return int(npair), int(nwall), sq_pair, sq_wall

@@ -107,6 +107,11 @@ class SceneError(ValueError):
         self.key = key
 
 
+def _is_folder_name(value) -> bool:
+    """What output.dir and a checkpoint's settings.out_dir may hold: a non-blank string."""
+    return isinstance(value, str) and bool(value.strip())
+
+
 @dataclass
 class RunSettings:
     """How to run a scene and what to write; plain data, stored in checkpoints."""
@@ -150,7 +155,7 @@ class RunSettings:
             new.method = step_method(new.method)
         except ValueError as exc:
             raise ValueError(f"settings.{exc}") from None
-        if not isinstance(new.out_dir, str) or not new.out_dir.strip():
+        if not _is_folder_name(new.out_dir):
             raise ValueError(f"settings.out_dir: expected a folder name, got {new.out_dir!r}")
         if not isinstance(new.plot, bool):
             raise ValueError(f"settings.plot: expected true or false, got {new.plot!r}")
@@ -878,7 +883,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
 
     out = top.table("output") or _Table(ctx, ("output",), {})
     out_dir = out.string("dir", f"out/{name}")
-    if not out_dir.strip():
+    if not _is_folder_name(out_dir):
         raise out.err("dir", f"expected a folder name, got {out_dir!r}")
     settings = RunSettings(
         name=name, steps=steps, method=method, threads=threads,

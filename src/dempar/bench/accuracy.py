@@ -835,7 +835,7 @@ def run(cfg, log=lambda msg: None) -> dict:
     try:
         from . import machine
         res["machine"] = machine.machine_info()
-        res["build"] = machine.build_info()
+        res["build"] = dempar.build_info()
         res["software"] = machine.software_info()
     except Exception as exc:  # the report is still useful without the machine block
         res["machine"] = {"error": repr(exc)}

@@ -13,8 +13,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dempar.build import build_info  # noqa: F401  (the bench JSON's "build" record)
-
 #: environment variables that change how the OpenMP runtime places and waits
 OMP_ENV = ("OMP_NUM_THREADS", "OMP_PROC_BIND", "OMP_PLACES", "OMP_WAIT_POLICY",
            "OMP_DYNAMIC", "GOMP_CPU_AFFINITY", "GOMP_SPINCOUNT", "KMP_AFFINITY",

@@ -128,7 +128,7 @@ def thread_label(t: int, physical: int) -> str:
 # ---------------------------------------------------------------- formatting
 
 
-#: the seconds tables' format: milliseconds, and 3 significant digits below 0.1 s (a tiny
+#: the seconds tables' format: 3 decimals, and 3 significant digits below 0.1 s (a tiny
 #: run's rows all read 0.000 with a fixed 3 decimals)
 SECONDS = "seconds"
 

@@ -662,7 +662,7 @@ def run_scaling(cfg: ScalingConfig) -> dict:
         "created": started.isoformat(timespec="seconds"),
         "command": None,  # filled in by the CLI
         "machine": info,
-        "build": machine.build_info(),
+        "build": dempar.build_info(),
         "software": machine.software_info(),
         "scene": scene_info(bed, cfg),
         "run": {"methods": list(cfg.methods), "threads": list(cfg.threads), "steps": steps,
