@@ -21,6 +21,7 @@ API = Path(__file__).resolve().parent / "api.md"
 SECTIONS = [
     ("dempar", "The particle system", [
         "ParticleSystem", "Box", "Periodic", "Walls", "ContactModel", "SimulationError",
+        "OverlapError",
         "METHODS", "method_name", "resolve_threads", "openmp_enabled", "openmp_version",
         "build_info"]),
     ("dempar.scenes", "Reference scenes", [

@@ -519,6 +519,27 @@ def test_tampered_state_is_refused(key, value, words):
         assert w in str(e.value)
 
 
+def test_overlaps_raise_one_public_error_that_names_the_pair():
+    """The constructor's overlap surfaced as the private class system._Overlap, the
+    setter's and from_state's as a bare ValueError, with no pair to read."""
+    with pytest.raises(dempar.OverlapError) as e:
+        make(positions=[[0.5, 0.5, 0.5], [0.52, 0.5, 0.5]])
+    assert e.value.particles == (0, 1) and e.value.depth == pytest.approx(0.98)
+    assert type(e.value).__module__ == "dempar.system" and isinstance(e.value, ValueError)
+    s = make()
+    before = s.get_state()
+    with pytest.raises(dempar.OverlapError, match="not changed") as e:
+        s.positions = [[0.5, 0.5, 0.5], [0.6, 0.5, 0.5]]
+    assert e.value.particles == (0, 1)
+    np.testing.assert_array_equal(s.positions, before["x"][np.argsort(before["ids"])])
+    state = make().get_state()
+    state["x0"] = state["x0"].copy()
+    state["x0"][1] = state["x0"][0] + 0.01
+    with pytest.raises(dempar.OverlapError, match="cannot be restored") as e:
+        ParticleSystem.from_state(state)
+    assert set(e.value.particles) == {0, 1}
+
+
 def test_state_outside_its_walls_is_refused():
     state = make().get_state()
     state["x"] = state["x"].copy()

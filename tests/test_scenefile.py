@@ -227,6 +227,19 @@ def test_bad_values_name_line_and_key(old, new, line, key, words):
         assert msg.startswith(f"scene.toml:{line}: "), msg
 
 
+def test_groups_that_overlap_name_each_sphere_by_its_group():
+    """Groups are placed independently; an overlap between them once named only the
+    concatenation's rows and the key 'particles'."""
+    second = BASE.replace("[particles]", "[[particles]]").replace(
+        "[contact]", '[[particles]]\nkind = "list"\npositions = [[0.55, 0.55, 0.6]]\n'
+        "radius = 0.5\nmass = 1.0\n\n[contact]")
+    err = where(second)
+    msg = str(err)
+    assert err.key == "particles[1]" and err.line == 11, msg
+    assert "particle 0 of particles[0] and particle 0 of particles[1]" in msg, msg
+    assert isinstance(err, ValueError)
+
+
 def test_missing_tables_and_bad_toml():
     assert "missing table [contact]" in str(where(BASE.replace("[contact]", "[contactx]")))
     e = where(BASE.replace("mass = 1.0", "mass = = 1.0"))

@@ -23,6 +23,7 @@ from .system import (
     METHODS,
     Box,
     ContactModel,
+    OverlapError,
     ParticleSystem,
     Periodic,
     SimulationError,
@@ -47,7 +48,7 @@ openmp_version = _kernels.openmp_version
 __version__ = "0.1.0"
 
 __all__ = [
-    "METHODS", "Box", "ContactModel", "ParticleSystem", "Periodic", "SimulationError",
+    "METHODS", "Box", "ContactModel", "OverlapError", "ParticleSystem", "Periodic", "SimulationError",
     "Walls", "SIZES", "build_info", "method_name", "openmp_enabled", "openmp_version", "random_dense",
     "resolve_threads", "settle", "__version__",
 ]

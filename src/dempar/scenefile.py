@@ -90,7 +90,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from .output import check_file_name
-from .system import Box, ContactModel, ParticleSystem, Periodic, Walls, _integer, step_method
+from .system import Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls, _integer, step_method
 from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
@@ -207,6 +207,12 @@ class Scene:
             if m:
                 key, index = self._group_of(int(m.group(1)))
                 msg += f" (particle {index} of {_dotted(key)})"
+            elif isinstance(exc, OverlapError):
+                # the rows are the concatenation's: say which group each came from, and
+                # point at the later group (its placement is what ran into the other)
+                pair = [self._group_of(k) for k in sorted(exc.particles)]
+                key = pair[-1][0]
+                msg += " (" + " and ".join(f"particle {i} of {_dotted(k)}" for k, i in pair) + ")"
             line = _line_in(self.key_lines, key)
             where = f"{self.path}:{line}" if line else self.path
             dotted = _dotted(key)

@@ -291,12 +291,17 @@ def _check_inside(name: str, box: "Box", x: np.ndarray) -> None:
                 raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is above the {axis} wall at {ax.hi}")
 
 
-class _Overlap(ValueError):
-    """Construction refused two centres closer than half the smaller radius allows."""
+class OverlapError(ValueError):
+    """Positions refused because two spheres overlap by more than half the smaller radius.
 
-    def __init__(self, message: str, pair: tuple[int, int], depth: float):
+    Raised by the constructor, the ``positions`` setter and :meth:`ParticleSystem.from_state`
+    before anything changes.  ``particles`` is the pair (caller ids), ``depth`` the overlap.
+    Such a pair is coincident or nearly so: no contact force pushes it apart the right way.
+    """
+
+    def __init__(self, message: str, particles: tuple[int, int], depth: float):
         super().__init__(message)
-        self.pair, self.depth = pair, depth
+        self.particles, self.depth = particles, depth
 
 
 def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
@@ -477,7 +482,7 @@ class ParticleSystem:
             contact.tangential_damping, g, dt, self._skin)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
-            raise _Overlap(
+            raise OverlapError(
                 f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
                 "smaller radius (coincident or nearly coincident centres)", (a, b), val)
         self._forces_valid = False
@@ -574,8 +579,9 @@ class ParticleSystem:
             raise
         if code == _kernels.ERR_OVERLAP:
             self._restore(before, counters)
-            raise ValueError(f"positions: particles {a} and {b} overlap by {val:.4g}, more than "
-                             "half the smaller radius; the positions were not changed")
+            raise OverlapError(f"positions: particles {a} and {b} overlap by {val:.4g}, more "
+                               "than half the smaller radius; the positions were not changed",
+                               (a, b), val)
         self._forces_valid, self._failure = False, None
 
     def _restore(self, state: dict, counters: tuple) -> None:
@@ -957,12 +963,12 @@ class ParticleSystem:
                       angular_velocities=state.get("omega") if contact.has_friction else None,
                       box=Box(*axes), contact=contact, gravity=state["gravity"],
                       dt=dt, skin=field("skin", 1))
-        except _Overlap as exc:
-            a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.pair)
-            raise ValueError(f"state x0: particles {a} and {b} overlap by {exc.depth:.4g}, more "
-                             "than half the smaller radius: what a failed step (a "
-                             "SimulationError 'overlap') leaves, and it cannot be restored; "
-                             "use a state from before the failure") from None
+        except OverlapError as exc:
+            a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.particles)
+            raise OverlapError(f"state x0: particles {a} and {b} overlap by {exc.depth:.4g}, "
+                               "more than half the smaller radius: what a failed step (a "
+                               "SimulationError 'overlap') leaves, and it cannot be restored; "
+                               "use a state from before the failure", (a, b), exc.depth) from None
         if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
