@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -24,3 +26,18 @@ def dense_walled():
 def max_rel_err(a, b):
     scale = max(np.abs(b).max(), 1e-300)
     return np.abs(a - b).max() / scale
+
+
+def resealed(path, dest, change):
+    """A copy of checkpoint ``path`` with ``change(meta, arrays)`` applied and the
+    checksum recomputed: what a tool that rewrites checkpoints could leave."""
+    from dempar.output import _digest
+
+    arrays = {k: v for k, v in np.load(path).items()}
+    meta = json.loads(arrays["meta"].tobytes())
+    change(meta, arrays)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    arrays.pop("checksum")
+    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
+    np.savez(dest, **arrays)
+    return dest

@@ -270,7 +270,7 @@ def test_static_column_overlaps(k):
     """k unit spheres stacked on the floor: contact i from the top carries i m g.
 
     Started exactly touching; after 60,000 steps (dt = 1e-3) every overlap is
-    within 1e-8 relative of i m g / kn (observed 3e-11), and the error fell by
+    within 1e-8 relative of i m g / kn (observed 3.3e-13 and 7.8e-13), and the error fell by
     more than 1e4 from its value at t = 12.
     """
     m, g = 1.0, 1.0

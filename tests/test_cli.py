@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import dempar
+from conftest import resealed
 from dempar import cli, lammps
 from dempar.output import CheckpointError, load_checkpoint, read_pvd, read_series, read_vtp
 from dempar.scenefile import load_scene
@@ -294,7 +295,10 @@ def test_restart_of_a_checkpoint_without_or_with_bad_settings(tmp_path, capsys):
                             (dict(name="../x", steps=10), "settings.name"),
                             (dict(name="a", steps="30"), "settings.steps"),
                             (dict(name="a", steps=10, method="unprotected"), "settings.method")):
-        ck = save_checkpoint(tmp_path / "c.npz", s, settings=settings)
+        # save_checkpoint refuses these now: a tool that rewrites checkpoints could leave them
+        good = save_checkpoint(tmp_path / "g.npz", s, settings=dict(name="a", steps=10))
+        ck = resealed(good, tmp_path / "c.npz",
+                      lambda meta, arrays, new=settings: meta.update(settings=new))
         assert cli.main(["run", "--restart", str(ck)]) == 2
         assert words in capsys.readouterr().err
         assert not (tmp_path / "series.csv").exists()
@@ -393,6 +397,20 @@ def test_threads_auto_on_the_command_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["run", str(scene), "--threads", "many", "--out", str(out)])
     assert e.value.code == 2 and "integer or auto, got 'many'" in capsys.readouterr().err
+
+
+def test_a_bad_omp_num_threads_stops_before_an_earlier_run_is_overwritten(tmp_path, capsys,
+                                                                         monkeypatch):
+    """With --threads auto, OMP_NUM_THREADS=0 was read at the first step: the series of
+    the finished run in that folder had already been cut to its first row."""
+    scene = small_scene(tmp_path, steps=5, vtk=0, threads=1)
+    out = tmp_path / "o"
+    assert cli.main(["run", str(scene), "--out", str(out), "-q"]) == 0
+    series = (out / "series.csv").read_text()
+    monkeypatch.setenv("OMP_NUM_THREADS", "0")
+    assert cli.main(["run", str(scene), "--threads", "auto", "--out", str(out), "-q"]) == 2
+    assert "OMP_NUM_THREADS" in capsys.readouterr().err
+    assert (out / "series.csv").read_text() == series
 
 
 def test_top_level_help_names_the_commands(capsys):

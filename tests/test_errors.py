@@ -233,7 +233,7 @@ def test_model_costs_are_checked(cost, name):
 
 def test_escape_through_wall_reports_step_and_particle():
     # a fast particle tunnels through the floor in one step
-    s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]], velocities=[[0, 0, -400.0], [0, 0, 0]],
+    s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]], velocities=[[0, 0, -900.0], [0, 0, 0]],
              box=Box(z=Walls(lo=0.0)), gravity=(0, 0, 0))
     with pytest.raises(SimulationError) as e:
         s.step(100)
@@ -282,11 +282,13 @@ def test_escape_during_a_rebuild_is_reported_cleanly(method):
     """A particle that crosses a wall in the step that rebuilds the lists once left the
     sort undone on a new grid, and the list build read past the cell table."""
     _survives(f"""
-import dempar, pytest
-for k in (100, 2000, 5000):
+import dempar, numpy as np, pytest
+s = dempar.settle(size="small")
+floor = np.flatnonzero(s.positions[:, 2] < 0.7)       # a drift of under a diameter
+for k in floor[[0, len(floor) // 2, -1]]:
     s = dempar.settle(size="small")
     v = s.velocities.copy()
-    v[k] = [0.0, 0.0, -(s.positions[k, 2] + 0.6) / s.dt]
+    v[k] = [0.0, 0.0, -(s.positions[k, 2] + 0.3) / s.dt]
     s.velocities = v
     with pytest.raises(dempar.SimulationError, match="crossed the z wall"):
         s.step(3, "{method}", 2)
@@ -399,11 +401,14 @@ def test_periodic_coordinates_far_outside_the_box_are_wrapped():
     assert s.contacts() == 1
     f = s.compute_forces("private", 2)
     assert np.allclose(f, dempar.reference.forces(s)[0], rtol=1e-9, atol=0) and f[0, 0] < 0
-    # 9 length units in one step (dt 1e-3) against a box of 8
+    # 9 length units in one step (dt 1e-3) against a box of 8: refused as too fast
+    # (more than a diameter a step), and still wrapped into the box
     s = ParticleSystem([[1.0, 1, 1], [5, 5, 5]], [0.5, 0.5], [1, 1], [[-9000.0, 0, 0], [0, 0, 0]],
                        box=box, contact=C, dt=1e-3)
-    s.step(3)
-    assert s.positions[0, 0] == pytest.approx((1.0 - 27.0) % L)
+    with pytest.raises(SimulationError) as e:
+        s.step(3)
+    assert e.value.reason == "too fast" and e.value.step == 1
+    assert s.positions[0, 0] == pytest.approx((1.0 - 9.0) % L)
 
 
 def test_positions_on_a_periodic_axis_stay_below_hi():
@@ -612,7 +617,7 @@ def test_a_failed_system_is_not_stepped_on():
     """Retrying carried an escaped sphere further beyond its wall each call (z = -9.4,
     -19.4, ...), and after an overlap the two spheres passed through each other."""
     s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]],
-             velocities=[[0, 0, -1e4], [0, 0, 0]], gravity=(0, 0, 0))
+             velocities=[[0, 0, -900.0], [0, 0, 0]], gravity=(0, 0, 0))
     with pytest.raises(SimulationError):
         s.step(5)
     x, done = s.positions, s.steps_done
@@ -729,3 +734,162 @@ def test_take_state_refuses_none_and_keeps_both_engines_usable():
     eng.take_state(other)
     s.step(5)
     assert s.steps_done == 8 and s.velocities[0, 0] > 0
+
+
+@pytest.mark.parametrize("method", ["private", "multicolour", "critical"])
+def test_an_escape_names_its_particle_when_the_same_step_reorders(method):
+    """The escape is found by the drift, before that step's rebuild reorders the rows;
+    the report kept the old row and named whichever sphere took it (35 of 40 here)."""
+    rng = np.random.default_rng(1)
+    g = np.stack(np.meshgrid(np.arange(6) * 1.5 + 0.75, np.arange(6) * 1.5 + 0.75,
+                             np.arange(4) * 1.5 + 0.6, indexing="ij"), -1).reshape(-1, 3)
+    box = Box(Periodic(0, 9), Periodic(0, 9), Walls(0.0, None))
+    for _ in range(10):
+        k = int(rng.integers(36)) * 4                        # a sphere of the lowest layer
+        v = rng.normal(size=g.shape) * 0.1
+        v[k] = (rng.uniform(-450, 450), rng.uniform(-450, 450), -700.0)   # under 1 a step
+        s = ParticleSystem(g, 0.5, 1.0, v, box=box, contact=C, dt=1e-3, skin=0.05)
+        with pytest.raises(SimulationError) as e:
+            s.step(5, method, 2)
+        assert e.value.reason == "escaped" and e.value.particles == (k,), str(e.value)
+        assert s.positions[k, 2] < 0
+
+
+def test_spheres_that_would_pass_through_each_other_stop_the_run():
+    """1.2 apart at +-300 with dt 4.5e-3 they swapped sides between two contact tests
+    and flew on at full speed, with no error."""
+    s = ParticleSystem([[0, 0, 0.6], [0, 0, -0.6]], 0.5, 1.0, [[0, 0, -300.0], [0, 0, 300.0]],
+                       contact=ContactModel(2000.0, 1.0), dt=4.5e-3)
+    with pytest.raises(SimulationError, match="moved 1.35 in one step") as e:
+        s.step(2)
+    assert e.value.reason == "too fast" and e.value.step == 1
+    # a drift just under the smallest diameter (radii 0.5 and 0.3) is stepped
+    s = ParticleSystem([[0, 0, 0.0], [5, 0, 0]], [0.5, 0.3], 1.0, [[0.59 / 1e-3, 0, 0], [0, 0, 0]],
+                       contact=C, dt=1e-3)
+    s.step(1)
+    with pytest.raises(SimulationError, match="smallest diameter 0.6"):
+        s.velocities = [[0.61 / 1e-3, 0, 0], [0, 0, 0]]
+        s.step(1)
+
+
+def test_a_wall_overlap_deeper_than_half_a_radius_is_refused_and_stops_a_run():
+    """A centre on the wall was accepted and got no force (its normal is undefined),
+    and a sphere driven into a wall reached 92% of its radius unremarked, while a
+    pair stops at half the smaller radius."""
+    floor = Box(z=Walls(0.0, None))
+    for z in (0.0, 0.2, 0.2499):
+        with pytest.raises(ValueError, match="less than half its radius"):
+            ParticleSystem([[0, 0, z]], 0.5, 1.0, box=floor, contact=C, dt=1e-3)
+    ParticleSystem([[0, 0, 0.25]], 0.5, 1.0, box=floor, contact=C, dt=1e-3)
+    s = make()
+    with pytest.raises(ValueError, match="less than half its radius"):
+        s.positions = [[0.5, 0.5, 0.1], [1.6, 0.5, 0.5]]
+    s = ParticleSystem([[0, 0, 0.45]], 0.5, 1.0, [[0, 0, -40.0]], box=floor, contact=C, dt=1e-3)
+    with pytest.raises(SimulationError, match="overlaps the z wall") as e:
+        s.step(100)
+    assert e.value.reason == "wall overlap" and e.value.particles == (0,)
+    assert s.positions[0, 2] < 0.25
+    with pytest.raises(ValueError, match="wall overlap"):
+        ParticleSystem.from_state(s._state())
+
+
+def test_a_coordinate_that_would_overflow_stops_the_run():
+    """Near the top of the double range a step made a position infinite, and stepping
+    went on with inf positions (copies and checkpoints then failed).  A drift of at
+    most a diameter (<= 2e75) cannot carry a coordinate past 1e300 any more."""
+    with pytest.warns(RuntimeWarning, match="coordinates reach"):
+        s = ParticleSystem([[9.9e299, 0, 0], [0, 0, 0]], 0.5, 1.0, [[9e299, 0, 0], [0, 0, 0]],
+                           contact=C, dt=5e-3)
+    with pytest.raises(SimulationError, match="moved 4.5e[+]297 in one step") as e:
+        s.step(5)
+    assert e.value.reason == "too fast" and e.value.particles == (0,)
+    for kw in (dict(positions=[[1.7e308, 0, 0], [0, 0, 0]]),
+               dict(velocities=[[0, 0, 0], [0, 0, -1e300]])):
+        with pytest.raises(ValueError, match=r"beyond \+-1e300"):
+            ParticleSystem(**{"positions": [[0, 0, 0], [3, 0, 0]], "radii": 0.5, "masses": 1.0,
+                              "contact": C, "dt": 1e-3, **kw})
+
+
+@pytest.mark.parametrize("value, words", [
+    ("0.5", "strings"), (["1", "1"], "strings"), (np.array([b"1", b"1"]), "bytes"),
+    (np.array([True, 1.0], dtype=object), "booleans or strings"),
+    (np.array(["2020-01-01", "2020-01-02"], dtype="M8[s]"), "dates"),
+    (np.array([1, 2], dtype="m8[s]"), "time spans"),
+])
+def test_arrays_of_non_numbers_are_refused(value, words):
+    """numpy read "0.5" as 0.5, a date as its seconds and True as 1.0, without a word."""
+    with pytest.raises(ValueError, match=f"radii: expected real numbers, got {words}"):
+        make(radii=value)
+    s = make()
+    with pytest.raises(ValueError, match="expected real numbers"):
+        s.velocities = np.array([["1", "0", "0"], ["0", "0", "0"]])
+
+
+def test_an_engine_that_was_never_built_or_is_built_twice_is_refused():
+    """Engine.__new__(Engine) gave an engine of NULL arrays: run, rebuild and take_state
+    segfaulted; a second __init__ leaked one state and mixed it with the other."""
+    s = make()
+    E = type(s.engine)
+    _survives("""
+import dempar, numpy as np, pytest
+s = dempar.ParticleSystem([[0.5, 0.5, 0.5], [1.6, 0.5, 0.5]], 0.5, 1.0,
+                          contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+E = type(s.engine)
+for call in (lambda e: e.run(1, 4, 1), lambda e: e.compute_forces(4, 1), lambda e: e.rebuild(1),
+             lambda e: e.private_bands(2), lambda e: e.set_positions(np.zeros((0, 3))),
+             lambda e: s.engine.take_state(e)):
+    with pytest.raises(RuntimeError, match="not built"):
+        call(E.__new__(E))
+s.step(2)
+""")
+    with pytest.raises(RuntimeError, match="already built"):
+        s.engine.__init__(np.zeros((1, 3)), np.zeros((1, 3)), np.full(1, 0.5), np.ones(1), None,
+                          (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0),
+                          1.0, 1.0, 0.0, 0.0, (0, 0, 0), 1e-3, 0.1)
+    assert s.n == 2 and s.engine.n == 2
+    s.step(2)
+
+
+def test_a_refused_positions_set_after_a_failed_step_changes_nothing():
+    """The rollback rebuilt the old state with from_state, which refuses a failed
+    step's state: the refused (overlapping) positions stayed, under another message."""
+    s = make(positions=[[0.5, 0.5, 0.6], [3.0, 0.5, 0.6]], velocities=[[0, 0, -900.0], [0, 0, 0]])
+    with pytest.raises(SimulationError):
+        s.step(5)
+    before = s._state()
+    with pytest.raises(dempar.OverlapError, match="particles 0 and 1 .* not changed"):
+        s.positions = [[0.5, 0.5, 0.6], [0.6, 0.5, 0.6]]
+    after = s._state()
+    for k in before:
+        np.testing.assert_equal(after[k], before[k])
+    with pytest.raises(SimulationError, match="not stepped"):
+        s.step(1)
+    s.positions = [[0.5, 0.5, 0.6], [3.0, 0.5, 0.6]]
+    s.velocities = np.zeros((2, 3))
+    s.step(3)
+
+
+def test_a_refused_positions_set_keeps_the_forces_on_show():
+    """compute_forces's result was replaced by the last step's forces (which differ:
+    their dashpot saw half-step velocities)."""
+    s = make(positions=[[0.5, 0.5, 0.5], [1.4, 0.5, 0.5]], velocities=[[1.0, 0, 0], [0, 0, 0]])
+    s.step(3)
+    stepped = s.forces
+    shown = s.compute_forces().copy()
+    assert not np.array_equal(shown, stepped)
+    with pytest.raises(dempar.OverlapError):
+        s.positions = [[0.5, 0.5, 0.5], [0.6, 0.5, 0.5]]
+    assert np.array_equal(s.forces, shown)
+
+
+def test_step_counts_beyond_2_to_the_53_survive_a_copy():
+    """from_state read the count through a float: 2**53 + 1 came back as 2**53."""
+    import pickle
+    s = make()
+    s.engine.set_steps_total(2**60 + 12345)
+    assert pickle.loads(pickle.dumps(s)).steps_done == 2**60 + 12345
+    assert s.copy().steps_done == 2**60 + 12345
+    st = s.get_state()
+    st["steps"] = np.int64(2**62)
+    with pytest.raises(ValueError, match=r"0..2\*\*62 - 1, got 4611686018427387904"):
+        ParticleSystem.from_state(st)

@@ -533,9 +533,9 @@ def long_settle(nx, nz, steps, every):
 def test_long_run_ends_at_rest():
     """100,000 steps of settle nx=10, nz=5 (500 spheres, ~3 s at 1 thread).
 
-    Observed: mechanical energy 1374.9 -> 850.5088, never rising between the 5,000-step
-    checkpoints; kinetic energy at the end 2.8e-5 (5.5e-8 per sphere, from 452 at
-    its peak); mean height 1.6965.
+    Observed at aef203e: mechanical energy 1374.94 -> 878.78, never rising between the
+    5,000-step checkpoints; kinetic energy at the end 8.5e-7 (1.7e-9 per sphere);
+    mean height 1.754.
     """
     s, e = long_settle(10, 5, 100_000, 5_000)
     assert s.kinetic_energy() / s.n < 1e-6

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import dempar
+from conftest import resealed
 from dempar.output import (CheckpointError, VTKSeries, atomic_write, load_checkpoint, read_pvd,
                            read_series, read_vtp, save_checkpoint, write_pvd, write_series,
                            write_vtp)
@@ -294,21 +295,6 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
         dempar.ParticleSystem.from_state(overlap._state())
 
 
-def _resealed(path, dest, change):
-    """A copy of checkpoint ``path`` with ``change(meta, arrays)`` applied and the
-    checksum recomputed: what a tool that rewrites checkpoints could leave."""
-    from dempar.output import _digest
-
-    arrays = {k: v for k, v in np.load(path).items()}
-    meta = json.loads(arrays["meta"].tobytes())
-    change(meta, arrays)
-    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    arrays.pop("checksum")
-    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
-    np.savez(dest, **arrays)
-    return dest
-
-
 @pytest.mark.parametrize("change, words", [
     (lambda m, a: m.update(frames=5), ["frames", "[step, time, file]"]),
     (lambda m, a: m.update(frames=[[10]]), ["frames"]),
@@ -317,14 +303,47 @@ def _resealed(path, dest, change):
     (lambda m, a: m.update(scene_text=3), ["scene_text"]),
     (lambda m, a: a.update(series=np.arange(6.0)), ["series", "rows of 6"]),
     (lambda m, a: a.update(series=np.array(["a"])), ["series", "numbers"]),
+    # a restart wrote these into its .pvd, pointing ParaView anywhere
+    (lambda m, a: m.update(frames=[[0, 0.0, "/etc/passwd"]]), ["frames", "inside the output"]),
+    (lambda m, a: m.update(frames=[[0, 0.0, "../x.vtp"]]), ["frames", "inside the output"]),
+    # "version 1 is not supported (this dempar reads version 1)"
+    (lambda m, a: m.update(version="1"), ["version '1' is not supported"]),
 ])
 def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, change, words):
     """The metadata a restart reads was trusted: tracebacks (TypeError, IndexError,
     AttributeError) instead of a CheckpointError naming the field."""
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
                            series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]])
-    bad = _resealed(path, tmp_path / "bad.npz", change)
+    bad = resealed(path, tmp_path / "bad.npz", change)
     with pytest.raises(CheckpointError) as e:
         load_checkpoint(bad)
     for w in words:
         assert w in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(settings=[1, 2]), "settings: expected a table"),
+    (dict(frames=[[1]]), "frames"),
+    (dict(frames=[[0, 0.0, "/etc/passwd"]]), "inside the output folder"),
+    (dict(scene_text=5), "scene_text"),
+    (dict(settings={"name": "../x", "steps": 10}), "settings.name"),
+    (dict(settings={"name": "a", "steps": -1}), "settings.steps"),
+])
+def test_save_checkpoint_refuses_what_a_restart_would(tmp_path, bed, kw, words):
+    """These were written, and load_checkpoint or the restart refused the file later."""
+    with pytest.raises(ValueError, match=words):
+        save_checkpoint(tmp_path / "c.npz", bed, **kw)
+    assert not (tmp_path / "c.npz").exists()
+
+
+def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
+    """json's RecursionError came out of load_checkpoint as a traceback."""
+    from dempar.output import _digest
+
+    path = save_checkpoint(tmp_path / "ck.npz", bed)
+    arrays = {k: v for k, v in np.load(path).items() if k != "checksum"}
+    arrays["meta"] = np.frombuffer(b'{"a": ' + b"[" * 100000 + b"]" * 100000 + b"}", dtype=np.uint8)
+    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "deep.npz", **arrays)
+    with pytest.raises(CheckpointError, match="unreadable metadata: RecursionError"):
+        load_checkpoint(tmp_path / "deep.npz")

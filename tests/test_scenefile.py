@@ -217,6 +217,8 @@ def test_unknown_key_names_file_line_and_key():
     ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of it"),
     ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of it"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
+    # accepted, while a duration and a checkpoint cap the count at 2**62
+    ("steps = 20", "steps = 9223372036854775807", 22, "run.steps", "2**62 steps or more"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
     assert old in BASE

@@ -18,7 +18,8 @@ def _grid_scene(ncells, periodic, seed=0, per_cell=3):
     edge = 2 * r + skin
     L = edge * np.array(ncells) + 1e-9
     n = int(per_cell * np.prod(ncells))
-    pos = rng.uniform(0.05, 1.0, size=(n, 3)) * (L - 0.1)
+    # centres at least half a radius from a wall (the deepest wall overlap allowed)
+    pos = 0.25 + rng.uniform(0.0, 1.0, size=(n, 3)) * (L - 0.5)
     # thin out overlaps above 40% of the radius (distance 0.8 = 40% overlap) so the scene is legal
     keep = []
     for k in range(n):

@@ -52,7 +52,7 @@ angular arrays and its pair loop contains no tangential terms.
 
 cimport cython
 from cython.parallel cimport parallel, prange
-from libc.math cimport sqrt, fabs, floor, fmin, INFINITY
+from libc.math cimport sqrt, fabs, floor, fmin, fmax, INFINITY
 from libc.stdlib cimport malloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
@@ -110,6 +110,8 @@ ERR_ESCAPED = 2
 ERR_NONFINITE = 3
 ERR_NOMEM = 4
 ERR_LISTSIZE = 5
+ERR_FAST = 6
+ERR_WALL = 7
 
 cdef enum:
     E_NONE = 0
@@ -118,6 +120,8 @@ cdef enum:
     E_NONFINITE = 3
     E_NOMEM = 4
     E_LISTSIZE = 5
+    E_FAST = 6       # a sphere moved more than the smallest diameter in one drift
+    E_WALL = 7       # a sphere overlaps a wall by more than half its radius
 
 ctypedef uint32_t entry_t   # (j << 5) | image-shift code (0..26)
 
@@ -192,6 +196,7 @@ cdef struct State:
     # in the force phase, tbusy[8 t + 1] in the per-particle phases (a line each)
     double tbusy[8 * MAX_TEAM]
     double skin
+    double dmin          # smallest diameter (inf for no particles)
     double edge          # minimum cell edge: largest contact distance + skin
     double max_cells     # cap on cell count for open axes
     # cell grid
@@ -306,8 +311,15 @@ cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
 
 
 cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept nogil:
+    """Report an error found at internal row a (and row b for an overlap).
+
+    The rows are named by caller id at once: a rebuild later in the same step
+    reorders them (an escape found by the drift named the wrong particle).
+    """
+    cdef int ia = <int>st.ids[a] if 0 <= a < st.n else a
+    cdef int ib = (<int>st.ids[b] if 0 <= b < st.n else b) if code == E_OVERLAP else b
     # several threads may detect errors at once; the first report is kept whole
-    dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, a, b, val)
+    dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, ia, ib, val)
 
 
 cdef void balanced_chunks(const int* off, int stride, const int* extra, double wextra, int n,
@@ -1078,7 +1090,12 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
     cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
     cdef double lim = 0.25 * st.skin * st.skin
+    # a drift of at most the smallest diameter per sphere cannot carry two spheres
+    # through each other head-on between two steps' contact tests (that needs a
+    # relative drift of 2 (r_i + r_j) >= 2 dmin), nor would it go unnoticed
+    cdef double fast2 = (st.dmin / dt) * (st.dmin / dt)
     cdef double dtfm0, dti0
+    cdef int fast = 0
     cdef double* x = st.x
     cdef double* v = st.v
     cdef double* om = st.om
@@ -1111,6 +1128,14 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
                 tq[k] = 0.0
         for i in range(b0, b1):
             moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
+            fast |= v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2
+        if fast:
+            # rare: name the particle
+            for i in range(b0, b1):
+                if v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2:
+                    set_err(st, E_FAST, <int>i, 0, dt * norm3(v + 3 * i))
+                    break
+            fast = 0
         for w in range(st.nwall):
             a = st.wall_axis[w]
             wlo = st.lo[a] if st.has_lo[a] else -INFINITY
@@ -1172,8 +1197,14 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 del1 = st.x[3*i+a] - wlo if haslo else 1e300
                 del2 = whi - st.x[3*i+a] if hashi else 1e300
                 d = del1 if del1 < del2 else -del2
-                if d*d > r*r or d == 0.0:
+                if d*d > r*r:
                     continue
+                if d*d < 0.25*r*r:
+                    # deeper than half the radius, as a pair's overlap test; at d = 0
+                    # the wall's normal is undefined (and the force left out)
+                    set_err(st, E_WALL, <int>i, a, r - fabs(d))
+                    if d == 0.0:
+                        continue
                 # the wall is a body of infinite mass at rest: m_eff = m, no spin
                 m = m0 if uniform else st.mass[i]
                 vi = st.v + 3 * i
@@ -1244,6 +1275,14 @@ cdef inline int final_kick(model_t* tag, State* st, Py_ssize_t b0, Py_ssize_t b1
             om[k] += dti * tq[k]
             bad = bad if fabs(om[k]) < 1e300 else 1.0
     return bad != 0.0
+
+
+cdef inline double norm3(const double* a) noexcept nogil:
+    """|a[0:3]| without overflow of the squares (a speed of 1e200 is reported as such)."""
+    cdef double s = fmax(fabs(a[0]), fmax(fabs(a[1]), fabs(a[2])))
+    if s == 0.0 or s != s:
+        return s
+    return s * sqrt((a[0] / s) * (a[0] / s) + (a[1] / s) * (a[1] / s) + (a[2] / s) * (a[2] / s))
 
 
 cdef inline bint not_finite3(const double* a) noexcept nogil:
@@ -1754,7 +1793,13 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
     # wrap periodic coordinates (only here, so list image codes stay valid between builds)
     for i in range(lo, hi):
         for a in range(3):
-            if st.periodic[a]:
+            if not fabs(st.x[3*i+a]) < 1e300:
+                # a backstop: the drift's test keeps a step's move under the smallest
+                # diameter (<= 2e75), which cannot carry a coordinate this far; a move
+                # that far would trigger this rebuild.  Left out of the extent, so the
+                # grid stays finite
+                set_err(st, E_NONFINITE, <int>i, 1 + a, st.x[3*i+a])
+            elif st.periodic[a]:
                 if st.x[3*i+a] < st.lo[a]:
                     st.x[3*i+a] += st.L[a]
                 if st.x[3*i+a] >= st.hi[a]:
@@ -2478,6 +2523,12 @@ def _int_arg(name, value):
     return int(value)
 
 
+def _within(a) -> bool:
+    """Whether every value is finite and within +-1e300, the bound beyond which the
+    kernels take a velocity or position as lost (a NaN is outside too)."""
+    return bool((np.abs(np.asarray(a)) < 1e300).all())
+
+
 cdef class Engine:
     """Owner of the compiled state; use it through :class:`dempar.ParticleSystem`.
 
@@ -2490,6 +2541,9 @@ cdef class Engine:
     # steps done by run() since construction (or as set): counted here, where no
     # KeyboardInterrupt can fall between a run's return and the count
     cdef readonly long long steps_total
+    # set once __init__ has built the state: Engine.__new__(Engine) gives an engine
+    # whose arrays are NULL, and a second __init__ would leak and mix two states
+    cdef bint ready
 
     def __cinit__(self):
         memset(&self.st, 0, sizeof(State))
@@ -2525,6 +2579,8 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
         cdef double edge
+        if self.ready:
+            raise RuntimeError("Engine: already built; make a new one (or use ParticleSystem)")
         # the kernels' invariants; ParticleSystem checks them first, with its own messages
         periodic, has_lo, has_hi, lo, hi, gravity = (
             tuple(q) for q in (periodic, has_lo, has_hi, lo, hi, gravity))
@@ -2533,8 +2589,8 @@ cdef class Engine:
                 or any(len(q) != 3 for q in (periodic, has_lo, has_hi, lo, hi, gravity))):
             raise ValueError("Engine: x, v must be (n, 3), radius and mass (n,); periodic, "
                              "has_lo, has_hi, lo, hi and gravity 3 long")
-        if not (np.isfinite(x).all() and np.isfinite(v).all()):
-            raise ValueError("Engine: positions and velocities must be finite")
+        if not (_within(x) and _within(v)):
+            raise ValueError("Engine: positions and velocities must be finite, within +-1e300")
         if not ((np.asarray(radius) > 0).all() and (np.asarray(mass) > 0).all()
                 and np.isfinite(radius).all() and np.isfinite(mass).all()):
             raise ValueError("Engine: radii and masses must be finite and > 0")
@@ -2553,7 +2609,7 @@ cdef class Engine:
             if has_lo[a] and has_hi[a] and not hi[a] > lo[a]:
                 raise ValueError(f"Engine: axis {a}: walls need hi > lo")
         if friction > 0.0 and (omega is None or np.shape(omega) != (n, 3)
-                               or not np.isfinite(omega).all()):
+                               or not _within(omega)):
             raise ValueError("Engine: a frictional system needs finite angular velocities, (n, 3)")
         cdef double[:, ::1] om
         cdef Py_ssize_t m
@@ -2575,6 +2631,7 @@ cdef class Engine:
                 s.wall_axis[s.nwall] = a
                 s.nwall += 1
         s.edge = edge
+        s.dmin = 2.0 * float(np.min(radius)) if n else INFINITY
         s.max_cells = 8.0 * n + 4096
         m = max(n, 1)
         s.x = <double*>malloc(3 * m * sizeof(double))
@@ -2632,6 +2689,7 @@ cdef class Engine:
         s.full_version = -1
         with nogil:
             rebuild(s, 1)
+        self.ready = True
         self._check_error()
 
     # ------------------------------------------------------------ internals
@@ -2641,6 +2699,9 @@ cdef class Engine:
 
         With ``hold`` the caller is about to release the GIL and must clear busy.
         """
+        if not self.ready:
+            raise RuntimeError("Engine: not built (Engine.__new__ without __init__); use "
+                               "ParticleSystem, or Engine(...) with its arguments")
         if self.busy:
             raise RuntimeError("dempar: this system is in use by a call from another thread; "
                                "calls on one system must not overlap (ParticleSystem serialises them)")
@@ -2664,21 +2725,18 @@ cdef class Engine:
             raise MemoryError("dempar: neighbour list exceeds 2**31 entries")
 
     def pop_error(self):
-        """(code, a, b, value) of the first error since the last call, ids translated, and clear it.
+        """(code, a, b, value) of the first error since the last call, and clear it.
 
         For overlaps a, b are the caller ids of the pair; for escapes a is the caller
-        id and b the axis; for non-finite states a is the caller id.
+        id and b the axis; for non-finite states a is the caller id and b 0 for a
+        velocity, 1 + axis for a position beyond +-1e300.
         """
         self._enter()
         cdef State* s = &self.st
         code = s.err
         if code == E_NONE:
             return (0, -1, -1, 0.0)
-        a = s.ids[s.err_a] if 0 <= s.err_a < s.n else -1
-        b = s.err_b
-        if code == E_OVERLAP and 0 <= s.err_b < s.n:
-            b = s.ids[s.err_b]
-        out = (code, int(a), int(b), s.err_val)
+        out = (code, int(s.err_a), int(s.err_b), s.err_val)
         s.err = E_NONE
         return out
 
@@ -2696,8 +2754,8 @@ cdef class Engine:
         """Refuse an (n, 3) array of the wrong shape or with a non-finite value."""
         if val.shape[0] != self.st.n or val.shape[1] != 3:
             raise ValueError(f"{name}: expected shape ({self.st.n}, 3), got ({val.shape[0]}, {val.shape[1]})")
-        if not np.isfinite(val).all():
-            raise ValueError(f"{name}: not finite")
+        if not _within(val):
+            raise ValueError(f"{name}: not finite, or beyond +-1e300")
         return 0
 
     cdef int _set3(self, double* p, double[:, ::1] val) except -1:
@@ -2837,8 +2895,8 @@ cdef class Engine:
             arr = np.ascontiguousarray(d[name], dtype=np.float64)
             if arr.shape != (n, 3):
                 raise ValueError(f"state {name}: expected shape ({n}, 3), got {arr.shape}")
-            if not np.isfinite(arr).all():
-                raise ValueError(f"state {name}: not finite")
+            if not _within(arr):
+                raise ValueError(f"state {name}: not finite, or beyond +-1e300")
             arrays.append((arr, p))
         if ids.shape[0] != n or (n and (np.sort(np.asarray(ids)) != np.arange(n)).any()):
             raise ValueError("state ids: not a permutation of the particle indices")

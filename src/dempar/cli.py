@@ -286,6 +286,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     try:
         # the overridden settings go into every checkpoint: check them as a restart will
         RunSettings.from_dict(settings.to_dict())
+        # "auto" reads OMP_NUM_THREADS at each step: a bad value must stop the run
+        # here, before the series file of an earlier run in this folder is rewritten
+        resolve_threads(settings.threads)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     out = Path(settings.out_dir)

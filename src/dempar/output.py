@@ -27,7 +27,7 @@ import re
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Callable, Iterable
 from xml.sax.saxutils import quoteattr
 
@@ -479,7 +479,16 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     }
     if extra:
         meta.update(extra)
-    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    text = json.dumps(meta)
+    # the bookkeeping as a restart will read it back (settings, frames, scene)
+    _check_bookkeeping(Path(path), json.loads(text), ValueError)
+    if settings:
+        from .scenefile import RunSettings
+        try:
+            RunSettings.from_dict(settings)
+        except ValueError as exc:
+            raise ValueError(f"save_checkpoint: {exc}") from None
+    arrays["meta"] = np.frombuffer(text.encode(), dtype=np.uint8)
     arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
     return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
@@ -510,14 +519,15 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                               "after it was written; use an earlier checkpoint")
     try:
         meta = json.loads(arrays.pop("meta").tobytes().decode())
-    except ValueError as exc:
-        raise CheckpointError(f"{path}: unreadable metadata: {exc}") from None
+    except (ValueError, RecursionError) as exc:
+        raise CheckpointError(f"{path}: unreadable metadata: {type(exc).__name__}: "
+                              f"{str(exc)[:80]}") from None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{path}: unreadable metadata: not a table")
     if meta.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a dempar checkpoint")
     if meta.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')} is not "
+        raise CheckpointError(f"{path}: checkpoint version {meta.get('version')!r} is not "
                               f"supported (this dempar reads version {CHECKPOINT_VERSION})")
     state = {k[len("state."):]: v for k, v in arrays.items() if k.startswith("state.")}
     series = arrays.get("series", np.zeros((0, len(SERIES_COLUMNS))))
@@ -531,18 +541,27 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     return Checkpoint(path=path, state=state, meta=meta, series=series)
 
 
-def _check_bookkeeping(path: Path, meta: dict) -> None:
-    """The run bookkeeping a restart reads: settings a table, frames (step, time, file) rows."""
+def _frame_file(name: str) -> bool:
+    """Whether a frame's file is one VTKSeries writes: a .vtp inside the output folder."""
+    p = PurePosixPath(name)
+    return (p.suffix == ".vtp" and not p.is_absolute() and ".." not in p.parts
+            and "\\" not in name and ":" not in name)
+
+
+def _check_bookkeeping(path: Path, meta: dict, error: type = CheckpointError) -> None:
+    """The run bookkeeping a restart reads: settings a table, frames (step, time, file) rows
+    with the files inside the output folder (a restart indexes them in its .pvd)."""
     if not isinstance(meta.get("settings", {}), dict):
-        raise CheckpointError(f"{path}: settings: expected a table, got {meta['settings']!r}")
+        raise error(f"{path}: settings: expected a table, got {meta['settings']!r}")
     frames = meta.get("frames", [])
     ok = isinstance(frames, list) and all(
         isinstance(e, list) and len(e) == 3 and isinstance(e[0], int) and not isinstance(e[0], bool)
         and isinstance(e[1], (int, float)) and not isinstance(e[1], bool) and isinstance(e[2], str)
+        and _frame_file(e[2])
         for e in frames)
     if not ok:
-        raise CheckpointError(f"{path}: frames: expected a list of [step, time, file] rows, "
-                              f"got {str(frames)[:80]}")
+        raise error(f"{path}: frames: expected a list of [step, time, file] rows, each file "
+                    f"a .vtp inside the output folder, got {str(frames)[:80]}")
     for key in ("scene_text", "scene_path"):
         if not isinstance(meta.get(key, ""), str):
-            raise CheckpointError(f"{path}: {key}: expected text, got {type(meta[key]).__name__}")
+            raise error(f"{path}: {key}: expected text, got {type(meta[key]).__name__}")

@@ -865,6 +865,9 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
                           f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n)")
     if run.exactly_one("steps", "duration") == "steps":
         steps = run.integer("steps", lo=0)
+        if steps >= 2**62:
+            # as a duration's: the engine counts steps in 62 bits and checkpoints refuse more
+            raise run.err("steps", f"{steps} is 2**62 steps or more")
     else:
         duration = run.number("duration", lo=0)
         if not duration / dt < 2.0**62:

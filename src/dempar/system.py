@@ -225,7 +225,13 @@ class SimulationError(RuntimeError):
     """A run stopped because the state became unphysical.
 
     ``step`` is the step after which it stopped (the system holds the consistent
-    state at the end of that step), ``particles`` the caller ids involved.
+    state at the end of that step), ``particles`` the caller ids involved, and
+    ``reason`` one of ``"overlap"`` (a pair deeper than half the smaller radius),
+    ``"wall overlap"`` (a sphere deeper than half its radius in a wall),
+    ``"escaped"`` (a centre beyond a wall), ``"too fast"`` (a sphere moved more
+    than the smallest diameter in one step, far enough for two spheres to pass
+    through each other unseen) or ``"nonfinite"`` (a velocity or coordinate
+    overflowed).
     """
 
     def __init__(self, message: str, step: int, particles: tuple[int, ...], reason: str):
@@ -243,13 +249,18 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
             # one value for every particle (radii=0.5)
             raw = np.full(n, raw)
         kind = raw.dtype.kind
-        arr = None if kind in "bc" else np.ascontiguousarray(raw, dtype=np.float64)
-    except (TypeError, ValueError):
+        if kind == "O" and any(isinstance(e, (bool, np.bool_, str, bytes)) for e in raw.flat):
+            kind = "O?"
+        arr = np.ascontiguousarray(raw, dtype=np.float64) if kind in "iufO" else None
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}: cannot be read as an array of floats") from None
     if arr is None:
-        # numpy would take True as 1.0 and drop an imaginary part with only a warning
-        raise ValueError(f"{name}: expected real numbers, got "
-                         f"{'booleans' if kind == 'b' else 'complex numbers'}")
+        # numpy would take True as 1.0, "0.5" as 0.5 and a date as its count of
+        # seconds, and drop an imaginary part with only a warning
+        what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes",
+                "M": "dates", "m": "time spans", "O?": "booleans or strings"}.get(
+                    kind, f"values of type {raw.dtype}")
+        raise ValueError(f"{name}: expected real numbers, got {what}")
     if not arr.flags.writeable:
         # the kernels take writable buffers; a read-only input is copied, never changed
         arr = arr.copy()
@@ -262,6 +273,12 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
     if bad.any():
         idx = np.argwhere(bad)[0]
         raise ValueError(f"{name}[{', '.join(map(str, idx))}] is {arr[tuple(idx)]}, not finite")
+    bad = np.abs(arr) >= 1e300
+    if bad.any():
+        # the step takes a velocity or position this large as lost (overflowing)
+        idx = np.argwhere(bad)[0]
+        raise ValueError(f"{name}[{', '.join(map(str, idx))}] = {arr[tuple(idx)]:g} is beyond "
+                         "+-1e300, which a step takes as overflowed; rescale the units")
     return arr
 
 
@@ -276,19 +293,30 @@ def _positive(name: str, arr: np.ndarray, limit: float) -> None:
                          f"{limit:g}]; rescale the units")
 
 
-def _check_inside(name: str, box: "Box", x: np.ndarray) -> None:
-    """Refuse a particle centre beyond a wall (on it is allowed)."""
+def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
+    """Refuse a particle centre beyond a wall, or nearer to it than half its radius.
+
+    The second is an overlap deeper than a pair may have (the kernels stop a run
+    there too); a centre on the wall would have no normal to be pushed back along.
+    """
     for col, (axis, ax) in enumerate(zip("xyz", box.axes)):
         if not isinstance(ax, Walls) or x.shape[0] == 0:
             continue
-        if ax.lo is not None:
-            k = int(np.argmin(x[:, col]))
-            if x[k, col] < ax.lo:
-                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is below the {axis} wall at {ax.lo}")
-        if ax.hi is not None:
-            k = int(np.argmax(x[:, col]))
-            if x[k, col] > ax.hi:
-                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is above the {axis} wall at {ax.hi}")
+        for side, wall, sign in (("below", ax.lo, 1.0), ("above", ax.hi, -1.0)):
+            if wall is None:
+                continue
+            d = sign * (x[:, col] - wall)
+            k = int(np.argmin(d))
+            if d[k] < 0:
+                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {side} the {axis} wall "
+                                 f"at {wall}")
+            # the kernels' test, d^2 < r^2 / 4, so that both sides agree to the last bit
+            deep = np.flatnonzero(d * d < 0.25 * r * r)
+            if deep.size:
+                k = int(deep[0])
+                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {d[k]:.4g} from the {axis} "
+                                 f"wall at {wall}, less than half its radius {r[k]:g}: a sphere "
+                                 "may overlap a wall by at most half its radius, as a pair may")
 
 
 class OverlapError(ValueError):
@@ -309,16 +337,19 @@ def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
     what a step that raised SimulationError 'escaped' leaves, and no system can hold."""
     ids = np.asarray(state.get("ids", ()))
     caller = ids.shape == (n,) and np.array_equal(np.sort(ids), np.arange(n))
+    r = _array("state radius", state["radius"], (), n)
+    if caller:
+        r = r[np.argsort(ids)]
     for key in ("x", "x0"):
         x = _array(f"state {key}", state[key], (3,), n)
         if caller:
             # rows in the caller's order, so that a message names the caller's particle
             x = x[np.argsort(ids)]
         try:
-            _check_inside(f"state {key}", box, x)
+            _check_inside(f"state {key}", box, x, r)
         except ValueError as exc:
-            raise ValueError(f"{exc}; a particle beyond a wall is what a failed step (a "
-                             "SimulationError 'escaped') leaves, and it cannot be restored, "
+            raise ValueError(f"{exc}; that is what a failed step (a SimulationError 'escaped' "
+                             "or 'wall overlap') leaves, and it cannot be restored, "
                              "copied or checkpointed: use a state from before the failure") from None
 
 
@@ -465,7 +496,7 @@ class ParticleSystem:
                 hi.append(float(ax.hi) if ax.hi is not None else 0.0)
             else:
                 raise ValueError(f"box.{name} must be Periodic or Walls, got {ax!r}")
-        _check_inside("positions", box, x)
+        _check_inside("positions", box, x, r)
         if n:
             far = float(np.abs(x).max())
             if np.spacing(far) > 1e-8 * 2.0 * float(r.min()):
@@ -482,6 +513,7 @@ class ParticleSystem:
             contact.tangential_damping, g, dt, self._skin)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
+            a, b = min(a, b), max(a, b)
             raise OverlapError(
                 f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
                 "smaller radius (coincident or nearly coincident centres)", (a, b), val)
@@ -565,24 +597,43 @@ class ParticleSystem:
     @_serialised
     def positions(self, value) -> None:
         x = _array("positions", value, (3,), self.n)
-        _check_inside("positions", self._box, x)
-        self._use_kept_forces()
+        _check_inside("positions", self._box, x, self._radii)
+        if self._failure is not None:
+            # a failed step's state (the new positions may be what fixes it) cannot be
+            # rebuilt to undo a refusal below: try the positions on a scratch system
+            try:
+                ParticleSystem(x, self._radii, self._masses, box=self._box,
+                               contact=self._contact, dt=self._dt, skin=self._skin)
+            except OverlapError as exc:
+                raise self._overlap_refused(*exc.particles, exc.depth) from None
         # an overlap is only found by the list build, after the copy: keep what
-        # puts the old state back exactly (the engine's arrays, list and order)
-        # (a failed step's state too: the new positions may be what fixes it)
+        # puts the old state back exactly (the engine's arrays, list and order, and
+        # the forces on show if compute_forces replaced the stepping ones)
         before, counters = self._state(), self._engine.counters()
+        shown = (self._engine.forces(), self._engine.torques()) if self._kept else None
         try:
             self._engine.set_positions(x)
             code, a, b, val = self._engine.pop_error()
         except MemoryError:
-            self._restore(before, counters)
+            self._undo(before, counters, shown)
             raise
         if code == _kernels.ERR_OVERLAP:
-            self._restore(before, counters)
-            raise OverlapError(f"positions: particles {a} and {b} overlap by {val:.4g}, more "
-                               "than half the smaller radius; the positions were not changed",
-                               (a, b), val)
-        self._forces_valid, self._failure = False, None
+            self._undo(before, counters, shown)
+            raise self._overlap_refused(a, b, val)
+        self._forces_valid, self._kept, self._failure = False, None, None
+
+    @staticmethod
+    def _overlap_refused(a: int, b: int, depth: float) -> OverlapError:
+        a, b = min(a, b), max(a, b)
+        return OverlapError(f"positions: particles {a} and {b} overlap by {depth:.4g}, more "
+                            "than half the smaller radius; the positions were not changed",
+                            (a, b), depth)
+
+    def _undo(self, before: dict, counters: tuple, shown: tuple | None) -> None:
+        """Put back the state, counters and forces on show from before a refused change."""
+        self._restore(before, counters)
+        if shown is not None:
+            self._engine.set_forces(*shown)
 
     def _restore(self, state: dict, counters: tuple) -> None:
         """Put back a state of this system from :meth:`get_state` and its engine's
@@ -766,8 +817,9 @@ class ParticleSystem:
         """Advance ``steps`` velocity-Verlet steps with a force method and thread count.
 
         Raises :class:`SimulationError` when a particle leaves the box through a
-        wall, two particles overlap by more than half the smaller radius, or a
-        velocity becomes non-finite; the system then holds the state at the end of
+        wall, two particles (or a particle and a wall) overlap by more than half the
+        smaller radius, a particle moves more than the smallest diameter in one
+        step, or a velocity becomes non-finite; the system then holds the state at the end of
         the step that failed, and is not stepped again until a setter changes its
         state (or use a state from before).  Ctrl-C (KeyboardInterrupt) stops a long call within
         about 0.1 s, between two whole steps; :attr:`steps_done` says how many ran.
@@ -839,6 +891,19 @@ class ParticleSystem:
             return SimulationError(
                 f"step {s}: particle {a} crossed the {axis} wall (coordinate {val:.6g}); "
                 "reduce dt or the impact speed", s, (a,), "escaped")
+        if code == _kernels.ERR_WALL:
+            return SimulationError(
+                f"step {s}: particle {a} overlaps the {'xyz'[b]} wall by {val:.4g}, more than half "
+                "its radius; reduce dt or the impact speed, or raise kn", s, (a,), "wall overlap")
+        if code == _kernels.ERR_FAST:
+            return SimulationError(
+                f"step {s}: particle {a} moved {val:.4g} in one step, more than the smallest "
+                f"diameter {2.0 * float(self._radii.min()):.4g}: spheres could pass through each "
+                "other unseen; reduce dt", s, (a,), "too fast")
+        if b > 0:
+            return SimulationError(
+                f"step {s}: particle {a}'s {'xyz'[b - 1]} coordinate {val:g} overflowed (beyond "
+                "+-1e300); the time step is too large for this scene", s, (a,), "nonfinite")
         return SimulationError(
             f"step {s}: particle {a} has a non-finite velocity; the time step is too large "
             "for this scene", s, (a,), "nonfinite")
@@ -937,9 +1002,11 @@ class ParticleSystem:
             if a.dtype.kind not in "iu":
                 raise ValueError(f"state {key}: expected integers, got {a.dtype}"
                                  + (f" {state[key]!r}" if a.ndim == 0 else ""))
-        steps = field("steps", 1)
-        if not (0 <= steps < 2.0**62 and steps == int(steps)):
-            raise ValueError(f"state steps: expected an integer >= 0, got {state['steps']!r}")
+        field("steps", 1)
+        # read as an integer: through a float, counts above 2**53 were rounded
+        steps = int(np.asarray(state["steps"]).reshape(-1)[0])
+        if not 0 <= steps < 2**62:
+            raise ValueError(f"state steps: expected an integer in 0..2**62 - 1, got {steps}")
         dt, t = field("dt", 1), field("time", 1)
         if not math.isclose(t, int(steps) * dt, rel_tol=1e-12, abs_tol=0.0):
             raise ValueError(f"state time: {t!r} is not steps x dt ({int(steps)} x {dt!r})")
