@@ -510,7 +510,11 @@ def test_read_only_arrays_are_accepted():
     ("steps", True, ["steps", "integers"]),
     ("axes", np.array([[0.5, np.nan, np.nan]] * 2 + [[0, 0.0, np.nan]]), ["axes", "periodic"]),
     ("time", "abc", ["time"]),
-    ("time", 5.0, ["time", "steps x dt"]),
+    ("axes", "abc", ["axes", "cannot be read as numbers"]),
+    ("time", 5.0, ["time", "steps - steps0) x dt"]),
+    ("time0", -1.0, ["time0", "time >= 0"]),
+    ("steps0", np.int64(10**6), ["steps0", "<= steps"]),
+    ("steps0", 0.5, ["steps0"]),
     ("forces_valid", "no", ["forces_valid"]),
     ("forces_valid", None, ["forces_valid"]),
     ("forces_valid", np.array([True, False]), ["forces_valid"]),
@@ -893,3 +897,14 @@ def test_step_counts_beyond_2_to_the_53_survive_a_copy():
     st["steps"] = np.int64(2**62)
     with pytest.raises(ValueError, match=r"0..2\*\*62 - 1, got 4611686018427387904"):
         ParticleSystem.from_state(st)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(box_length=1e308), "box_length"),            # OverflowError (34, ...)
+    (dict(velocity_scale=-1.0), "velocity_scale"),     # numpy's "scale < 0"
+    (dict(periodic="yes"), "3 flags"),
+    (dict(periodic=(0.5, "", None)), "3 flags"),
+])
+def test_random_dense_refuses_what_it_cannot_make(kw, words):
+    with pytest.raises(ValueError, match=words):
+        dempar.random_dense(10, **kw)

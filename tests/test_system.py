@@ -1,5 +1,7 @@
 """Forces of every method against the numpy reference; physics invariants; determinism."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -191,9 +193,10 @@ def test_unknown_attribute_is_refused_not_stored():
         with pytest.raises(AttributeError, match=rf"no attribute '{name}'.*arguments of step\(\)"):
             setattr(s, name, 1)
         assert not hasattr(s, name)
-    with pytest.raises(AttributeError, match="'dt'.*no setter"):
-        s.dt = 1e-5
-    assert s.dt == dempar.settle(5, 4).dt
+    with pytest.raises(AttributeError, match="'n'.*no setter"):
+        s.n = 5
+    with pytest.raises(AttributeError, match="'box'.*no setter"):
+        s.box = dempar.Box()
     np.testing.assert_array_equal(s.positions, before)
     s.velocities = s.velocities  # the state setters still work
     import weakref
@@ -298,3 +301,61 @@ def test_elastic_energy_of_two_overlapping_spheres_and_a_wall():
                                                "gravity": np.array([0.1, 0.0, -1.0])})
     with pytest.raises(ValueError, match="periodic x axis"):
         tilted.potential_energy()
+
+
+def test_gravity_contact_and_dt_can_change_between_steps(tmp_path):
+    """The advice was to edit get_state()'s dict for from_state: its forces_valid kept the
+    old forces for the first half kick (gravity -2 gave a kick of -1.5), and a changed
+    dt was refused, or left time wrong."""
+    C = dempar.ContactModel(2000.0, 50.0)
+    s = dempar.ParticleSystem([[0, 0, 10.0]], 0.5, 1.0, contact=C, gravity=(0, 0, -1), dt=1e-3)
+    s.step(10)
+    s.gravity = (0, 0, -2.0)
+    v0 = s.velocities[0, 2]
+    s.step(1)
+    assert s.velocities[0, 2] - v0 == pytest.approx(-2e-3, rel=1e-12)
+    assert np.array_equal(s.gravity, [0, 0, -2.0])
+    # time goes on from where it was, and a copy and a checkpoint state keep it
+    s.dt = 5e-4
+    t0 = s.time
+    s.step(1000)
+    assert s.time == pytest.approx(t0 + 0.5, rel=1e-12) and s.steps_done == 1011
+    c = s.copy()
+    assert c.time == s.time and c.dt == 5e-4
+    from dempar.output import load_checkpoint, save_checkpoint
+    k = load_checkpoint(save_checkpoint(tmp_path / "c.npz", s)).system()
+    for x in (s, c, k):
+        x.step(7)
+    assert c.time == s.time == k.time and np.array_equal(c.positions, s.positions)
+    assert np.array_equal(k.positions, s.positions)
+    # a stiffer contact acts at once on a resting sphere: the same as a system built so
+    rest = dict(positions=[[0, 0, 0.49]], radii=0.5, masses=1.0,
+                box=dempar.Box(z=dempar.Walls(0.0, None)), gravity=(0, 0, -1), dt=1e-3)
+    a = dempar.ParticleSystem(contact=C, **rest)
+    a.contact = dempar.ContactModel(4000.0, 50.0)
+    b = dempar.ParticleSystem(contact=dempar.ContactModel(4000.0, 50.0), **rest)
+    a.step(5)
+    b.step(5)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)
+    assert a.contact == dempar.ContactModel(4000.0, 50.0)
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("dt", 0.1, "stable limit"),
+    ("dt", -1.0, "dt"),
+    ("gravity", (0, 0), "3 components"),
+    ("gravity", [[0, 0, -1]], "3 components"),
+    ("gravity", (0, 0, np.nan), "gravity[2]"),
+    ("contact", (2000.0, 50.0), "ContactModel"),
+    ("contact", dempar.ContactModel(2000.0, 50.0, 0.5), "friction 0 -> 0.5"),
+    ("contact", dempar.ContactModel(2e6, 50.0), "stable limit"),
+])
+def test_refused_model_changes_change_nothing(name, value, words):
+    s = dempar.settle(4, 2)
+    s.step(3)
+    before = s.get_state()
+    with pytest.raises(ValueError, match=re.escape(words)):
+        setattr(s, name, value)
+    after = s.get_state()
+    for k in before:
+        np.testing.assert_equal(after[k], before[k])

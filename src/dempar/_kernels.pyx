@@ -2846,6 +2846,27 @@ cdef class Engine:
             self.busy = 0
         self._check_error()
 
+    def set_model(self, double kn, double gamma_n, double friction, double gamma_t, gravity,
+                  double dt):
+        """Change the contact law, gravity and time step (as ParticleSystem's setters
+        checked them); whether there is friction cannot change (it decides the arrays)."""
+        cdef State* s = &self.st
+        cdef int a
+        self._enter()
+        gravity = tuple(gravity)
+        if (friction > 0.0) != bool(self.st.friction):
+            raise ValueError("Engine: friction cannot be turned on or off (it decides "
+                             "whether rotation is stored)")
+        for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
+                          ("gamma_t", gamma_t)):
+            if not (0.0 <= val < INFINITY):
+                raise ValueError(f"Engine: {name} must be finite and >= 0, got {val!r}")
+        if not (0.0 < dt < INFINITY) or len(gravity) != 3 or not all(np.isfinite(gravity)):
+            raise ValueError(f"Engine: dt must be finite and > 0 (got {dt!r}), gravity 3 finite numbers")
+        s.kn = kn; s.gn = gamma_n; s.xmu = friction; s.gt = gamma_t; s.dt = dt
+        for a in range(3):
+            s.grav[a] = gravity[a]
+
     def rotation_state_bytes(self):
         """Bytes held for angular velocities and torques (0 without friction)."""
         self._enter()

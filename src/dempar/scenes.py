@@ -114,7 +114,12 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
 
     Used to compare every method with the serial reference.  Placement is
     sequential: a candidate is rejected when it would overlap an earlier sphere by
-    more than a third of the smaller radius.
+    more than a third of the smaller radius.  Masses are uniform in [0.5, 2],
+    velocities (and with friction spins) normal with ``velocity_scale``, and
+    gravity is tilted, (0.1, -0.2, -1), so that no symmetry hides an error: in a
+    box periodic along a gravity component the momentum grows and
+    :meth:`~dempar.ParticleSystem.potential_energy` is refused; set
+    ``system.gravity`` to change it.
     """
     n = _integer("random_dense: n", n, 0)
     _integer("random_dense: seed", seed, 0)
@@ -130,17 +135,30 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     if not (isinstance(fill, (int, float)) and 0 < fill <= 0.6):
         raise ValueError(f"random_dense: fill (volume fraction) must be in (0, 0.6], got {fill!r}")
     if box_length is not None and not (isinstance(box_length, (int, float))
-                                       and math.isfinite(box_length) and box_length > 0):
-        raise ValueError(f"random_dense: box_length must be a finite number > 0, got {box_length!r}")
-    if len(periodic) != 3:
-        raise ValueError(f"random_dense: periodic needs 3 flags (x, y, z), got {periodic!r}")
+                                       and not isinstance(box_length, bool)
+                                       and 0 < box_length <= 1e300):
+        # beyond 1e300 a position is taken as overflowed
+        raise ValueError(f"random_dense: box_length must be a number in (0, 1e300], got "
+                         f"{box_length!r}")
+    if not (isinstance(velocity_scale, (int, float)) and not isinstance(velocity_scale, bool)
+            and 0 <= velocity_scale < 1e300):
+        raise ValueError(f"random_dense: velocity_scale must be a finite number >= 0, got "
+                         f"{velocity_scale!r}")
+    try:
+        flags = tuple(periodic)
+    except TypeError:
+        flags = ()
+    if len(flags) != 3 or not all(isinstance(p, (bool, np.bool_)) for p in flags):
+        raise ValueError(f"random_dense: periodic needs 3 flags True/False (x, y, z), got "
+                         f"{periodic!r}")
+    periodic = tuple(bool(p) for p in flags)
     rng = np.random.default_rng(seed)
     radii = rng.uniform(rmin, rmax, size=n)
     if box_length is None:
         vol = (4.0 / 3.0) * np.pi * np.sum(radii**3) / fill
         box_length = max(vol ** (1.0 / 3.0), 3.2 * (2 * rmax + skin))
     L = float(box_length)
-    frac = (4.0 / 3.0) * np.pi * np.sum(radii**3) / L**3
+    frac = (4.0 / 3.0) * np.pi * np.sum(radii**3) / L / L / L     # L**3 may overflow
     if frac > 0.6:
         raise ValueError(f"random_dense: {n} spheres in a box of {L:g} would fill {frac:.3g} "
                          "of it, above the 0.6 that fill allows; enlarge box_length or lower n")

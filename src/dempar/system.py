@@ -122,7 +122,10 @@ class Walls:
     """A non-periodic axis with an optional planar wall at ``lo`` and/or ``hi``.
 
     A side given as ``None`` is open.  Walls follow the pair law with the wall as a
-    body of infinite mass (``m_eff = m_i``), as LAMMPS ``fix wall/gran hooke``.
+    body of infinite mass (``m_eff = m_i``), as LAMMPS ``fix wall/gran hooke``,
+    and like it a sphere feels only the nearer wall of an axis: in a slit
+    narrower than its diameter it is pushed from one side at a time, not
+    squeezed by both.
     """
 
     lo: float | None = None
@@ -175,6 +178,12 @@ class ContactModel:
             raise ValueError(f"ContactModel.friction must be >= 0, got {self.friction}")
         if self.gamma_t is not None and (not math.isfinite(self.gamma_t) or self.gamma_t < 0):
             raise ValueError(f"ContactModel.gamma_t must be finite and >= 0, got {self.gamma_t}")
+        if self.friction > 0 and self.tangential_damping == 0:
+            # gran/hooke's tangential force is the dashpot capped at friction |F_n|: none
+            # at all, while rotation would still be integrated and paid for
+            raise ValueError(f"ContactModel.friction = {self.friction:g} with gamma_t = 0"
+                             f"{' (gamma_n / 2, as gamma_t is not given)' if self.gamma_t is None else ''}"
+                             " gives no tangential force: give gamma_t > 0, or friction = 0")
 
     @property
     def has_friction(self) -> bool:
@@ -204,13 +213,18 @@ class ContactModel:
     def max_stable_dt(self, min_mass: float) -> float:
         """Largest accepted time step for particles of at least ``min_mass``.
 
-        min(t_c / 10, 0.25 / gamma_n), with ``t_c`` the contact time of the stiffest
-        contact (effective mass half the lightest particle's); see
-        :meth:`ParticleSystem.max_stable_dt`.
+        min(t_c / 10, 0.25 / gamma_n), and with friction 1 / (3.5 gamma_t), with
+        ``t_c`` the contact time of the stiffest contact (effective mass half the
+        lightest particle's); see :meth:`ParticleSystem.max_stable_dt`.
         """
-        limit = self.contact_time(0.5 * _real("min_mass", min_mass)) / 10.0
+        m = _real("min_mass", min_mass)
+        if not m > 0:
+            raise ValueError(f"min_mass must be > 0, got {min_mass!r}")
+        limit = self.contact_time(0.5 * m) / 10.0
         if self.gamma_n > 0:
             limit = min(limit, 0.25 / self.gamma_n)
+        if self.has_friction:
+            limit = min(limit, 1.0 / (3.5 * self.tangential_damping))
         return limit
 
     def restitution(self, m_eff: float) -> float:
@@ -280,6 +294,17 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
         raise ValueError(f"{name}[{', '.join(map(str, idx))}] = {arr[tuple(idx)]:g} is beyond "
                          "+-1e300, which a step takes as overflowed; rescale the units")
     return arr
+
+
+def _vector3(name: str, value) -> np.ndarray:
+    """Three finite real numbers (a (1, 3) or (3, 1) array is not taken as one)."""
+    try:
+        raw = np.asarray(value, dtype=object)
+    except ValueError:
+        raw = None
+    if raw is None or raw.shape != (3,):
+        raise ValueError(f"{name}: expected 3 components, got {value!r}")
+    return np.array([_real(f"{name}[{k}]", c) for k, c in enumerate(raw)])
 
 
 def _positive(name: str, arr: np.ndarray, limit: float) -> None:
@@ -399,7 +424,8 @@ class ParticleSystem:
     # a misspelt or made-up attribute (``s.dT = 1e-5``, ``s.threads = 4``) raises
     # AttributeError instead of being stored and silently ignored
     __slots__ = ("_lock", "_box", "_contact", "_radii", "_masses", "_gravity", "_skin",
-                 "_dt", "_engine", "_forces_valid", "_kept", "_failure", "__weakref__")
+                 "_dt", "_time0", "_steps0", "_engine", "_forces_valid", "_kept", "_failure",
+                 "__weakref__")
 
     def __setattr__(self, name: str, value) -> None:
         try:
@@ -408,11 +434,10 @@ class ParticleSystem:
             if name.startswith("_") or hasattr(type(self), name):
                 raise
             raise AttributeError(
-                f"ParticleSystem has no attribute {name!r}: the state that can be set is "
-                "positions, velocities and angular_velocities; method and threads are "
-                "arguments of step(), and the other settings are fixed when the system is "
-                "made (to change one, edit the dict of get_state() and pass it to "
-                "ParticleSystem.from_state)") from None
+                f"ParticleSystem has no attribute {name!r}: what can be set is positions, "
+                "velocities, angular_velocities, gravity, contact and dt; method and threads "
+                "are arguments of step(); the box, radii, masses and skin are fixed when the "
+                "system is made") from None
 
     def __init__(self, positions, radii, masses=None, velocities=None,
                  angular_velocities=None, *, box: Box = Box(), contact: ContactModel,
@@ -447,11 +472,7 @@ class ParticleSystem:
         if contact.has_friction:
             w = np.zeros((n, 3)) if angular_velocities is None else _array(
                 "angular_velocities", angular_velocities, (3,), n)
-        try:
-            g3 = np.reshape(np.asarray(gravity, dtype=object), (1, 3))
-        except ValueError:
-            raise ValueError(f"gravity: expected 3 components, got {gravity!r}") from None
-        g = np.array([_real(f"gravity[{k}]", c) for k, c in enumerate(g3[0])])
+        g = _vector3("gravity", gravity)
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
         if not (skin := _real("skin", skin)) > 0:
@@ -507,6 +528,8 @@ class ParticleSystem:
                               "displacements are rounded; put the origin near the spheres",
                               RuntimeWarning, stacklevel=2)
         self._dt = dt
+        # time = _time0 + (steps - _steps0) dt: steps x dt until the dt setter is used
+        self._time0, self._steps0 = 0.0, 0
         self._engine = _kernels.Engine(
             x, v, r, m, w, periodic, has_lo, has_hi, lo, hi,
             float(contact.kn), float(contact.gamma_n), float(contact.friction),
@@ -527,14 +550,21 @@ class ParticleSystem:
     # ---------------------------------------------------------------- checks
 
     def max_stable_dt(self) -> float:
-        """Largest accepted time step: min(t_c / 10, 0.25 / gamma_n).
+        """Largest accepted time step: min(t_c / 10, 0.25 / gamma_n), and with
+        friction also 1 / (3.5 gamma_t).
 
         ``t_c`` is the contact time of the stiffest contact (the smallest effective
         mass, half the lightest particle's), so every collision is resolved by at
         least 10 steps.  The dashpot is explicit: a sphere with z contacts damps at
         a rate up to ~z gamma_n / 2 (about 4 gamma_n in a 12-contact crystal), and
         ``0.25 / gamma_n`` keeps that rate times dt well inside velocity-Verlet's
-        stable range.  Accuracy wants more: see docs/accuracy.md.
+        stable range.  The tangential dashpot turns a sphere as well as sliding it,
+        so it damps a contact's slip at 3.5 gamma_t (m_eff (1/m_i + 1/m_j) plus the
+        two spins' r^2 / I = 2.5 / m); beyond dt = 1 / (3.5 gamma_t) the slip
+        overshoots each step and, capped by friction |F_n|, flips sign every step
+        without ever settling into rolling.  With the default gamma_t = gamma_n / 2
+        this bound is looser than 0.25 / gamma_n.  Accuracy wants more: see
+        docs/accuracy.md.
         """
         if self._masses.size == 0:
             return math.inf
@@ -547,7 +577,8 @@ class ParticleSystem:
         if dt > limit:
             raise ValueError(
                 f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time / 10 of the "
-                "stiffest contact, or 0.25 / gamma_n); use a smaller time step")
+                "stiffest contact, 0.25 / gamma_n, or with friction 1 / (3.5 gamma_t)); use a "
+                "smaller time step")
         return float(dt)
 
     # ---------------------------------------------------------------- state
@@ -565,13 +596,58 @@ class ParticleSystem:
     def contact(self) -> ContactModel:
         return self._contact
 
+    @contact.setter
+    @_serialised
+    def contact(self, value: ContactModel) -> None:
+        """A new contact law from the next step on (forces are recomputed first).
+
+        Friction can change but not be turned on or off (that decides whether the
+        system stores rotation: build a new system), and dt must be stable under it.
+        """
+        if not isinstance(value, ContactModel):
+            raise ValueError(f"contact must be a ContactModel, got {type(value).__name__}")
+        if value.has_friction != self._contact.has_friction:
+            raise ValueError(f"contact: friction {self._contact.friction:g} -> {value.friction:g} "
+                             "turns friction on or off, which decides whether rotation is "
+                             "stored; build a new ParticleSystem for that")
+        limit = value.max_stable_dt(float(self._masses.min())) if self.n else math.inf
+        if self._dt > limit:
+            raise ValueError(f"contact: dt = {self._dt:g} exceeds this model's stable limit "
+                             f"{limit:.4g}; lower dt first")
+        self._set_model(value, self._gravity, self._dt)
+        self._contact = value
+        self._forces_valid, self._kept, self._failure = False, None, None
+
     @property
     def gravity(self) -> np.ndarray:
         return self._gravity.copy()
 
+    @gravity.setter
+    @_serialised
+    def gravity(self, value) -> None:
+        """A new gravity 3-vector from the next step on (forces are recomputed first)."""
+        g = _vector3("gravity", value)
+        self._set_model(self._contact, g, self._dt)
+        self._gravity = g
+        self._forces_valid, self._kept, self._failure = False, None, None
+
     @property
     def dt(self) -> float:
         return self._dt
+
+    @dt.setter
+    @_serialised
+    def dt(self, value) -> None:
+        """A new time step from the next step on; :attr:`time` goes on from where it is."""
+        dt = self._check_dt(value)
+        self._set_model(self._contact, self._gravity, dt)
+        self._time0, self._steps0 = self.time, self._engine.steps_total
+        self._dt = dt
+        self._failure = None
+
+    def _set_model(self, contact: ContactModel, gravity: np.ndarray, dt: float) -> None:
+        self._engine.set_model(float(contact.kn), float(contact.gamma_n), float(contact.friction),
+                               contact.tangential_damping, gravity, dt)
 
     @property
     def skin(self) -> float:
@@ -579,8 +655,9 @@ class ParticleSystem:
 
     @property
     def time(self) -> float:
-        """Simulated time advanced so far (steps x dt, whatever the split into calls)."""
-        return self._engine.steps_total * self._dt
+        """Simulated time advanced so far (steps x dt, whatever the split into calls;
+        after a change of :attr:`dt`, the time then plus the steps since x dt)."""
+        return self._time0 + (self._engine.steps_total - self._steps0) * self._dt
 
     @property
     def steps_done(self) -> int:
@@ -784,7 +861,9 @@ class ParticleSystem:
 
     @_serialised
     def wall_contacts(self) -> int:
-        """Number of particles touching a wall."""
+        """Number of sphere-wall contacts (a sphere in a corner touches, and counts,
+        once per wall; a sphere exactly touching counts, as in LAMMPS, where a pair
+        exactly touching does not)."""
         return self._engine.contacts()[1]
 
     @_serialised
@@ -794,7 +873,10 @@ class ParticleSystem:
         A query: :attr:`forces` and :attr:`torques` show the result until the next
         :meth:`step`, which starts from the forces it would have used anyway (the
         last step's, whose dashpot saw half-step velocities), so calling this
-        between steps leaves the trajectory bit for bit as it was.
+        between steps leaves the trajectory bit for bit as it was.  Besides the
+        ``METHODS`` it takes ``"unprotected"``, action-reaction with plain writes,
+        which races on purpose: it shows what the other methods prevent (lost
+        updates from 2 threads on); :meth:`step` refuses it.
         """
         code = _method_code(method, racy_ok=True)
         t = resolve_threads(threads)
@@ -960,6 +1042,7 @@ class ParticleSystem:
                                     else self._contact.gamma_t]),
                   dt=np.float64(self._dt), skin=np.float64(self._skin),
                   steps=np.int64(self._engine.steps_total), time=np.float64(self.time),
+                  time0=np.float64(self._time0), steps0=np.int64(self._steps0),
                   forces_valid=np.bool_(self._forces_valid))
         return st
 
@@ -971,7 +1054,10 @@ class ParticleSystem:
         missing = [k for k in required if k not in state]
         if missing:
             raise ValueError(f"state: missing fields {', '.join(missing)}")
-        ax = np.asarray(state["axes"], dtype=float)
+        try:
+            ax = np.asarray(state["axes"], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"state axes: cannot be read as numbers, got {state['axes']!r}") from None
         if ax.shape != (3, 3):
             raise ValueError(f"state axes: expected shape (3, 3), got {ax.shape}")
         if not np.isin(ax[:, 0], (0.0, 1.0)).all():
@@ -1008,8 +1094,21 @@ class ParticleSystem:
         if not 0 <= steps < 2**62:
             raise ValueError(f"state steps: expected an integer in 0..2**62 - 1, got {steps}")
         dt, t = field("dt", 1), field("time", 1)
-        if not math.isclose(t, int(steps) * dt, rel_tol=1e-12, abs_tol=0.0):
-            raise ValueError(f"state time: {t!r} is not steps x dt ({int(steps)} x {dt!r})")
+        # steps x dt, or after a change of dt the time then and the steps since x dt
+        # (states written before the dt setter existed have neither key)
+        t0, s0 = 0.0, 0
+        if "time0" in state or "steps0" in state:
+            t0 = field("time0", 1)
+            a = np.asarray(state.get("steps0"))
+            if a.dtype.kind not in "iu" or a.size != 1:
+                raise ValueError(f"state steps0: expected an integer, got {state.get('steps0')!r}")
+            s0 = int(a.reshape(-1)[0])
+            if not (math.isfinite(t0) and t0 >= 0 and 0 <= s0 <= steps):
+                raise ValueError(f"state time0, steps0: expected a time >= 0 and a step count "
+                                 f"<= steps ({steps}), got {t0!r}, {s0!r}")
+        if not math.isclose(t, t0 + (steps - s0) * dt, rel_tol=1e-12, abs_tol=0.0):
+            raise ValueError(f"state time: {t!r} is not time0 + (steps - steps0) x dt "
+                             f"({t0!r} + {steps - s0} x {dt!r})")
         fv = np.asarray(state["forces_valid"])
         if fv.dtype.kind != "b" or fv.ndim != 0:
             raise ValueError(f"state forces_valid: expected True or False, got {state['forces_valid']!r}")
@@ -1047,6 +1146,7 @@ class ParticleSystem:
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
         new._engine.set_steps_total(int(steps))
+        new._time0, new._steps0 = t0, s0
         new._forces_valid = bool(state["forces_valid"])
         return new
 
