@@ -229,6 +229,52 @@ def test_bad_values_name_line_and_key(old, new, line, key, words):
         assert msg.startswith(f"scene.toml:{line}: "), msg
 
 
+def _min_surface_gap(sc, period=None):
+    d = sc.positions[:, None] - sc.positions[None]
+    if period is not None:
+        d -= period * np.round(d / period)
+    d = np.linalg.norm(d, axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return float((d - sc.radii[:, None] - sc.radii[None]).min())
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_random_groups_keep_clear_of_the_groups_above(periodic):
+    """Each random group was placed alone: two of 40 spheres in one 10^3 region (4%
+    full) overlapped for every seed tried, and a bidisperse mix could not be made."""
+    axis = ('{ kind = "periodic", lo = 0.0, hi = 10.0 }' if periodic
+            else '{ kind = "walls", lo = 0.0, hi = 10.0 }')
+    group = ('[[particles]]\nkind = "random"\ncount = {n}\nradius = {r}\nmass = 1.0\n'
+             'lo = [0.0, 0.0, 0.0]\nhi = [10.0, 10.0, 10.0]\nseed = {seed}\n')
+    text = (f"[box]\nx = {axis}\ny = {axis}\nz = {axis}\n"
+            "[contact]\nkn = 2000.0\ngamma_n = 50.0\n"
+            + group.format(n=40, r=0.5, seed=2) + group.format(n=40, r=0.5, seed=2)
+            + group.format(n=20, r=1.0, seed=3) + group.format(n=1500, r=0.1, seed=4)
+            + "[run]\ndt = 0.001\nsteps = 1\n")
+    sc = parse(text)
+    assert sc.n == 1600 and sc.groups[3][1] == 1500
+    assert _min_surface_gap(sc, 10.0 if periodic else None) > 0
+    alone = parse(text.split("[[particles]]")[0] + "[[particles]]" + text.split("[[particles]]")[1]
+                  + "[run]\ndt = 0.001\nsteps = 1\n")
+    assert np.array_equal(alone.positions, sc.positions[:40])    # the first is as it was
+    sc.build()
+
+
+@pytest.mark.parametrize("count, radius, z, key, words", [
+    # a ZeroDivisionError traceback, "cannot convert float NaN to integer", numpy's
+    # "array is too big"
+    (5, "radius_range = [1e-300, 0.5]", "0.0, 4.0", "particles.hi", "radii too unequal"),
+    (5, "radius = 0.5", "-1e308, 1e308", "particles.hi", "overflows"),
+    (2**63 - 1, "radius = 0.5", "0.0, 4.0", "particles.count", "would fill 7.13e+16 of the room"),
+])
+def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radius, z, key, words):
+    zlo, zhi = z.split(", ")
+    group = (f'[particles]\nkind = "random"\ncount = {count}\n{radius}\nmass = 1.0\n'
+             f"lo = [0.0, 0.0, {zlo}]\nhi = [4.4, 4.4, {zhi}]\n")
+    err = where(BASE.split("[particles]")[0] + group + "\n[contact]" + BASE.split("[contact]")[1])
+    assert err.key == key and words in str(err), str(err)
+
+
 def test_groups_that_overlap_name_each_sphere_by_its_group():
     """Groups are placed independently; an overlap between them once named only the
     concatenation's rows and the key 'particles'."""

@@ -25,7 +25,8 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     origin = [0.55, 0.55, 0.55]     # centre of the first sphere; default spacing / 2
     jitter = 0.01                   # default 0; uniform in [-jitter, jitter)
     seed = 0
-    # random: random sequential placement without overlap in a region
+    # random: random sequential placement without overlap in a region, also
+    # clear of the spheres of the groups above it
     count = 500
     lo = [0.0, 0.0, 0.0]            # region that holds the whole spheres
     hi = [10.0, 10.0, 10.0]         # (on a periodic axis: the box's extent)
@@ -542,7 +543,9 @@ def _lattice(t: _Table):
 RANDOM_FILL_LIMIT = 0.35
 
 
-def _random(t: _Table, box: Box):
+def _random(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
+    """Random sequential placement; ``before`` (positions, radii) are the spheres of the
+    groups above, which the new ones keep clear of (min_gap included)."""
     count = t.integer("count", required=True, lo=1)
     if t.exactly_one("radius", "radius_range") == "radius":
         rmin = rmax = t.number("radius", lo=0, lo_open=True)
@@ -554,6 +557,11 @@ def _random(t: _Table, box: Box):
     hi = np.array(t.vector("hi", required=True))
     gap = t.number("min_gap", 0.0, lo=0)
     seed = t.integer("seed", 0, lo=0)
+    with np.errstate(over="ignore"):
+        ext = hi - lo
+    if not np.isfinite(ext).all():
+        raise t.err("hi", f"the region's extent hi - lo overflows a double, got lo = "
+                    f"{lo.tolist()}, hi = {hi.tolist()}")
     periodic = [isinstance(a, Periodic) for a in box.axes]
     period = np.zeros(3)
     for d, ax in enumerate(box.axes):
@@ -565,35 +573,73 @@ def _random(t: _Table, box: Box):
             period[d] = ax.hi - ax.lo
         elif hi[d] - lo[d] < 2 * rmax:
             raise t.err("hi", f"the region is thinner than a sphere along {'xyz'[d]}")
-    rng = np.random.default_rng(seed)
-    radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
-    cell = 2.0 * rmax + gap
-    ext = hi - lo
+    def refuse_fill(frac: float) -> None:
+        if frac > RANDOM_FILL_LIMIT:
+            raise t.err("count", f"{count} spheres would fill {frac:.3g} of the room the region "
+                        f"gives them (less half a diameter per walled axis, with the earlier "
+                        f"groups' spheres in it); random sequential placement stops near "
+                        f"{RANDOM_FILL_LIMIT} (and slows well before it): enlarge the region, "
+                        "place fewer spheres or use a lattice")
+
     # refuse at once what sequential placement cannot reach (it would try for hours).  A
     # wall keeps centres a radius away, so each walled axis loses half a diameter of room
     # (a walled 10^3 box of radius-0.5 spheres jammed at 0.32 of its whole volume, 0.375
-    # of this one)
+    # of this one).  First for the radii's expected volume, before they are drawn (a
+    # count of 10^18 would allocate them), then for the drawn ones and earlier groups'
+    a, b = rmin + 0.5 * gap, rmax + 0.5 * gap
+    mean_r3 = (b**4 - a**4) / (4.0 * (b - a)) if rmax > rmin else a**3
+    room = np.where(periodic, ext, ext - 0.5 * (rmin + rmax) - 0.5 * gap)
+    refuse_fill(4.0 / 3.0 * math.pi * count * mean_r3 / math.prod(room.tolist()))
+    rng = np.random.default_rng(seed)
+    radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
+    # the earlier groups' spheres that can touch one placed in the region: on walled or
+    # open axes within their radius + rmax + gap of it
+    bx, br = before
+    near = np.ones(len(bx), dtype=bool)
+    for d in range(3):
+        if not periodic[d]:
+            near &= (bx[:, d] > lo[d] - br - rmax - gap) & (bx[:, d] < hi[d] + br + rmax + gap)
+    bx, br = bx[near], br[near]
+    # a candidate and any sphere it can touch are at most one cell apart
+    cell = max(2.0 * rmax, rmax + (float(br.max()) if len(br) else 0.0)) + gap
     room = np.where(periodic, ext, ext - float(np.mean(radii)) - 0.5 * gap)
-    frac = 4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)) / math.prod(room.tolist())
-    if frac > RANDOM_FILL_LIMIT:
-        raise t.err("count", f"{count} spheres would fill {frac:.3g} of the room the region "
-                    f"gives them (less half a diameter per walled axis); random sequential "
-                    f"placement stops near {RANDOM_FILL_LIMIT} (and slows well before it): "
-                    "enlarge the region, place fewer spheres or use a lattice")
+    inside = np.all((bx >= lo) & (bx <= hi), axis=1) if len(bx) else np.zeros(0, dtype=bool)
+    refuse_fill(4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)
+                                            + np.sum((br[inside] + 0.5 * gap) ** 3))
+                / math.prod(room.tolist()))
     # in floats first: a huge region's cell count overflows an int
     ncell_f = np.maximum(1.0, np.floor(ext / cell))
     csize = ext / ncell_f
     # a cell of side c holds at most this many centres 2 rmin apart (packing bound)
-    cap = math.ceil(0.7405 * float(np.max(csize) + 2 * rmin) ** 3
-                    / (4.0 / 3.0 * math.pi * rmin**3)) + 1
-    if math.prod(ncell_f.tolist()) * cap > 50_000_000:
-        raise t.err("hi", "the region is too large for the random generator's grid")
+    ratio = (float(np.max(csize)) + 2 * rmin) / rmin
+    cap_f = 0.7405 * ratio**3 / (4.0 / 3.0 * math.pi) + 1 if ratio < 1e100 else math.inf
+    if not math.prod(ncell_f.tolist()) * cap_f <= 50_000_000:
+        # cells are sized by the largest sphere, their capacity by the smallest
+        raise t.err("hi", f"the region is too large for the random generator's grid, or "
+                    f"the radii too unequal (largest / smallest {rmax / rmin:.3g}; the "
+                    "groups of a scene can hold one size each)")
+    cap = math.ceil(cap_f)
     ncell = ncell_f.astype(int)
+    # the earlier spheres are entries 0..m-1, kept in their cells (clamped at the
+    # region's faces; wrapped on periodic axes), the new ones follow
+    m = len(bx)
+    if m:
+        per = np.asarray(periodic)
+        wrapped = np.where(per, lo + np.mod(bx - lo, np.where(per, ext, 1.0)), bx)
+        bci = np.clip(np.floor((wrapped - lo) / csize), 0, ncell - 1).astype(np.int64)
+        flat = np.ravel_multi_index(bci.T, tuple(ncell))
+        cap += int(np.bincount(flat).max())
     occ = np.full(tuple(ncell) + (cap,), -1, dtype=np.int64)
     fill = np.zeros(tuple(ncell), dtype=np.int64)
+    for k in range(m):
+        cell_k = tuple(int(q) for q in bci[k])
+        occ[cell_k + (int(fill[cell_k]),)] = k
+        fill[cell_k] += 1
     offs = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
     batch = 32
-    pos = np.empty((count, 3))
+    pos = np.empty((m + count, 3))
+    pos[:m] = bx
+    all_r = np.concatenate([br, radii])
     placed, batches, max_batches = 0, 0, 50 * count + 200
     per = np.asarray(periodic)
     while placed < count:
@@ -623,18 +669,18 @@ def _random(t: _Table, box: Box):
         for d in range(3):
             if periodic[d]:
                 dv[:, d] -= period[d] * np.round(dv[:, d] / period[d])
-        close = np.einsum("ij,ij->i", dv, dv) < (radii[other] + r + gap) ** 2
+        close = np.einsum("ij,ij->i", dv, dv) < (all_r[other] + r + gap) ** 2
         ok = np.ones(batch, dtype=bool)
         ok[cand[close]] = False
         if not ok.any():
             continue
         k = int(np.argmax(ok))
-        pos[placed] = c[k]
+        pos[m + placed] = c[k]
         cell_k = tuple(int(q) for q in ci[k])
-        occ[cell_k + (int(fill[cell_k]),)] = placed
+        occ[cell_k + (int(fill[cell_k]),)] = m + placed
         fill[cell_k] += 1
         placed += 1
-    return pos, radii, None, None
+    return pos[m:], radii, None, None
 
 
 def _read_file(t: _Table):
@@ -740,12 +786,12 @@ def _listed(t: _Table):
 _KINDS = ("lattice", "random", "file", "list")
 
 
-def _particles(t: _Table, box: Box):
+def _particles(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
     kind = t.string("kind", required=True, choices=_KINDS)
     if kind == "lattice":
         pos, rad, mass, vel = _lattice(t)
     elif kind == "random":
-        pos, rad, mass, vel = _random(t, box)
+        pos, rad, mass, vel = _random(t, box, before)
     elif kind == "file":
         pos, rad, mass, vel = _read_file(t)
     else:
@@ -839,7 +885,9 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         raise top.err("particles", "no particle groups")
     parts, counts = [], []
     for key, g in groups:
-        p = _particles(_Table(ctx, key, g), box)
+        before = (np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3)),
+                  np.concatenate([p[1] for p in parts]) if parts else np.zeros(0))
+        p = _particles(_Table(ctx, key, g), box, before)
         parts.append(p)
         counts.append((key, len(p[0])))
     pos = np.concatenate([p[0] for p in parts])
@@ -856,13 +904,15 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         dt = run.number("dt", lo=0, lo_open=True)
         if dt > limit:
             raise run.err("dt", f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time "
-                          f"{t_c:.4g} / 10 of the stiffest contact, or 0.25 / gamma_n)")
+                          f"{t_c:.4g} / 10 of the stiffest contact, 0.25 / gamma_n, or with "
+                          "friction 1 / (3.5 gamma_t))")
     else:
         spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
         dt = t_c / spc
         if dt > limit:
             raise run.err("steps_per_contact", f"gives dt = {dt:.4g}, above the stable limit "
-                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n)")
+                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n, "
+                          "and with friction 1/(3.5 gamma_t))")
     if run.exactly_one("steps", "duration") == "steps":
         steps = run.integer("steps", lo=0)
         if steps >= 2**62:
