@@ -229,12 +229,13 @@ def main(argv=None) -> int:
 def write_table(result: dict, out: Path) -> None:
     """<out>.md: one row per commit, median (min-max) per method and thread count; also printed."""
     keys = list(result["commits"][0]["ns_per_particle_step"])
-    what = f"ns per particle of one rebuild ({result['steps']} rebuilds)" if result["rebuild"] else \
+    # results written before a key existed (rebuild, phase, dense) had its default
+    what = f"ns per particle of one rebuild ({result['steps']} rebuilds)" if result.get("rebuild") else \
         f"ns per particle-step ({result['steps']} steps)"
     if result.get("phase"):
         what = f"{result['phase']} phase (kernels' clock), {what}"
     scene = f"periodic random_dense N = {result['size']}" if result.get("dense") else f"settle {result['size']}"
-    lines = [f"{what}, {scene}{' (friction)' if result['friction'] else ''}, "
+    lines = [f"{what}, {scene}{' (friction)' if result.get('friction') else ''}, "
              f"median of {result['repeats']} interleaved repeats "
              f"(min-max), after {result['warmup']} warm-up steps", "",
              "| commit | change | " + " | ".join(keys) + " |", "|---|---|" + "---|" * len(keys)]

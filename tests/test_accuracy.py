@@ -393,7 +393,7 @@ def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path)
 @pytest.mark.parametrize("args, words", [
     (["--ref-frac", "inf"], "--ref-frac"),                   # ZeroDivisionError
     (["--ref-frac", "nan"], "--ref-frac"),
-    (["--methods", ","], "no method named"),                 # ran with no methods
+    (["--methods", ","], "none empty"),                      # ran with no methods
     (["--det-threads", "2000"], "up to 1024"),
     # compared nothing and reported "bitwise" for it
     (["--determinism", "--det-repeats", "1"], "--det-repeats must be >= 2"),

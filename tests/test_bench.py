@@ -292,6 +292,21 @@ def test_lammps_side_by_side(tmp_path):
     assert "LAMMPS beside dempar" in (tmp_path / "scaling.md").read_text()
 
 
+def test_lammps_side_by_side_on_a_bed_without_contacts(tmp_path):
+    """A bed that ends with no contact divided by dempar's 0 and lost the run."""
+    from dempar import lammps
+
+    ok, why = lammps.find_lammps()
+    if not ok:
+        pytest.skip(f"LAMMPS not usable: {why}")
+    rc = cli.main(["--nx", "4", "--nz", "1", "--steps", "2", "--warmup", "0", "--threads", "1",
+                   "--methods", "5", "--repeats", "1", "--memory", "none", "--no-plots",
+                   "--peer", "lammps", "--peer-threads", "1", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0
+    same = report.load(tmp_path)["peer"]["same_work"]
+    assert same["contacts_per_particle"]["dempar"] == 0 and same["ok"], same
+
+
 # ---------------------------------------------------------------- CLI
 
 
@@ -319,7 +334,9 @@ def test_bad_arguments_are_refused(capsys):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--methods", ","], "no method named"),                 # ran all seven methods
+    (["--methods", ","], "none empty"),                      # ran all seven methods
+    (["--threads", "1,,2"], "none empty"),                   # taken as 1,2
+    (["--threads", ",1"], "none empty"),
     (["--threads", "2000"], "up to 1024"),                   # failed deep in the run
     (["--max-foreign-load", "nan"], "finite"),               # measured, then no JSON
     (["--wait-quiet", "nan"], "finite"),

@@ -179,14 +179,30 @@ def test_warmup_then_pre_no_matches_one_run(tmp_path):
     assert split["loop_seconds"] > 0 and split["ns_per_particle_step"] > 0
 
 
-def test_walls_friction_and_no_normal_damping_are_refused_for_lammps(tmp_path):
+def test_a_lammps_run_that_ends_at_nan_raises(tmp_path, monkeypatch):
+    """run() returned LAMMPS's NaN positions and energies as results."""
+    needs_lammps()
+    orig = lammps._check_scene
+    # past the gamma_n = 0 refusal below, to the deck LAMMPS turns into NaN
+    monkeypatch.setattr(lammps, "_check_scene",
+                        lambda scene: {**orig({**scene, "gamma_n": 1e-12}), "gamma_n": 0.0})
+    scene = dict(positions=[[0.0, 0.0, 0.45]], velocities=None, radii=[0.5], masses=[1.0],
+                 axes=[OPEN, OPEN, {"kind": "walls", "lo": 0.0, "hi": None}], kn=2000.0,
+                 gamma_n=0.0, friction=0.0, gravity=None, dt=1e-3, skin=0.1)
+    with pytest.raises(RuntimeError, match=r"final state is not finite \(atom ids \[1\]\)"):
+        lammps.run(scene, 0, 100, threads=1, workdir=tmp_path)
+
+
+def test_walls_and_no_normal_damping_are_refused_for_lammps(tmp_path):
     """LAMMPS's fix wall/gran hooke stops with 'Non-numeric atom coords' for gamma_n = 0
-    with friction (dempar runs it): refused with the way out instead of a LAMMPS error."""
-    scene = settle_scene(friction=0.5)
-    scene["gamma_n"] = 0.0
-    with pytest.raises(ValueError, match=r"gamma_n > 0 \(e.g. 1e-12\)"):
-        lammps.write_inputs(scene, tmp_path, 0, 1)
-    for gamma_n, friction, floor in ((1e-12, 0.5, 0.0), (0.0, 0.0, 0.0), (0.0, 0.5, None)):
+    with friction, and without friction ends a sphere at the wall at NaN (dempar runs
+    both): refused with the way out instead of a LAMMPS error or NaN results."""
+    for friction in (0.5, 0.0):
+        scene = settle_scene(friction=friction)
+        scene["gamma_n"] = 0.0
+        with pytest.raises(ValueError, match=r"gamma_n > 0 \(e.g. 1e-12\)"):
+            lammps.write_inputs(scene, tmp_path, 0, 1)
+    for gamma_n, friction, floor in ((1e-12, 0.5, 0.0), (1e-12, 0.0, 0.0), (0.0, 0.5, None)):
         scene.update(gamma_n=gamma_n, friction=friction)
         scene["axes"] = scene["axes"][:2] + [{"kind": "walls", "lo": floor, "hi": None}]
         lammps.write_inputs(scene, tmp_path / f"{gamma_n}-{friction}-{floor}", 0, 1)

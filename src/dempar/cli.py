@@ -226,7 +226,8 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     keywords override the scene's ``[run]``/``[output]`` settings.  The output
     folder defaults to the scene's ``output.dir``, or on restart to the
     checkpoint's folder.  Raises :class:`~dempar.scenefile.SceneError`,
-    :class:`~dempar.output.CheckpointError` or
+    :class:`~dempar.output.CheckpointError`, :class:`CLIError` (a ValueError: bad
+    overrides, a checkpoint without run settings or already at its end step) or
     :class:`~dempar.system.SimulationError` (after writing the series so far).
     """
     if (scene is None) == (restart is None):
@@ -459,10 +460,13 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
     pts_per_unit = 0.55 * fig.get_figwidth() * 72 * 0.5 / span
     sizes = (2.0 * r * pts_per_unit) ** 2
     order = np.argsort(x[:, 1] - x[:, 0])  # paint back to front for the default view
+    # speeds from 0 (a bed at rest drew a bar from -0.1 to 0.1)
+    top = float(speed.max())
     sc = ax.scatter(x[order, 0], x[order, 1], x[order, 2], s=sizes[order], c=speed[order],
-                    cmap="viridis", depthshade=False, edgecolors="none", alpha=0.95)
-    cb = fig.colorbar(sc, ax=ax, orientation="horizontal", shrink=0.45, pad=0.0, aspect=30)
-    cb.set_label("speed")
+                    cmap="viridis", depthshade=False, edgecolors="none", alpha=0.95,
+                    vmin=0.0, vmax=top if top > 0 else 1.0)
+    cb = fig.colorbar(sc, ax=ax, orientation="horizontal", shrink=0.45, pad=0.05, aspect=30)
+    cb.set_label("speed" if top > 0 else "speed (all at rest)")
     from matplotlib.ticker import MaxNLocator
 
     for axis, e in zip((ax.xaxis, ax.yaxis, ax.zaxis), ext):

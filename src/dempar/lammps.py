@@ -285,11 +285,12 @@ def _check_scene(scene: dict) -> dict:
     gamma_n = _number("gamma_n", scene["gamma_n"], 0.0)
     walled = any(ax["kind"] == "walls" and (ax.get("lo") is not None or ax.get("hi") is not None)
                  for ax in axes)
-    if walled and friction > 0.0 and gamma_n == 0.0:
-        # measured with the PyPI wheel (22 Jul 2025): LAMMPS stops with "Non-numeric atom
-        # coords" within steps, where dempar runs the scene; gamma_n = 1e-12 runs in both
-        raise ValueError("LAMMPS's fix wall/gran hooke fails with gamma_n = 0 and friction > 0 "
-                         "(non-numeric coordinates within steps); give gamma_n > 0 (e.g. 1e-12) "
+    if walled and gamma_n == 0.0:
+        # measured with the PyPI wheel (22 Jul 2025): with friction LAMMPS stops with
+        # "Non-numeric atom coords" within steps, without it a sphere touching the wall
+        # ends at NaN; dempar runs both, and gamma_n = 1e-12 runs identically in both
+        raise ValueError("LAMMPS's fix wall/gran hooke fails with gamma_n = 0 (non-numeric "
+                         "coordinates of a sphere at a wall); give gamma_n > 0 (e.g. 1e-12) "
                          "for a side-by-side run")
     return dict(
         positions=pos, velocities=per_atom("velocities", (n, 3)),
@@ -535,6 +536,10 @@ def run(scene: dict, warmup_steps: int, measured_steps: int, threads: int = 1,
     final = final[-1]
     if not np.array_equal(final[:, 0], np.arange(1, n + 1)):
         raise RuntimeError("final dump is not one row per atom id 1..N")
+    if not (np.isfinite(final[:, 1:7]).all() and vals and np.isfinite(float(vals.group(1)))):
+        bad = np.flatnonzero(~np.isfinite(final[:, 1:7]).all(axis=1))
+        raise RuntimeError(f"LAMMPS ran but its final state is not finite (atom ids "
+                           f"{(bad[:5] + 1).tolist()}{'...' if bad.size > 5 else ''}) in {workdir}")
     out = dict(
         n=n, threads=threads, threads_reported=int(thr[-1][1]) if thr else None,
         warmup_steps=warmup_steps, measured_steps=measured_steps,

@@ -7,6 +7,16 @@ import math
 from pathlib import Path
 
 
+def _items(text: str) -> list[str]:
+    """The comma-separated items of ``text``; an empty one ("1,,2", ",1") is refused,
+    as libgomp refuses it in OMP_NUM_THREADS."""
+    items = [v.strip() for v in text.split(",")]
+    if any(not v for v in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated values with none empty, "
+                                         f"got {text!r}")
+    return items
+
+
 def methods(text: str) -> tuple[str, ...]:
     """Comma-separated method names or the study's numbers 1-5, or 'all'; canonical, unique."""
     import dempar
@@ -14,7 +24,7 @@ def methods(text: str) -> tuple[str, ...]:
     if text.strip().lower() == "all":
         return tuple(dempar.METHODS)
     try:
-        names = tuple(dict.fromkeys(dempar.method_name(m) for m in text.split(",") if m.strip()))
+        names = tuple(dict.fromkeys(dempar.method_name(m) for m in _items(text)))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     if not names:
@@ -25,7 +35,7 @@ def methods(text: str) -> tuple[str, ...]:
 def int_list(text: str, lo: int = 1) -> tuple[int, ...]:
     """Comma-separated integers >= lo, in the order given."""
     try:
-        vals = tuple(int(v) for v in text.split(",") if v.strip())
+        vals = tuple(int(v) for v in _items(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
     if not vals or min(vals) < lo:
@@ -67,7 +77,7 @@ def nonneg_float(text: str) -> float:
 def float_list(text: str) -> tuple[float, ...]:
     """Comma-separated finite numbers > 0."""
     try:
-        vals = tuple(float(v) for v in text.split(",") if v.strip())
+        vals = tuple(float(v) for v in _items(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if not vals or min(vals) <= 0 or not all(math.isfinite(v) for v in vals):

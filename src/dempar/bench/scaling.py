@@ -491,7 +491,8 @@ def run_peer(samples: dict[int, list[dict]], cfg: ScalingConfig, n: int, physica
     checks = {}
     for key in ("contacts_per_particle", "ke", "mean_z"):
         vals = [r[key] for r in runs]
-        worst = max(abs(v - dempar_end[key]) / abs(dempar_end[key]) for v in vals)
+        # relative to dempar's value; absolute where that is 0 (a bed with no contact)
+        worst = max(abs(v - dempar_end[key]) / (abs(dempar_end[key]) or 1.0) for v in vals)
         checks[key] = {"dempar": dempar_end[key], "lammps": vals, "max_rel_diff": worst,
                        "ok": worst <= PEER_RTOL}
     out["same_work"] = {"tolerance": PEER_RTOL, "ok": all(c["ok"] for c in checks.values()),
