@@ -327,6 +327,35 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(direction):
     assert e == pytest.approx(5.0 / 7.0 * 0.5 * m * v0**2, rel=1e-9)
 
 
+def test_a_stiff_tangential_dashpot_rolls_at_the_time_step_limit():
+    """gamma_t = 1000 (gamma_n 10) was accepted at t_c / 10 = 7e-3: the slip overshot
+    every step, the friction force flipped between -0.5 and 0.5, and the sphere never
+    rolled (0.71348 for 5/7 = 0.71429; LAMMPS gives the same numbers).  The limit
+    now includes 1 / (3.5 gamma_t)."""
+    c = ContactModel(2000.0, 10.0, friction=0.5, gamma_t=1000.0)
+    assert c.max_stable_dt(1.0) == pytest.approx(1.0 / 3500.0, rel=1e-15)
+    assert ContactModel(2000.0, 10.0, friction=0.5).max_stable_dt(1.0) == pytest.approx(
+        c.contact_time(0.5) / 10.0, rel=1e-15)         # the default gamma_t is not binding
+    dt = c.max_stable_dt(1.0)
+    s = ParticleSystem([[0.0, 0.0, 0.4995]], [0.5], [1.0], [[1.0, 0.0, 0.0]],
+                       box=Box(z=Walls(lo=0.0)), contact=c, gravity=(0, 0, -1), dt=dt)
+    s.step(int(8.0 / dt), "full-list", 1)
+    assert s.velocities[0, 0] == pytest.approx(5.0 / 7.0, abs=1e-9)
+    assert abs(s.forces[0, 0]) < 1e-9
+    with pytest.raises(ValueError, match="stable limit"):
+        ParticleSystem([[0.0, 0.0, 0.4995]], [0.5], [1.0], box=Box(z=Walls(lo=0.0)), contact=c,
+                       dt=7e-3)
+
+
+@pytest.mark.parametrize("args", [(2000.0, 0.0, 0.5), (2000.0, 50.0, 0.5, 0.0)])
+def test_friction_without_a_tangential_dashpot_is_refused(args):
+    """gran/hooke's tangential force is -m_eff gamma_t v_t capped at friction |F_n|: with
+    gamma_t = 0 (the default gamma_n / 2 of gamma_n = 0) a sliding sphere kept sliding
+    and never spun, while rotation was integrated."""
+    with pytest.raises(ValueError, match="gamma_t = 0 .* no tangential force"):
+        ContactModel(*args)
+
+
 # --------------------------------------------------------------- the accuracy command
 
 def test_accuracy_command_quick_run_and_plot_from_json(tmp_path, capsys):
