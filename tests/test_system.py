@@ -359,3 +359,39 @@ def test_refused_model_changes_change_nothing(name, value, words):
     after = s.get_state()
     for k in before:
         np.testing.assert_equal(after[k], before[k])
+
+
+def test_the_contact_list_is_every_touching_pair_and_wall():
+    """Coordination numbers and force networks needed the pairs themselves; a probe
+    rebuilt them with a k-d tree to match contacts()."""
+    s = dempar.random_dense(400, seed=7, periodic=(True, True, False))
+    s.step(200, threads=1)
+    cl = s.contact_list()
+    x, r, n = s.positions, s.radii, s.n
+    L = np.array([s.box.x.hi - s.box.x.lo, s.box.y.hi - s.box.y.lo, np.inf])
+    d = x[None, :, :] - x[:, None, :]                    # d[i, j] = x_j - x_i
+    d[..., :2] -= L[:2] * np.round(d[..., :2] / L[:2])
+    dist = np.linalg.norm(d, axis=-1)
+    i, j = np.nonzero(np.triu(dist < r[:, None] + r[None, :], k=1))
+    assert np.array_equal(cl["pairs"], np.column_stack([i, j]))    # sorted, lower id first
+    assert len(cl["pairs"]) == s.contacts() > 100
+    np.testing.assert_allclose(cl["normal"], d[i, j] / dist[i, j][:, None], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cl["overlap"], r[i] + r[j] - dist[i, j], rtol=0, atol=1e-12)
+    assert np.array_equal(cl["spring_force"], s.contact.kn * cl["overlap"])
+    assert ((d[i, j][:, :2] != (x[j] - x[i])[:, :2]).any(axis=1)).any()   # some across the box
+    # walls: the floor and the top, sphere by sphere
+    z = x[:, 2]
+    lo, hi = s.box.z.lo, s.box.z.hi
+    near = np.minimum(z - lo, hi - z)
+    k = np.flatnonzero(near <= r)
+    assert np.array_equal(cl["wall_particles"], k) and (cl["wall_axes"] == 2).all()
+    assert len(k) == s.wall_contacts()
+    springs = 0.5 * s.contact.kn * (np.sum(cl["overlap"] ** 2) + np.sum(cl["wall_overlap"] ** 2))
+    assert springs == pytest.approx(s.elastic_energy(), rel=1e-12)
+    # a sphere in a corner touches two walls and is listed twice
+    c = dempar.ParticleSystem([[0.45, 0.45, 3.0]], 0.5, 1.0,
+                              box=dempar.Box(dempar.Walls(0.0, None), dempar.Walls(0.0, None)),
+                              contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    cc = c.contact_list()
+    assert cc["wall_particles"].tolist() == [0, 0] and cc["wall_axes"].tolist() == [0, 1]
+    assert cc["pairs"].shape == (0, 2) and cc["normal"].shape == (0, 3)

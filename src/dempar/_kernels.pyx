@@ -2523,6 +2523,18 @@ def _int_arg(name, value):
     return int(value)
 
 
+cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
+                                double* br) noexcept nogil:
+    """Half-list entry e of row i: its row j, the branch vector x_i - x_j across the
+    entry's image shift in br[0:3], and the squared distance (the serial queries')."""
+    cdef entry_t code = s.hent[e] & 31
+    j[0] = s.hent[e] >> 5
+    br[0] = s.x[3*i] - s.x[3*j[0]] - s.shift[3*code]
+    br[1] = s.x[3*i+1] - s.x[3*j[0]+1] - s.shift[3*code+1]
+    br[2] = s.x[3*i+2] - s.x[3*j[0]+2] - s.shift[3*code+2]
+    return br[0]*br[0] + br[1]*br[1] + br[2]*br[2]
+
+
 def _within(a) -> bool:
     """Whether every value is finite and within +-1e300, the bound beyond which the
     kernels take a velocity or position as lost (a NaN is outside too)."""
@@ -2983,8 +2995,8 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e
-        cdef entry_t code
-        cdef double dx, dy, dz, rs, d, del1, del2, rsq, ov
+        cdef double rs, d, del1, del2, rsq, ov
+        cdef double br[3]
         cdef double sq_pair = 0.0, sq_wall = 0.0
         cdef long long npair = 0, nwall = 0
         self._enter(True)
@@ -2992,13 +3004,8 @@ cdef class Engine:
             with nogil:
                 for i in range(s.n):
                     for e in range(s.seg[8*i], s.seg[8*i + 8]):
-                        j = s.hent[e] >> 5
-                        code = s.hent[e] & 31
-                        dx = s.x[3*i] - s.x[3*j] - s.shift[3*code]
-                        dy = s.x[3*i+1] - s.x[3*j+1] - s.shift[3*code+1]
-                        dz = s.x[3*i+2] - s.x[3*j+2] - s.shift[3*code+2]
+                        rsq = entry_branch(s, i, e, &j, br)
                         rs = s.rad[i] + s.rad[j]
-                        rsq = dx*dx + dy*dy + dz*dz
                         if rsq < rs * rs:
                             npair += 1
                             ov = rs - sqrt(rsq)
@@ -3015,6 +3022,38 @@ cdef class Engine:
         finally:
             self.busy = 0
         return int(npair), int(nwall), sq_pair, sq_wall
+
+    def contact_list(self):
+        """The touching pairs (overlap > 0) of the current state, as (caller ids (M, 2),
+        branch vectors x_a - x_b across the periodic image (M, 3), overlaps (M,)), in
+        the order of the half list."""
+        cdef State* s = &self.st
+        cdef int i, j
+        cdef Py_ssize_t e, k = 0, m
+        cdef double rs, rsq
+        cdef double br[3]
+        self._enter()
+        m = self.contacts()[0]
+        rows = np.empty((m, 2), dtype=np.int64)
+        branch = np.empty((m, 3))
+        over = np.empty(m)
+        cdef int64_t[:, ::1] rv = rows
+        cdef double[:, ::1] bv = branch
+        cdef double[::1] ov = over
+        for i in range(s.n):
+            for e in range(s.seg[8*i], s.seg[8*i + 8]):
+                rsq = entry_branch(s, i, e, &j, br)
+                rs = s.rad[i] + s.rad[j]
+                # the test and the overlap exactly as in contacts()
+                if rsq < rs * rs and k < m:
+                    rv[k, 0] = s.ids[i]
+                    rv[k, 1] = s.ids[j]
+                    bv[k, 0] = br[0]
+                    bv[k, 1] = br[1]
+                    bv[k, 2] = br[2]
+                    ov[k] = rs - sqrt(rsq)
+                    k += 1
+        return rows[:k], branch[:k], over[:k]
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""

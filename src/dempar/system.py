@@ -860,6 +860,45 @@ class ParticleSystem:
         return self._engine.contacts()[0]
 
     @_serialised
+    def contact_list(self) -> dict:
+        """The touching pairs of the current state (overlap > 0, as :meth:`contacts`).
+
+        A dict of arrays, one row per pair, sorted by ``pairs``: ``pairs`` (M, 2)
+        caller ids, lower first; ``normal`` (M, 3) the unit vector from the
+        first sphere's centre to the second's (across the periodic boundary where
+        they touch through it); ``overlap`` (M,); ``spring_force`` (M,) the
+        normal spring's ``kn * overlap`` (the dashpot's part depends on the
+        velocities of a step, see :attr:`forces`).  The coordination number of
+        each sphere is ``np.bincount(pairs.ravel(), minlength=n)``.  Wall contacts
+        (the nearer wall of each walled axis, touching included, as
+        :meth:`wall_contacts` counts them): ``wall_particles`` (K,), ``wall_axes``
+        (K,) 0, 1 or 2, and ``wall_overlap`` (K,), sorted by particle and axis.
+        """
+        x = self._engine.positions()
+        parts, axes, depths = [], [], []
+        for a, ax in enumerate(self._box.axes):
+            if isinstance(ax, Walls) and (ax.lo is not None or ax.hi is not None):
+                d = np.minimum(x[:, a] - ax.lo if ax.lo is not None else np.inf,
+                               ax.hi - x[:, a] if ax.hi is not None else np.inf)
+                k = np.flatnonzero(d * d <= self._radii * self._radii)
+                parts.append(k); axes.append(np.full(k.size, a)); depths.append(self._radii[k] - np.abs(d[k]))
+        wp = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+        wa = np.concatenate(axes) if axes else np.zeros(0, dtype=np.int64)
+        wd = np.concatenate(depths) if depths else np.zeros(0)
+        worder = np.lexsort((wa, wp))
+        rows, branch, overlap = self._engine.contact_list()
+        # branch = x_a - x_b: the normal from the lower id to the other one
+        flip = rows[:, 0] > rows[:, 1]
+        branch[~flip] *= -1.0
+        rows = np.sort(rows, axis=1)
+        order = np.lexsort((rows[:, 1], rows[:, 0]))
+        normal = branch[order] / np.linalg.norm(branch[order], axis=1)[:, None]
+        return {"pairs": rows[order], "normal": normal, "overlap": overlap[order],
+                "spring_force": self._contact.kn * overlap[order],
+                "wall_particles": wp[worder].astype(np.int64), "wall_axes": wa[worder].astype(np.int64),
+                "wall_overlap": wd[worder]}
+
+    @_serialised
     def wall_contacts(self) -> int:
         """Number of sphere-wall contacts (a sphere in a corner touches, and counts,
         once per wall; a sphere exactly touching counts, as in LAMMPS, where a pair
