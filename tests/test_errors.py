@@ -511,6 +511,8 @@ def test_read_only_arrays_are_accepted():
     ("axes", np.array([[0.5, np.nan, np.nan]] * 2 + [[0, 0.0, np.nan]]), ["axes", "periodic"]),
     ("time", "abc", ["time"]),
     ("axes", "abc", ["axes", "cannot be read as numbers"]),
+    ("dt", "0.001", ["dt", "cannot be read as numbers"]),     # was taken as 0.001
+    ("skin", True, ["skin", "cannot be read as numbers"]),
     ("time", 5.0, ["time", "steps - steps0) x dt"]),
     ("time0", -1.0, ["time0", "time >= 0"]),
     ("steps0", np.int64(10**6), ["steps0", "<= steps"]),

@@ -275,6 +275,18 @@ def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radiu
     assert err.key == key and words in str(err), str(err)
 
 
+def test_particle_values_that_are_not_numbers_are_refused(tmp_path):
+    """List positions given as strings and .npz radii given as booleans were taken."""
+    head = BASE.split("[particles]")[0]
+    tail = "\n[contact]" + BASE.split("[contact]")[1]
+    listed = '[particles]\nkind = "list"\npositions = [["1", "1", "1"]]\nradius = 0.5\nmass = 1.0\n'
+    assert "particles.positions" in str(where(head + listed + tail))
+    np.savez(tmp_path / "bed.npz", positions=np.array([[1.0, 1.0, 1.0]]), radii=np.array([True]))
+    filed = '[particles]\nkind = "file"\npath = "bed.npz"\nmass = 1.0\n'
+    with pytest.raises(SceneError, match="'radii' holds bool values"):
+        parse_scene(head + filed + tail, str(tmp_path / "s.toml"))
+
+
 def test_groups_that_overlap_name_each_sphere_by_its_group():
     """Groups are placed independently; an overlap between them once named only the
     concatenation's rows and the key 'particles'."""

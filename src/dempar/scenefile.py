@@ -449,7 +449,8 @@ class _Table:
         except (TypeError, ValueError):
             arr = None
         if (arr is None or not isinstance(v, list) or arr.ndim != 1 + len(shape_tail)
-                or arr.shape[1:] != shape_tail or any(isinstance(c, bool) for c in _flat(v))):
+                or arr.shape[1:] != shape_tail
+                or any(isinstance(c, (bool, str)) for c in _flat(v))):
             want = "a list of [x, y, z] triples" if shape_tail else "a list of numbers"
             raise self.err(name, f"expected {want}, got {_show(v)}")
         if not np.all(np.isfinite(arr)):
@@ -703,7 +704,7 @@ def _read_file(t: _Table):
         def real(k):
             if k not in data:
                 return None
-            if data[k].dtype.kind not in "biuf":
+            if data[k].dtype.kind not in "iuf":       # booleans are not radii
                 raise t.err("path", f"{p}: array '{k}' holds {data[k].dtype} values, not real numbers")
             return np.asarray(data[k], float)
 

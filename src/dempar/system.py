@@ -1110,6 +1110,8 @@ class ParticleSystem:
                                   None if np.isnan(hi) else float(hi)))
         def field(key, size):
             try:
+                if np.asarray(state[key]).dtype.kind not in "iuf":
+                    raise ValueError       # "0.001" and True are not numbers here
                 val = np.asarray(state[key], dtype=float).reshape(-1)
             except (TypeError, ValueError):
                 raise ValueError(f"state {key}: cannot be read as numbers") from None
