@@ -94,10 +94,17 @@ def faults(threads: list[int]) -> None:
             v[40], v[j] = u * 0.4 / s.dt, -u * 0.4 / s.dt
             s.velocities = v
             expect_error(s, method, t, "overlap")
-            # a sphere of every thread's share through the floor in one step
+            # a sphere of every thread's share moving 2 diameters in one step
             s = scenes.settle(5, 4)
             v = s.velocities.copy()
             v[::7, 2] = -2.0 / s.dt
+            s.velocities = v
+            expect_error(s, method, t, "too fast")
+            # every sphere of the lowest layer through the floor (under a diameter)
+            s = scenes.settle(5, 4)
+            x, v = s.positions, s.velocities.copy()
+            low = x[:, 2] < 0.7
+            v[low, 2] = -(x[low, 2] + 0.3) / s.dt
             s.velocities = v
             expect_error(s, method, t, "escaped")
         # each growth of a fresh system's first steps failed alone: each must raise

@@ -1,6 +1,7 @@
 """Bad input is refused with a message naming the field, before any state changes."""
 
 import _thread
+import re
 import os
 import signal
 import subprocess
@@ -818,7 +819,10 @@ def test_a_coordinate_that_would_overflow_stops_the_run():
 
 @pytest.mark.parametrize("value, words", [
     ("0.5", "strings"), (["1", "1"], "strings"), (np.array([b"1", b"1"]), "bytes"),
-    (np.array([True, 1.0], dtype=object), "booleans or strings"),
+    (np.array([True, 1.0], dtype=object), "objects that are not real numbers"),
+    # taken as 18262 days and 1 second
+    (np.array([np.datetime64("2020-01-01"), 1.0], dtype=object), "objects that are not real"),
+    (np.array([np.timedelta64(1, "s"), 1.0], dtype=object), "objects that are not real"),
     (np.array(["2020-01-01", "2020-01-02"], dtype="M8[s]"), "dates"),
     (np.array([1, 2], dtype="m8[s]"), "time spans"),
 ])
@@ -910,3 +914,80 @@ def test_step_counts_beyond_2_to_the_53_survive_a_copy():
 def test_random_dense_refuses_what_it_cannot_make(kw, words):
     with pytest.raises(ValueError, match=words):
         dempar.random_dense(10, **kw)
+
+
+def test_several_failures_in_one_step_give_one_report_on_any_team():
+    """The first error a thread found was kept: one step with a sphere too fast and two
+    through the floor reported 'too fast' at 1 thread and 'escaped' at 2."""
+    base = dempar.settle(5, 4)
+    x, v = base.positions, base.velocities.copy()
+    low = np.flatnonzero(x[:, 2] < 0.7)
+    a, b = low[3], low[-2]
+    v[[a, b], 2] = -(x[[a, b], 2] + 0.3) / base.dt           # both through the floor
+    top = int(np.argmax(x[:, 2]))
+    v[top, 2] = 1.5 / base.dt                                 # 1.5 diameters in one step
+    reports = set()
+    for m in dempar.METHODS:
+        for t in (1, 2, 3):
+            s = base.copy()
+            s.velocities = v
+            with pytest.raises(SimulationError) as e:
+                s.step(3, m, t)
+            reports.add((e.value.reason, e.value.particles, e.value.step))
+    assert reports == {("escaped", (min(a, b),), 1)}
+
+
+def test_a_failure_after_a_model_setter_stays_refused():
+    """gravity, contact and dt setters cleared the failure: the state of an 'overlap'
+    failure was then copied, checkpointed and pickled, and a 'too fast' sphere stepped
+    on onto its neighbour.  from_state also took an overlapping x with a clean x0."""
+    import pickle
+
+    s = ParticleSystem([[0, 0, 5], [1.2, 0, 5]], 0.5, 1.0, [[60, 0, 0], [-60, 0, 0]],
+                       box=Box(z=Walls(lo=0.0)), contact=ContactModel(20.0, 0.0), dt=1e-3)
+    with pytest.raises(SimulationError, match="overlap"):
+        s.step(100)
+    failed = s._state()
+    for change in (lambda: setattr(s, "gravity", s.gravity), lambda: setattr(s, "dt", 5e-4),
+                   lambda: setattr(s, "contact", ContactModel(40.0, 0.0))):
+        change()
+        for refused in (s.copy, s.get_state, lambda: pickle.dumps(s)):
+            with pytest.raises(ValueError, match="the last step failed"):
+                refused()
+        with pytest.raises(SimulationError, match="not stepped"):
+            s.step(1)
+    with pytest.raises(dempar.OverlapError, match="state x: particles 0 and 1") as e:
+        ParticleSystem.from_state(failed)
+    assert e.value.particles == (0, 1)
+
+
+def test_the_errors_survive_pickling():
+    """SimulationError and OverlapError could not be unpickled (a process pool gave
+    BrokenProcessPool instead of the worker's error)."""
+    import copy
+    import pickle
+
+    from dempar.scenefile import SceneError
+
+    for err in (SimulationError("m", 3, (1,), "too fast"), dempar.OverlapError("o", (0, 2), 0.4),
+                SceneError("s", file="a.toml", line=3, key="run.dt")):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)
+        assert vars(back) == vars(err) and vars(copy.copy(err)) == vars(err)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(gravity=(0, 0, -1e305)), "gravity"),                 # ran, then 'too fast'
+    (dict(box=Box(z=Walls(lo=-1e305))), "box.z.lo"),             # an overflow warning
+    (dict(dt=np.timedelta64(1, "ms")), "dt must be a number"),  # TypeError
+])
+def test_scalars_beyond_what_a_step_takes_are_refused(kw, words):
+    with pytest.raises(ValueError, match=re.escape(words)):
+        make(**kw)
+
+
+def test_the_tangential_bound_of_a_huge_gamma_t_does_not_underflow_to_zero():
+    c = ContactModel(2000.0, 50.0, 0.5, 1e308)
+    assert c.max_stable_dt(1.0) == pytest.approx(1.0 / 3.5e308, rel=1e-12)
+    with pytest.raises(ValueError, match="must be a number"):
+        ContactModel(np.timedelta64(2000, "s"), 50.0)

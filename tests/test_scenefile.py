@@ -214,11 +214,18 @@ def test_unknown_key_names_file_line_and_key():
     ("[run]", '[output]\ndir = ""\n[run]', 21, "output.dir", "folder name"),
     ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
     # a misspelt required key was 'missing', at the table's header, with no hint
-    ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of it"),
-    ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of it"),
+    ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of 'counts'"),
+    ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of 'kn'"),
+    # one of two keys: 'give exactly one of mass or density', at the table's header
+    ("mass = 1.0", "mas = 1.0", 9, "particles.mas", "misspelling of 'mass'"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
     # accepted, while a duration and a checkpoint cap the count at 2**62
     ("steps = 20", "steps = 9223372036854775807", 22, "run.steps", "2**62 steps or more"),
+    # a plain ValueError without file, line or key
+    ("gamma_n = 50.0", "gamma_n = 50.0\nfriction = 0.5\ngamma_t = 0.0", 15, "contact.gamma_t",
+     "no tangential force"),
+    ("gamma_n = 50.0", "gamma_n = 0.0\nfriction = 0.5", 14, "contact.friction",
+     "no tangential force"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
     assert old in BASE
@@ -266,6 +273,10 @@ def test_random_groups_keep_clear_of_the_groups_above(periodic):
     (5, "radius_range = [1e-300, 0.5]", "0.0, 4.0", "particles.hi", "radii too unequal"),
     (5, "radius = 0.5", "-1e308, 1e308", "particles.hi", "overflows"),
     (2**63 - 1, "radius = 0.5", "0.0, 4.0", "particles.count", "would fill 7.13e+16 of the room"),
+    # a gap wider than the region made the room negative: the fill check passed and the
+    # search ran for minutes; a gap of 1e300 overflowed (OverflowError traceback)
+    (3000, "radius = 0.5\nmin_gap = 30.0", "0.0, 4.0", "particles.min_gap", "leaves no room"),
+    (5, "radius = 0.5\nmin_gap = 1e300", "0.0, 4.0", "particles.min_gap", "leaves no room"),
 ])
 def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radius, z, key, words):
     zlo, zhi = z.split(", ")
@@ -369,3 +380,23 @@ def test_random_fill_counts_the_room_walls_leave():
     assert "particles.count" in str(e) and "would fill 0.385 of the room" in str(e), str(e)
     periodic = "".join(f'{a} = {{ kind = "periodic", lo = 0.0, hi = 5.0 }}\n' for a in "xyz")
     assert parse(scene(81, ("5.0", periodic))).n == 81          # 0.34 of a periodic box
+
+
+def test_radii_whose_volume_overflows_are_refused():
+    """radius_range [0.5, 1e80] in a periodic box raised OverflowError from the fill check."""
+    periodic = BASE.replace('z = { kind = "walls", lo = 0.0 }', 'z = { kind = "periodic", lo = 0.0, hi = 4.4 }')
+    head = periodic.split("[particles]")[0]
+    tail = "\n[contact]" + periodic.split("[contact]")[1]
+    group = ('[particles]\nkind = "random"\ncount = 5\nradius_range = [0.5, 1e80]\nmass = 1.0\n'
+             "lo = [0.0, 0.0, 0.0]\nhi = [4.4, 4.4, 4.4]\n")
+    err = where(head + group + tail)
+    assert err.key == "particles.count" and "would fill inf" in str(err), str(err)
+
+
+def test_a_default_dt_above_the_tangential_bound_names_dt():
+    """It blamed run.steps_per_contact, a key not in the file, and advised 10 steps
+    per contact where the bound 1 / (3.5 gamma_t) was the one that bit."""
+    text = BASE.replace("gamma_n = 50.0", "gamma_n = 10.0\nfriction = 0.5\ngamma_t = 1000.0")
+    err = where(text.replace("dt = 0.001\n", ""))
+    assert err.key == "run.dt" and "1 / (3.5 gamma_t)" in str(err), str(err)
+    parse(text.replace("dt = 0.001", "dt = 0.0002"))

@@ -314,7 +314,9 @@ cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept
     """Report an error found at internal row a (and row b for an overlap).
 
     The rows are named by caller id at once: a rebuild later in the same step
-    reorders them (an escape found by the drift named the wrong particle).
+    reorders them (an escape found by the drift named the wrong particle).  Of the
+    errors of one step the smallest (code, a, b) is kept, so the report does not
+    depend on which thread found its error first.
     """
     cdef int ia = <int>st.ids[a] if 0 <= a < st.n else a
     cdef int ib = (<int>st.ids[b] if 0 <= b < st.n else b) if code == E_OVERLAP else b
@@ -1130,11 +1132,10 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
             moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
             fast |= v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2
         if fast:
-            # rare: name the particle
+            # rare: report each (the lowest id is kept, on any team)
             for i in range(b0, b1):
                 if v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2:
                     set_err(st, E_FAST, <int>i, 0, dt * norm3(v + 3 * i))
-                    break
             fast = 0
         for w in range(st.nwall):
             a = st.wall_axis[w]
@@ -1235,7 +1236,7 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
             bad |= final_kick(tag, st, b0, b1, dtfm0, dti0)
         b0 = b1
     if bad:
-        # rare: find the first non-finite particle of this thread for the report
+        # rare: report each non-finite particle of this thread (the lowest id is kept)
         for i in range(lo, hi):
             bad = not_finite3(v + 3 * i)
             sv = fabs(v[3*i]) + fabs(v[3*i+1]) + fabs(v[3*i+2])
@@ -1244,7 +1245,6 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 sv = sv + fabs(om[3*i]) + fabs(om[3*i+1]) + fabs(om[3*i+2])
             if bad:
                 set_err(st, E_NONFINITE, <int>i, 0, sv)
-                break
 
 
 cdef inline int final_kick(model_t* tag, State* st, Py_ssize_t b0, Py_ssize_t b1,

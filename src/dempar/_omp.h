@@ -94,12 +94,19 @@ static inline void dp_barrier(void) {
     DP_PRAGMA(omp barrier)
 }
 
-/* record the first error; the named critical keeps the report of one thread whole */
+/* record an error: of several, the smallest (code, a, b), whichever thread found
+   which first (so a report is the same on any team); an out-of-memory or list-size
+   error (codes 4, 5), after which the lists are unusable, is never replaced.  The
+   named critical keeps the report of one thread whole */
 static inline void dp_set_error(int *err, int *ea, int *eb, double *ev,
                                 int code, int a, int b, double v) {
     DP_PRAGMA(omp critical(dempar_error))
     {
-        if (*err == 0) { *err = code; *ea = a; *eb = b; *ev = v; }
+        int fatal = *err == 4 || *err == 5;
+        if (*err == 0 || (!fatal && (code < *err || (code == *err && (a < *ea
+                                     || (a == *ea && b < *eb)))))) {
+            *err = code; *ea = a; *eb = b; *ev = v;
+        }
     }
 }
 

@@ -361,8 +361,19 @@ class _Table:
             later = max((a, b), key=lambda k: self.ctx.line_of(self.key + (k,)) or 0)
             raise self.err(later, f"give '{a}' or '{b}'{what}, not both")
         if not (ha or hb):
+            self._misspelt((a, b), f"give exactly one of '{a}' or '{b}'{what}")
             raise self.err(None, f"give exactly one of '{a}' or '{b}'{what}")
         return a if ha else b
+
+    def _misspelt(self, names, msg: str) -> None:
+        """Raise ``msg`` at an unread key close to one of ``names`` ('cont' for 'count',
+        'mas' for 'mass'), the usual cause of a missing key; else return."""
+        given = {k.lower(): k for k in self.data if isinstance(k, str) and k not in self.seen}
+        for name in names:
+            near = difflib.get_close_matches(name.lower(), list(given), n=1)
+            if near:
+                key = given[near[0]]
+                raise self.err(key, f"{msg} (is '{key}' a misspelling of '{name}'?)")
 
     def _present(self, name: str, required: bool, missing: str | None = None) -> bool:
         """Mark ``name`` read; whether it is given (an error if required and not)."""
@@ -371,12 +382,7 @@ class _Table:
             return True
         if required:
             msg = missing or f"missing key '{name}'"
-            # a misspelt key ('cont' for 'count') is the usual cause: name it
-            given = {k.lower(): k for k in self.data if isinstance(k, str) and k not in self.seen}
-            near = difflib.get_close_matches(name.lower(), list(given), n=1)
-            if near:
-                key = given[near[0]]
-                raise self.err(key, f"{msg} (is '{key}' a misspelling of it?)")
+            self._misspelt((name,), msg)
             raise self.err(None, msg)
         return False
 
@@ -587,10 +593,17 @@ def _random(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
     # (a walled 10^3 box of radius-0.5 spheres jammed at 0.32 of its whole volume, 0.375
     # of this one).  First for the radii's expected volume, before they are drawn (a
     # count of 10^18 would allocate them), then for the drawn ones and earlier groups'
-    a, b = rmin + 0.5 * gap, rmax + 0.5 * gap
-    mean_r3 = (b**4 - a**4) / (4.0 * (b - a)) if rmax > rmin else a**3
+    a, b = np.float64(rmin + 0.5 * gap), np.float64(rmax + 0.5 * gap)
+    with np.errstate(over="ignore", invalid="ignore"):
+        # in numpy floats: 1e300 overflows to inf, and is refused, not raised
+        mean_r3 = (b**4 - a**4) / (4.0 * (b - a)) if rmax > rmin else a**3
     room = np.where(periodic, ext, ext - 0.5 * (rmin + rmax) - 0.5 * gap)
-    refuse_fill(4.0 / 3.0 * math.pi * count * mean_r3 / math.prod(room.tolist()))
+    if (room <= 0).any():
+        # a negative room made the fraction negative, and the search ran on
+        d = int(np.argmax(room <= 0))
+        raise t.err("min_gap" if gap > 0 else "hi", f"the region leaves no room along "
+                    f"{'xyz'[d]} for spheres of radius up to {rmax:g} kept {gap:g} apart")
+    refuse_fill(float(4.0 / 3.0 * math.pi * count * mean_r3 / math.prod(room.tolist())))
     rng = np.random.default_rng(seed)
     radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
     # the earlier groups' spheres that can touch one placed in the region: on walled or
@@ -601,13 +614,19 @@ def _random(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
         if not periodic[d]:
             near &= (bx[:, d] > lo[d] - br - rmax - gap) & (bx[:, d] < hi[d] + br + rmax + gap)
     bx, br = bx[near], br[near]
-    # a candidate and any sphere it can touch are at most one cell apart
-    cell = max(2.0 * rmax, rmax + (float(br.max()) if len(br) else 0.0)) + gap
+    # earlier spheres larger than this group's are tested against every candidate
+    # (cells sized for them held thousands of small ones each: 3 spheres of radius 3
+    # made 3,000 of 0.15 take 34 s); the rest go in the grid, whose cells a candidate
+    # and any sphere it can touch are at most one apart
+    big = br > rmax
+    big_x, big_r = bx[big], br[big]
+    cell = 2.0 * rmax + gap
     room = np.where(periodic, ext, ext - float(np.mean(radii)) - 0.5 * gap)
     inside = np.all((bx >= lo) & (bx <= hi), axis=1) if len(bx) else np.zeros(0, dtype=bool)
     refuse_fill(4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)
                                             + np.sum((br[inside] + 0.5 * gap) ** 3))
                 / math.prod(room.tolist()))
+    bx, br = bx[~big], br[~big]
     # in floats first: a huge region's cell count overflows an int
     ncell_f = np.maximum(1.0, np.floor(ext / cell))
     csize = ext / ncell_f
@@ -673,6 +692,12 @@ def _random(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
         close = np.einsum("ij,ij->i", dv, dv) < (all_r[other] + r + gap) ** 2
         ok = np.ones(batch, dtype=bool)
         ok[cand[close]] = False
+        if len(big_x):
+            db = big_x[None, :, :] - c[:, None, :]
+            for d in range(3):
+                if periodic[d]:
+                    db[..., d] -= period[d] * np.round(db[..., d] / period[d])
+            ok &= ~(np.einsum("ijk,ijk->ij", db, db) < (big_r[None, :] + r + gap) ** 2).any(axis=1)
         if not ok.any():
             continue
         k = int(np.argmax(ok))
@@ -849,7 +874,12 @@ def _contact(t: _Table) -> ContactModel:
     if gt is not None and mu == 0.0:
         raise t.err("gamma_t", "only used with friction > 0")
     t.finish()
-    return ContactModel(kn=kn, gamma_n=gn, friction=mu, gamma_t=gt)
+    try:
+        return ContactModel(kn=kn, gamma_n=gn, friction=mu, gamma_t=gt)
+    except ValueError as exc:
+        # friction with no tangential dashpot: at gamma_t, or at friction when it is implied
+        raise t.err("gamma_t" if gt is not None else "friction",
+                    str(exc).removeprefix("ContactModel.")) from None
 
 
 def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None = None) -> Scene:
@@ -910,6 +940,11 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     else:
         spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
         dt = t_c / spc
+        if dt > limit and not run.has("steps_per_contact"):
+            # the default, t_c / 50, above a bound of the contact law (a large gamma_t)
+            raise run.err("dt", f"the default dt = contact time / 50 = {dt:.4g} is above the "
+                          f"stable limit {limit:.4g} (0.25 / gamma_n, or with friction "
+                          "1 / (3.5 gamma_t)); give a dt at or below it")
         if dt > limit:
             raise run.err("steps_per_contact", f"gives dt = {dt:.4g}, above the stable limit "
                           f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n, "

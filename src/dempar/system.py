@@ -96,9 +96,16 @@ def _integer(name: str, value, lo: int) -> int:
     return int(value)
 
 
+def _not_a_number(value) -> bool:
+    """Whether ``value`` is something numpy or Python would take as a number but is not
+    one here: a bool, a string, a date or time span (numpy's timedelta64 is an integer)."""
+    return (isinstance(value, (bool, np.bool_, np.datetime64, np.timedelta64))
+            or not isinstance(value, numbers.Real))
+
+
 def _real(name: str, value) -> float:
     """``value`` as a finite float: an int, float or numpy number (not a bool or a string)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+    if _not_a_number(value):
         raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         x = float(value)
@@ -224,7 +231,7 @@ class ContactModel:
         if self.gamma_n > 0:
             limit = min(limit, 0.25 / self.gamma_n)
         if self.has_friction:
-            limit = min(limit, 1.0 / (3.5 * self.tangential_damping))
+            limit = min(limit, 1.0 / 3.5 / self.tangential_damping)     # 3.5 gamma_t may overflow
         return limit
 
     def restitution(self, m_eff: float) -> float:
@@ -254,6 +261,10 @@ class SimulationError(RuntimeError):
         self.particles = particles
         self.reason = reason
 
+    def __reduce__(self):
+        # pickled with its fields (a process pool hands a worker's failure back so)
+        return (type(self), (str(self), self.step, self.particles, self.reason))
+
 
 def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
            scalar_ok: bool = False) -> np.ndarray:
@@ -263,7 +274,7 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
             # one value for every particle (radii=0.5)
             raw = np.full(n, raw)
         kind = raw.dtype.kind
-        if kind == "O" and any(isinstance(e, (bool, np.bool_, str, bytes)) for e in raw.flat):
+        if kind == "O" and any(_not_a_number(e) for e in raw.flat):
             kind = "O?"
         arr = np.ascontiguousarray(raw, dtype=np.float64) if kind in "iufO" else None
     except (TypeError, ValueError, OverflowError):
@@ -272,7 +283,7 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
         # numpy would take True as 1.0, "0.5" as 0.5 and a date as its count of
         # seconds, and drop an imaginary part with only a warning
         what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes",
-                "M": "dates", "m": "time spans", "O?": "booleans or strings"}.get(
+                "M": "dates", "m": "time spans", "O?": "objects that are not real numbers"}.get(
                     kind, f"values of type {raw.dtype}")
         raise ValueError(f"{name}: expected real numbers, got {what}")
     if not arr.flags.writeable:
@@ -304,7 +315,10 @@ def _vector3(name: str, value) -> np.ndarray:
         raw = None
     if raw is None or raw.shape != (3,):
         raise ValueError(f"{name}: expected 3 components, got {value!r}")
-    return np.array([_real(f"{name}[{k}]", c) for k, c in enumerate(raw)])
+    g = np.array([_real(f"{name}[{k}]", c) for k, c in enumerate(raw)])
+    if (np.abs(g) >= 1e300).any():
+        raise ValueError(f"{name}: {g.tolist()} is beyond +-1e300; rescale the units")
+    return g
 
 
 def _positive(name: str, arr: np.ndarray, limit: float) -> None:
@@ -355,6 +369,9 @@ class OverlapError(ValueError):
     def __init__(self, message: str, particles: tuple[int, int], depth: float):
         super().__init__(message)
         self.particles, self.depth = particles, depth
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.particles, self.depth))
 
 
 def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
@@ -507,8 +524,9 @@ class ParticleSystem:
                 lo.append(a_lo); hi.append(a_hi)
             elif isinstance(ax, Walls):
                 for side, val in (("lo", ax.lo), ("hi", ax.hi)):
-                    if val is not None:
-                        _real(f"box.{name}.{side} (or None)", val)
+                    if val is not None and abs(_real(f"box.{name}.{side} (or None)", val)) >= 1e300:
+                        raise ValueError(f"box.{name}.{side} = {val!r} is beyond +-1e300; "
+                                         "rescale the units")
                 if ax.lo is not None and ax.hi is not None and ax.hi <= ax.lo:
                     raise ValueError(f"box.{name}: wall hi={ax.hi} must be above lo={ax.lo}")
                 periodic.append(False); has_lo.append(ax.lo is not None)
@@ -616,7 +634,8 @@ class ParticleSystem:
                              f"{limit:.4g}; lower dt first")
         self._set_model(value, self._gravity, self._dt)
         self._contact = value
-        self._forces_valid, self._kept, self._failure = False, None, None
+        # a failed step's state stays refused: the new law does not undo the step
+        self._forces_valid, self._kept = False, None
 
     @property
     def gravity(self) -> np.ndarray:
@@ -629,7 +648,7 @@ class ParticleSystem:
         g = _vector3("gravity", value)
         self._set_model(self._contact, g, self._dt)
         self._gravity = g
-        self._forces_valid, self._kept, self._failure = False, None, None
+        self._forces_valid, self._kept = False, None
 
     @property
     def dt(self) -> float:
@@ -643,7 +662,6 @@ class ParticleSystem:
         self._set_model(self._contact, self._gravity, dt)
         self._time0, self._steps0 = self.time, self._engine.steps_total
         self._dt = dt
-        self._failure = None
 
     def _set_model(self, contact: ContactModel, gravity: np.ndarray, dt: float) -> None:
         self._engine.set_model(float(contact.kn), float(contact.gamma_n), float(contact.friction),
@@ -952,9 +970,12 @@ class ParticleSystem:
         if f is not None:
             # stepping on would carry a sphere further beyond its wall, or two through
             # each other, as if nothing had happened
-            raise SimulationError(f"not stepped: the last step failed ({f}); change the state "
-                                  "with the positions or velocities setters, or restore one "
-                                  "from before the failure", f.step, f.particles, f.reason)
+            raise SimulationError(f"not stepped: the last step failed ({f}); restore a state "
+                                  "from before the failure (a copy(), get_state() or "
+                                  "checkpoint), with a smaller dt if that was the cause, or "
+                                  "change the positions or velocities (gravity, contact and dt "
+                                  "alone do not undo the failed step)",
+                                  f.step, f.particles, f.reason)
         self._use_kept_forces()
         if not self._forces_valid:
             # forces of the current state, as LAMMPS computes them in run setup
@@ -1186,6 +1207,19 @@ class ParticleSystem:
         new._radii[ids] = np.asarray(state["radius"], dtype=float)
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
+        # the current positions too: a failed step's 'overlap' leaves them deeper than
+        # x0 (the kernels' test, on the list the state carries)
+        pairs, branch, _ = new._engine.contact_list()
+        ra, rb = new._radii[pairs[:, 0]], new._radii[pairs[:, 1]]
+        deep = ra + rb - 0.5 * np.minimum(ra, rb)
+        bad = np.flatnonzero(np.einsum("ij,ij->i", branch, branch) < deep * deep)
+        if bad.size:
+            a, b = sorted(int(q) for q in pairs[bad[0]])
+            depth = float(ra[bad[0]] + rb[bad[0]] - np.linalg.norm(branch[bad[0]]))
+            raise OverlapError(f"state x: particles {a} and {b} overlap by {depth:.4g}, more than "
+                               "half the smaller radius: what a failed step (a SimulationError "
+                               "'overlap') leaves, and it cannot be restored; use a state from "
+                               "before the failure", (a, b), depth)
         new._engine.set_steps_total(int(steps))
         new._time0, new._steps0 = t0, s0
         new._forces_valid = bool(state["forces_valid"])
