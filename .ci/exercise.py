@@ -68,15 +68,15 @@ def exercise_large(threads: list[int]) -> None:
     print("exercised random_dense 3000, friction", flush=True)
 
 
-def expect_error(s: dempar.ParticleSystem, method: str, threads: int, reason: str) -> None:
-    """Step until the error that the bed was set up for; anything else is a failure."""
+def expect_error(s: dempar.ParticleSystem, method: str, threads: int, *reasons: str) -> None:
+    """Step until an error that the bed was set up for; anything else is a failure."""
     try:
         s.step(5, method, threads)
     except dempar.SimulationError as e:
-        if e.reason != reason:
+        if e.reason not in reasons:
             raise
     else:
-        raise AssertionError(f"{method} at {threads} threads: no {reason!r} error")
+        raise AssertionError(f"{method} at {threads} threads: no {reasons} error")
 
 
 def faults(threads: list[int]) -> None:
@@ -94,12 +94,13 @@ def faults(threads: list[int]) -> None:
             v[40], v[j] = u * 0.4 / s.dt, -u * 0.4 / s.dt
             s.velocities = v
             expect_error(s, method, t, "overlap")
-            # a sphere of every thread's share moving 2 diameters in one step
+            # a sphere of every thread's share moving 2 diameters in one step: each
+            # thread reports it (and the overlaps where they land, the report kept)
             s = scenes.settle(5, 4)
             v = s.velocities.copy()
             v[::7, 2] = -2.0 / s.dt
             s.velocities = v
-            expect_error(s, method, t, "too fast")
+            expect_error(s, method, t, "too fast", "overlap")
             # every sphere of the lowest layer through the floor (under a diameter)
             s = scenes.settle(5, 4)
             x, v = s.positions, s.velocities.copy()
