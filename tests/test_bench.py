@@ -292,6 +292,15 @@ def test_lammps_side_by_side(tmp_path):
     assert "LAMMPS beside dempar" in (tmp_path / "scaling.md").read_text()
 
 
+def test_a_bed_without_contacts_is_said_so(tmp_path):
+    """A warm-up too short to pack the bed ranked the methods with no word that the pair
+    loop had nothing to do."""
+    rc = cli.main(["--nx", "4", "--nz", "1", "--steps", "2", "--warmup", "0", "--threads", "1",
+                   "--methods", "5", "--repeats", "1", "--memory", "none", "--no-plots",
+                   "--out", str(tmp_path), "--quiet"])
+    assert rc == 0 and "No contacts at the end of the runs" in (tmp_path / "scaling.md").read_text()
+
+
 def test_lammps_side_by_side_on_a_bed_without_contacts(tmp_path):
     """A bed that ends with no contact divided by dempar's 0 and lost the run."""
     from dempar import lammps

@@ -90,7 +90,7 @@ def test_summary_and_progress_messages(tmp_path, capsys):
     out = cap.out.strip().splitlines()
     assert len(out) == 1
     assert re.search(r"small done: step 30 \(t = 0\.03\); 30 steps in [\d.]+ s, [\d.]+ ns per "
-                     r"particle-step \(100 particles, multicolour, \d+ threads\); \d+ contacts, "
+                     r"particle-step \(100 particles, multicolour, \d+ threads?\); \d+ contacts, "
                      r"\d+ wall contacts, kinetic energy [\d.e+-]+", out[0]), out[0]
     assert "dempar run small: 100 particles" in cap.err and "output:" in cap.err
 
@@ -181,7 +181,9 @@ def test_bad_scene_is_one_clear_line(tmp_path, capsys):
 
 
 def test_ctrl_c_writes_a_checkpoint(tmp_path):
-    scene = small_scene(tmp_path, nx=8, nz=6, steps=10**7, vtk=0)
+    """The interrupted run's last step also gets its frame (it had only the last
+    multiple of vtk_every)."""
+    scene = small_scene(tmp_path, nx=8, nz=6, steps=10**7, vtk=10**6)
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-m", "dempar", "run", str(scene), "--out", str(out)],
@@ -199,6 +201,9 @@ def test_ctrl_c_writes_a_checkpoint(tmp_path):
     assert "python -m dempar run --restart" in stderr and "Traceback" not in stderr
     ck = load_checkpoint(out / "checkpoint.npz")
     assert 0 < ck.steps < 10**7
+    (pvd,) = out.glob("*.pvd")
+    assert [int(e[0]) for e in ck.meta["frames"]] == [0, ck.steps]
+    assert len(read_pvd(pvd)) == 2
     res = cli.run_scene(restart=out / "checkpoint.npz", steps=ck.steps + 10)
     assert res.steps == ck.steps + 10
 
@@ -449,3 +454,26 @@ def test_the_first_frame_carries_the_first_forces(tmp_path):
     plain = cli.run_scene(scene, out_dir=tmp_path / "p", vtk_every=0)
     assert np.array_equal(res.system.positions, plain.system.positions)
     assert np.array_equal(res.system.velocities, plain.system.velocities)
+
+
+def test_an_output_folder_of_another_scene_is_refused_and_stale_frames_go(tmp_path, capsys):
+    """Another scene run into a folder replaced that run's series and checkpoint and
+    left its frames beside the new ones; a shorter rerun of the same scene left the
+    longer run's later frames in the sequence."""
+    out = tmp_path / "o"
+    first = small_scene(tmp_path, steps=100, vtk=25)
+    assert cli.main(["run", str(first), "--out", str(out), "-q"]) == 0
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = small_scene(tmp_path, steps=10, vtk=5, name="other.toml")
+    other.write_text(other.read_text().replace('name = "small"', 'name = "other"'))
+    assert cli.main(["run", str(other), "--out", str(out), "-q"]) == 2
+    assert "holds the run of scene 'small'" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    # the same scene again, shorter: only its own frames remain
+    assert cli.main(["run", str(first), "--out", str(out), "-q", "--steps", "50"]) == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == [
+        "small_000000000.vtp", "small_000000025.vtp", "small_000000050.vtp"]
+    # a refused restart leaves no folder behind
+    assert cli.main(["run", "--restart", str(out / "checkpoint.npz"), "--steps", "10",
+                     "--out", str(tmp_path / "never")]) == 2
+    assert not (tmp_path / "never").exists()

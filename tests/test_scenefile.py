@@ -400,3 +400,11 @@ def test_a_default_dt_above_the_tangential_bound_names_dt():
     err = where(text.replace("dt = 0.001\n", ""))
     assert err.key == "run.dt" and "1 / (3.5 gamma_t)" in str(err), str(err)
     parse(text.replace("dt = 0.001", "dt = 0.0002"))
+
+
+def test_a_misspelling_is_matched_to_the_closest_key():
+    """'radius_rnage' was called a misspelling of 'radius' (the first of the two)."""
+    group = ('[particles]\nkind = "random"\ncount = 5\nradius_rnage = [0.4, 0.5]\nmass = 1.0\n'
+             "lo = [0.0, 0.0, 0.0]\nhi = [4.4, 4.4, 4.0]\n")
+    err = where(BASE.split("[particles]")[0] + group + "\n[contact]" + BASE.split("[contact]")[1])
+    assert "misspelling of 'radius_range'" in str(err) and err.key == "particles.radius_rnage"

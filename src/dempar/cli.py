@@ -89,7 +89,7 @@ class RunResult:
                 else "")
         return (f"{self.name} {state} step {self.steps} (t = {self.system.time:.6g}); "
                 f"{self.steps_run} steps in {self.wall_seconds:.2f} s, {rate}"
-                f"({self.system.n} particles, {self.method}, {self.threads} threads); "
+                f"({self.system.n} particles, {self.method}, {self.threads} thread{'s' * (self.threads != 1)}); "
                 f"{self.contacts} contacts, {self.wall_contacts} wall contacts, "
                 f"kinetic energy {self.kinetic_energy:.6g}")
 
@@ -296,7 +296,6 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     if out.exists() and not out.is_dir():
         raise CLIError(f"output folder {str(out)!r} exists and is not a folder; give another "
                        "with --out")
-    out.mkdir(parents=True, exist_ok=True)
     target = settings.steps
     if restart is not None and system.steps_done >= target:
         where = "past" if system.steps_done > target else "at"
@@ -308,6 +307,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     name = settings.name
     ckpath = out / CHECKPOINT_NAME
     series_path = out / SERIES_NAME
+    _claim_folder(out, name, start, restart)
     # a restart into another folder (or a moved checkpoint) indexes only the frames there
     vtk = VTKSeries(out, name, [e for e in frames if (out / str(e[2])).is_file()],
                     keep_until=start)
@@ -368,6 +368,10 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             interrupted = stop.hit and system.steps_done < target
             if interrupted and rows[-1][0] != system.steps_done:
                 last = record()
+            if interrupted and settings.vtk_every and not any(
+                    int(e[0]) == system.steps_done for e in vtk.entries):
+                # a run's last step has its frame, an interrupted run's too
+                vtk.add(system.steps_done, system.time, system, radii, masses)
     except SimulationError:
         progress.close()
         if settings.vtk_every:
@@ -384,6 +388,31 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     if settings.plot and not interrupted:
         result.snapshot = plot_run(ck_written, out / SNAPSHOT_NAME)
     return result
+
+
+def _claim_folder(out: Path, name: str, start: int, restart) -> None:
+    """Make the output folder ready for run ``name`` from step ``start``.
+
+    A folder holding another scene's run is refused (its series and checkpoint
+    would be replaced, its frames left beside the new ones); this scene's frames
+    after ``start`` (all of them for a fresh run) are removed, so that an earlier,
+    longer run's frames are not left in the sequence.
+    """
+    ck = out / CHECKPOINT_NAME
+    if ck.is_file() and (restart is None or Path(restart).resolve() != ck.resolve()):
+        try:
+            other = load_checkpoint(ck).meta.get("settings", {}).get("name")
+        except (CheckpointError, AttributeError):
+            other = None
+        if other is not None and other != name:
+            raise CLIError(f"output folder {str(out)!r} holds the run of scene {other!r} "
+                           f"({CHECKPOINT_NAME}, {SERIES_NAME}): running {name!r} there would "
+                           "replace them; give another --out, or remove that folder")
+    out.mkdir(parents=True, exist_ok=True)
+    for f in (out / "frames").glob(f"{name}_*.vtp"):
+        step = f.stem[len(name) + 1:]
+        if step.isdigit() and (restart is None or int(step) > start):
+            f.unlink()
 
 
 # --------------------------------------------------------------------------

@@ -369,11 +369,12 @@ class _Table:
         """Raise ``msg`` at an unread key close to one of ``names`` ('cont' for 'count',
         'mas' for 'mass'), the usual cause of a missing key; else return."""
         given = {k.lower(): k for k in self.data if isinstance(k, str) and k not in self.seen}
-        for name in names:
-            near = difflib.get_close_matches(name.lower(), list(given), n=1)
-            if near:
-                key = given[near[0]]
-                raise self.err(key, f"{msg} (is '{key}' a misspelling of '{name}'?)")
+        # the closest pair over all the names ('radius_rnage' is radius_range's, not radius's)
+        best = max(((difflib.SequenceMatcher(None, name.lower(), k).ratio(), name, k)
+                    for name in names for k in given), default=(0.0, "", ""))
+        if best[0] >= 0.6:
+            key = given[best[2]]
+            raise self.err(key, f"{msg} (is '{key}' a misspelling of '{best[1]}'?)")
 
     def _present(self, name: str, required: bool, missing: str | None = None) -> bool:
         """Mark ``name`` read; whether it is given (an error if required and not)."""

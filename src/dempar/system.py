@@ -363,7 +363,8 @@ class OverlapError(ValueError):
 
     Raised by the constructor, the ``positions`` setter and :meth:`ParticleSystem.from_state`
     before anything changes.  ``particles`` is the pair (caller ids), ``depth`` the overlap.
-    Such a pair is coincident or nearly so: no contact force pushes it apart the right way.
+    Such a pair is far past what the contact law is meant for (a pair that deep in a run
+    stops it too): move the spheres apart or make them smaller.
     """
 
     def __init__(self, message: str, particles: tuple[int, int], depth: float):
@@ -557,7 +558,7 @@ class ParticleSystem:
             a, b = min(a, b), max(a, b)
             raise OverlapError(
                 f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
-                "smaller radius (coincident or nearly coincident centres)", (a, b), val)
+                "smaller radius; move them apart (or make them smaller)", (a, b), val)
         self._forces_valid = False
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those

@@ -232,7 +232,7 @@ def header_lines(result) -> list[str]:
     run = result["run"]
     work = result["same_work"]
     size = f" ({sc['size']})" if sc.get("size") else ""
-    return [
+    lines = [
         f"- Machine: {m['cpu_model']}, {m['physical_cores']} physical cores, "
         f"{m['logical_cpus']} logical CPUs ({m['usable_cores']} usable)"
         + (f", hypervisor {m['hypervisor']}" if m.get("hypervisor") else ""),
@@ -259,6 +259,12 @@ def header_lines(result) -> list[str]:
             f"{d['contacts']} contacts)" for d in work["deviating"][:12])
            + (" ..." if len(work["deviating"]) > 12 else "")),
     ]
+    if work["reference"]["contacts"] == 0:
+        # the pair loop had nothing to do: the methods' times measure the rest only
+        lines.append("- **No contacts at the end of the runs**: the bed is not packed yet, so "
+                     "the times measure the list, the walls and the integration, not the "
+                     "pair forces; warm up longer (`--warmup`, the default packs the bed)")
+    return lines
 
 
 def _load_line(result) -> str:
