@@ -58,7 +58,7 @@ def demo(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     print(f"{args.steps} steps in {wall:.3f} s: {1e6 * wall / max(args.steps, 1):.1f} us per step, "
           f"{1e9 * wall / max(args.steps * bed.n, 1):.1f} ns per particle-step, "
-          f"{bed.threads_used} threads used, {bed.neighbour_builds} neighbour-list builds")
+          f"{bed.threads_used} thread{'s' * (bed.threads_used != 1)} used, {bed.neighbour_builds} neighbour-list builds")
     return 0
 
 
