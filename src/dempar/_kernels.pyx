@@ -320,7 +320,7 @@ cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept
     """
     cdef int ia = <int>st.ids[a] if 0 <= a < st.n else a
     cdef int ib = (<int>st.ids[b] if 0 <= b < st.n else b) if code == E_OVERLAP else b
-    # several threads may detect errors at once; the first report is kept whole
+    # several threads may detect errors at once: dp_set_error keeps one report whole
     dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, ia, ib, val)
 
 
@@ -2523,6 +2523,14 @@ def _int_arg(name, value):
     return int(value)
 
 
+cdef inline double wall_gap(const State* s, Py_ssize_t i, int a) noexcept nogil:
+    """Distance of particle i's centre to the nearer wall of walled axis a (the serial
+    queries'; a sphere touches it when gap^2 <= r^2)."""
+    cdef double del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
+    cdef double del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
+    return del1 if del1 < del2 else del2
+
+
 cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
                                 double* br) noexcept nogil:
     """Half-list entry e of row i: its row j, the branch vector x_i - x_j across the
@@ -2533,6 +2541,16 @@ cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
     br[1] = s.x[3*i+1] - s.x[3*j[0]+1] - s.shift[3*code+1]
     br[2] = s.x[3*i+2] - s.x[3*j[0]+2] - s.shift[3*code+2]
     return br[0]*br[0] + br[1]*br[1] + br[2]*br[2]
+
+
+def _check_model(kn, gamma_n, friction, gamma_t, skin, gravity, dt) -> None:
+    """The kernels' invariants on the contact law, skin, gravity and time step."""
+    for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
+                      ("gamma_t", gamma_t), ("skin", skin)):
+        if not (0.0 <= val < INFINITY):
+            raise ValueError(f"Engine: {name} must be finite and >= 0, got {val!r}")
+    if not (0.0 < dt < INFINITY) or len(gravity) != 3 or not all(np.isfinite(gravity)):
+        raise ValueError(f"Engine: dt must be finite and > 0 (got {dt!r}), gravity 3 finite numbers")
 
 
 def _within(a) -> bool:
@@ -2606,12 +2624,7 @@ cdef class Engine:
         if not ((np.asarray(radius) > 0).all() and (np.asarray(mass) > 0).all()
                 and np.isfinite(radius).all() and np.isfinite(mass).all()):
             raise ValueError("Engine: radii and masses must be finite and > 0")
-        for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
-                          ("gamma_t", gamma_t), ("skin", skin)):
-            if not (0.0 <= val < INFINITY):
-                raise ValueError(f"Engine: {name} must be finite and >= 0, got {val!r}")
-        if not (0.0 < dt < INFINITY) or not all(np.isfinite(gravity)):
-            raise ValueError(f"Engine: dt must be finite and > 0 (got {dt!r}), gravity finite")
+        _check_model(kn, gamma_n, friction, gamma_t, skin, gravity, dt)
         edge = 2.0 * (float(np.max(radius)) if n else 0.0) + skin
         for a in range(3):
             if not (np.isfinite(lo[a]) and np.isfinite(hi[a])):
@@ -2737,7 +2750,7 @@ cdef class Engine:
             raise MemoryError("dempar: neighbour list exceeds 2**31 entries")
 
     def pop_error(self):
-        """(code, a, b, value) of the first error since the last call, and clear it.
+        """(code, a, b, value) of the error kept since the last call, and clear it.
 
         For overlaps a, b are the caller ids of the pair; for escapes a is the caller
         id and b the axis; for non-finite states a is the caller id and b 0 for a
@@ -2869,12 +2882,7 @@ cdef class Engine:
         if (friction > 0.0) != bool(self.st.friction):
             raise ValueError("Engine: friction cannot be turned on or off (it decides "
                              "whether rotation is stored)")
-        for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
-                          ("gamma_t", gamma_t)):
-            if not (0.0 <= val < INFINITY):
-                raise ValueError(f"Engine: {name} must be finite and >= 0, got {val!r}")
-        if not (0.0 < dt < INFINITY) or len(gravity) != 3 or not all(np.isfinite(gravity)):
-            raise ValueError(f"Engine: dt must be finite and > 0 (got {dt!r}), gravity 3 finite numbers")
+        _check_model(kn, gamma_n, friction, gamma_t, s.skin, gravity, dt)
         s.kn = kn; s.gn = gamma_n; s.xmu = friction; s.gt = gamma_t; s.dt = dt
         for a in range(3):
             s.grav[a] = gravity[a]
@@ -2995,7 +3003,7 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e
-        cdef double rs, d, del1, del2, rsq, ov
+        cdef double rs, d, rsq, ov
         cdef double br[3]
         cdef double sq_pair = 0.0, sq_wall = 0.0
         cdef long long npair = 0, nwall = 0
@@ -3012,9 +3020,7 @@ cdef class Engine:
                             sq_pair += ov * ov
                     for a in range(3):
                         if s.has_lo[a] or s.has_hi[a]:
-                            del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
-                            del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
-                            d = del1 if del1 < del2 else del2
+                            d = wall_gap(s, i, a)
                             if d * d <= s.rad[i] * s.rad[i]:
                                 nwall += 1
                                 ov = s.rad[i] - fabs(d)
@@ -3024,23 +3030,38 @@ cdef class Engine:
         return int(npair), int(nwall), sq_pair, sq_wall
 
     def contact_list(self):
-        """The touching pairs (overlap > 0) of the current state, as (caller ids (M, 2),
-        branch vectors x_a - x_b across the periodic image (M, 3), overlaps (M,)), in
-        the order of the half list."""
+        """The contacts of the current state, with the tests of contacts(): the touching
+        pairs as (caller ids (M, 2), branch vectors x_a - x_b across the periodic image
+        (M, 3), overlaps (M,)) in the order of the half list, then the wall contacts as
+        (caller ids (K,), axes (K,), overlaps (K,))."""
         cdef State* s = &self.st
-        cdef int i, j
-        cdef Py_ssize_t e, k = 0, m
-        cdef double rs, rsq
+        cdef int i, j, a
+        cdef Py_ssize_t e, k = 0, m, q = 0, mw
+        cdef double rs, rsq, d
         cdef double br[3]
         self._enter()
-        m = self.contacts()[0]
+        m, mw = self.contacts()[:2]
         rows = np.empty((m, 2), dtype=np.int64)
         branch = np.empty((m, 3))
         over = np.empty(m)
+        wids = np.empty(mw, dtype=np.int64)
+        waxes = np.empty(mw, dtype=np.int64)
+        wover = np.empty(mw)
         cdef int64_t[:, ::1] rv = rows
         cdef double[:, ::1] bv = branch
         cdef double[::1] ov = over
+        cdef int64_t[::1] wv = wids
+        cdef int64_t[::1] av = waxes
+        cdef double[::1] wov = wover
         for i in range(s.n):
+            for a in range(3):
+                if s.has_lo[a] or s.has_hi[a]:
+                    d = wall_gap(s, i, a)
+                    if d * d <= s.rad[i] * s.rad[i] and q < mw:
+                        wv[q] = s.ids[i]
+                        av[q] = a
+                        wov[q] = s.rad[i] - fabs(d)
+                        q += 1
             for e in range(s.seg[8*i], s.seg[8*i + 8]):
                 rsq = entry_branch(s, i, e, &j, br)
                 rs = s.rad[i] + s.rad[j]
@@ -3053,7 +3074,7 @@ cdef class Engine:
                     bv[k, 2] = br[2]
                     ov[k] = rs - sqrt(rsq)
                     k += 1
-        return rows[:k], branch[:k], over[:k]
+        return rows[:k], branch[:k], over[:k], wids[:q], waxes[:q], wover[:q]
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""

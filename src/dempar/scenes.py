@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .system import (MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls,
+from .system import (LOST, MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls,
                      _integer, _real)
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
@@ -136,12 +136,12 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
         raise ValueError(f"random_dense: fill (volume fraction) must be in (0, 0.6], got {fill!r}")
     if box_length is not None and not (isinstance(box_length, (int, float))
                                        and not isinstance(box_length, bool)
-                                       and 0 < box_length <= 1e300):
+                                       and 0 < box_length <= LOST):
         # beyond 1e300 a position is taken as overflowed
         raise ValueError(f"random_dense: box_length must be a number in (0, 1e300], got "
                          f"{box_length!r}")
     if not (isinstance(velocity_scale, (int, float)) and not isinstance(velocity_scale, bool)
-            and 0 <= velocity_scale < 1e300):
+            and 0 <= velocity_scale < LOST):
         raise ValueError(f"random_dense: velocity_scale must be a finite number >= 0, got "
                          f"{velocity_scale!r}")
     try:

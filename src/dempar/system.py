@@ -96,6 +96,11 @@ def _integer(name: str, value, lo: int) -> int:
     return int(value)
 
 
+#: magnitudes at or beyond this the step takes as overflowed (the kick's test): refused
+#: in positions, velocities, gravity and walls
+LOST = 1e300
+
+
 def _not_a_number(value) -> bool:
     """Whether ``value`` is something numpy or Python would take as a number but is not
     one here: a bool, a string, a date or time span (numpy's timedelta64 is an integer)."""
@@ -298,7 +303,7 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
     if bad.any():
         idx = np.argwhere(bad)[0]
         raise ValueError(f"{name}[{', '.join(map(str, idx))}] is {arr[tuple(idx)]}, not finite")
-    bad = np.abs(arr) >= 1e300
+    bad = np.abs(arr) >= LOST
     if bad.any():
         # the step takes a velocity or position this large as lost (overflowing)
         idx = np.argwhere(bad)[0]
@@ -316,7 +321,7 @@ def _vector3(name: str, value) -> np.ndarray:
     if raw is None or raw.shape != (3,):
         raise ValueError(f"{name}: expected 3 components, got {value!r}")
     g = np.array([_real(f"{name}[{k}]", c) for k, c in enumerate(raw)])
-    if (np.abs(g) >= 1e300).any():
+    if (np.abs(g) >= LOST).any():
         raise ValueError(f"{name}: {g.tolist()} is beyond +-1e300; rescale the units")
     return g
 
@@ -373,6 +378,18 @@ class OverlapError(ValueError):
 
     def __reduce__(self):
         return (type(self), (str(self), self.particles, self.depth))
+
+    @classmethod
+    def of(cls, where: str, a: int, b: int, depth: float, advice: str) -> "OverlapError":
+        """The refusal of pair (a, b) found in ``where``, lower id first."""
+        a, b = min(a, b), max(a, b)
+        return cls(f"{where}: particles {a} and {b} overlap by {depth:.4g}, more than half the "
+                   f"smaller radius; {advice}", (a, b), depth)
+
+
+#: what an OverlapError from a state says: no system can hold it
+_FAILED_STATE = ("what a failed step (a SimulationError 'overlap') leaves, and it cannot be "
+                 "restored; use a state from before the failure")
 
 
 def _refuse_escaped(state: dict, box: "Box", n: int) -> None:
@@ -525,7 +542,7 @@ class ParticleSystem:
                 lo.append(a_lo); hi.append(a_hi)
             elif isinstance(ax, Walls):
                 for side, val in (("lo", ax.lo), ("hi", ax.hi)):
-                    if val is not None and abs(_real(f"box.{name}.{side} (or None)", val)) >= 1e300:
+                    if val is not None and abs(_real(f"box.{name}.{side} (or None)", val)) >= LOST:
                         raise ValueError(f"box.{name}.{side} = {val!r} is beyond +-1e300; "
                                          "rescale the units")
                 if ax.lo is not None and ax.hi is not None and ax.hi <= ax.lo:
@@ -555,10 +572,7 @@ class ParticleSystem:
             contact.tangential_damping, g, dt, self._skin)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
-            a, b = min(a, b), max(a, b)
-            raise OverlapError(
-                f"positions: particles {a} and {b} overlap by {val:.4g}, more than half the "
-                "smaller radius; move them apart (or make them smaller)", (a, b), val)
+            raise OverlapError.of("positions", a, b, val, "move them apart (or make them smaller)")
         self._forces_valid = False
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those
@@ -589,10 +603,12 @@ class ParticleSystem:
             return math.inf
         return self._contact.max_stable_dt(float(self._masses.min()))
 
-    def _check_dt(self, dt) -> float:
+    def _check_dt(self, dt, contact: "ContactModel | None" = None) -> float:
+        """``dt`` as a float, refused beyond the stable limit (of ``contact`` if given)."""
         if _real("dt", dt) <= 0:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        limit = self.max_stable_dt()
+        limit = (self.max_stable_dt() if contact is None or self._masses.size == 0
+                 else contact.max_stable_dt(float(self._masses.min())))
         if dt > limit:
             raise ValueError(
                 f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time / 10 of the "
@@ -629,10 +645,10 @@ class ParticleSystem:
             raise ValueError(f"contact: friction {self._contact.friction:g} -> {value.friction:g} "
                              "turns friction on or off, which decides whether rotation is "
                              "stored; build a new ParticleSystem for that")
-        limit = value.max_stable_dt(float(self._masses.min())) if self.n else math.inf
-        if self._dt > limit:
-            raise ValueError(f"contact: dt = {self._dt:g} exceeds this model's stable limit "
-                             f"{limit:.4g}; lower dt first")
+        try:
+            self._check_dt(self._dt, value)
+        except ValueError as exc:
+            raise ValueError(f"contact: {exc} (lower dt first)") from None
         self._set_model(value, self._gravity, self._dt)
         self._contact = value
         # a failed step's state stays refused: the new law does not undo the step
@@ -701,7 +717,8 @@ class ParticleSystem:
                 ParticleSystem(x, self._radii, self._masses, box=self._box,
                                contact=self._contact, dt=self._dt, skin=self._skin)
             except OverlapError as exc:
-                raise self._overlap_refused(*exc.particles, exc.depth) from None
+                raise OverlapError.of("positions", *exc.particles, exc.depth,
+                                      "the positions were not changed") from None
         # an overlap is only found by the list build, after the copy: keep what
         # puts the old state back exactly (the engine's arrays, list and order, and
         # the forces on show if compute_forces replaced the stepping ones)
@@ -715,15 +732,8 @@ class ParticleSystem:
             raise
         if code == _kernels.ERR_OVERLAP:
             self._undo(before, counters, shown)
-            raise self._overlap_refused(a, b, val)
+            raise OverlapError.of("positions", a, b, val, "the positions were not changed")
         self._forces_valid, self._kept, self._failure = False, None, None
-
-    @staticmethod
-    def _overlap_refused(a: int, b: int, depth: float) -> OverlapError:
-        a, b = min(a, b), max(a, b)
-        return OverlapError(f"positions: particles {a} and {b} overlap by {depth:.4g}, more "
-                            "than half the smaller radius; the positions were not changed",
-                            (a, b), depth)
 
     def _undo(self, before: dict, counters: tuple, shown: tuple | None) -> None:
         """Put back the state, counters and forces on show from before a refused change."""
@@ -893,19 +903,8 @@ class ParticleSystem:
         :meth:`wall_contacts` counts them): ``wall_particles`` (K,), ``wall_axes``
         (K,) 0, 1 or 2, and ``wall_overlap`` (K,), sorted by particle and axis.
         """
-        x = self._engine.positions()
-        parts, axes, depths = [], [], []
-        for a, ax in enumerate(self._box.axes):
-            if isinstance(ax, Walls) and (ax.lo is not None or ax.hi is not None):
-                d = np.minimum(x[:, a] - ax.lo if ax.lo is not None else np.inf,
-                               ax.hi - x[:, a] if ax.hi is not None else np.inf)
-                k = np.flatnonzero(d * d <= self._radii * self._radii)
-                parts.append(k); axes.append(np.full(k.size, a)); depths.append(self._radii[k] - np.abs(d[k]))
-        wp = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
-        wa = np.concatenate(axes) if axes else np.zeros(0, dtype=np.int64)
-        wd = np.concatenate(depths) if depths else np.zeros(0)
+        rows, branch, overlap, wp, wa, wd = self._engine.contact_list()
         worder = np.lexsort((wa, wp))
-        rows, branch, overlap = self._engine.contact_list()
         # branch = x_a - x_b: the normal from the lower id to the other one
         flip = rows[:, 0] > rows[:, 1]
         branch[~flip] *= -1.0
@@ -914,8 +913,7 @@ class ParticleSystem:
         normal = branch[order] / np.linalg.norm(branch[order], axis=1)[:, None]
         return {"pairs": rows[order], "normal": normal, "overlap": overlap[order],
                 "spring_force": self._contact.kn * overlap[order],
-                "wall_particles": wp[worder].astype(np.int64), "wall_axes": wa[worder].astype(np.int64),
-                "wall_overlap": wd[worder]}
+                "wall_particles": wp[worder], "wall_axes": wa[worder], "wall_overlap": wd[worder]}
 
     @_serialised
     def wall_contacts(self) -> int:
@@ -1143,7 +1141,7 @@ class ParticleSystem:
 
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
         contact = ContactModel(kn, gn, mu, None if math.isnan(gt) else gt)
-        for key in ("steps", "ids"):
+        for key in ("steps", "ids") + (("steps0",) if "steps0" in state else ()):
             try:
                 a = np.asarray(state[key])
             except (TypeError, ValueError):
@@ -1151,9 +1149,12 @@ class ParticleSystem:
             if a.dtype.kind not in "iu":
                 raise ValueError(f"state {key}: expected integers, got {a.dtype}"
                                  + (f" {state[key]!r}" if a.ndim == 0 else ""))
-        field("steps", 1)
-        # read as an integer: through a float, counts above 2**53 were rounded
-        steps = int(np.asarray(state["steps"]).reshape(-1)[0])
+        def whole(key):
+            # read as an integer: through a float, counts above 2**53 were rounded
+            field(key, 1)
+            return int(np.asarray(state[key]).reshape(-1)[0])
+
+        steps = whole("steps")
         if not 0 <= steps < 2**62:
             raise ValueError(f"state steps: expected an integer in 0..2**62 - 1, got {steps}")
         dt, t = field("dt", 1), field("time", 1)
@@ -1161,11 +1162,9 @@ class ParticleSystem:
         # (states written before the dt setter existed have neither key)
         t0, s0 = 0.0, 0
         if "time0" in state or "steps0" in state:
-            t0 = field("time0", 1)
-            a = np.asarray(state.get("steps0"))
-            if a.dtype.kind not in "iu" or a.size != 1:
-                raise ValueError(f"state steps0: expected an integer, got {state.get('steps0')!r}")
-            s0 = int(a.reshape(-1)[0])
+            if not ("time0" in state and "steps0" in state):
+                raise ValueError("state: time0 and steps0 go together (one is missing)")
+            t0, s0 = field("time0", 1), whole("steps0")
             if not (math.isfinite(t0) and t0 >= 0 and 0 <= s0 <= steps):
                 raise ValueError(f"state time0, steps0: expected a time >= 0 and a step count "
                                  f"<= steps ({steps}), got {t0!r}, {s0!r}")
@@ -1194,10 +1193,7 @@ class ParticleSystem:
                       dt=dt, skin=field("skin", 1))
         except OverlapError as exc:
             a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.particles)
-            raise OverlapError(f"state x0: particles {a} and {b} overlap by {exc.depth:.4g}, "
-                               "more than half the smaller radius: what a failed step (a "
-                               "SimulationError 'overlap') leaves, and it cannot be restored; "
-                               "use a state from before the failure", (a, b), exc.depth) from None
+            raise OverlapError.of("state x0", a, b, exc.depth, _FAILED_STATE) from None
         if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
@@ -1210,17 +1206,14 @@ class ParticleSystem:
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
         # the current positions too: a failed step's 'overlap' leaves them deeper than
         # x0 (the kernels' test, on the list the state carries)
-        pairs, branch, _ = new._engine.contact_list()
+        pairs, branch = new._engine.contact_list()[:2]
         ra, rb = new._radii[pairs[:, 0]], new._radii[pairs[:, 1]]
         deep = ra + rb - 0.5 * np.minimum(ra, rb)
         bad = np.flatnonzero(np.einsum("ij,ij->i", branch, branch) < deep * deep)
         if bad.size:
-            a, b = sorted(int(q) for q in pairs[bad[0]])
-            depth = float(ra[bad[0]] + rb[bad[0]] - np.linalg.norm(branch[bad[0]]))
-            raise OverlapError(f"state x: particles {a} and {b} overlap by {depth:.4g}, more than "
-                               "half the smaller radius: what a failed step (a SimulationError "
-                               "'overlap') leaves, and it cannot be restored; use a state from "
-                               "before the failure", (a, b), depth)
+            k = bad[0]
+            raise OverlapError.of("state x", int(pairs[k, 0]), int(pairs[k, 1]),
+                                  float(ra[k] + rb[k] - np.linalg.norm(branch[k])), _FAILED_STATE)
         new._engine.set_steps_total(int(steps))
         new._time0, new._steps0 = t0, s0
         new._forces_valid = bool(state["forces_valid"])
