@@ -2,6 +2,7 @@
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -456,6 +457,18 @@ def test_the_first_frame_carries_the_first_forces(tmp_path):
     assert np.array_equal(res.system.velocities, plain.system.velocities)
 
 
+def refused_for_another_scene(tmp_path, out, capsys):
+    """Run a scene named 'other' into ``out`` (which holds 'small'): refused, nothing
+    there changed.  Returns that scene's file."""
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = small_scene(tmp_path, steps=10, vtk=5, name="other.toml")
+    other.write_text(other.read_text().replace('name = "small"', 'name = "other"'))
+    assert cli.main(["run", str(other), "--out", str(out), "-q"]) == 2
+    assert "holds the run of scene 'small'" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    return other
+
+
 def test_an_output_folder_of_another_scene_is_refused_and_stale_frames_go(tmp_path, capsys):
     """Another scene run into a folder replaced that run's series and checkpoint and
     left its frames beside the new ones; a shorter rerun of the same scene left the
@@ -463,12 +476,7 @@ def test_an_output_folder_of_another_scene_is_refused_and_stale_frames_go(tmp_pa
     out = tmp_path / "o"
     first = small_scene(tmp_path, steps=100, vtk=25)
     assert cli.main(["run", str(first), "--out", str(out), "-q"]) == 0
-    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    other = small_scene(tmp_path, steps=10, vtk=5, name="other.toml")
-    other.write_text(other.read_text().replace('name = "small"', 'name = "other"'))
-    assert cli.main(["run", str(other), "--out", str(out), "-q"]) == 2
-    assert "holds the run of scene 'small'" in capsys.readouterr().err
-    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    other = refused_for_another_scene(tmp_path, out, capsys)
     # the same scene again, shorter: only its own frames remain
     assert cli.main(["run", str(first), "--out", str(out), "-q", "--steps", "50"]) == 0
     assert sorted(p.name for p in (out / "frames").iterdir()) == [
@@ -477,3 +485,65 @@ def test_an_output_folder_of_another_scene_is_refused_and_stale_frames_go(tmp_pa
     assert cli.main(["run", "--restart", str(out / "checkpoint.npz"), "--steps", "10",
                      "--out", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "never").exists()
+
+
+def test_a_restart_adds_no_row_or_frame_at_its_checkpoint_step(tmp_path, monkeypatch):
+    """A restart from a checkpoint off the series and frame intervals recorded a row and
+    a frame at that step, which the uninterrupted run does not have."""
+    scene = small_scene(tmp_path, steps=90, vtk=30)
+    scene.write_text(scene.read_text().replace("series_every = 10", "series_every = 30")
+                     .replace("checkpoint_every = 0", "checkpoint_every = 50"))
+    cli.run_scene(scene, out_dir=tmp_path / "direct")
+    # keep the checkpoint of step 50, as a run killed after it would have left it
+    save = cli.save_checkpoint
+
+    def keep(path, system, **kw):
+        written = save(path, system, **kw)
+        if system.steps_done == 50:
+            shutil.copy(written, tmp_path / "at50.npz")
+        return written
+
+    monkeypatch.setattr(cli, "save_checkpoint", keep)
+    cli.run_scene(scene, out_dir=tmp_path / "cut")
+    monkeypatch.undo()
+    # the folder a run killed after step 60 leaves: its series and frames go on past
+    # the checkpoint, which the restart trims back to
+    shutil.copy(tmp_path / "at50.npz", tmp_path / "cut" / "checkpoint.npz")
+    assert cli.run_scene(restart=tmp_path / "cut" / "checkpoint.npz").start_step == 50
+    for key in ("direct", "cut"):
+        assert read_series(tmp_path / key / "series.csv")[:, 0].tolist() == [0, 30, 60, 90]
+    names = [[p.name for _, p in read_pvd(tmp_path / key / "small.pvd")] for key in ("direct", "cut")]
+    assert names[0] == names[1] and len(names[0]) == 4
+    a = load_checkpoint(tmp_path / "direct" / "checkpoint.npz").system()
+    b = load_checkpoint(tmp_path / "cut" / "checkpoint.npz").system()
+    assert np.array_equal(a.positions, b.positions)
+
+
+def test_a_failed_runs_folder_is_kept_from_another_scene(tmp_path, capsys):
+    """Without a checkpoint (a run that failed or was killed before its first one) the
+    folder was taken for free: another scene replaced its series and mixed frames."""
+    out = tmp_path / "o"
+    first = small_scene(tmp_path, steps=30, vtk=10)
+    cli.run_scene(first, out_dir=out)
+    (out / "checkpoint.npz").unlink()              # what a failed first run leaves
+    other = refused_for_another_scene(tmp_path, out, capsys)
+    # a folder written before the marker existed is known by its one .pvd
+    (out / cli.OWNER_NAME).unlink()
+    assert cli.main(["run", str(other), "--out", str(out), "-q"]) == 2
+    assert cli.main(["run", str(first), "--out", str(out), "-q"]) == 0
+
+
+def test_a_tilde_folder_is_the_home_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path)
+    res = cli.run_scene(small_scene(tmp_path, steps=10, vtk=0), out_dir="~/runs/a")
+    assert res.out_dir == tmp_path / "home" / "runs" / "a"
+    assert (res.out_dir / "series.csv").is_file() and not (tmp_path / "~").exists()
+
+
+def test_a_run_of_no_steps_says_so_plainly(tmp_path, capsys):
+    assert cli.main(["run", str(small_scene(tmp_path, threads="\"auto\"")), "--steps", "0",
+                     "--out", str(tmp_path / "o")]) == 0
+    line = capsys.readouterr().out.strip()
+    assert "0 steps in" in line and "(100 particles, multicolour); " in line
+    assert " s, (" not in line and "0 threads" not in line

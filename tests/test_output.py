@@ -58,7 +58,8 @@ def test_frames_and_pvd_of_a_system(tmp_path, bed):
     assert [t for t, _ in entries] == [0.0, 0.015]
     frame = read_vtp(entries[-1][1])
     pd = frame["point_data"]
-    assert set(pd) == {"id", "radius", "mass", "velocity", "speed", "force", "angular_velocity"}
+    assert set(pd) == {"id", "radius", "mass", "velocity", "speed", "force", "angular_velocity",
+                       "image"}
     assert np.array_equal(frame["points"], bed.positions)
     assert np.array_equal(pd["radius"], bed.radii)
     assert np.array_equal(pd["velocity"], bed.velocities)
@@ -347,3 +348,20 @@ def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
     np.savez(tmp_path / "deep.npz", **arrays)
     with pytest.raises(CheckpointError, match="unreadable metadata: RecursionError"):
         load_checkpoint(tmp_path / "deep.npz")
+
+
+def test_frames_carry_image_counts_in_a_periodic_box(tmp_path):
+    from dempar.output import frame_arrays
+
+    gas = dempar.random_dense(200, seed=2)
+    gas.gravity = (0.0, 0.0, 0.0)
+    gas.step(800, threads=1)
+    pts, data = frame_arrays(gas)
+    assert np.array_equal(data["image"], gas.images) and gas.images.any()
+    L = np.array([a.hi - a.lo for a in gas.box.axes])
+    assert np.allclose(pts + data["image"] * L, gas.unwrapped_positions, rtol=0, atol=1e-9)
+    write_vtp(tmp_path / "f.vtp", pts, data)
+    assert np.array_equal(read_vtp(tmp_path / "f.vtp")["point_data"]["image"], gas.images)
+    walled = dempar.ParticleSystem([[0.0, 0.0, 1.0]], 0.5, 1.0, box=dempar.Box(),
+                                   contact=dempar.ContactModel(kn=2000.0, gamma_n=50.0), dt=1e-3)
+    assert "image" not in frame_arrays(walled)[1]

@@ -1,5 +1,6 @@
 """Scene files: parsing, generators, and errors that name file, line and key."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -408,3 +409,23 @@ def test_a_misspelling_is_matched_to_the_closest_key():
              "lo = [0.0, 0.0, 0.0]\nhi = [4.4, 4.4, 4.0]\n")
     err = where(BASE.split("[particles]")[0] + group + "\n[contact]" + BASE.split("[contact]")[1])
     assert "misspelling of 'radius_range'" in str(err) and err.key == "particles.radius_rnage"
+
+
+def test_too_few_steps_per_contact_names_the_fewest_that_work():
+    """It advised 'at least 10' for 10.5, which is refused too: 0.25 / gamma_n binds."""
+    text = BASE.replace("dt = 0.001\n", "steps_per_contact = 10.5\n")
+    err = where(text)
+    assert err.key == "run.steps_per_contact"
+    fewest = re.search(r"use at least ([\d.]+) steps per contact", str(err)).group(1)
+    assert float(fewest) > 10.5, str(err)
+    parse(text.replace("10.5", fewest))
+    with pytest.raises(SceneError):
+        parse(text.replace("10.5", str(float(fewest) - 0.01)))
+
+
+def test_a_dt_just_over_the_limit_shows_both_numbers_apart():
+    """'dt = 0.005 exceeds the stable limit 0.005': both printed with too few digits."""
+    text = BASE.replace("dt = 0.001", "dt = 0.005000001")
+    assert "dt = 0.005000001 exceeds the stable limit 0.005 " in str(where(text))
+    with pytest.raises(ValueError, match=r"dt = 0.005000001 exceeds the stable limit 0.005 "):
+        dempar.settle(4, 2).dt = 0.005000001

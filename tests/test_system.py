@@ -395,3 +395,136 @@ def test_the_contact_list_is_every_touching_pair_and_wall():
     cc = c.contact_list()
     assert cc["wall_particles"].tolist() == [0, 0] and cc["wall_axes"].tolist() == [0, 1]
     assert cc["pairs"].shape == (0, 2) and cc["normal"].shape == (0, 3)
+
+
+# ---------------------------------------------------------------- unwrapped positions
+
+def _lanes(n_per_level=6, levels=4, L=12.0, speed=7.0, seed=5):
+    """Free spheres in a fully periodic box that never touch: each z level moves along
+    x or y (alternately) in lanes 2 apart, at speeds of either sign, so every sphere
+    crosses the box several times and rows are reordered at many builds."""
+    rng = np.random.default_rng(seed)
+    x, v = [], []
+    for lev in range(levels):
+        for k in range(n_per_level):
+            along = lev % 2          # 0: moves in x, lane in y; 1: the other way
+            p = [rng.uniform(0, L), rng.uniform(0, L), 1.0 + 3.0 * lev]
+            p[1 - along] = 1.0 + 2.0 * k
+            u = [0.0, 0.0, 0.0]
+            u[along] = rng.uniform(0.3, 1.0) * speed * rng.choice([-1.0, 1.0])
+            x.append(p)
+            v.append(u)
+    box = dempar.Box(*(dempar.Periodic(0.0, L) for _ in range(3)))
+    return dempar.ParticleSystem(np.array(x), 0.5, 1.0, velocities=np.array(v), box=box,
+                                 contact=dempar.ContactModel(kn=1e4, gamma_n=10.0), dt=1e-3)
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+def test_unwrapped_positions_follow_free_spheres_round_a_periodic_box(method):
+    s = _lanes()
+    x0, v = s.positions, s.velocities
+    L = 12.0
+    for _ in range(6):
+        s.step(1000, method=method, threads=1)
+        u, img = s.unwrapped_positions, s.images
+        # the drift adds v dt each step: the same to rounding of a few box lengths
+        assert np.allclose(u, x0 + v * s.time, rtol=0, atol=1e-9)
+        assert np.allclose(s.positions + img * L, u, rtol=0, atol=1e-9)
+        assert ((s.positions >= 0) & (s.positions < L)).all()
+    assert s.contacts() == 0 and s.engine.counters()[0] > 50
+    # every sphere went round at least once, in both directions among them
+    along = np.abs(v).argmax(axis=1)
+    crossings = img[np.arange(s.n), along]
+    assert (np.abs(crossings) >= 1).all() and crossings.min() < 0 < crossings.max()
+    assert (img[np.arange(s.n), 2] == 0).all()
+
+
+def test_unwrapped_positions_are_continuous_in_a_colliding_gas():
+    s = dempar.random_dense(300, seed=4)
+    s.velocities = np.random.default_rng(1).normal(0.0, 2.0, (s.n, 3))
+    assert all(isinstance(a, dempar.Periodic) for a in s.box.axes)
+    prev, moved = s.unwrapped_positions, np.zeros(s.n)
+    for _ in range(300):
+        s.step(5, method="private", threads=1)
+        u = s.unwrapped_positions
+        step = np.linalg.norm(u - prev, axis=1)
+        # 5 steps move a sphere far less than a box length: a wrap counted wrongly, or
+        # a count left on the row a sphere had before a reorder, would jump by one
+        assert step.max() < 0.5 * s.radii.min(), step.max()
+        moved += step
+        prev = u
+    assert s.images.any() and s.contacts() > 0
+    net = np.linalg.norm(s.unwrapped_positions - s.positions, axis=1)
+    assert (net[np.abs(s.images).sum(axis=1) > 0] > 0).all()
+
+
+def test_images_do_not_depend_on_method_or_threads():
+    ref = None
+    for method in ("multicolour", "private", "hybrid"):
+        for threads in (1, 2):
+            s = dempar.random_dense(300, seed=4)
+            s.velocities = np.random.default_rng(1).normal(0.0, 2.0, (s.n, 3))
+            s.step(600, method=method, threads=threads)
+            got = (s.images, s.unwrapped_positions)
+            if ref is None:
+                ref = got
+                assert np.abs(ref[0]).max() >= 1
+            assert np.array_equal(got[0], ref[0])
+            assert np.allclose(got[1], ref[1], rtol=0, atol=1e-9)
+
+
+def test_positions_setter_sets_the_unwrapped_positions():
+    s = _lanes()
+    s.step(500, threads=1)
+    x = s.positions
+    x[0, 0] = 2.5 * 12.0        # two and a half boxes out on x
+    x[1, 1] -= 12.0             # one box out below on y (its lane, 3.0)
+    s.positions = x
+    assert np.allclose(s.unwrapped_positions, x, rtol=0, atol=1e-12)
+    img = s.images
+    assert img[0].tolist() == [2, 0, 0] and img[1].tolist() == [0, -1, 0]
+    assert (img[2:] == 0).all()
+    assert 0 <= s.positions[0, 0] < 12.0
+
+
+def test_images_survive_copy_state_and_checkpoint(tmp_path):
+    from dempar.output import load_checkpoint, save_checkpoint
+
+    s = _lanes()
+    s.step(2500, threads=1)
+    assert np.abs(s.images).max() >= 1
+    state = s.get_state()
+    assert state["image"].shape == (s.n, 3)
+    restored = [s.copy(), dempar.ParticleSystem.from_state(state),
+                load_checkpoint(save_checkpoint(tmp_path / "c.npz", s)).system()]
+    s.step(1500, threads=1)
+    for r in restored:
+        r.step(1500, threads=1)
+        assert np.array_equal(r.images, s.images)
+        assert np.array_equal(r.unwrapped_positions, s.unwrapped_positions)
+    # a state written before images were kept reads as no crossings yet
+    old = {k: v for k, v in state.items() if k != "image"}
+    assert not dempar.ParticleSystem.from_state(old).images.any()
+
+
+def test_walled_box_has_no_images():
+    s = dempar.settle(4, 3)
+    s.step(300, threads=1)
+    assert not s.images.any()
+    assert np.array_equal(s.unwrapped_positions[:, 2], s.positions[:, 2])
+
+
+def test_bad_images_refused():
+    s = _lanes()
+    x = s.positions
+    x[3, 1] = 13.0 * 12.0 * 2.0**30
+    with pytest.raises(ValueError, match=r"positions\[3, 1\] = .* more than 2\*\*30 box lengths"):
+        s.positions = x
+    with pytest.raises(ValueError, match=r"positions\[3, 1\]"):
+        dempar.ParticleSystem(x, 0.5, 1.0, box=s.box, contact=s.contact, dt=1e-3)
+    state = s.get_state()
+    for bad, match in ((state["image"][:4], r"state image: expected \(24, 3\)"),
+                       (state["image"] * 1.0, "integers"),
+                       (np.full((24, 3), 2**31), r"beyond \+-\(2\*\*31 - 1\)")):
+        with pytest.raises(ValueError, match=match):
+            dempar.ParticleSystem.from_state({**state, "image": bad})

@@ -53,7 +53,7 @@ angular arrays and its pair loop contains no tangential terms.
 cimport cython
 from cython.parallel cimport parallel, prange
 from libc.math cimport sqrt, fabs, floor, fmin, fmax, INFINITY
-from libc.stdlib cimport malloc, realloc, free
+from libc.stdlib cimport malloc, calloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
 import numpy as np
@@ -171,6 +171,9 @@ cdef struct State:
     double *rad
     double *mass
     int64_t *ids
+    # box crossings per periodic axis (x + img L is the unwrapped position); NULL
+    # without a periodic axis, where nothing wraps
+    int *img
     # contact law and integration
     double kn, gn, xmu, gt, dt
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
@@ -1784,6 +1787,7 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
     cdef Py_ssize_t i, k, q, m, lo, hi, clo, chi
     cdef int a, c, cx, cy, cz, t, n = st.n
     cdef int* H
+    cdef double w
     cdef double mn[3]
     cdef double mx[3]
     cdef double* ext = st.ext
@@ -1800,13 +1804,20 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
                 # grid stays finite
                 set_err(st, E_NONFINITE, <int>i, 1 + a, st.x[3*i+a])
             elif st.periodic[a]:
+                # a run moves a sphere under a box length between builds (the list
+                # test rebuilds within half a skin), so each build counts +-1 at most
                 if st.x[3*i+a] < st.lo[a]:
                     st.x[3*i+a] += st.L[a]
+                    st.img[3*i+a] -= 1
                 if st.x[3*i+a] >= st.hi[a]:
                     st.x[3*i+a] -= st.L[a]
+                    st.img[3*i+a] += 1
                 if st.x[3*i+a] < st.lo[a] or st.x[3*i+a] >= st.hi[a]:
-                    # more than a box length out (a setter, or a very fast sphere)
-                    st.x[3*i+a] -= st.L[a] * floor((st.x[3*i+a] - st.lo[a]) / st.L[a])
+                    # more than a box length out (positions given so; ParticleSystem
+                    # keeps them within 2**30 box lengths, so the count fits an int)
+                    w = floor((st.x[3*i+a] - st.lo[a]) / st.L[a])
+                    st.x[3*i+a] -= st.L[a] * w
+                    st.img[3*i+a] += <int>w
                     if st.x[3*i+a] >= st.hi[a] or st.x[3*i+a] < st.lo[a]:
                         st.x[3*i+a] = st.lo[a]
             else:
@@ -1885,6 +1896,8 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
         permute_range(st.om, st, lo, hi, 3)
     permute_range(st.rad, st, lo, hi, 1)
     permute_range(st.mass, st, lo, hi, 1)
+    if st.img != NULL:
+        permute_ints3(st.img, st, lo, hi)
     for k in range(lo, hi):
         st.tmpi[k] = st.ids[st.perm[k]]
     dp_barrier()
@@ -1909,6 +1922,20 @@ cdef inline void permute_range(double* a, State* st, Py_ssize_t lo, Py_ssize_t h
     dp_barrier()
     if hi > lo:
         memcpy(a + w * lo, st.tmp + w * lo, w * (hi - lo) * sizeof(double))
+    dp_barrier()
+
+
+cdef inline void permute_ints3(int* a, State* st, Py_ssize_t lo, Py_ssize_t hi) noexcept nogil:
+    """permute_range for an (n, 3) int array, through the double scratch (which holds it)."""
+    cdef Py_ssize_t k
+    cdef int* tmp = <int*>st.tmp
+    for k in range(lo, hi):
+        tmp[3*k] = a[3*st.perm[k]]
+        tmp[3*k+1] = a[3*st.perm[k]+1]
+        tmp[3*k+2] = a[3*st.perm[k]+2]
+    dp_barrier()
+    if hi > lo:
+        memcpy(a + 3 * lo, tmp + 3 * lo, 3 * (hi - lo) * sizeof(int))
     dp_barrier()
 
 
@@ -2591,7 +2618,7 @@ cdef class Engine:
         free(s.bufs)
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
-                  <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids,
+                  <size_t>s.x0, <size_t>s.rad, <size_t>s.mass, <size_t>s.ids, <size_t>s.img,
                   <size_t>s.cell_start, <size_t>s.cell_next, <size_t>s.hist, <size_t>s.tsum, <size_t>s.cell_of,
                   <size_t>s.perm, <size_t>s.tmp, <size_t>s.tmpi, <size_t>s.seg, <size_t>s.touch, <size_t>s.ftouch,
                   <size_t>s.hent, <size_t>s.foff, <size_t>s.fent, <size_t>s.pc,
@@ -2679,10 +2706,13 @@ cdef class Engine:
         if s.friction:
             s.om = <double*>malloc(3 * m * sizeof(double))
             s.tq = <double*>malloc(3 * m * sizeof(double))
+        if s.periodic[0] or s.periodic[1] or s.periodic[2]:
+            s.img = <int*>calloc(3 * m, sizeof(int))
         if (s.x == NULL or s.v == NULL or s.f == NULL or s.x0 == NULL or s.tmp == NULL
                 or s.rad == NULL or s.mass == NULL or s.ids == NULL or s.tmpi == NULL
                 or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.ftouch == NULL or s.foff == NULL
-                or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))):
+                or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))
+                or ((s.periodic[0] or s.periodic[1] or s.periodic[2]) and s.img == NULL)):
             raise MemoryError(f"cannot allocate the state of {n} particles")
         if n:
             memcpy(s.x, &x[0, 0], 3 * n * sizeof(double))
@@ -2817,6 +2847,41 @@ cdef class Engine:
                 c[outside] = w
         return out
 
+    cdef object _stored_images(self):
+        """(n, 3) int64 crossings counted at the builds, caller order (zeros without img)."""
+        out = np.zeros((self.st.n, 3), dtype=np.int64)
+        cdef int64_t[:, ::1] o = out
+        cdef int i, a
+        if self.st.img != NULL:
+            for i in range(self.st.n):
+                for a in range(3):
+                    o[self.st.ids[i], a] = self.st.img[3*i+a]
+        return out
+
+    def images(self):
+        """(n, 3) int64 net box crossings in caller order, +1 out through hi, -1 through lo
+        (0 on an axis that is not periodic), matching positions(): positions() + images()
+        x L is unwrapped_positions() to rounding."""
+        self._enter()
+        out = self._stored_images()
+        if self.st.img != NULL:
+            # builds count the crossings; one since the last build is counted here, as
+            # positions() wraps that coordinate on reading (by whole box lengths)
+            x, shown = self._get3(self.st.x), self.positions()
+            for a in range(3):
+                if self.st.periodic[a]:
+                    out[:, a] += np.rint((x[:, a] - shown[:, a]) / self.st.L[a]).astype(np.int64)
+        return out
+
+    def unwrapped_positions(self):
+        """(n, 3) positions in caller order as if no periodic axis had wrapped them:
+        the stored coordinate plus the builds' crossing counts x box length."""
+        self._enter()
+        out = self._get3(self.st.x)
+        if self.st.img != NULL:
+            out += self._stored_images() * np.array([self.st.L[0], self.st.L[1], self.st.L[2]])
+        return out
+
     def velocities(self):
         self._enter()
         return self._get3(self.st.v)
@@ -2863,6 +2928,10 @@ cdef class Engine:
         self._enter()
         self._check3("positions", x)
         self._set3(self.st.x, x)
+        if self.st.img != NULL:
+            # the positions given are the unwrapped ones from here on: the build below
+            # counts how far each lies outside the box
+            memset(self.st.img, 0, 3 * self.st.n * sizeof(int))
         self.busy = 1
         try:
             with nogil:
@@ -2895,8 +2964,8 @@ cdef class Engine:
     def state_arrays(self):
         """Internal-order copies of every per-particle array, for exact checkpoints.
 
-        Keys: x, v, f, x0 (positions at the last list build), radius, mass, ids, and
-        omega, torque with friction.
+        Keys: x, v, f, x0 (positions at the last list build), radius, mass, ids,
+        omega, torque with friction, and image (int32 box crossings) with a periodic axis.
         """
         self._enter()
         cdef State* s = &self.st
@@ -2915,6 +2984,11 @@ cdef class Engine:
         if n:
             memcpy(<void*>cnp.PyArray_DATA(ids), s.ids, n * sizeof(int64_t))
         d["ids"] = ids
+        if s.img != NULL:
+            img = np.empty((n, 3), dtype=np.int32)
+            if n:
+                memcpy(<void*>cnp.PyArray_DATA(img), s.img, 3 * n * sizeof(int))
+            d["image"] = img
         return d
 
     def load_state_arrays(self, d):
@@ -2941,11 +3015,26 @@ cdef class Engine:
             arrays.append((arr, p))
         if ids.shape[0] != n or (n and (np.sort(np.asarray(ids)) != np.arange(n)).any()):
             raise ValueError("state ids: not a permutation of the particle indices")
+        cdef const int[:, ::1] im
+        img = None
+        if s.img != NULL and d.get("image") is not None:
+            img = np.asarray(d["image"])
+            if img.dtype.kind not in "iu" or img.shape != (n, 3):
+                raise ValueError(f"state image: expected ({n}, 3) integers, got {img.shape} "
+                                 f"{img.dtype}")
+            if n and not (np.abs(img) <= 2**31 - 1).all():
+                raise ValueError("state image: box crossings beyond +-(2**31 - 1)")
+            if n and (img[:, [q for q in range(3) if not s.periodic[q]]] != 0).any():
+                raise ValueError("state image: crossings on an axis that is not periodic")
+            img = np.ascontiguousarray(img, dtype=np.intc)
         if n:
             for arr, p in arrays:
                 a = arr
                 memcpy(<void*><size_t>p, &a[0, 0], 3 * n * sizeof(double))
             memcpy(s.ids, &ids[0], n * sizeof(int64_t))
+            if img is not None:
+                im = img
+                memcpy(s.img, &im[0, 0], 3 * n * sizeof(int))
 
     # ------------------------------------------------------------ kernels
 

@@ -43,6 +43,9 @@ __all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]
 CHECKPOINT_NAME = "checkpoint.npz"
 SERIES_NAME = "series.csv"
 SNAPSHOT_NAME = "snapshot.png"
+#: names the scene whose run a folder holds, written before anything else (a run that
+#: fails or is killed before its first checkpoint leaves a folder with none)
+OWNER_NAME = ".dempar-run"
 #: exit status after Ctrl-C (128 + SIGINT), as shells report it
 EXIT_INTERRUPTED = 130
 
@@ -85,11 +88,12 @@ class RunResult:
         """The one-line summary printed at the end of a run."""
         state = "interrupted at" if self.interrupted else "done:"
         # no rate for a run stopped before its first step
-        rate = (f"{self.ns_per_particle_step:.1f} ns per particle-step " if self.steps_run
-                else "")
+        threads = f"{self.threads} thread{'s' * (self.threads != 1)}"
+        rate, how = ((f", {self.ns_per_particle_step:.1f} ns per particle-step",
+                      f"{self.method}, {threads}") if self.steps_run else ("", self.method))
         return (f"{self.name} {state} step {self.steps} (t = {self.system.time:.6g}); "
-                f"{self.steps_run} steps in {self.wall_seconds:.2f} s, {rate}"
-                f"({self.system.n} particles, {self.method}, {self.threads} thread{'s' * (self.threads != 1)}); "
+                f"{self.steps_run} steps in {self.wall_seconds:.2f} s{rate} "
+                f"({self.system.n} particles, {how}); "
                 f"{self.contacts} contacts, {self.wall_contacts} wall contacts, "
                 f"kinetic energy {self.kinetic_energy:.6g}")
 
@@ -292,7 +296,8 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         resolve_threads(settings.threads)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-    out = Path(settings.out_dir)
+    # "~/runs" from a scene file or a caller is the home folder, as on a command line
+    out = Path(settings.out_dir).expanduser()
     if out.exists() and not out.is_dir():
         raise CLIError(f"output folder {str(out)!r} exists and is not a folder; give another "
                        "with --out")
@@ -325,9 +330,13 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
                                frames=vtk.entries, scene_text=scene_text, scene_path=scene_path)
 
     write_series(series_path, rows)
-    if not rows or rows[-1][0] != start:
+    # a new run records its first step; a restart goes on, so that its series and
+    # frames are those of the run it continues (a checkpoint step off the intervals
+    # gets no row or frame of its own), except that a folder with none of the run's
+    # frames (a restart elsewhere) starts its sequence with one
+    if not rows:
         record()
-    if settings.vtk_every and not any(int(e[0]) == start for e in vtk.entries):
+    if settings.vtk_every and (restart is None or not vtk.entries):
         if restart is None:
             # a new system has evaluated no forces yet (a checkpoint carries its own); a
             # query, so the run that follows is bit for bit the same
@@ -398,21 +407,37 @@ def _claim_folder(out: Path, name: str, start: int, restart) -> None:
     after ``start`` (all of them for a fresh run) are removed, so that an earlier,
     longer run's frames are not left in the sequence.
     """
-    ck = out / CHECKPOINT_NAME
-    if ck.is_file() and (restart is None or Path(restart).resolve() != ck.resolve()):
-        try:
-            other = load_checkpoint(ck).meta.get("settings", {}).get("name")
-        except (CheckpointError, AttributeError):
-            other = None
-        if other is not None and other != name:
-            raise CLIError(f"output folder {str(out)!r} holds the run of scene {other!r} "
-                           f"({CHECKPOINT_NAME}, {SERIES_NAME}): running {name!r} there would "
-                           "replace them; give another --out, or remove that folder")
+    other = _owner(out, restart)
+    if other is not None and other != name:
+        raise CLIError(f"output folder {str(out)!r} holds the run of scene {other!r} "
+                       f"({SERIES_NAME}, {other}.pvd, its frames or {CHECKPOINT_NAME}): "
+                       f"running {name!r} there would replace or mix with them; give another "
+                       "--out, or remove that folder")
     out.mkdir(parents=True, exist_ok=True)
+    (out / OWNER_NAME).write_text(name + "\n", encoding="utf-8")
     for f in (out / "frames").glob(f"{name}_*.vtp"):
         step = f.stem[len(name) + 1:]
         if step.isdigit() and (restart is None or int(step) > start):
             f.unlink()
+
+
+def _owner(out: Path, restart) -> str | None:
+    """The scene whose run folder ``out`` holds: its marker's, else (a folder written
+    before markers) its checkpoint's or its one .pvd's; None for a folder of no run."""
+    marker = out / OWNER_NAME
+    if marker.is_file():
+        try:
+            return marker.read_text(encoding="utf-8").strip() or None
+        except (OSError, UnicodeDecodeError):
+            return None
+    ck = out / CHECKPOINT_NAME
+    if ck.is_file() and (restart is None or Path(restart).resolve() != ck.resolve()):
+        try:
+            return load_checkpoint(ck).meta.get("settings", {}).get("name")
+        except (CheckpointError, AttributeError):
+            return None
+    pvds = sorted(out.glob("*.pvd")) if out.is_dir() else []
+    return pvds[0].stem if len(pvds) == 1 else None
 
 
 # --------------------------------------------------------------------------

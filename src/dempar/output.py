@@ -330,6 +330,11 @@ def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
     w = system.angular_velocities
     if w is not None:
         data["angular_velocity"] = w
+    from .system import Periodic
+
+    if any(isinstance(a, Periodic) for a in system.box.axes):
+        # net crossings of the periodic faces: points + image x box length unwrap them
+        data["image"] = system.images
     return system.positions, data
 
 

@@ -108,6 +108,16 @@ class SceneError(ValueError):
         self.key = key
 
 
+def _fewest(t_c: float, limit: float) -> str:
+    """The smallest steps_per_contact, to 4 digits rounded up, whose dt is within limit."""
+    need = t_c / limit
+    scale = 10.0 ** (math.floor(math.log10(need)) - 3)
+    up = math.ceil(need / scale) * scale
+    while t_c / up > limit:
+        up += scale
+    return f"{up:.4g}"
+
+
 def _is_folder_name(value) -> bool:
     """What output.dir and a checkpoint's settings.out_dir may hold: a non-blank string."""
     return isinstance(value, str) and bool(value.strip())
@@ -935,7 +945,8 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     if run.has("dt"):
         dt = run.number("dt", lo=0, lo_open=True)
         if dt > limit:
-            raise run.err("dt", f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time "
+            raise run.err("dt", f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} "
+                          "(contact time "
                           f"{t_c:.4g} / 10 of the stiffest contact, 0.25 / gamma_n, or with "
                           "friction 1 / (3.5 gamma_t))")
     else:
@@ -947,9 +958,10 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
                           f"stable limit {limit:.4g} (0.25 / gamma_n, or with friction "
                           "1 / (3.5 gamma_t)); give a dt at or below it")
         if dt > limit:
-            raise run.err("steps_per_contact", f"gives dt = {dt:.4g}, above the stable limit "
-                          f"{limit:.4g}; use at least 10 steps per contact (and dt <= 0.25/gamma_n, "
-                          "and with friction 1/(3.5 gamma_t))")
+            raise run.err("steps_per_contact", f"gives dt = {float(dt)!r}, above the stable limit "
+                          f"{float(limit)!r} (contact time / 10, 0.25 / gamma_n, or with friction "
+                          f"1 / (3.5 gamma_t)); use at least {_fewest(t_c, limit)} steps per "
+                          "contact here")
     if run.exactly_one("steps", "duration") == "steps":
         steps = run.integer("steps", lo=0)
         if steps >= 2**62:

@@ -338,12 +338,22 @@ def _positive(name: str, arr: np.ndarray, limit: float) -> None:
 
 
 def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
-    """Refuse a particle centre beyond a wall, or nearer to it than half its radius.
+    """Refuse a particle centre beyond a wall, or nearer to it than half its radius,
+    or more than 2**30 box lengths from a periodic axis's box.
 
     The second is an overlap deeper than a pair may have (the kernels stop a run
     there too); a centre on the wall would have no normal to be pushed back along.
+    The third would overflow the box-crossing count (:attr:`ParticleSystem.images`).
     """
     for col, (axis, ax) in enumerate(zip("xyz", box.axes)):
+        if isinstance(ax, Periodic) and x.shape[0]:
+            far = np.flatnonzero(np.abs(x[:, col] - ax.lo) > 2.0**30 * (ax.hi - ax.lo))
+            if far.size:
+                k = int(far[0])
+                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is more than 2**30 box "
+                                 f"lengths from the periodic {axis} axis [{ax.lo}, {ax.hi}): its "
+                                 "box crossings would not fit the image count; give a "
+                                 "position nearer the box")
         if not isinstance(ax, Walls) or x.shape[0] == 0:
             continue
         for side, wall, sign in (("below", ax.lo, 1.0), ("above", ax.hi, -1.0)):
@@ -611,7 +621,7 @@ class ParticleSystem:
                  else contact.max_stable_dt(float(self._masses.min())))
         if dt > limit:
             raise ValueError(
-                f"dt = {dt:g} exceeds the stable limit {limit:.4g} (contact time / 10 of the "
+                f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} (contact time / 10 of the "
                 "stiffest contact, 0.25 / gamma_n, or with friction 1 / (3.5 gamma_t)); use a "
                 "smaller time step")
         return float(dt)
@@ -747,6 +757,30 @@ class ParticleSystem:
         # into the same engine object, which callers of .engine may hold
         self._engine.take_state(ParticleSystem.from_state(state)._engine)
         self._engine.set_counters(counters)
+
+    @property
+    @_serialised
+    def unwrapped_positions(self) -> np.ndarray:
+        """(N, 3) positions as if no periodic axis had wrapped them, for displacements.
+
+        :attr:`positions` plus :attr:`images` x the box length (the same as
+        :attr:`positions` in a box without periodic axes).  Displacements over a run, such as a mean-squared displacement, are differences
+        of these.  Setting :attr:`positions` sets them to the values given (positions
+        outside a periodic box count as crossings).
+        """
+        return self._engine.unwrapped_positions()
+
+    @property
+    @_serialised
+    def images(self) -> np.ndarray:
+        """(N, 3) int64 net box crossings per periodic axis (LAMMPS's image flags).
+
+        +1 for each pass out through ``hi``, -1 through ``lo``; 0 on other axes.
+
+        ``positions + images * L`` is :attr:`unwrapped_positions` to rounding; for
+        displacements use :attr:`unwrapped_positions`, which has no rounding of its own.
+        """
+        return self._engine.images()
 
     @property
     @_serialised
