@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from dempar.bench.args import output_paths, positive_int
+from dempar.bench.args import output_paths, positive_int, threads
 from dempar.bench.machine import machine_info, software_info
 
 #: the environments compared: name -> variables set (a fresh copy of this process's);
@@ -63,21 +63,26 @@ def sample(threads: int, steps: int, extra: dict, timeout: float) -> float | Non
     code = _SAMPLE.format(threads=threads, steps=steps)
     try:
         r = subprocess.run([sys.executable, "-c", code], env=_env(extra), capture_output=True,
-                           text=True, timeout=timeout, check=True)
+                           text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return None
+    if r.returncode != 0:
+        why = (r.stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
+        raise SystemExit(f"contention.py: a sample run failed: {why}")
     return float(r.stdout.split()[-1])
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="output prefix (writes .json and .md)")
-    p.add_argument("--threads", type=positive_int, default=2, help="threads of the measured run")
+    p.add_argument("--threads", type=threads, default=2, help="threads of the measured run")
     p.add_argument("--steps", type=positive_int, default=300, help="measured steps per sample")
     p.add_argument("--repeats", type=positive_int, default=3, help="samples per cell (default 3)")
     p.add_argument("--timeout", type=float, default=30.0, help="seconds before a sample is "
                    "given up (default 30)")
     args = p.parse_args(argv)
+    if not args.timeout > 0 or args.timeout == float("inf"):
+        p.error(f"--timeout: expected a finite number of seconds > 0, got {args.timeout}")
     json_path, md_path = output_paths(p, args.out)
     cells: dict[str, dict[str, list]] = {"alone": {}, "beside a busy process": {}}
     for load in cells:

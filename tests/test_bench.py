@@ -10,6 +10,8 @@ import importlib.machinery
 import io
 import json
 import os
+import re
+import shutil
 import statistics
 import sys
 import types
@@ -28,6 +30,8 @@ from dempar.bench.progress import Progress
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--nx", "6", "--nz", "4", "--warmup", "600", "--steps", "20", "--threads", "1,2",
         "--repeats", "2", "--model-max-threads", "4", "--retries", "0", "--quiet"]
+#: TINY's bed and steps alone
+BED = TINY[:8] + ["--retries", "0"]
 DETERMINISTIC = "critical,hybrid,multicolour"
 
 
@@ -287,6 +291,10 @@ def test_lammps_side_by_side(tmp_path):
         mc = c["dempar"]["multicolour"]
         assert mc["ratio"] == pytest.approx(mc["ns"] / c["lammps_ns"], rel=1e-12)
     assert peer["same_work"]["ok"], peer["same_work"]
+    # both codes start from the same state (dempar's copy went on with the warm-up's
+    # forces, whose dashpot saw half-step velocities: 1e-5 apart in kinetic energy)
+    assert peer["same_work"]["ke"]["max_rel_diff"] < 1e-9, peer["same_work"]
+    assert res["rows"][0]["contacts_per_particle"] > 0.1
     assert (tmp_path / "lammps.csv").exists()
     assert (tmp_path / "lammps-T1" / "log.lammps").exists()
     assert "LAMMPS beside dempar" in (tmp_path / "scaling.md").read_text()
@@ -657,10 +665,24 @@ def test_foreign_load_allows_for_the_clock_tick(monkeypatch):
     from dempar.bench.scaling import foreign_load
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     tick = 1.0 / os.sysconf("SC_CLK_TCK")
-    assert foreign_load((0.0, 100.0, 1.0), (1e-4, 100.0 + tick, 1.0))["foreign_cores"] == 0.0
+    assert foreign_load((0.0, 100.0, 1.0), (0.2, 100.0 + tick, 1.0))["foreign_cores"] == 0.0
     busy = foreign_load((0.0, 100.0, 1.0), (1.0, 102.0, 1.5))["foreign_cores"]
     assert busy == pytest.approx(1.5 - 2 * tick)
     assert foreign_load((0.0, 100.0, 1.0), (0.5, 110.0, 1.0))["foreign_cores"] == 2.0
+
+
+def test_a_sample_too_short_for_the_clock_tick_is_not_called_clean(monkeypatch):
+    """Under ~27 ms one busy core of others could never be seen through the tick's
+    margin, and such samples were recorded as 0.0 foreign cores: clean."""
+    from dempar.bench.scaling import foreign_load, resolvable_seconds
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    short = resolvable_seconds() * 0.9
+    # another process kept a whole core busy all through
+    assert foreign_load((0.0, 100.0, 1.0), (short, 100.0 + short, 1.0))["foreign_cores"] is None
+    wall = resolvable_seconds()
+    seen = foreign_load((0.0, 100.0, 1.0), (wall, 100.0 + wall, 1.0))["foreign_cores"]
+    assert seen == pytest.approx(1.0 - 2 * tick / wall) and seen > 0.25
 
 
 def test_seconds_of_a_tiny_run_are_not_printed_as_zero():
@@ -668,3 +690,106 @@ def test_seconds_of_a_tiny_run_are_not_printed_as_zero():
     assert report._fmt(0.000159) == "0.000159" and report._fmt(9.99e-05) == "9.99e-05"
     assert report._fmt(2.5) == "2.500" and report._fmt(0.0) == "0.000"
     assert report._fmt(1.234, "{:.1f}") == "1.2"
+
+
+def test_from_json_of_a_folder_writes_into_that_folder(tiny, tmp_path, capsys):
+    """Given a folder, it wrote into the folder's parent, over another run's files."""
+    out, res = tiny
+    runs = tmp_path / "runs"
+    shutil.copytree(out, runs / "one")
+    (runs / "scaling.md").write_text("another run's")
+    rc, _ = run_cli(["--from-json", str(runs / "one"), "--no-plots", "--quiet"], capsys)
+    assert rc == 0
+    assert (runs / "scaling.md").read_text() == "another run's"
+    assert not (runs / "scaling.json").exists()
+    assert (runs / "one" / "scaling.md").read_text() == (out / "scaling.md").read_text()
+
+
+def test_a_new_run_removes_what_an_earlier_run_left(tiny, tmp_path, capsys):
+    """A rerun without the model and the study left their tables and figure beside the
+    new tables, with the earlier run's numbers."""
+    out, _ = tiny
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    assert (again / "model_speedup_bound.csv").exists() and (again / "fig9_model.png").exists()
+    rc, _ = run_cli(BED + ["--threads", "1", "--model-max-threads", "0", "--methods",
+                           "multicolour", "--repeats", "1", "--no-plots", "--quiet", "--out",
+                           str(again)], capsys)
+    assert rc == 0
+    left = sorted(p.name for p in again.iterdir())
+    assert left == sorted([report.JSON_NAME, report.MD_NAME, report.CSV_NAME, report.TABLE3_CSV,
+                           report.TABLE4_CSV, report.NS_CSV]), left
+
+
+def test_the_model_is_read_against_the_measured_baseline(tmp_path, capsys):
+    """Without a 1-thread row the measured speed-ups are against 2 threads, and the
+    model's bound was printed against 1 beside them ('2 | 1.00 / 1.92')."""
+    rc, _ = run_cli(BED + ["--threads", "2,3", "--repeats", "1", "--methods", "multicolour",
+                           "--model-max-threads", "3", "--memory", "none", "--quiet",
+                           "--out", str(tmp_path)], capsys)
+    assert rc == 0
+    res = report.load(tmp_path)
+    bounds = report.model_bounds(res)["multicolour"]
+    assert bounds[1] == 1.0 and bounds[2] == pytest.approx(
+        res["model"]["bound"]["multicolour"][2] / res["model"]["bound"]["multicolour"][1])
+    table = report.model_table(res)
+    assert re.search(r"\| 2 +\| +1\.00 / 1\.00 \|", table), table
+    assert "against each method's 2-thread time" in (tmp_path / "scaling.md").read_text()
+
+
+def test_a_run_that_could_not_wait_for_quiet_says_so(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(scaling, "wait_for_quiet", lambda limit, timeout, say=None: {
+        "waited_seconds": 4.0, "foreign_cores": 0.9, "quiet": False})
+    rc, _ = run_cli(BED + ["--threads", "1", "--repeats", "1", "--methods", "private",
+                           "--model-max-threads", "0", "--memory", "none", "--wait-quiet", "4",
+                           "--no-plots", "--quiet", "--out", str(tmp_path)], capsys)
+    assert rc == 0
+    assert "did not become quiet: after waiting 4 s" in (tmp_path / "scaling.md").read_text()
+
+
+def test_an_interrupted_bench_writes_nothing_and_says_so(tmp_path, capsys, monkeypatch):
+    def stop(cfg):
+        (tmp_path / "new" / "lammps-T1").mkdir()
+        raise KeyboardInterrupt
+    monkeypatch.setattr(scaling, "run_scaling", stop)
+    rc, cap = run_cli(TINY + ["--out", str(tmp_path / "new")], capsys)
+    assert rc == 130 and "interrupted; no results written" in cap.err
+    assert not (tmp_path / "new").exists()
+
+
+def test_bench_output_errors_are_one_line(tiny, tmp_path, capsys):
+    out, _ = tiny
+    (tmp_path / "f").write_text("")
+    for argv in (["--from-json", str(out), "--out", str(tmp_path / "f"), "--quiet"],
+                 ["plot", str(out), "--out", str(tmp_path / "f")],
+                 ["plot", str(tmp_path / "none")]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(argv)
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and err.count(str(tmp_path / "none")) <= 1, err
+
+
+def test_accuracy_with_nothing_to_run_is_refused(tmp_path, capsys):
+    from dempar.bench import accuracy
+
+    with pytest.raises(SystemExit) as e:
+        accuracy.main(["--no-sweep", "--no-lammps", "--out", str(tmp_path / "a")])
+    assert e.value.code == 2 and "nothing to run" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
+
+
+def test_accuracy_tables_escape_bars():
+    from dempar.bench.accuracy import md_table
+
+    text = md_table(["method", "max |dx|"], [["a", 1.0]])
+    assert text.splitlines()[0] == "| method | max \\|dx\\| |"
+    assert all(line.count("|") - line.count("\\|") == 3 for line in text.splitlines())
+
+
+def test_contention_script_refuses_bad_values(tmp_path, capsys):
+    mod = _bench_script("contention")
+    for args, words in ((["--timeout", "-1"], "--timeout"), (["--threads", "5000"], "thread counts go up to")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(["--out", str(tmp_path / "c")] + args)
+        assert e.value.code == 2 and words in capsys.readouterr().err

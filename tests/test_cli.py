@@ -547,3 +547,13 @@ def test_a_run_of_no_steps_says_so_plainly(tmp_path, capsys):
     line = capsys.readouterr().out.strip()
     assert "0 steps in" in line and "(100 particles, multicolour); " in line
     assert " s, (" not in line and "0 threads" not in line
+
+
+def test_the_demo_of_no_steps_prints_no_rate(capsys):
+    """It printed '1.3 us per step, ... 0 threads used' for --steps 0."""
+    from dempar.__main__ import main as demo_main
+
+    assert demo_main(["--steps", "0", "--nx", "4", "--nz", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "0 steps of 32 spheres: nothing timed" in out
+    assert "per step" not in out and "0 threads" not in out

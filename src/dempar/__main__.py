@@ -56,8 +56,12 @@ def demo(argv: list[str] | None = None) -> int:
         print(f"{bed.steps_done:>7} {bed.time:>7.3f} {bed.kinetic_energy():>15.6g} "
               f"{bed.contacts():>9} {bed.wall_contacts():>6} {bed.positions[:, 2].mean():>8.4f}")
     wall = time.perf_counter() - t0
-    print(f"{args.steps} steps in {wall:.3f} s: {1e6 * wall / max(args.steps, 1):.1f} us per step, "
-          f"{1e9 * wall / max(args.steps * bed.n, 1):.1f} ns per particle-step, "
+    if not args.steps or not bed.n:
+        # no step ran (or nothing to step): no rate and no thread team to speak of
+        print(f"{args.steps} steps of {bed.n} spheres: nothing timed")
+        return 0
+    print(f"{args.steps} steps in {wall:.3f} s: {1e6 * wall / args.steps:.1f} us per step, "
+          f"{1e9 * wall / (args.steps * bed.n):.1f} ns per particle-step, "
           f"{bed.threads_used} thread{'s' * (bed.threads_used != 1)} used, {bed.neighbour_builds} neighbour-list builds")
     return 0
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import shutil
 import sys
 import textwrap
 
@@ -187,7 +188,10 @@ def scaling_main(argv) -> int:
             result = report.load(args.from_json)
         except ValueError as exc:
             p.error(f"--from-json: {exc}")
-        outdir = Path(args.out) if args.out else Path(args.from_json).resolve().parent
+        src = Path(args.from_json)
+        # beside the JSON read: in the folder given, or the one holding the file given
+        outdir = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
+        argtypes.writable_folder(p, outdir)
     else:
         if (args.nx is None) != (args.nz is None):
             p.error("--nx and --nz go together")
@@ -200,6 +204,7 @@ def scaling_main(argv) -> int:
         elif size is None:
             size = "small"
         outdir = Path(args.out) if args.out else Path("bench-out") / machine_slug()
+        made = not outdir.exists()
         argtypes.writable_folder(p, outdir)
         import dempar
         cfg = ScalingConfig(
@@ -216,10 +221,19 @@ def scaling_main(argv) -> int:
         except (ValueError, RuntimeError) as exc:
             print(f"dempar.bench: error: {exc}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:
+            # nothing is reported from part of a run; a folder this run made holds
+            # only its LAMMPS logs so far
+            if made:
+                shutil.rmtree(outdir, ignore_errors=True)
+            print(f"dempar.bench: interrupted; no results written"
+                  + ("" if made else f" (LAMMPS logs in {outdir} may be this run's)"),
+                  file=sys.stderr)
+            return 130
         result["command"] = "python -m dempar.bench " + " ".join(argv)
         result["run"]["total_seconds"] = time.perf_counter() - t0
     try:
-        files = report.write_outputs(result, outdir, paper=args.paper)
+        files = report.write_outputs(result, outdir, paper=args.paper, fresh=not args.from_json)
     except ValueError as exc:
         p.error(f"{args.from_json or 'the results'}: {exc}")
     print(report.markdown(result))
@@ -247,6 +261,11 @@ def plot_main(argv) -> int:
 
     src = Path(args.json)
     out = Path(args.out) if args.out else (src if src.is_dir() else src.resolve().parent)
+    try:
+        report.load(src)                 # its errors name the file
+    except ValueError as exc:
+        p.error(str(exc))
+    argtypes.writable_folder(p, out)
     try:
         figs = plots(src, out)
     except report.MISFITS as exc:

@@ -103,9 +103,10 @@ def pareto(costs, errors, rtol=1e-9) -> list[bool]:
 
 
 def _time_once(system, steps, method, threads):
-    """Wall seconds of ``steps`` steps from a copy of ``system`` (forces evaluated untimed)."""
+    """Wall seconds of ``steps`` steps from a copy of ``system``, its forces evaluated
+    untimed (a copy of a stepped system carries them; step(0) computes missing ones)."""
     c = system.copy()
-    c.compute_forces(method, threads)
+    c.step(0, method, threads)
     t0 = time.perf_counter()
     c.step(steps, method, threads)
     return time.perf_counter() - t0
@@ -521,8 +522,11 @@ def _f(v, fmt="{:.3g}"):
 
 
 def md_table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(_f(c) for c in row) + " |" for row in rows]
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")      # "|dx|" would split the cell
+    lines = ["| " + " | ".join(cell(h) for h in header) + " |",
+             "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(cell(_f(c)) for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
 
@@ -718,8 +722,15 @@ def plot(json_path, outdir) -> list[Path]:
 
 
 def write_outputs(res: dict, outdir) -> list[Path]:
+    """Write the JSON, Markdown and CSV files of ``res`` into ``outdir``; the parts an
+    earlier run left there that this one lacks (a CSV, the figure) are removed, so
+    nothing in the folder disagrees with its accuracy.md."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    stale = [outdir / n for n in ("accuracy_sweep.csv", "determinism.csv", "lammps.csv",
+                                  "accuracy_pareto.png", "accuracy_pareto.svg")]
+    for path in stale:
+        path.unlink(missing_ok=True)
     paths = []
     jp = outdir / "accuracy.json"
     jp.write_text(json.dumps(_jsonable(res), indent=1) + "\n")
@@ -901,6 +912,9 @@ def main(argv=None) -> int:
         parser.error("--settle-time must be > 0")
     if not (math.isfinite(cfg.ref_frac) and cfg.ref_frac > 0):
         parser.error(f"--ref-frac must be a finite number > 0, got {cfg.ref_frac}")
+    if cfg.no_sweep and not cfg.determinism and cfg.lammps == "no":
+        parser.error("nothing to run: --no-sweep and --no-lammps leave only --determinism, "
+                     "which is not given")
     argtypes.writable_folder(parser, Path(cfg.out))
     if cfg.ref_frac < max(cfg.dt_fracs):
         parser.error("--ref-frac must be at least the largest of --dt-fracs")

@@ -25,7 +25,7 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from . import report  # noqa: E402
 
-FIGURES = ("fig7_time", "fig8_speedup", "fig9_model")
+FIGURES = report.FIGURES
 FORMATS = ("png", "svg")
 
 
@@ -150,12 +150,15 @@ def fig_model(result) -> plt.Figure:
     methods = result["run"]["methods"]
     phys = report.physical_cores(result)
     sp = report.speedups(result)
+    bounds = report.model_bounds(result)
     col = _colours(methods)
     ts = model["threads"]
     fig, ax = plt.subplots(figsize=(10, 5.5))
-    ax.plot(ts, ts, "k--", lw=1, label="ideal (speed-up = threads)")
+    base = result["run"]["baseline_threads"]
+    ax.plot(ts, [t / base for t in ts], "k--", lw=1,
+            label="ideal (speed-up = threads)" if base == 1 else f"ideal (threads / {base})")
     for m in methods:
-        ax.plot(ts, model["bound"][m], "-", color=col[m], lw=1.5, label=f"{m}: model bound")
+        ax.plot(ts, bounds[m], "-", color=col[m], lw=1.5, label=f"{m}: model bound")
         meas = [(t, s) for t, s in sp[m].items() if s is not None]
         if meas:
             real = [(t, s) for t, s in meas if t <= phys]
@@ -176,7 +179,7 @@ def fig_model(result) -> plt.Figure:
     ax.set_yticklabels([f"{v:g}" for v in yt])
     ax.set_ylim(lo, hi)
     ax.set_xlabel("threads (chunks in the schedule)")
-    ax.set_ylabel("speed-up (×)")
+    ax.set_ylabel("speed-up (×)" if base == 1 else f"speed-up against {base} threads (×)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.set_title(_title(result, "Schedule MODEL (load balance + serialised locks): an upper bound, "

@@ -22,6 +22,8 @@ NS_CSV = "ns_per_particle_step.csv"
 MODEL_CSV = "model_speedup_bound.csv"
 PEER_CSV = "lammps.csv"
 PAPER_MD = "paper_comparison.md"
+#: the figures :mod:`dempar.bench.plots` draws, each as .png and .svg
+FIGURES = ("fig7_time", "fig8_speedup", "fig9_model")
 
 OVER = "oversubscribed"
 
@@ -206,9 +208,19 @@ def model_rows(result) -> list[int]:
     return sorted(t for t in ts if t <= max(model["threads"]))
 
 
+def model_bounds(result) -> dict[str, list[float]]:
+    """The model's bound per method for T = 1.., against the same baseline as the measured
+    speed-ups (a run without a 1-thread row measures them against its fewest threads)."""
+    model, base = result["model"], result["run"]["baseline_threads"]
+    if base > len(model["threads"]):
+        raise ValueError(f"the model stops at {len(model['threads'])} threads, below the "
+                         f"speed-ups' baseline of {base}")
+    return {m: [b / bs[base - 1] for b in bs] for m, bs in model["bound"].items()}
+
+
 def model_table(result) -> str:
     """Measured speed-up beside the schedule model's bound."""
-    model = result["model"]
+    bounds = model_bounds(result)
     sp = speedups(result)
     phys = physical_cores(result)
     methods = result["run"]["methods"]
@@ -216,7 +228,7 @@ def model_table(result) -> str:
     for t in model_rows(result):
         row = [thread_label(t, phys) if t in result["run"]["threads"] else str(t)]
         for m in methods:
-            bound = model["bound"][m][t - 1]
+            bound = bounds[m][t - 1]
             meas = sp.get(m, {}).get(t)
             row.append(f"{meas:.2f} / {bound:.2f}" if meas is not None else f"— / {bound:.2f}")
         rows.append(row)
@@ -338,7 +350,10 @@ def markdown(result) -> str:
     if result.get("model"):
         out += ["## Speed-up: measured / schedule model (the model is an upper bound, "
                 "not a measurement)", "",
-                result["model"]["description"] + ".", "",
+                result["model"]["description"] + "."
+                + ("" if result["run"]["baseline_threads"] == 1 else
+                   f"  Both against each method's {result['run']['baseline_threads']}-thread "
+                   "time (the model's bound divided by its own value there)."), "",
                 model_table(result), ""]
     if result.get("peer"):
         out += peer_markdown(result) + [""]
@@ -389,11 +404,12 @@ def peer_markdown(result) -> list[str]:
     for key, name in (("contacts_per_particle", "contacts per particle"), ("ke", "kinetic energy"),
                       ("mean_z", "mean height")):
         c = sw[key]
-        parts.append(f"{name} dempar {c['dempar']:.6g} vs LAMMPS "
-                     f"{', '.join(f'{v:.6g}' for v in c['lammps'])} "
-                     f"(max difference {100 * c['max_rel_diff']:.2f}%)")
-    out.append(f"Same work: {'yes' if sw['ok'] else 'NO'} (tolerance {100 * sw['tolerance']:.0f}%): "
-               + "; ".join(parts) + ".")
+        # results written before each check had its own tolerance had one for all
+        tol = c.get("tolerance", sw.get("tolerance"))
+        parts.append(f"{name} dempar {c['dempar']:.10g} vs LAMMPS "
+                     f"{', '.join(f'{v:.10g}' for v in c['lammps'])} "
+                     f"(largest relative difference {c['max_rel_diff']:.2g}, tolerance {tol:.0e})")
+    out.append(f"Same work: {'yes' if sw['ok'] else 'NO'}: " + "; ".join(parts) + ".")
     return out
 
 
@@ -638,8 +654,13 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_outputs(result: dict, outdir, paper: bool = False) -> dict[str, Path]:
-    """Write JSON, Markdown and CSV tables into ``outdir``; returns name -> path."""
+def write_outputs(result: dict, outdir, paper: bool = False, fresh: bool = False) -> dict[str, Path]:
+    """Write JSON, Markdown and CSV tables into ``outdir``; returns name -> path.
+
+    ``fresh`` (a new measurement): the tables, figures and LAMMPS logs an earlier
+    run left there that this one has none of are removed, so that nothing in the
+    folder disagrees with its scaling.md.
+    """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     if paper and not result.get("study"):
@@ -665,7 +686,29 @@ def write_outputs(result: dict, outdir, paper: bool = False) -> dict[str, Path]:
     for name, text in texts.items():
         files[name] = outdir / name
         files[name].write_text(text)
+    if fresh:
+        _remove_stale(result, outdir, set(texts))
     return files
+
+
+def _remove_stale(result: dict, outdir: Path, written: set) -> None:
+    """Remove what an earlier run wrote into ``outdir`` and this result does not have."""
+    for name in (MODEL_CSV, PEER_CSV, PAPER_MD):
+        if name not in written:
+            (outdir / name).unlink(missing_ok=True)
+    # the figures are drawn again after the tables, unless --no-plots
+    for name in FIGURES:
+        for ext in (".png", ".svg"):
+            (outdir / (name + ext)).unlink(missing_ok=True)
+    peer = result.get("peer") or {}
+    kept = {f"lammps-T{r['threads']}" for r in peer.get("runs", [])}
+    for d in outdir.glob("lammps-T*"):
+        if d.is_dir() and d.name not in kept:
+            for f in d.iterdir():
+                if f.name in ("in.dempar", "log.lammps"):
+                    f.unlink()
+            if not any(d.iterdir()):
+                d.rmdir()
 
 
 #: what tables and figures raise on results whose parts do not fit together

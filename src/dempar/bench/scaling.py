@@ -3,10 +3,13 @@
 Protocol (the same for every row, so every row is the same work):
 
 * the bed is built once and warmed up (``warmup`` steps) so it is packed;
-* per (repeat, method, threads): ``c = warmed.copy()``; ``c.compute_forces(method,
-  threads)`` evaluates the start state's forces outside the timer (a copy
-  recomputes them on its first step, which would add one force evaluation to
-  the timed segment); ``c.reset_timings()``; then ``perf_counter`` around
+* per (repeat, method, threads): ``c`` is a new system of the warmed bed's
+  positions and velocities (:func:`system_state`), the state LAMMPS starts from;
+  ``c.step(0, method, threads)`` evaluates its forces outside the timer, as
+  LAMMPS's run setup does (a copy of the warmed system would instead go on
+  with the warm-up's last forces, whose dashpot saw half-step velocities: a
+  different start, 1e-4 apart in kinetic energy at the end);
+  ``c.reset_timings()``; then ``perf_counter`` around
   ``c.step(steps, method, threads)``.  The kernels' phase clocks split that time
   into force (pair loop + accumulation, including the method's plan), neighbour
   (rebuild checks and rebuilds) and whatever else they clock (integrate, and
@@ -54,9 +57,10 @@ SCHEMA = "dempar-bench-scaling/1"
 #: a row's end state must match every other row's to this relative spread
 SAME_WORK_KE_RTOL = 1e-6
 SAME_WORK_CONTACTS_RTOL = 1e-3
-#: dempar and LAMMPS must agree to this relative difference (independent codes,
-#: and dempar's copy re-evaluates forces at the start of the measured segment)
-PEER_RTOL = 0.03
+#: dempar and LAMMPS start from the same state and compute the same law in another
+#: order of sums: their end states agree as closely as dempar's runs among themselves
+PEER_RTOL = {"ke": SAME_WORK_KE_RTOL, "mean_z": SAME_WORK_KE_RTOL,
+             "contacts_per_particle": SAME_WORK_CONTACTS_RTOL}
 
 
 def default_warmup(nz: int) -> int:
@@ -192,9 +196,11 @@ def foreign_load(a, b) -> dict:
     /proc/stat counts in clock ticks (10 ms) per CPU, so the machine's busy time is
     known to one tick per CPU: that much is not counted as foreign (a 1 ms sample
     read 53 "foreign cores" on a 2-CPU machine), and no more than every CPU can be.
+    A sample shorter than :func:`resolvable_seconds` could not show even one busy
+    core through that margin: its ``foreign_cores`` is None (not known), not 0.
     """
     wall = b[0] - a[0]
-    if a[1] is None or b[1] is None or wall <= 0:
+    if a[1] is None or b[1] is None or wall < resolvable_seconds():
         return {"wall_seconds": wall, "foreign_cpu_seconds": None, "foreign_cores": None}
     cpus = os.cpu_count() or 1
     foreign = (b[1] - a[1]) - (b[2] - a[2]) - cpus / os.sysconf("SC_CLK_TCK")
@@ -202,6 +208,12 @@ def foreign_load(a, b) -> dict:
     return {"wall_seconds": wall, "machine_busy_cpu_seconds": b[1] - a[1],
             "own_cpu_seconds": b[2] - a[2], "foreign_cpu_seconds": foreign,
             "foreign_cores": foreign / wall}
+
+
+def resolvable_seconds() -> float:
+    """The shortest sample whose foreign load /proc/stat resolves: one tick per CPU of
+    uncertainty must be under a quarter of one core's time over it."""
+    return 4.0 * (os.cpu_count() or 1) / os.sysconf("SC_CLK_TCK")
 
 
 def wait_for_quiet(limit: float, timeout: float, say=None, window: float = 2.0) -> dict:
@@ -264,8 +276,8 @@ def warm_up(bed, cfg: ScalingConfig, method: str, threads: int) -> float:
 
 
 def _time_one(warmed, method: str, t: int, steps: int) -> dict:
-    c = warmed.copy()
-    c.compute_forces(method, t)
+    c = dempar.ParticleSystem(**system_state(warmed))
+    c.step(0, method=method, threads=t)
     c.reset_timings()
     builds0 = c.neighbour_builds
     snap = cpu_snapshot()
@@ -494,9 +506,8 @@ def run_peer(samples: dict[int, list[dict]], cfg: ScalingConfig, n: int, physica
         # relative to dempar's value; absolute where that is 0 (a bed with no contact)
         worst = max(abs(v - dempar_end[key]) / (abs(dempar_end[key]) or 1.0) for v in vals)
         checks[key] = {"dempar": dempar_end[key], "lammps": vals, "max_rel_diff": worst,
-                       "ok": worst <= PEER_RTOL}
-    out["same_work"] = {"tolerance": PEER_RTOL, "ok": all(c["ok"] for c in checks.values()),
-                        **checks}
+                       "tolerance": PEER_RTOL[key], "ok": worst <= PEER_RTOL[key]}
+    out["same_work"] = {"ok": all(c["ok"] for c in checks.values()), **checks}
     # side by side: ns per particle-step and dempar / LAMMPS
     by = {(r["method"], r["threads"]): r for r in rows}
     comparison = []
@@ -611,7 +622,9 @@ def run_scaling(cfg: ScalingConfig) -> dict:
     contention.update({"waited_for_quiet": quiet,
                        "max_foreign_load": cfg.max_foreign_load, "retries": cfg.retries,
                        "discarded_samples": discarded,
-                       "contended_samples_kept": sum(r["contended_samples"] for r in rows)})
+                       "contended_samples_kept": sum(r["contended_samples"] for r in rows),
+                       "unresolved_samples": sum(v is None for r in rows for v in r["foreign_cores"]),
+                       "resolvable_seconds": resolvable_seconds()})
     measure_seconds = contention["wall_seconds"]
     baseline = 1 if 1 in cfg.threads else min(cfg.threads)
     add_speedups(rows, baseline)
@@ -649,6 +662,16 @@ def run_scaling(cfg: ScalingConfig) -> dict:
                      f"minus this process): the machine was shared.  {len(discarded)} samples "
                      f"taken while others used more than {cfg.max_foreign_load} cores were set "
                      f"aside and retaken.")
+    if quiet is not None and not quiet["quiet"]:
+        notes.append(f"The machine did not become quiet: after waiting {quiet['waited_seconds']:.0f} s "
+                     f"(--wait-quiet) other processes still used "
+                     f"{quiet['foreign_cores']:.2f} cores, and the rows were timed anyway.")
+    unresolved = contention["unresolved_samples"]
+    if unresolved:
+        notes.append(f"{unresolved} of {len(rows) * cfg.repeats} samples took under "
+                     f"{resolvable_seconds():.2f} s, too short for /proc/stat (one tick per CPU) "
+                     "to tell whether other processes ran meanwhile: they were not checked "
+                     "(more --steps make them checkable).")
     kept = [(r["method"], r["threads"], r["contended_samples"]) for r in rows if r["contended_samples"]]
     if kept:
         notes.append("Still contended after the retakes (other processes above the limit during "
