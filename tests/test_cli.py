@@ -557,3 +557,27 @@ def test_the_demo_of_no_steps_prints_no_rate(capsys):
     out = capsys.readouterr().out
     assert "0 steps of 32 spheres: nothing timed" in out
     assert "per step" not in out and "0 threads" not in out
+
+
+def test_a_restart_that_cannot_continue_bit_for_bit_says_so(tmp_path, capsys):
+    """hybrid and private restarted on another thread count lost the bitwise
+    continuation without a word."""
+    scene = small_scene(tmp_path, steps=20, vtk=0, method="private", threads=1)
+    cli.run_scene(scene, out_dir=tmp_path / "p", quiet=True)
+    ck = tmp_path / "p" / "checkpoint.npz"
+    assert load_checkpoint(ck).meta["threads_used"] == 1
+    capsys.readouterr()
+    cli.run_scene(restart=ck, steps=30, threads=2, quiet=True)
+    err = capsys.readouterr().err
+    assert "note: 2 threads after 1: private's order of sums is set by the thread count" in err
+    assert "--threads 1" in err
+    for method, threads in (("private", 1), ("multicolour", 2)):
+        scene = small_scene(tmp_path, steps=20, vtk=0, method=method, threads=1)
+        cli.run_scene(scene, out_dir=tmp_path / method, quiet=True)
+        capsys.readouterr()
+        cli.run_scene(restart=tmp_path / method / "checkpoint.npz", steps=30, threads=threads,
+                      quiet=True)
+        assert "note:" not in capsys.readouterr().err
+    cli.run_scene(restart=tmp_path / "multicolour" / "checkpoint.npz", steps=40,
+                  method="hybrid", quiet=True)
+    assert "the run before used multicolour, this one hybrid" in capsys.readouterr().err

@@ -361,6 +361,36 @@ def test_refused_model_changes_change_nothing(name, value, words):
         np.testing.assert_equal(after[k], before[k])
 
 
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_the_contact_list_forces_add_up_to_compute_forces(friction):
+    """Force networks want each contact's whole force (the list gave only the spring's
+    kn x overlap): the pairs', the walls' and gravity make up compute_forces()."""
+    s = dempar.random_dense(400, seed=7, periodic=(True, False, False), friction=friction)
+    s.step(300, threads=1)
+    cl = s.contact_list()
+    total = s.compute_forces("full-list", 1)
+    f = s.masses[:, None] * s.gravity[None, :]
+    np.add.at(f, cl["pairs"][:, 0], cl["force"])
+    np.add.at(f, cl["pairs"][:, 1], -cl["force"])
+    np.add.at(f, cl["wall_particles"], cl["wall_force"])
+    assert max_rel_err(f, total) < 1e-12
+    assert len(cl["wall_particles"]) > 10 and len(cl["pairs"]) > 100
+    # the normal part: the spring and a dashpot of the pair's approach speed
+    v = s.velocities
+    vn = np.einsum("ij,ij->i", v[cl["pairs"][:, 1]] - v[cl["pairs"][:, 0]], cl["normal"])
+    m = s.masses[cl["pairs"]]
+    meff = m[:, 0] * m[:, 1] / m.sum(axis=1)
+    np.testing.assert_allclose(cl["normal_force"], cl["spring_force"] - s.contact.gamma_n * meff * vn,
+                               rtol=1e-9, atol=1e-9)
+    ft = cl["tangential_force"]
+    assert np.allclose(np.einsum("ij,ij->i", ft, cl["normal"]), 0.0, atol=1e-9)
+    if friction:
+        assert np.abs(ft).max() > 0
+        assert (np.linalg.norm(ft, axis=1) <= friction * np.abs(cl["normal_force"]) * (1 + 1e-12)).all()
+    else:
+        assert not ft.any()
+
+
 def test_the_contact_list_is_every_touching_pair_and_wall():
     """Coordination numbers and force networks needed the pairs themselves; a probe
     rebuilt them with a k-d tree to match contacts()."""

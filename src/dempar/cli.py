@@ -257,6 +257,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         scene_text, scene_path = ck.meta.get("scene_text", ""), ck.meta.get("scene_path", "")
         rows = [list(r) for r in np.asarray(ck.series) if r[0] <= system.steps_done]
         frames = ck.meta.get("frames", [])
+        before = (settings.method, ck.meta.get("threads_used"))
     else:
         if not isinstance(scene, Scene):
             scene = load_scene(scene)
@@ -265,6 +266,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         masses, radii = system.masses, system.radii
         scene_text, scene_path = scene.text, scene.path
         rows, frames = [], []
+        before = None
     for key, val in (("steps", steps), ("vtk_every", vtk_every),
                      ("checkpoint_every", checkpoint_every), ("series_every", series_every)):
         if val is not None:
@@ -326,8 +328,12 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         return row
 
     def checkpoint():
+        # the thread count of the last steps, so that a restart can say whether it
+        # continues bit for bit
+        used = threads_used or (before[1] if before else None)
         return save_checkpoint(ckpath, system, settings=settings.to_dict(), series=rows,
-                               frames=vtk.entries, scene_text=scene_text, scene_path=scene_path)
+                               frames=vtk.entries, scene_text=scene_text, scene_path=scene_path,
+                               extra={"threads_used": used} if used else None)
 
     write_series(series_path, rows)
     # a new run records its first step; a restart goes on, so that its series and
@@ -351,6 +357,10 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
         print(f"dempar run {name}: {system.n} particles, dt = {system.dt:.6g}, "
               f"steps {start} -> {target}, method {settings.method}, threads "
               f"{settings.threads or 'auto'}; output in {out}", file=sys.stderr)
+    if before is not None:
+        note = _continuation_note(*before, settings.method, resolve_threads(settings.threads))
+        if note:
+            print(f"dempar run {name}: note: {note}", file=sys.stderr)
     progress = _Progress(target, start, quiet, name)
     step_seconds = 0.0
     interrupted = False
@@ -397,6 +407,30 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     if settings.plot and not interrupted:
         result.snapshot = plot_run(ck_written, out / SNAPSHOT_NAME)
     return result
+
+
+def _continuation_note(method0: str, threads0, method: str, threads: int) -> str | None:
+    """Why a restart will not go on bit for bit as the run it continues would have,
+    or None (docs/determinism.md: full-list and multicolour sum in an order no thread
+    count changes, hybrid and private in one fixed by it, the rest in arrival order)."""
+    if not isinstance(threads0, int) or isinstance(threads0, bool) or threads0 < 1:
+        return None          # a checkpoint from before the count was kept
+    if method != method0:
+        return (f"the run before used {method0}, this one {method}: they add the same "
+                "forces in another order, so the state will differ from an uninterrupted "
+                f"run's in the last bits (use --method {method0} for a bitwise continuation)")
+    if method in ("full-list", "multicolour") or (threads == threads0 and (
+            threads == 1 or method in ("hybrid", "private"))):
+        return None
+    if method in ("hybrid", "private"):
+        why = f"{method}'s order of sums is set by the thread count"
+        fix = f"--threads {threads0}"
+    else:
+        why = f"{method} adds forces in the order threads arrive"
+        fix = "--threads 1 after a 1-thread run"
+    return (f"{threads} thread{'s' * (threads != 1)} after {threads0}: {why}, so the state "
+            "will differ from an uninterrupted run's in the last bits (for a bitwise "
+            f"continuation: {fix}, or full-list or multicolour)")
 
 
 def _claim_folder(out: Path, name: str, start: int, restart) -> None:

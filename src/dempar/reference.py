@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .system import ParticleSystem, Periodic
+from .system import ParticleSystem, Periodic, _contact_law
 
 
 def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
@@ -35,22 +35,10 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         touch = (rsq < radsum**2) & (rsq > 0)
         i, j, d, rsq, radsum = i[touch], j[touch], d[touch], rsq[touch], radsum[touch]
         rr = np.sqrt(rsq)
-        vr = v[i] - v[j]
-        vnnr = np.einsum("ij,ij->i", vr, d)
         meff = m[i] * m[j] / (m[i] + m[j])
-        ccel = c.kn * (radsum - rr) / rr - meff * c.gamma_n * vnnr / rsq
-        fp = d * ccel[:, None]
+        wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
+        fp, fsv = _contact_law(c, d, radsum, v[i] - v[j], meff, wr)
         if w is not None:
-            vt = vr - d * (vnnr / rsq)[:, None]
-            wr = (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
-            vtr = vt - np.cross(wr, d)
-            vrel = np.sqrt(np.einsum("ij,ij->i", vtr, vtr))
-            fn = c.friction * np.abs(ccel * rr)
-            fs = meff * c.tangential_damping * vrel
-            with np.errstate(invalid="ignore", divide="ignore"):
-                ft = np.where(vrel != 0, np.minimum(fn, fs) / vrel, 0.0)
-            fsv = -ft[:, None] * vtr
-            fp = fp + fsv
             tor = np.cross(d, fsv) / rr[:, None]
             np.add.at(tq, i, -r[i, None] * tor)
             np.add.at(tq, j, -r[j, None] * tor)
@@ -67,20 +55,9 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         e = np.zeros((k.size, 3))
         e[:, a] = dd
         rr = np.abs(dd)
-        vn = v[k, a] * dd
-        ccel = c.kn * (r[k] - rr) / rr - m[k] * c.gamma_n * vn / dd**2
-        fw = e * ccel[:, None]
+        wr = None if w is None else r[k, None] * w[k] / rr[:, None]
+        fw, fsv = _contact_law(c, e, r[k], v[k], m[k], wr)
         if w is not None:
-            vt = v[k] - e * (vn / dd**2)[:, None]
-            wr = r[k, None] * w[k] / rr[:, None]
-            vtr = vt - np.cross(wr, e)
-            vrel = np.sqrt(np.einsum("ij,ij->i", vtr, vtr))
-            fn = c.friction * np.abs(ccel * rr)
-            fs = m[k] * c.tangential_damping * vrel
-            with np.errstate(invalid="ignore", divide="ignore"):
-                ft = np.where(vrel != 0, np.minimum(fn, fs) / vrel, 0.0)
-            fsv = -ft[:, None] * vtr
-            fw = fw + fsv
             tq[k] -= r[k, None] * np.cross(e, fsv) / rr[:, None]
         f[k] += fw
     f += m[:, None] * system.gravity[None, :]

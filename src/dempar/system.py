@@ -433,6 +433,35 @@ def _serialised(method):
     return locked
 
 
+def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr: np.ndarray,
+                meff: np.ndarray, wr: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' contact law (LAMMPS gran/hooke) on M contacts, in numpy.
+
+    ``d`` (M, 3) the branch vectors from the second body to the first, ``radsum``
+    (M,) the distance at which they touch, ``vr`` (M, 3) the first's velocity minus
+    the second's, ``meff`` (M,) the effective masses and, with friction, ``wr``
+    (M, 3) the rotational term (r_1 w_1 + r_2 w_2) / |d|.  A wall is a second body
+    at rest with radius 0 and infinite mass.  Returns the force on the first body
+    (M, 3) and its tangential part (M, 3), zero without ``wr``.
+    """
+    rsq = np.einsum("ij,ij->i", d, d)
+    rr = np.sqrt(rsq)
+    vnnr = np.einsum("ij,ij->i", vr, d)
+    ccel = contact.kn * (radsum - rr) / rr - meff * contact.gamma_n * vnnr / rsq
+    f = d * ccel[:, None]
+    ft = np.zeros_like(d)
+    if wr is not None:
+        vt = vr - d * (vnnr / rsq)[:, None]
+        vtr = vt - np.cross(wr, d)
+        vrel = np.sqrt(np.einsum("ij,ij->i", vtr, vtr))
+        cap = contact.friction * np.abs(ccel * rr)
+        fs = meff * contact.tangential_damping * vrel
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k = np.where(vrel != 0, np.minimum(cap, fs) / vrel, 0.0)
+        ft = -k[:, None] * vtr
+    return f + ft, ft
+
+
 def _sum_weighted(weights: np.ndarray, vectors: np.ndarray) -> float:
     """sum_i weights_i |vectors_i|^2, without BLAS.
 
@@ -930,12 +959,19 @@ class ParticleSystem:
         caller ids, lower first; ``normal`` (M, 3) the unit vector from the
         first sphere's centre to the second's (across the periodic boundary where
         they touch through it); ``overlap`` (M,); ``spring_force`` (M,) the
-        normal spring's ``kn * overlap`` (the dashpot's part depends on the
-        velocities of a step, see :attr:`forces`).  The coordination number of
-        each sphere is ``np.bincount(pairs.ravel(), minlength=n)``.  Wall contacts
-        (the nearer wall of each walled axis, touching included, as
+        normal spring's ``kn * overlap``; and the contact law at the current
+        positions and velocities (as :meth:`compute_forces` evaluates it; a step's
+        own dashpot saw half-step velocities): ``normal_force`` (M,) spring plus
+        dashpot along the normal, positive where it pushes the pair apart,
+        ``tangential_force`` (M, 3) the friction force on the first sphere (zero
+        without friction) and ``force`` (M, 3) the whole force on the first
+        sphere (the second gets minus it).  The coordination number of each
+        sphere is ``np.bincount(pairs.ravel(), minlength=n)``.  Wall contacts (the
+        nearer wall of each walled axis, touching included, as
         :meth:`wall_contacts` counts them): ``wall_particles`` (K,), ``wall_axes``
-        (K,) 0, 1 or 2, and ``wall_overlap`` (K,), sorted by particle and axis.
+        (K,) 0, 1 or 2, ``wall_overlap`` (K,) and ``wall_force`` (K, 3) on the
+        sphere, sorted by particle and axis.  With gravity these add up to
+        :meth:`compute_forces`, to rounding.
         """
         rows, branch, overlap, wp, wa, wd = self._engine.contact_list()
         worder = np.lexsort((wa, wp))
@@ -944,10 +980,39 @@ class ParticleSystem:
         branch[~flip] *= -1.0
         rows = np.sort(rows, axis=1)
         order = np.lexsort((rows[:, 1], rows[:, 0]))
-        normal = branch[order] / np.linalg.norm(branch[order], axis=1)[:, None]
-        return {"pairs": rows[order], "normal": normal, "overlap": overlap[order],
-                "spring_force": self._contact.kn * overlap[order],
-                "wall_particles": wp[worder], "wall_axes": wa[worder], "wall_overlap": wd[worder]}
+        rows, branch, overlap, wp, wa, wd = (rows[order], branch[order], overlap[order],
+                                             wp[worder], wa[worder], wd[worder])
+        dist = np.linalg.norm(branch, axis=1)
+        normal = branch / dist[:, None]
+        force, tangential, wall_force = self._contact_forces(rows, -branch, wp, wa)
+        return {"pairs": rows, "normal": normal, "overlap": overlap,
+                "spring_force": self._contact.kn * overlap,
+                "normal_force": -np.einsum("ij,ij->i", force - tangential, normal),
+                "tangential_force": tangential, "force": force,
+                "wall_particles": wp, "wall_axes": wa, "wall_overlap": wd, "wall_force": wall_force}
+
+    def _contact_forces(self, pairs: np.ndarray, d: np.ndarray, wp: np.ndarray,
+                        wa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """contact_list's forces: on the first of each pair (branch ``d`` from the second)
+        and its tangential part, and on each walled sphere, at the current velocities."""
+        x, v, w = self._engine.positions(), self._engine.velocities(), self._engine.angular_velocities()
+        r, m = self._radii, self._masses
+        i, j = pairs[:, 0], pairs[:, 1]
+        wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / np.linalg.norm(
+            d, axis=1)[:, None]
+        force, tangential = _contact_law(self._contact, d, r[i] + r[j], v[i] - v[j],
+                                         m[i] * m[j] / (m[i] + m[j]), wr)
+        # the nearer wall of the axis, as the kernels pick it: the branch from the wall
+        lo = np.array([ax.lo if isinstance(ax, Walls) and ax.lo is not None else -np.inf
+                       for ax in self._box.axes])
+        hi = np.array([ax.hi if isinstance(ax, Walls) and ax.hi is not None else np.inf
+                       for ax in self._box.axes])
+        below, above = x[wp, wa] - lo[wa], hi[wa] - x[wp, wa]
+        e = np.zeros((wp.size, 3))
+        e[np.arange(wp.size), wa] = np.where(below < above, below, -above)
+        ww = None if w is None else r[wp, None] * w[wp] / np.abs(e.sum(axis=1))[:, None]
+        wall_force, _ = _contact_law(self._contact, e, r[wp], v[wp], m[wp], ww)
+        return force, tangential, wall_force
 
     @_serialised
     def wall_contacts(self) -> int:
