@@ -581,3 +581,23 @@ def test_a_restart_that_cannot_continue_bit_for_bit_says_so(tmp_path, capsys):
     cli.run_scene(restart=tmp_path / "multicolour" / "checkpoint.npz", steps=40,
                   method="hybrid", quiet=True)
     assert "the run before used multicolour, this one hybrid" in capsys.readouterr().err
+
+
+def test_the_series_carries_the_energies(tmp_path):
+    """Energy bookkeeping from a run's output needed the elastic and potential energy."""
+    res = cli.run_scene(small_scene(tmp_path, steps=600, vtk=0), out_dir=tmp_path / "o")
+    s = read_series(tmp_path / "o" / "series.csv")
+    assert s.shape == (61, 8)
+    assert s[-1, 6] == pytest.approx(res.system.elastic_energy(), rel=1e-12)
+    assert s[-1, 7] == pytest.approx(res.system.potential_energy(), rel=1e-12)
+    assert (s[1:, 6] > 0).any()
+    total = s[:, 2] + s[:, 3] + s[:, 7]
+    assert (np.diff(total) <= 1e-9 * np.abs(total).max()).all()      # damped: never gains
+    # a checkpoint written before the energies restarts; its rows read NaN there
+    ck = tmp_path / "o" / "checkpoint.npz"
+    (tmp_path / "old").mkdir()
+    old = resealed(ck, tmp_path / "old" / "checkpoint.npz",
+                   lambda meta, arrays: arrays.update(series=arrays["series"][:, :6]))
+    cli.run_scene(restart=old, steps=650, quiet=True)
+    s = read_series(tmp_path / "old" / "series.csv")
+    assert np.isnan(s[:61, 6:]).all() and not np.isnan(s[61:, 6:]).any() and len(s) == 66

@@ -95,20 +95,27 @@ def test_pvd_and_series_files(tmp_path):
     write_pvd(tmp_path / "a.pvd", [(0.0, "frames/a_0.vtp"), (0.5, "frames/a_1.vtp")])
     assert [(t, p.name) for t, p in read_pvd(tmp_path / "a.pvd")] == [(0.0, "a_0.vtp"),
                                                                       (0.5, "a_1.vtp")]
-    rows = [[0, 0.0, 1.5, 0.0, 3, 1], [10, 0.1, 0.25, 0.125, 7, 2]]
+    rows = [[0, 0.0, 1.5, 0.0, 3, 1, 0.5, -2.0], [10, 0.1, 0.25, 0.125, 7, 2, 0.75, np.nan]]
     write_series(tmp_path / "s.csv", rows)
-    assert np.array_equal(read_series(tmp_path / "s.csv"), np.array(rows, dtype=float))
+    assert np.array_equal(read_series(tmp_path / "s.csv"), np.array(rows, dtype=float),
+                          equal_nan=True)
+    # a file of the six columns written before the energies: they read as NaN
+    (tmp_path / "old.csv").write_text("step,time,kinetic_energy,rotational_energy,contacts,"
+                                      "wall_contacts\n0,0.0,1.5,0.0,3,1\n")
+    old = read_series(tmp_path / "old.csv")
+    assert old.shape == (1, 8) and old[0, :6].tolist() == [0, 0, 1.5, 0, 3, 1]
+    assert np.isnan(old[0, 6:]).all()
 
 
 def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
     ref = dempar.ParticleSystem.from_state(bed.get_state())
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
-                           series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]],
+                           series=[[30, bed.time, 1.0, 2.0, 3, 4, 5.0, 6.0]], frames=[[0, 0.0, "x.vtp"]],
                            scene_text="# scene\n")
     ck = load_checkpoint(path)
     assert ck.steps == 30 and ck.meta["settings"]["steps"] == 60
     assert ck.meta["scene_text"] == "# scene\n" and ck.meta["frames"] == [[0, 0.0, "x.vtp"]]
-    assert ck.series.shape == (1, 6)
+    assert ck.series.shape == (1, 8)
     assert np.array_equal(ck.caller_order("radius"), bed.radii)
     assert np.array_equal(ck.caller_order("mass"), bed.masses)
     restored = ck.system()
@@ -186,9 +193,9 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
 def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
     """A (3, 4) series was silently reshaped into (2, 6) rows of mixed-up columns."""
     bad = np.arange(12.0).reshape(3, 4)
-    with pytest.raises(ValueError, match=r"rows of 6 values.*\(3, 4\)"):
+    with pytest.raises(ValueError, match=r"rows of 8 values.*\(3, 4\)"):
         write_series(tmp_path / "s.csv", bad)
-    with pytest.raises(ValueError, match=r"rows of 6 values"):
+    with pytest.raises(ValueError, match=r"rows of 8 values"):
         save_checkpoint(tmp_path / "c.npz", bed, series=bad)
     assert not (tmp_path / "s.csv").exists() and not (tmp_path / "c.npz").exists()
     (tmp_path / "t.csv").write_text("a,b,c\n1,2,3\n")
@@ -302,7 +309,7 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     (lambda m, a: m.update(frames=[[0, 0.0, "x.vtp"], ["x", 0.0, "y.vtp"]]), ["frames"]),
     (lambda m, a: m.update(settings="abc"), ["settings", "table"]),
     (lambda m, a: m.update(scene_text=3), ["scene_text"]),
-    (lambda m, a: a.update(series=np.arange(6.0)), ["series", "rows of 6"]),
+    (lambda m, a: a.update(series=np.arange(6.0)), ["series", "rows of 8"]),
     (lambda m, a: a.update(series=np.array(["a"])), ["series", "numbers"]),
     # a restart wrote these into its .pvd, pointing ParaView anywhere
     (lambda m, a: m.update(frames=[[0, 0.0, "/etc/passwd"]]), ["frames", "inside the output"]),

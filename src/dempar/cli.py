@@ -321,7 +321,12 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
 
     def record():
         ke, er = system.kinetic_energy(), system.rotational_energy()
-        row = [system.steps_done, system.time, ke, er, system.contacts(), system.wall_contacts()]
+        try:
+            pe = system.potential_energy()
+        except ValueError:
+            pe = math.nan          # gravity along a periodic axis has no potential
+        row = [system.steps_done, system.time, ke, er, system.contacts(), system.wall_contacts(),
+               system.elastic_energy(), pe]
         rows.append(row)
         with open(series_path, "a") as fh:
             fh.write(_series_line(row))

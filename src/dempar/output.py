@@ -39,9 +39,12 @@ __all__ = [
     "read_series", "save_checkpoint", "load_checkpoint",
 ]
 
-#: columns of ``series.csv`` and of a checkpoint's ``series`` array
+#: columns of ``series.csv`` and of a checkpoint's ``series`` array; potential_energy
+#: (elastic plus gravitational) is NaN where gravity runs along a periodic axis
 SERIES_COLUMNS = ("step", "time", "kinetic_energy", "rotational_energy", "contacts",
-                  "wall_contacts")
+                  "wall_contacts", "elastic_energy", "potential_energy")
+#: the columns series written before the energies had: read with NaN energies
+_SERIES_COLUMNS_OLD = 6
 
 CHECKPOINT_FORMAT = "dempar-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -373,10 +376,12 @@ class VTKSeries:
 
 
 def _series_rows(rows, what: str = "series") -> np.ndarray:
-    """``rows`` as a (k, 6) float array of :data:`SERIES_COLUMNS`, or a ValueError."""
+    """``rows`` as a (k, 8) float array of :data:`SERIES_COLUMNS`, or a ValueError."""
     a = np.asarray(rows, dtype=float)
     if a.size == 0:
         return np.zeros((0, len(SERIES_COLUMNS)))
+    if a.ndim == 2 and a.shape[1] == _SERIES_COLUMNS_OLD:
+        a = np.hstack([a, np.full((a.shape[0], len(SERIES_COLUMNS) - a.shape[1]), np.nan)])
     if a.ndim != 2 or a.shape[1] != len(SERIES_COLUMNS):
         raise ValueError(f"{what}: expected rows of {len(SERIES_COLUMNS)} values "
                          f"({', '.join(SERIES_COLUMNS)}), got an array of shape {a.shape}")
@@ -397,11 +402,12 @@ def write_series(path: str | Path, rows) -> Path:
 
 def _series_line(r) -> str:
     return (f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r},"
-            f"{int(r[4])},{int(r[5])}\n")
+            f"{int(r[4])},{int(r[5])},{float(r[6])!r},{float(r[7])!r}\n")
 
 
 def read_series(path: str | Path) -> np.ndarray:
-    """The rows of a ``series.csv`` as an (k, 6) float array."""
+    """The rows of a ``series.csv`` as a (k, 8) float array (a file of the 6 columns
+    written before the energies reads with NaN energies)."""
     return _series_rows(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2), str(path))
 
 
@@ -416,7 +422,7 @@ class CheckpointError(ValueError):
 @dataclass
 class Checkpoint:
     """A loaded checkpoint: ``state`` for :meth:`ParticleSystem.from_state`, ``meta``
-    (settings, scene text, frames...), ``series`` (k, 6)."""
+    (settings, scene text, frames...), ``series`` (k, 8)."""
 
     path: Path
     state: dict
