@@ -90,9 +90,10 @@ def test_summary_and_progress_messages(tmp_path, capsys):
     cap = capsys.readouterr()
     out = cap.out.strip().splitlines()
     assert len(out) == 1
-    assert re.search(r"small done: step 30 \(t = 0\.03\); 30 steps in [\d.]+ s, [\d.]+ ns per "
-                     r"particle-step \(100 particles, multicolour, \d+ threads?\); \d+ contacts, "
-                     r"\d+ wall contacts, kinetic energy [\d.e+-]+", out[0]), out[0]
+    assert re.search(r"small done: step 30 \(t = 0\.03\); 30 steps in [\d.e-]+ s, [\d.]+ ns per "
+                     r"particle-step \(100 particles, multicolour, \d+ threads?; [\d.]+ s in "
+                     r"all\); \d+ contacts, \d+ wall contacts, kinetic energy [\d.e+-]+",
+                     out[0]), out[0]
     assert "dempar run small: 100 particles" in cap.err and "output:" in cap.err
 
 
@@ -545,7 +546,7 @@ def test_a_run_of_no_steps_says_so_plainly(tmp_path, capsys):
     assert cli.main(["run", str(small_scene(tmp_path, threads="\"auto\"")), "--steps", "0",
                      "--out", str(tmp_path / "o")]) == 0
     line = capsys.readouterr().out.strip()
-    assert "0 steps in" in line and "(100 particles, multicolour); " in line
+    assert "0 steps in" in line and "(100 particles, multicolour; " in line
     assert " s, (" not in line and "0 threads" not in line
 
 
@@ -601,3 +602,79 @@ def test_the_series_carries_the_energies(tmp_path):
     cli.run_scene(restart=old, steps=650, quiet=True)
     s = read_series(tmp_path / "old" / "series.csv")
     assert np.isnan(s[:61, 6:]).all() and not np.isnan(s[61:, 6:]).any() and len(s) == 66
+
+
+def test_a_run_continued_from_its_end_step_matches_one_run(tmp_path):
+    """A run ended (or stopped) off the intervals had a row and a frame there, which the
+    restart kept: neither is in the uninterrupted run's output."""
+    scene = small_scene(tmp_path, steps=200, vtk=50)
+    cli.run_scene(scene, out_dir=tmp_path / "a", steps=123)
+    assert read_series(tmp_path / "a" / "series.csv")[-1, 0] == 123
+    cli.run_scene(restart=tmp_path / "a" / "checkpoint.npz", steps=200)
+    cli.run_scene(scene, out_dir=tmp_path / "b")
+    for name in ("series.csv", "small.pvd"):
+        assert (tmp_path / "a" / name).read_text() == (tmp_path / "b" / name).read_text(), name
+    assert sorted(p.name for p in (tmp_path / "a" / "frames").iterdir()) == sorted(
+        p.name for p in (tmp_path / "b" / "frames").iterdir())
+
+
+def test_a_rerun_leaves_nothing_of_the_run_it_replaces(tmp_path):
+    """A rerun without frames left a .pvd of deleted frames; one that failed left the
+    earlier run's checkpoint (which a restart then continued) and snapshot."""
+    scene = small_scene(tmp_path, steps=50, vtk=10)
+    out = tmp_path / "o"
+    cli.run_scene(scene, out_dir=out, plot=True)
+    assert (out / "snapshot.png").is_file() and (out / "small.pvd").is_file()
+    cli.run_scene(scene, out_dir=out, vtk_every=0)
+    assert not (out / "small.pvd").exists() and not (out / "snapshot.png").exists()
+    assert not any((out / "frames").iterdir())
+    # a rerun that fails before its first checkpoint: the earlier one goes with it
+    fast = tmp_path / "fast.toml"
+    fast.write_text(scene.read_text().replace("dt = 0.001", "dt = 0.001\n")
+                    .replace('[contact]', 'velocity = [0.0, 0.0, -3000.0]\n\n[contact]'))
+    with pytest.raises(dempar.SimulationError):
+        cli.run_scene(fast, out_dir=out)
+    assert not (out / "checkpoint.npz").exists()
+    # a restart with no frames keeps an index of the frames it kept
+    cli.run_scene(scene, out_dir=out, steps=40)
+    cli.run_scene(restart=out / "checkpoint.npz", steps=50, vtk_every=0)
+    assert [p.name for _, p in read_pvd(out / "small.pvd")][-1] == "small_000000040.vtp"
+    assert all(p.is_file() for _, p in read_pvd(out / "small.pvd"))
+
+
+def test_the_summary_times_the_steps_apart_from_the_set_up(tmp_path, monkeypatch):
+    """'10 steps in 4.30 s' counted a random group's placement as stepping."""
+    build = cli.Scene.build
+
+    def slow(self):
+        time.sleep(0.5)
+        return build(self)
+    monkeypatch.setattr(cli.Scene, "build", slow)
+    res = cli.run_scene(small_scene(tmp_path, steps=10, vtk=0), out_dir=tmp_path / "o")
+    assert res.wall_seconds > 0.5 > res.step_seconds
+    assert f"10 steps in {res.step_seconds:.3g} s" in res.summary()
+    assert f"{res.wall_seconds:.2f} s in all" in res.summary()
+
+
+def test_an_unwritable_output_folder_names_the_setting(tmp_path, capsys):
+    (tmp_path / "f").write_text("")
+    assert cli.main(["run", str(small_scene(tmp_path, steps=5, vtk=0)), "--out",
+                     str(tmp_path / "f" / "sub"), "-q"]) == 2
+    assert "(output.dir, or --out): cannot write there" in capsys.readouterr().err
+
+
+def test_a_checkpoint_exports_its_state_to_lammps(tmp_path):
+    """A settled bed could not be exported: export-lammps took scene files only."""
+    from dempar import lammps
+
+    cli.run_scene(small_scene(tmp_path, steps=300, vtk=0), out_dir=tmp_path / "o", steps=200)
+    ck = tmp_path / "o" / "checkpoint.npz"
+    with pytest.raises(cli.CLIError, match="at its run's end step; give --steps"):
+        cli.export_lammps(ck, tmp_path / "lmp")
+    deck = cli.export_lammps(ck, tmp_path / "lmp", steps=100)
+    assert "run 100" in deck.read_text()
+    system = load_checkpoint(ck).system()
+    atoms = (deck.parent / lammps.DATA_NAME).read_text().split("Atoms # sphere")[1].split(
+        "Velocities")[0].split()
+    rows = np.array(atoms, dtype=float).reshape(system.n, -1)
+    np.testing.assert_array_equal(rows[:, 4:7], system.positions)

@@ -83,3 +83,35 @@ def test_crosscheck_scenes_are_the_documented_ones():
     assert s.n == 1000 and s.dt == 0.001
     assert s.contact.kn == 2000.0 and s.contact.gamma_n == 50.0
     np.testing.assert_array_equal(s.gravity, [0, 0, -1])
+
+
+def _crossing_pair():
+    import dempar
+
+    return dempar.ParticleSystem([[23.0, 2.0, 2.0], [5.0, 4.0, 2.0]], 0.5, 1.0,
+                                 velocities=[[0.5, 0.0, 0.0], [-3.0, 0.0, 0.0]],
+                                 box=dempar.Box(dempar.Periodic(0.0, 10.0)),
+                                 contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+
+
+def test_image_flags_go_into_the_data_file(tmp_path):
+    """The data file had wrapped positions and no image flags: LAMMPS's unwrapped
+    coordinates were a box or two from dempar's."""
+    scene = _crossing_pair().to_scene()
+    assert scene["images"][:, 0].tolist() == [2, 0]
+    lammps.write_inputs(scene, tmp_path, 0, 10)
+    atoms = (tmp_path / lammps.DATA_NAME).read_text().split("Atoms # sphere")[1].split(
+        "Velocities")[0].split()
+    assert [int(a) for a in atoms[7:10]] == [2, 0, 0] and len(atoms) == 20
+    with pytest.raises(ValueError, match="scene images: crossings on the y axis"):
+        lammps.write_inputs({**scene, "images": [[0, 1, 0], [0, 0, 0]]}, tmp_path / "bad", 0, 10)
+
+
+def test_lammps_unwraps_as_dempar_does(lammps_ok, tmp_path):
+    s = _crossing_pair()
+    scene = s.to_scene()
+    s.step(2000, threads=1)
+    res = lammps.run(scene, 0, 2000, threads=1, workdir=tmp_path)
+    assert np.array_equal(res["images"], s.images) and s.images[1, 0] == -1
+    np.testing.assert_allclose(res["positions"] + res["images"] * np.array([10.0, 0.0, 0.0]),
+                               s.unwrapped_positions, rtol=0, atol=1e-9)

@@ -206,3 +206,4 @@ def test_walls_and_no_normal_damping_are_refused_for_lammps(tmp_path):
         scene.update(gamma_n=gamma_n, friction=friction)
         scene["axes"] = scene["axes"][:2] + [{"kind": "walls", "lo": floor, "hi": None}]
         lammps.write_inputs(scene, tmp_path / f"{gamma_n}-{friction}-{floor}", 0, 1)
+

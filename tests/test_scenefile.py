@@ -313,7 +313,10 @@ def test_groups_that_overlap_name_each_sphere_by_its_group():
 
 
 def test_missing_tables_and_bad_toml():
-    assert "missing table [contact]" in str(where(BASE.replace("[contact]", "[contactx]")))
+    assert "unknown key 'contactx' (did you mean 'contact'?)" in str(
+        where(BASE.replace("[contact]", "[contactx]")))
+    no_contact = BASE.replace("[contact]\nkn = 2000.0\ngamma_n = 50.0\n", "")
+    assert no_contact != BASE and "missing table [contact]" in str(where(no_contact))
     e = where(BASE.replace("mass = 1.0", "mass = = 1.0"))
     assert str(e).startswith("scene.toml:9: not valid TOML")
     e = where(BASE.replace("steps = 20", ""))
@@ -429,3 +432,38 @@ def test_a_dt_just_over_the_limit_shows_both_numbers_apart():
     assert "dt = 0.005000001 exceeds the stable limit 0.005 " in str(where(text))
     with pytest.raises(ValueError, match=r"dt = 0.005000001 exceeds the stable limit 0.005 "):
         dempar.settle(4, 2).dt = 0.005000001
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ("[run]", "[runn]", "unknown key 'runn' (did you mean 'run'?)"),
+    ("[particles]", "[particle]", "unknown key 'particle' (did you mean 'particles'?)"),
+    ("kn = 2000.0", "kn = 2000.0\n[particles]\nkind = 'list'", "written [[particles]]"),
+    ("gravity = [0.0, 0.0, -1.0]", "gravity = [0.0, 0.0, -1.0]\nfriction = 0.5",
+     "'friction' belongs in [contact]"),
+    ("dt = 0.001", "dt = 0.001\ngravity = [0.0, 0.0, -1.0]",
+     "'gravity' is a top-level key: put it above the first [table]"),
+    ("spacing = 1.1", "spaceing = 1.1", "is 'spaceing' a misspelling of 'spacing'?"),
+    ('z = { kind = "walls", lo = 0.0 }', 'z = { kind = "walls", low = 0.0 }',
+     "is 'low' a misspelling of 'lo'?"),
+])
+def test_a_key_in_the_wrong_place_is_pointed_to(old, new, words):
+    """A misspelt [run] read as an empty one ('give exactly one of steps or duration');
+    a top-level friction was 'did you mean description?'; a misspelt spacing or lo got
+    no hint."""
+    assert BASE.count(old) == 1
+    assert words in str(where(BASE.replace(old, new))), str(where(BASE.replace(old, new)))
+
+
+def test_a_name_from_the_file_name_says_so(tmp_path):
+    p = tmp_path / "my bed.toml"
+    p.write_text(BASE)
+    with pytest.raises(SceneError, match=r"defaults to the file's, 'my bed'; give one with name ="):
+        load_scene(p)
+
+
+def test_a_checkpoint_given_as_a_scene_says_use_restart(tmp_path):
+    from dempar.output import save_checkpoint
+
+    ck = save_checkpoint(tmp_path / "c.npz", parse(BASE).build())
+    with pytest.raises(SceneError, match=r"not a scene file: continue a run with .*--restart"):
+        load_scene(ck)

@@ -11,7 +11,7 @@
 ``plot OUT/`` (or a checkpoint, or a scene file)
     A picture of the bed (3D scatter sized by radius, coloured by speed) beside
     the kinetic energy and contact count over time.
-``export-lammps SCENE.toml OUT/``
+``export-lammps SCENE.toml OUT/`` (or a run's ``checkpoint.npz``)
     A LAMMPS input deck and data file for the same scene (``gran/hooke``,
     ``fix wall/gran``, gravity, dt, ``fix nve/sphere``), to run under
     ``mpirun`` elsewhere.
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, VTKSeries, _series_line,
-                     load_checkpoint, save_checkpoint, write_series)
+                     load_checkpoint, save_checkpoint, write_pvd, write_series)
 from .scenefile import RunSettings, Scene, SceneError, load_scene
 from .system import ParticleSystem, SimulationError, _is_int, step_method
 from .threads import resolve_threads
@@ -91,9 +91,11 @@ class RunResult:
         threads = f"{self.threads} thread{'s' * (self.threads != 1)}"
         rate, how = ((f", {self.ns_per_particle_step:.1f} ns per particle-step",
                       f"{self.method}, {threads}") if self.steps_run else ("", self.method))
+        # the steps' own time: building a scene (a random group's placement) and the
+        # output are in the total
         return (f"{self.name} {state} step {self.steps} (t = {self.system.time:.6g}); "
-                f"{self.steps_run} steps in {self.wall_seconds:.2f} s{rate} "
-                f"({self.system.n} particles, {how}); "
+                f"{self.steps_run} steps in {self.step_seconds:.3g} s{rate} "
+                f"({self.system.n} particles, {how}; {self.wall_seconds:.2f} s in all); "
                 f"{self.contacts} contacts, {self.wall_contacts} wall contacts, "
                 f"kinetic energy {self.kinetic_energy:.6g}")
 
@@ -314,10 +316,22 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     name = settings.name
     ckpath = out / CHECKPOINT_NAME
     series_path = out / SERIES_NAME
-    _claim_folder(out, name, start, restart)
+    if restart is not None:
+        # the run before ended (or stopped) at the checkpoint's step with a row and a
+        # frame there; off the intervals, the uninterrupted run has neither
+        rows = [r for r in rows if r[0] != start or start % settings.series_every == 0]
+        off = bool(settings.vtk_every) and start % settings.vtk_every != 0
+        frames = [e for e in frames if int(e[0]) != start or not off]
+    _claim_folder(out, name, start, restart, drop_start=restart is not None and off)
     # a restart into another folder (or a moved checkpoint) indexes only the frames there
     vtk = VTKSeries(out, name, [e for e in frames if (out / str(e[2])).is_file()],
                     keep_until=start)
+    if restart is not None:
+        # the index as the frames now stand, whether or not this run adds any
+        if vtk.entries:
+            write_pvd(vtk.pvd, [(e[1], e[2]) for e in vtk.entries])
+        elif vtk.pvd.is_file():
+            vtk.pvd.unlink()
 
     def record():
         ke, er = system.kinetic_energy(), system.rotational_energy()
@@ -438,13 +452,15 @@ def _continuation_note(method0: str, threads0, method: str, threads: int) -> str
             f"continuation: {fix}, or full-list or multicolour)")
 
 
-def _claim_folder(out: Path, name: str, start: int, restart) -> None:
+def _claim_folder(out: Path, name: str, start: int, restart, drop_start: bool = False) -> None:
     """Make the output folder ready for run ``name`` from step ``start``.
 
     A folder holding another scene's run is refused (its series and checkpoint
     would be replaced, its frames left beside the new ones); this scene's frames
-    after ``start`` (all of them for a fresh run) are removed, so that an earlier,
-    longer run's frames are not left in the sequence.
+    after ``start`` (at it too with ``drop_start``; all of them for a fresh run)
+    are removed, so that an earlier, longer run's frames are not left in the
+    sequence, and so is its snapshot; a fresh run also removes the earlier run's
+    checkpoint and frame index, which would otherwise outlive a failure of this one.
     """
     other = _owner(out, restart)
     if other is not None and other != name:
@@ -452,11 +468,21 @@ def _claim_folder(out: Path, name: str, start: int, restart) -> None:
                        f"({SERIES_NAME}, {other}.pvd, its frames or {CHECKPOINT_NAME}): "
                        f"running {name!r} there would replace or mix with them; give another "
                        "--out, or remove that folder")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / OWNER_NAME).write_text(name + "\n", encoding="utf-8")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / OWNER_NAME).write_text(name + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise CLIError(f"output folder {str(out)!r} (output.dir, or --out): cannot write "
+                       f"there ({exc.strerror or exc})") from None
     for f in (out / "frames").glob(f"{name}_*.vtp"):
         step = f.stem[len(name) + 1:]
-        if step.isdigit() and (restart is None or int(step) > start):
+        if step.isdigit() and (restart is None or int(step) > start
+                               or (drop_start and int(step) == start)):
+            f.unlink()
+    stale = [out / SNAPSHOT_NAME] + ([out / CHECKPOINT_NAME, out / f"{name}.pvd"]
+                                     if restart is None else [])
+    for f in stale:
+        if f.is_file():
             f.unlink()
 
 
@@ -623,15 +649,26 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
                   threads: int = 0) -> Path:
     """Write a LAMMPS deck + data file reproducing ``scene``; returns the deck's path.
 
-    ``threads`` >= 1 adds ``package omp T`` and ``suffix omp`` (OPENMP styles);
-    0 (the default) uses the plain styles, the usual choice under ``mpirun``.
+    ``scene`` may also be a run's checkpoint (``.npz``): the deck then starts from its
+    state (a settled bed, say) and runs the steps left to that run's end unless
+    ``steps`` says otherwise.  ``threads`` >= 1 adds ``package omp T`` and ``suffix
+    omp`` (OPENMP styles); 0 (the default) uses the plain styles, the usual choice
+    under ``mpirun``.
     """
     from . import lammps
 
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    system = scene.build()
-    nsteps = scene.settings.steps if steps is None else steps
+    if not isinstance(scene, Scene) and Path(scene).suffix.lower() == ".npz":
+        ck = load_checkpoint(scene)
+        system, name = ck.system(), ck.meta.get("settings", {}).get("name", Path(scene).stem)
+        left = int(ck.meta.get("settings", {}).get("steps", 0)) - system.steps_done
+        if steps is None and left < 1:
+            raise CLIError(f"{scene}: the checkpoint is at its run's end step; give --steps")
+        nsteps = left if steps is None else steps
+    else:
+        if not isinstance(scene, Scene):
+            scene = load_scene(scene)
+        system, name = scene.build(), scene.name
+        nsteps = scene.settings.steps if steps is None else steps
     for key, val, lo in (("steps", nsteps, 1), ("threads", threads, 0)):
         if not _is_int(val) or val < lo:
             raise CLIError(f"export-lammps --{key}: expected an integer >= {lo}, got {val!r}")
@@ -639,7 +676,7 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
     out = Path(out_dir)
     deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
     (out / "README.txt").write_text(_LAMMPS_README.format(
-        name=scene.name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
+        name=name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
         data=lammps.DATA_NAME))
     return deck
 
@@ -727,9 +764,11 @@ def _cmd_export(argv: list[str]) -> int:
         prog="python -m dempar export-lammps",
         description="Write a LAMMPS input deck and data file reproducing a scene "
                     "(gran/hooke, walls, gravity, dt, fix nve/sphere).")
-    p.add_argument("scene", help="scene file (.toml)")
+    p.add_argument("scene", help="scene file (.toml), or a run's checkpoint (.npz) to go on "
+                   "from its state")
     p.add_argument("out", help="output folder (created)")
-    p.add_argument("--steps", type=int, help="steps to run (default: the scene's)")
+    p.add_argument("--steps", type=int, help="steps to run (default: the scene's, or the "
+                   "steps left to a checkpoint's run end)")
     p.add_argument("--threads", type=int, default=0,
                    help="OpenMP threads per MPI rank in the deck (package omp); 0 = plain styles")
     a = p.parse_args(argv)

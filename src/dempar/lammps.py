@@ -17,6 +17,8 @@ All quantities are in reduced units (LAMMPS ``units lj``).
 
 ``positions``  (N, 3) float, sphere centres.  Row ``i`` is LAMMPS atom id ``i + 1``,
                and every per-particle result comes back in row order.
+``images``     (N, 3) int or None (zeros): net crossings of each periodic face
+               (:attr:`dempar.ParticleSystem.images`), written as LAMMPS image flags.
 ``velocities`` (N, 3) float or None (zeros).
 ``omega``      (N, 3) float or None (zeros); initial angular velocities.  Optional.
 ``radii``      (N,) float.
@@ -292,7 +294,20 @@ def _check_scene(scene: dict) -> dict:
         raise ValueError("LAMMPS's fix wall/gran hooke fails with gamma_n = 0 (non-numeric "
                          "coordinates of a sphere at a wall); give gamma_n > 0 (e.g. 1e-12) "
                          "for a side-by-side run")
+    images = scene.get("images")
+    if images is None:
+        images = np.zeros((n, 3), dtype=np.int64)
+    else:
+        images = np.asarray(images)
+        if images.dtype.kind not in "iu" or images.shape != (n, 3):
+            raise ValueError(f"scene images: expected ({n}, 3) integers, got {images.shape} "
+                             f"{images.dtype}")
+        for d, ax in enumerate(axes):
+            if ax["kind"] != "periodic" and images[:, d].any():
+                raise ValueError(f"scene images: crossings on the {'xyz'[d]} axis, which is "
+                                 "not periodic")
     return dict(
+        images=images,
         positions=pos, velocities=per_atom("velocities", (n, 3)),
         omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
         kn=_number("kn", scene["kn"], 0.0, open_lo=True),
@@ -335,7 +350,13 @@ def _write_data(sc: dict, path: Path, bounds) -> None:
             fh.write(f"{_num(lo)} {_num(hi)} {name}lo {name}hi\n")
         fh.write("\nAtoms # sphere\n\n")
         atoms = np.column_stack([ids, np.ones(n), diam, density, sc["positions"]])
-        np.savetxt(fh, atoms, fmt=["%d", "%d"] + ["%.17g"] * 5)
+        if sc["images"].any():
+            # image flags, so that LAMMPS's unwrapped coordinates (compute msd, dump xu)
+            # go on from dempar's
+            atoms = np.column_stack([atoms, sc["images"]])
+            np.savetxt(fh, atoms, fmt=["%d", "%d"] + ["%.17g"] * 5 + ["%d"] * 3)
+        else:
+            np.savetxt(fh, atoms, fmt=["%d", "%d"] + ["%.17g"] * 5)
         fh.write("\nVelocities\n\n")
         vel = np.column_stack([ids, sc["velocities"], sc["omega"]])
         np.savetxt(fh, vel, fmt=["%d"] + ["%.17g"] * 6)

@@ -108,6 +108,26 @@ class SceneError(ValueError):
         self.key = key
 
 
+#: the top level's keys, and the table each key of a table belongs in: where a key
+#: given in the wrong place is pointed to
+_TOP_KEYS = ("name", "description", "gravity", "box", "contact", "particles", "run", "output")
+_HOME = {**{k: "contact" for k in ("kn", "gamma_n", "friction", "gamma_t")},
+         **{k: "run" for k in ("dt", "steps_per_contact", "steps", "duration", "method",
+                               "threads", "skin")},
+         **{k: "output" for k in ("dir", "series_every", "vtk_every", "checkpoint_every",
+                                  "plot")}}
+
+
+def _placement_hint(key: str, where: tuple) -> str | None:
+    """Where ``key``, unknown in the table ``where``, belongs, if it belongs elsewhere."""
+    if key in _TOP_KEYS and where:
+        return f"'{key}' is a top-level key: put it above the first [table]"
+    home = _HOME.get(key)
+    if home is not None and where != (home,):
+        return f"'{key}' belongs in [{home}]"
+    return None
+
+
 def _fewest(t_c: float, limit: float) -> str:
     """The smallest steps_per_contact, to 4 digits rounded up, whose dt is within limit."""
     need = t_c / limit
@@ -485,7 +505,10 @@ class _Table:
             k = extra[0]
             hint = difflib.get_close_matches(k, sorted(self.seen), n=1)
             msg = f"unknown key '{k}'"
-            if hint:
+            placed = _placement_hint(k, self.key)
+            if placed:
+                msg += f" here ({placed})"
+            elif hint:
                 msg += f" (did you mean '{hint[0]}'?)"
             else:
                 msg += f"; allowed here: {', '.join(sorted(self.seen))}"
@@ -527,9 +550,8 @@ def _masses_for(t: _Table, radii: np.ndarray, given: np.ndarray | None) -> np.nd
 def _lattice(t: _Table):
     counts = t.vector("counts", required=True, integer=True, lo=1)
     radius = t.number("radius", required=True, lo=0, lo_open=True)
+    t._present("spacing", True)           # a misspelling is named, as for other keys
     sp = t.get("spacing")
-    if sp is None:
-        raise t.err(None, "missing key 'spacing'")
     spacing = (t.vector("spacing", lo=0, lo_open=True) if isinstance(sp, list)
                else t.number("spacing", lo=0, lo_open=True))
     half = 0.5 * np.asarray(spacing, dtype=float) * np.ones(3)
@@ -866,7 +888,9 @@ def _box(t: _Table | None) -> Box:
             lo = a.number("lo")
             hi = a.number("hi")
             if lo is None and hi is None:
-                raise a.err(None, "a 'walls' axis needs lo and/or hi (use kind = \"open\" for none)")
+                msg = "a 'walls' axis needs lo and/or hi (use kind = \"open\" for none)"
+                a._misspelt(("lo", "hi"), msg)
+                raise a.err(None, msg)
             if lo is not None and hi is not None and hi <= lo:
                 raise a.err("hi", f"must be above lo = {lo:g}, got {hi:g}")
             axes.append(Walls(lo, hi))
@@ -899,18 +923,34 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         m = re.search(r"line (\d+)", str(exc))
-        raise SceneError(f"{path}:{m.group(1) if m else '?'}: not valid TOML: {exc}",
+        twice = re.search(r"Cannot declare \('particles',\) twice", str(exc))
+        hint = ("; several particle groups are written [[particles]], each with its own "
+                "double brackets" if twice else "")
+        raise SceneError(f"{path}:{m.group(1) if m else '?'}: not valid TOML: {exc}{hint}",
                          file=path, line=int(m.group(1)) if m else None) from None
     base = Path(base_dir) if base_dir is not None else (
         Path(path).parent if path != "<string>" else Path.cwd())
     ctx = _Ctx(path, text, base)
     top = _Table(ctx, (), data)
+    # the top level first: a misspelt [run] would read as an empty one and blame a key
+    # inside it ('give exactly one of steps or duration'), the misspelling unsaid
+    for k in data:
+        if k not in _TOP_KEYS:
+            placed = _placement_hint(k, ())
+            near = difflib.get_close_matches(k.lower(), _TOP_KEYS, n=1, cutoff=0.6)
+            raise top.err(k, f"unknown key '{k}'" + (
+                f" ({placed})" if placed else f" (did you mean '{near[0]}'?)" if near
+                else f"; the top level holds {', '.join(_TOP_KEYS)}"))
     stem = Path(path).stem if path != "<string>" else "scene"
     name = top.string("name", stem)
     try:
         check_file_name("name", name)
     except ValueError as exc:
-        raise top.err("name", str(exc).removeprefix("name: ")) from None
+        why = str(exc).removeprefix("name: ")
+        if "name" not in data:
+            why += (f" (the name defaults to the file's, {stem!r}; give one with "
+                    "name = \"...\" at the top of the scene)")
+        raise top.err("name", why) from None
     description = top.string("description", "")
     gravity = tuple(top.vector("gravity", [0.0, 0.0, 0.0]))
 
@@ -1017,6 +1057,10 @@ def load_scene(path: str | Path) -> Scene:
     except OSError as exc:
         raise SceneError(f"{p}: cannot read the scene file: {exc.strerror or exc}", file=str(p)) from None
     except UnicodeDecodeError as exc:
+        if p.read_bytes()[:4] == b"PK\x03\x04":
+            # a zip: a checkpoint (.npz) given where a scene goes
+            raise SceneError(f"{p}: a checkpoint or other .npz, not a scene file: continue a "
+                             f"run with python -m dempar run --restart {p}", file=str(p)) from None
         raise SceneError(f"{p}: not UTF-8 text (byte {exc.start}): a scene file is TOML, "
                          "which is UTF-8", file=str(p)) from None
     return parse_scene(text, str(p), p.parent)

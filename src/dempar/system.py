@@ -1337,7 +1337,7 @@ class ParticleSystem:
             else:
                 axes.append({"kind": "walls", "lo": ax.lo, "hi": ax.hi})
         return {
-            "positions": self.positions, "velocities": self.velocities,
+            "positions": self.positions, "images": self.images, "velocities": self.velocities,
             "omega": self.angular_velocities, "radii": self.radii, "masses": self.masses,
             "axes": axes, "kn": self._contact.kn, "gamma_n": self._contact.gamma_n,
             "friction": self._contact.friction, "gamma_t": self._contact.tangential_damping,
