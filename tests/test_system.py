@@ -558,3 +558,37 @@ def test_bad_images_refused():
                        (np.full((24, 3), 2**31), r"beyond \+-\(2\*\*31 - 1\)")):
         with pytest.raises(ValueError, match=match):
             dempar.ParticleSystem.from_state({**state, "image": bad})
+
+
+def test_the_pressure_tensor_of_a_squeezed_pair_and_a_gas():
+    box = dempar.Box(*(dempar.Periodic(0.0, 6.0) for _ in range(3)))
+    law = dempar.ContactModel(kn=2000.0, gamma_n=0.0)
+    pair = dempar.ParticleSystem([[1.0, 3.0, 3.0], [1.9, 3.0, 3.0]], 0.5, 1.0, box=box,
+                                 contact=law, dt=1e-4)
+    p = pair.pressure_tensor()
+    # one contact along x: the spring's force times the centres' distance, over 6^3
+    expect = np.zeros((3, 3))
+    expect[0, 0] = 2000.0 * 0.1 * 0.9 / 216.0
+    np.testing.assert_allclose(p["contact"], expect, rtol=1e-12, atol=1e-15)
+    assert p["pressure"] == pytest.approx(expect[0, 0] / 3, rel=1e-12)
+    assert not p["kinetic"].any() and p["volume"] == 216.0
+    # across the periodic face: the same
+    across = dempar.ParticleSystem([[0.2, 3.0, 3.0], [5.3, 3.0, 3.0]], 0.5, 1.0, box=box,
+                                   contact=law, dt=1e-4)
+    np.testing.assert_allclose(across.pressure_tensor()["contact"], expect, rtol=1e-12, atol=1e-15)
+    # a dense gas: the contact part's trace is the virial sum of d . f
+    gas = dempar.random_dense(300, seed=2, friction=0.5)
+    gas.gravity = (0.0, 0.0, 0.0)
+    gas.step(200, threads=1)
+    p, cl = gas.pressure_tensor(), gas.contact_list()
+    x = gas.positions
+    L = np.array([a.hi - a.lo for a in gas.box.axes])
+    d = x[cl["pairs"][:, 0]] - x[cl["pairs"][:, 1]]
+    d -= L * np.round(d / L)
+    assert np.trace(p["contact"]) * p["volume"] == pytest.approx(
+        np.einsum("ij,ij->i", d, cl["force"]).sum(), rel=1e-12)
+    assert np.trace(p["kinetic"]) * p["volume"] == pytest.approx(2 * gas.kinetic_energy(), rel=1e-12)
+    assert p["pressure"] > 0
+    with pytest.raises(ValueError, match="the z axis is not closed"):
+        dempar.settle(4, 2).pressure_tensor()
+    assert dempar.settle(4, 2).pressure_tensor(volume=100.0)["volume"] == 100.0

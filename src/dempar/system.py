@@ -911,6 +911,41 @@ class ParticleSystem:
         return 0.5 * _sum_weighted(self._masses, v)
 
     @_serialised
+    def pressure_tensor(self, volume: float | None = None) -> dict:
+        """The pressure tensor of the bed (virial stress, compression positive, as
+        LAMMPS's ``compute pressure``), from its velocities and contacts.
+
+        ``P = (sum_i m_i v_i v_i^T + sum_contacts d f^T) / V``, with ``d`` the branch
+        vector from a pair's second sphere to its first and ``f`` the force on the
+        first (:meth:`contact_list`, at the current velocities); friction makes the
+        contact part unsymmetric.  The kinetic part takes the velocities as they are
+        (subtract a mean flow first where the bed moves as a whole); wall contacts,
+        whose partner has no position in the box, are left out.  ``V`` is the box
+        volume (periodic lengths and the gaps between two walls); give ``volume``
+        where an axis is open or has one wall.  Returns a dict: ``kinetic``,
+        ``contact`` and ``total`` (3, 3), ``volume``, and ``pressure`` (a third of
+        the total's trace).
+        """
+        if volume is None:
+            volume = 1.0
+            for a, ax in zip("xyz", self._box.axes):
+                if isinstance(ax, Walls) and (ax.lo is None or ax.hi is None):
+                    raise ValueError(f"pressure_tensor: the {a} axis is not closed (open, or "
+                                     "one wall): give the volume the bed fills, volume=")
+                volume *= ax.hi - ax.lo
+        elif _real("volume", volume) <= 0:
+            raise ValueError(f"pressure_tensor: volume must be a finite number > 0, got {volume!r}")
+        v = self._engine.velocities()
+        kinetic = np.einsum("i,ia,ib->ab", self._masses, v, v) / volume
+        cl = self.contact_list()
+        r = self._radii[cl["pairs"]]
+        branch = -cl["normal"] * (r.sum(axis=1) - cl["overlap"])[:, None]
+        contact = np.einsum("ia,ib->ab", branch, cl["force"]) / volume
+        total = kinetic + contact
+        return {"kinetic": kinetic, "contact": contact, "total": total,
+                "volume": float(volume), "pressure": float(np.trace(total)) / 3.0}
+
+    @_serialised
     def rotational_energy(self) -> float:
         """Rotational kinetic energy of solid spheres (0 without friction)."""
         w = self._engine.angular_velocities()
