@@ -991,3 +991,161 @@ def test_the_tangential_bound_of_a_huge_gamma_t_does_not_underflow_to_zero():
     assert c.max_stable_dt(1.0) == pytest.approx(1.0 / 3.5e308, rel=1e-12)
     with pytest.raises(ValueError, match="must be a number"):
         ContactModel(np.timedelta64(2000, "s"), 50.0)
+
+
+# ---------------------------------------------------------------- fifth probe (API fuzz)
+
+def _failed_pair():
+    s = ParticleSystem([[0, 0, 0], [1.05, 0, 0]], 0.5, 1.0, [[3, 0, 0], [-3, 0, 0]],
+                       contact=ContactModel(kn=10.0, gamma_n=0.0), dt=1e-2)
+    with pytest.raises(SimulationError) as e:
+        s.step(100, threads=1)
+    assert e.value.reason == "overlap"
+    return s
+
+
+def test_new_velocities_do_not_clear_a_failure_of_the_positions():
+    """After an overlap, setting velocities cleared the failure: pickle and
+    save_checkpoint then wrote states that could never be loaded."""
+    import pickle
+
+    s = _failed_pair()
+    s.velocities = [[0, 0, 0], [0, 0, 0]]
+    for call in (lambda: pickle.dumps(s), s.copy, s.get_state):
+        with pytest.raises(ValueError, match="the last step failed"):
+            call()
+    with pytest.raises(SimulationError, match="not stepped"):
+        s.step(1, threads=1)
+    # new positions fix it
+    s.positions = [[0, 0, 0], [2.0, 0, 0]]
+    pickle.loads(pickle.dumps(s)).step(10, threads=1)
+
+
+def test_an_interrupted_positions_set_changes_nothing(monkeypatch):
+    """Ctrl-C as the setter's rebuild returned left the new positions in place with the
+    old forces marked valid (or refused positions in place)."""
+    s = dempar.random_dense(200, seed=3)
+    s.step(20, threads=1)
+    before = s.get_state()
+
+    class Interrupting:
+        def __init__(self, engine):
+            self._e = engine
+
+        def __getattr__(self, name):
+            return getattr(self._e, name)
+
+        def set_positions(self, x):
+            self._e.set_positions(x)
+            raise KeyboardInterrupt
+
+    engine = s._engine
+    s._engine = Interrupting(engine)
+    x = s.positions
+    x[0] += 0.05
+    with pytest.raises(KeyboardInterrupt):
+        s.positions = x
+    s._engine = engine
+    after = s.get_state()
+    same = {k: np.array_equal(before[k], after[k], equal_nan=np.asarray(before[k]).dtype.kind == "f")
+            for k in before}
+    assert all(same.values()), [k for k, v in same.items() if not v]
+
+
+def test_new_positions_on_a_failed_system_out_of_memory_change_nothing():
+    """A MemoryError in the setter on a failed system came out as an OverlapError of
+    'state x0', with the positions half changed."""
+    from dempar import _kernels as K
+
+    s = _failed_pair()
+    x_failed = s._engine.positions()
+    for k in range(0, 40):
+        K.fail_allocations(k, True)
+        try:
+            s.positions = [[0, 0, 0], [2.0, 0, 0]]
+        except MemoryError:
+            assert np.array_equal(s._engine.positions(), x_failed) and s._failure is not None
+            continue
+        finally:
+            K.fail_allocations(-1)
+        break
+    assert s._failure is None and s.positions[1, 0] == 2.0
+
+
+def test_a_step_out_of_memory_is_not_stepped_on():
+    """A MemoryError inside a step left it half done (drifted, half kicked) and the
+    next step went on from there without a word."""
+    from dempar import _kernels as K
+
+    s = dempar.random_dense(300, seed=2)
+    s.step(5, threads=1)
+    hit = False
+    for k in range(0, 60):
+        t = s.copy()
+        K.fail_allocations(k, True)
+        try:
+            t.step(300, threads=1)
+        except MemoryError:
+            hit = True
+        finally:
+            K.fail_allocations(-1)
+        if hit:
+            break
+    assert hit
+    with pytest.raises(SimulationError, match="out of memory") as e:
+        t.step(1, threads=1)
+    assert e.value.reason == "out of memory"
+    with pytest.raises(ValueError, match="the last step failed"):
+        t.copy()
+
+
+def test_a_state_whose_x_left_its_list_is_refused():
+    """x moved away from x0 was taken: the saved list missed the contacts (0 contacts
+    for an overlap of 0.2; a deep overlap got through)."""
+    s = ParticleSystem([[0, 0, 0], [5, 0, 0], [10, 0, 0]], 0.5, 1.0,
+                       contact=ContactModel(kn=1000.0, gamma_n=0.0), dt=1e-3)
+    s.step(1, threads=1)
+    st = s.get_state()
+    row = list(st["ids"]).index(1)
+    st["x"] = st["x"].copy()
+    st["x"][row] = [9.2, 0, 0]
+    with pytest.raises(ValueError, match=r"state x: particle 1 is more than half the skin"):
+        ParticleSystem.from_state(st)
+
+
+def test_a_forced_outer_axis_is_refused_where_it_could_not_be_restored():
+    import pickle
+
+    s = dempar.random_dense(300, seed=1)
+    s.engine.force_outer_axis(0)
+    s.step(20, threads=1)
+    with pytest.raises(ValueError, match=r"force_outer_axis\(0\) is set"):
+        pickle.dumps(s)
+    s.engine.force_outer_axis(-1)
+    s.step(1, threads=1)
+    pickle.loads(pickle.dumps(s))
+
+
+def test_masked_values_are_refused():
+    s = dempar.settle(4, 2)
+    with pytest.raises(ValueError, match=r"positions\[0, 0\] is masked"):
+        s.positions = np.ma.masked_array(s.positions, mask=True)
+    with pytest.raises(ValueError, match=r"gravity\[1\] is masked"):
+        s.gravity = np.ma.masked_array([0.0, 0.0, -1.0], mask=[0, 1, 0])
+
+
+def test_forces_beyond_double_precision_are_an_error():
+    """compute_forces returned inf and NaN without a word."""
+    s = ParticleSystem([[0, 0, 0], [1.6, 0, 0]], 1.0, 1e50, [[1e-3, 0, 0], [-1e-3, 0, 0]],
+                       contact=ContactModel(kn=1.0, gamma_n=1e300), dt=2.5e-301)
+    with pytest.raises(ValueError, match="not finite"):
+        s.compute_forces(threads=1)
+
+
+@pytest.mark.parametrize("kw, words", [(dict(skin="abc"), "skin must be"),
+                                       (dict(skin=None), "skin must be"),
+                                       (dict(radius_range=(1e200, 1e200)), "beyond 1e100")])
+def test_random_dense_names_bad_arguments(kw, words):
+    with pytest.raises(ValueError, match=words):
+        dempar.random_dense(50, **kw)
+    dempar.random_dense(50, fill=np.float32(0.3))

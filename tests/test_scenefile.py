@@ -467,3 +467,15 @@ def test_a_checkpoint_given_as_a_scene_says_use_restart(tmp_path):
     ck = save_checkpoint(tmp_path / "c.npz", parse(BASE).build())
     with pytest.raises(SceneError, match=r"not a scene file: continue a run with .*--restart"):
         load_scene(ck)
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("kn = 2000.0", "kn = 1" + "0" * 400, "contact.kn"),
+    ("spacing = 1.1", "spacing = 1" + "0" * 400, "particles.spacing"),
+    ("mass = 1.0", "density = 1e308", "particles.density"),
+    ("mass = 1.0", "mass = 5e-324", "particles.mass"),
+])
+def test_numbers_beyond_double_precision_are_named(old, new, key):
+    """An integer too large for a double raised a bare OverflowError (a traceback from
+    the command line); a density of 1e308 'm_eff must be a finite number'."""
+    assert key in str(where(BASE.replace(old, new)))

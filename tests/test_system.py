@@ -555,7 +555,7 @@ def test_bad_images_refused():
     state = s.get_state()
     for bad, match in ((state["image"][:4], r"state image: expected \(24, 3\)"),
                        (state["image"] * 1.0, "integers"),
-                       (np.full((24, 3), 2**31), r"beyond \+-\(2\*\*31 - 1\)")):
+                       (np.full((24, 3), 2**30 + 1), r"beyond \+-2\*\*30")):
         with pytest.raises(ValueError, match=match):
             dempar.ParticleSystem.from_state({**state, "image": bad})
 

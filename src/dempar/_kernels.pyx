@@ -1806,18 +1806,24 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
             elif st.periodic[a]:
                 # a run moves a sphere under a box length between builds (the list
                 # test rebuilds within half a skin), so each build counts +-1 at most
+                # (the counts stop at +-2**31 - 1 rather than overflow: 2**30 crossings
+                # past the largest a state may hold)
                 if st.x[3*i+a] < st.lo[a]:
                     st.x[3*i+a] += st.L[a]
-                    st.img[3*i+a] -= 1
+                    if st.img[3*i+a] > -2147483647:
+                        st.img[3*i+a] -= 1
                 if st.x[3*i+a] >= st.hi[a]:
                     st.x[3*i+a] -= st.L[a]
-                    st.img[3*i+a] += 1
+                    if st.img[3*i+a] < 2147483647:
+                        st.img[3*i+a] += 1
                 if st.x[3*i+a] < st.lo[a] or st.x[3*i+a] >= st.hi[a]:
                     # more than a box length out (positions given so; ParticleSystem
                     # keeps them within 2**30 box lengths, so the count fits an int)
                     w = floor((st.x[3*i+a] - st.lo[a]) / st.L[a])
                     st.x[3*i+a] -= st.L[a] * w
-                    st.img[3*i+a] += <int>w
+                    # the Engine refuses coordinates beyond 2**30 box lengths; the
+                    # clamp keeps the cast defined whatever comes
+                    st.img[3*i+a] = <int>fmin(fmax(st.img[3*i+a] + w, -2147483647.0), 2147483647.0)
                     if st.x[3*i+a] >= st.hi[a] or st.x[3*i+a] < st.lo[a]:
                         st.x[3*i+a] = st.lo[a]
             else:
@@ -2586,6 +2592,16 @@ def _within(a) -> bool:
     return bool((np.abs(np.asarray(a)) < 1e300).all())
 
 
+def _check_reach(x, periodic, lo, L) -> None:
+    """Refuse a coordinate more than 2**30 box lengths from a periodic axis's box: its
+    crossing count (an int) would not hold it."""
+    xa = np.asarray(x)
+    for a in range(3):
+        if periodic[a] and xa.shape[0] and (np.abs(xa[:, a] - lo[a]) > 2.0**30 * L[a]).any():
+            raise ValueError(f"Engine: a coordinate on periodic axis {a} is more than 2**30 box "
+                             "lengths from the box")
+
+
 cdef class Engine:
     """Owner of the compiled state; use it through :class:`dempar.ParticleSystem`.
 
@@ -2648,6 +2664,8 @@ cdef class Engine:
                              "has_lo, has_hi, lo, hi and gravity 3 long")
         if not (_within(x) and _within(v)):
             raise ValueError("Engine: positions and velocities must be finite, within +-1e300")
+        _check_reach(x, [bool(p) for p in periodic], [float(q) for q in lo],
+                     [float(hi[a]) - float(lo[a]) for a in range(3)])
         if not ((np.asarray(radius) > 0).all() and (np.asarray(mass) > 0).all()
                 and np.isfinite(radius).all() and np.isfinite(mass).all()):
             raise ValueError("Engine: radii and masses must be finite and > 0")
@@ -2927,6 +2945,7 @@ cdef class Engine:
     def set_positions(self, double[:, ::1] x):
         self._enter()
         self._check3("positions", x)
+        _check_reach(x, self.st.periodic, self.st.lo, self.st.L)
         self._set3(self.st.x, x)
         if self.st.img != NULL:
             # the positions given are the unwrapped ones from here on: the build below
@@ -3022,8 +3041,8 @@ cdef class Engine:
             if img.dtype.kind not in "iu" or img.shape != (n, 3):
                 raise ValueError(f"state image: expected ({n}, 3) integers, got {img.shape} "
                                  f"{img.dtype}")
-            if n and not (np.abs(img) <= 2**31 - 1).all():
-                raise ValueError("state image: box crossings beyond +-(2**31 - 1)")
+            if n and not (np.abs(img) <= 2**30).all():
+                raise ValueError("state image: box crossings beyond +-2**30")
             if n and (img[:, [q for q in range(3) if not s.periodic[q]]] != 0).any():
                 raise ValueError("state image: crossings on an axis that is not periodic")
             img = np.ascontiguousarray(img, dtype=np.intc)
@@ -3258,6 +3277,11 @@ cdef class Engine:
             raise ValueError(f"axis must be -1, 0, 1 or 2, got {axis}")
         self.st.forced_outer = axis
         self.st.stale = 1
+
+    @property
+    def forced_outer_axis(self):
+        """The axis force_outer_axis() set, or -1 (the default choice)."""
+        return self.st.forced_outer
 
     def cell_strides(self):
         """Stride of each axis in the cell index: cell (q0, q1, q2) is sum q_a stride_a.

@@ -91,7 +91,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from .output import check_file_name
-from .system import Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls, _integer, step_method
+from .system import (Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls, _integer,
+                     _positive, step_method)
 from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
@@ -368,6 +369,14 @@ def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _finite(v) -> bool:
+    """A finite number (an integer too large for a double is not)."""
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 class _Table:
     """A TOML table whose keys are checked as they are read; leftovers are errors."""
 
@@ -425,7 +434,7 @@ class _Table:
         if not self._present(name, required):
             return default
         v = self.data[name]
-        if not _is_num(v) or not math.isfinite(v):
+        if not _is_num(v) or not _finite(v):
             raise self.err(name, f"expected a finite number, got {_show(v)}")
         if lo is not None and (v <= lo if lo_open else v < lo):
             raise self.err(name, f"must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
@@ -469,7 +478,7 @@ class _Table:
         bound = "" if lo is None else f" {'>' if lo_open else '>='} {lo:g}"
         ok = isinstance(v, list) and len(v) == length and all(
             (isinstance(c, int) and not isinstance(c, bool)) if integer else
-            (_is_num(c) and math.isfinite(c)) for c in v)
+            (_is_num(c) and _finite(c)) for c in v)
         if ok and lo is not None:
             ok = all((c > lo) if lo_open else (c >= lo) for c in v)
         if not ok:
@@ -483,7 +492,7 @@ class _Table:
         v = self.data[name]
         try:
             arr = np.array(v, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             arr = None
         if (arr is None or not isinstance(v, list) or arr.ndim != 1 + len(shape_tail)
                 or arr.shape[1:] != shape_tail
@@ -541,10 +550,17 @@ def _masses_for(t: _Table, radii: np.ndarray, given: np.ndarray | None) -> np.nd
         if np.any(given <= 0):
             raise t.err("masses", "masses must be > 0")
         return given
-    if t.exactly_one("mass", "density") == "mass":
-        return np.full(radii.shape, t.number("mass", lo=0, lo_open=True))
-    rho = t.number("density", lo=0, lo_open=True)
-    return rho * (4.0 / 3.0) * math.pi * radii**3
+    key = t.exactly_one("mass", "density")
+    if key == "mass":
+        m = np.full(radii.shape, t.number("mass", lo=0, lo_open=True))
+    else:
+        m = t.number("density", lo=0, lo_open=True) * (4.0 / 3.0) * math.pi * radii**3
+    try:
+        # the system's own bounds (m_i m_j must stay finite and nonzero), named here
+        _positive("masses", m, 1e150)
+    except ValueError as exc:
+        raise t.err(key, str(exc)) from None
+    return m
 
 
 def _lattice(t: _Table):

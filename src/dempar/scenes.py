@@ -132,16 +132,23 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
         raise ValueError(f"random_dense: radius_range must be two numbers, got {radius_range!r}") from None
     if not (math.isfinite(rmin) and math.isfinite(rmax) and 0 < rmin <= rmax):
         raise ValueError(f"random_dense: radius_range needs 0 < min <= max, got {radius_range!r}")
-    if not (isinstance(fill, (int, float)) and 0 < fill <= 0.6):
+    def number(x) -> bool:
+        # numpy's scalars as well as Python's; not True/False
+        return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(
+            x, (bool, np.bool_))
+    if not (number(fill) and 0 < fill <= 0.6):
         raise ValueError(f"random_dense: fill (volume fraction) must be in (0, 0.6], got {fill!r}")
-    if box_length is not None and not (isinstance(box_length, (int, float))
-                                       and not isinstance(box_length, bool)
-                                       and 0 < box_length <= LOST):
+    if not (number(skin) and 0 < skin < LOST):
+        raise ValueError(f"random_dense: skin must be a finite number > 0, got {skin!r}")
+    if not rmax < 1e100:
+        # a box of such spheres would overflow its volume
+        raise ValueError(f"random_dense: radius_range {radius_range!r} is beyond 1e100; "
+                         "rescale the units")
+    if box_length is not None and not (number(box_length) and 0 < box_length <= LOST):
         # beyond 1e300 a position is taken as overflowed
         raise ValueError(f"random_dense: box_length must be a number in (0, 1e300], got "
                          f"{box_length!r}")
-    if not (isinstance(velocity_scale, (int, float)) and not isinstance(velocity_scale, bool)
-            and 0 <= velocity_scale < LOST):
+    if not (number(velocity_scale) and 0 <= velocity_scale < LOST):
         raise ValueError(f"random_dense: velocity_scale must be a finite number >= 0, got "
                          f"{velocity_scale!r}")
     try:

@@ -257,7 +257,9 @@ class SimulationError(RuntimeError):
     ``"escaped"`` (a centre beyond a wall), ``"too fast"`` (a sphere moved more
     than the smallest diameter in one step, far enough for two spheres to pass
     through each other unseen) or ``"nonfinite"`` (a velocity or coordinate
-    overflowed).
+    overflowed).  A step that runs out of memory raises MemoryError and leaves a
+    failure of reason ``"out of memory"`` (the step stopped half done), which the
+    next step reports as this error.
     """
 
     def __init__(self, message: str, step: int, particles: tuple[int, ...], reason: str):
@@ -271,8 +273,17 @@ class SimulationError(RuntimeError):
         return (type(self), (str(self), self.step, self.particles, self.reason))
 
 
+def _refuse_masked(name: str, value) -> None:
+    """A masked array's hidden entries would become values: refuse any masked one."""
+    if np.ma.isMaskedArray(value) and np.ma.getmaskarray(value).any():
+        k = np.argwhere(np.ma.getmaskarray(value))[0]
+        raise ValueError(f"{name}[{', '.join(map(str, k))}] is masked: give every value "
+                         "(np.ma.filled(a, v) fills the masked ones)")
+
+
 def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
            scalar_ok: bool = False) -> np.ndarray:
+    _refuse_masked(name, value)
     try:
         raw = np.asarray(value)
         if scalar_ok and raw.ndim == 0 and not shape_tail and n is not None:
@@ -314,6 +325,7 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
 
 def _vector3(name: str, value) -> np.ndarray:
     """Three finite real numbers (a (1, 3) or (3, 1) array is not taken as one)."""
+    _refuse_masked(name, value)
     try:
         raw = np.asarray(value, dtype=object)
     except ValueError:
@@ -751,13 +763,21 @@ class ParticleSystem:
         _check_inside("positions", self._box, x, self._radii)
         if self._failure is not None:
             # a failed step's state (the new positions may be what fixes it) cannot be
-            # rebuilt to undo a refusal below: try the positions on a scratch system
+            # rebuilt to undo a refusal or an error below: build the new state on a
+            # new engine and swap it in whole, once it stands
             try:
-                ParticleSystem(x, self._radii, self._masses, box=self._box,
-                               contact=self._contact, dt=self._dt, skin=self._skin)
+                new = ParticleSystem(x, self._radii, self._masses, self._engine.velocities(),
+                                     self._engine.angular_velocities(), box=self._box,
+                                     contact=self._contact, gravity=self._gravity, dt=self._dt,
+                                     skin=self._skin)
             except OverlapError as exc:
                 raise OverlapError.of("positions", *exc.particles, exc.depth,
                                       "the positions were not changed") from None
+            new._engine.set_steps_total(self._engine.steps_total)
+            new._engine.set_counters(self._engine.counters())
+            self._engine.take_state(new._engine)
+            self._forces_valid, self._kept, self._failure = False, None, None
+            return
         # an overlap is only found by the list build, after the copy: keep what
         # puts the old state back exactly (the engine's arrays, list and order, and
         # the forces on show if compute_forces replaced the stepping ones)
@@ -766,7 +786,8 @@ class ParticleSystem:
         try:
             self._engine.set_positions(x)
             code, a, b, val = self._engine.pop_error()
-        except MemoryError:
+        except BaseException:
+            # out of memory, or Ctrl-C as the build returned: nothing half set
             self._undo(before, counters, shown)
             raise
         if code == _kernels.ERR_OVERLAP:
@@ -821,7 +842,17 @@ class ParticleSystem:
     @_serialised
     def velocities(self, value) -> None:
         self._engine.set_velocities(_array("velocities", value, (3,), self.n))
-        self._forces_valid, self._kept, self._failure = False, None, None
+        self._forces_valid, self._kept = False, None
+        self._velocities_changed()
+
+    def _velocities_changed(self) -> None:
+        """Clear a failure that new velocities fix ('too fast', a NaN velocity); one
+        of the positions (an overlap, a wall overlap, an escape) stays until they
+        change: the state still holds it, and no copy or checkpoint could load it."""
+        f = self._failure
+        if f is not None and (f.reason in ("too fast", "out of memory") or (
+                f.reason == "nonfinite" and (np.abs(self._engine.positions()) < LOST).all())):
+            self._failure = None
 
     @property
     @_serialised
@@ -835,7 +866,8 @@ class ParticleSystem:
         if not self._contact.has_friction:
             raise ValueError("angular_velocities: a frictionless system carries no rotation")
         self._engine.set_angular_velocities(_array("angular_velocities", value, (3,), self.n))
-        self._forces_valid, self._kept, self._failure = False, None, None
+        self._forces_valid, self._kept = False, None
+        self._velocities_changed()
 
     @property
     @_serialised
@@ -1076,7 +1108,14 @@ class ParticleSystem:
         err = self._engine.pop_error()
         if err[0] != _kernels.ERR_NONE:
             raise self._failed(err)
-        return self._engine.forces()
+        f = self._engine.forces()
+        bad = np.flatnonzero(~np.isfinite(f).all(axis=1))
+        if bad.size:
+            # a step would stop at the velocities it gives; a query says so at once
+            raise ValueError(f"compute_forces: the force on particle {int(bad[0])} is not finite "
+                             f"({f[bad[0]].tolist()}): kn, gamma_n, the masses and velocities "
+                             "overflow double precision together; rescale the units")
+        return f
 
     def _use_kept_forces(self) -> None:
         """Put back the forces the next step starts from, if compute_forces replaced them."""
@@ -1106,8 +1145,9 @@ class ParticleSystem:
             raise SimulationError(f"not stepped: the last step failed ({f}); restore a state "
                                   "from before the failure (a copy(), get_state() or "
                                   "checkpoint), with a smaller dt if that was the cause, or "
-                                  "change the positions or velocities (gravity, contact and dt "
-                                  "alone do not undo the failed step)",
+                                  "change the positions (or, for a sphere too fast or a "
+                                  "non-finite velocity, the velocities; gravity, contact and "
+                                  "dt alone do not undo the failed step)",
                                   f.step, f.particles, f.reason)
         self._use_kept_forces()
         if not self._forces_valid:
@@ -1127,6 +1167,15 @@ class ParticleSystem:
                 err = self._engine.pop_error()
                 rate = batch / max(time.perf_counter() - t0, 1e-9)
                 batch = int(min(max(rate * _BATCH_SECONDS, 1), 16 * batch, _MAX_BATCH))
+        except MemoryError as exc:
+            # the list build of a step ran out of memory (or past 2**31 entries) after
+            # its drift: half a step done, its forces not computed; going on from it
+            # would be wrong without a word
+            s = self._engine.steps_total
+            self._failure = SimulationError(
+                f"step {s + 1}: {exc} (the step stopped after its drift, half done)",
+                s + 1, (), "out of memory")
+            raise
         except BaseException:
             # interrupted between batches: the state and steps_done agree; a failure
             # of the last batch would otherwise stay pending for the next call
@@ -1134,9 +1183,6 @@ class ParticleSystem:
             if err[0] == _kernels.ERR_NONE:
                 raise
         if err[0] != _kernels.ERR_NONE:
-            if err[0] in (_kernels.ERR_NOMEM, _kernels.ERR_LISTSIZE):
-                # the step stopped before its forces: recompute them before going on
-                self._forces_valid = False
             raise self._failed(err)
         return self
 
@@ -1151,6 +1197,12 @@ class ParticleSystem:
             raise ValueError(f"{what}: the last step failed ({self._failure}); that state "
                              "cannot be restored, copied or checkpointed: use a state from "
                              "before the failure, or step on once the cause is fixed")
+        if self._engine.forced_outer_axis >= 0:
+            # from_state rebuilds with the default cut, in which the saved order is not
+            # a cell order: what it wrote could not be loaded
+            raise ValueError(f"{what}: engine.force_outer_axis({self._engine.forced_outer_axis}) "
+                             "is set, an experiment's setting that a restored state cannot "
+                             "carry; call engine.force_outer_axis(-1) and step once first")
 
     def _error(self, err) -> SimulationError:
         code, a, b, val = err
@@ -1187,7 +1239,9 @@ class ParticleSystem:
         """An independent system with the same state, forces, time and step count.
 
         The copy continues bit for bit like the original would (forces, list and
-        internal order are carried over), like LAMMPS ``run N pre no``.
+        internal order are carried over), like LAMMPS ``run N pre no``.  Its forces
+        are those the next step starts from: a :meth:`compute_forces` result on show
+        in the original (a query) is not copied.
         """
         self._check_restorable("copy")
         return ParticleSystem.from_state(self.get_state())
@@ -1332,6 +1386,16 @@ class ParticleSystem:
             raise ValueError("state: x0 is not in cell order; the state is corrupt")
         for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
             _array(f"state {name}", state[name], (3,), n)
+        # every step ends within half a skin of its list's build (a step that moves a
+        # sphere further rebuilds): beyond it the saved list misses contacts
+        d = np.asarray(state["x"], dtype=float) - np.asarray(state["x0"], dtype=float)
+        skin = field("skin", 1)
+        far = np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+                             > 0.25 * skin * skin)
+        if far.size:
+            raise ValueError(f"state x: particle {int(ids[far[0]])} is more than half the skin "
+                             f"({0.5 * skin:g}) from its x0, which no step leaves: x and x0 "
+                             "do not belong together; the state is corrupt")
         new._engine.load_state_arrays(state)
         # the Python-side copies are kept in caller order
         new._radii = np.empty(n)
