@@ -1149,3 +1149,15 @@ def test_random_dense_names_bad_arguments(kw, words):
     with pytest.raises(ValueError, match=words):
         dempar.random_dense(50, **kw)
     dempar.random_dense(50, fill=np.float32(0.3))
+
+
+def test_an_overlap_through_a_periodic_face_says_so():
+    """A lattice wider than its periodic box was refused as 'particles 0 and 4 overlap'
+    with no word that they touch through the face."""
+    with pytest.raises(dempar.OverlapError, match="touch across the periodic x face"):
+        ParticleSystem([[0.3, 1, 1], [4.5, 1, 1]], 0.5, 1.0, box=Box(Periodic(0, 4.5)),
+                       contact=C, dt=1e-3)
+    with pytest.raises(dempar.OverlapError) as e:
+        ParticleSystem([[1.0, 1, 1], [1.3, 1, 1]], 0.5, 1.0, box=Box(Periodic(0, 4.5)),
+                       contact=C, dt=1e-3)
+    assert "across" not in str(e.value)

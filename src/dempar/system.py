@@ -623,7 +623,15 @@ class ParticleSystem:
             contact.tangential_damping, g, dt, self._skin)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
-            raise OverlapError.of("positions", a, b, val, "move them apart (or make them smaller)")
+            # apart in the coordinates given, they may touch through a periodic face
+            # (a lattice or region wider than the box): say so
+            faces = [name for k, name in enumerate("xyz") if periodic[k]
+                     and abs(x[a, k] - x[b, k]) > 0.5 * (hi[k] - lo[k])]
+            across = (f" (they touch across the periodic {' and '.join(faces)} "
+                      f"face{'s' * (len(faces) > 1)}: the spheres given span more than the box)"
+                      if faces else "")
+            raise OverlapError.of("positions", a, b, val,
+                                  "move them apart (or make them smaller)" + across)
         self._forces_valid = False
         # the forces (and torques) the next step starts from, while compute_forces's
         # fresh ones are on show; None when the stored ones are those
