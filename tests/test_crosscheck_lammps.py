@@ -115,3 +115,40 @@ def test_lammps_unwraps_as_dempar_does(lammps_ok, tmp_path):
     assert np.array_equal(res["images"], s.images) and s.images[1, 0] == -1
     np.testing.assert_allclose(res["positions"] + res["images"] * np.array([10.0, 0.0, 0.0]),
                                s.unwrapped_positions, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_the_pressure_tensor_is_lammps_compute_pressure(lammps_ok, tmp_path, friction):
+    """pressure_tensor() against LAMMPS's compute pressure on the same state: the
+    virial alone (the contact part) and the kinetic part (its tensor components are
+    sums of m v v, not scaled by degrees of freedom as its scalar is)."""
+    import re
+    import subprocess
+
+    import dempar
+
+    s = dempar.random_dense(300, seed=3, friction=friction)
+    s.gravity = (0.0, 0.0, 0.0)
+    s.step(200, threads=1)
+    deck = lammps.write_inputs(s.to_scene(), tmp_path, 0, 1, threads=0)
+    text = deck.read_text().split("run 1")[0] + (
+        "compute pv all pressure NULL virial\n"
+        "compute pk all pressure thermo_temp ke\n"
+        "run 0\n"
+        'print "PV $(c_pv[1]:%.17g) $(c_pv[2]:%.17g) $(c_pv[3]:%.17g) $(c_pv[4]:%.17g) '
+        '$(c_pv[5]:%.17g) $(c_pv[6]:%.17g)"\n'
+        'print "PK $(c_pk[1]:%.17g) $(c_pk[2]:%.17g) $(c_pk[3]:%.17g)"\n')
+    deck.write_text(text)
+    proc = subprocess.run(lammps._launcher() + ["-in", deck.name, "-log", "log.lammps"],
+                          cwd=tmp_path, env=lammps._env(lammps._mpi_libdir(), 1),
+                          capture_output=True, text=True)
+    log = (tmp_path / "log.lammps").read_text()
+    assert proc.returncode == 0, log[-2000:]
+    pv = [float(v) for v in re.search(r"^PV (.*)$", log, re.M).group(1).split()]
+    pk = [float(v) for v in re.search(r"^PK (.*)$", log, re.M).group(1).split()]
+    p = s.pressure_tensor()
+    c = p["contact"]
+    # LAMMPS's six: xx yy zz xy xz yz, from the upper triangle of d f^T
+    np.testing.assert_allclose(pv, [c[0, 0], c[1, 1], c[2, 2], c[0, 1], c[0, 2], c[1, 2]],
+                               rtol=1e-12, atol=1e-12 * np.abs(c).max())
+    np.testing.assert_allclose(pk, np.diag(p["kinetic"]), rtol=1e-12)

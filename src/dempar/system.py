@@ -964,7 +964,10 @@ class ParticleSystem:
         volume (periodic lengths and the gaps between two walls); give ``volume``
         where an axis is open or has one wall.  Returns a dict: ``kinetic``,
         ``contact`` and ``total`` (3, 3), ``volume``, and ``pressure`` (a third of
-        the total's trace).
+        the total's trace).  In a periodic box the contact part is LAMMPS's
+        ``compute pressure NULL virial`` (its xy, xz, yz the upper triangle here)
+        and the kinetic part's diagonal its ``ke`` tensor, to 1e-12 with and
+        without friction (tests/test_crosscheck_lammps.py).
         """
         if volume is None:
             volume = 1.0
@@ -973,7 +976,7 @@ class ParticleSystem:
                     raise ValueError(f"pressure_tensor: the {a} axis is not closed (open, or "
                                      "one wall): give the volume the bed fills, volume=")
                 volume *= ax.hi - ax.lo
-        elif _real("volume", volume) <= 0:
+        elif _real("pressure_tensor: volume", volume) <= 0:
             raise ValueError(f"pressure_tensor: volume must be a finite number > 0, got {volume!r}")
         v = self._engine.velocities()
         kinetic = np.einsum("i,ia,ib->ab", self._masses, v, v) / volume
