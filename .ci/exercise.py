@@ -125,7 +125,15 @@ def faults(threads: list[int]) -> None:
                 raise AssertionError(f"{method}: growth {k} of {growths} failed, nothing raised")
             finally:
                 kernels.fail_allocations(-1)
-            s.step(5, method, t)
+            # a step that stopped half done is not stepped on (a failure before the
+            # first step, in its start-up forces, left the state whole: it steps on)
+            # until new positions start a new state, built on a new engine
+            try:
+                s.step(5, method, t)
+            except dempar.SimulationError as exc:
+                assert exc.reason == "out of memory", exc
+                s.positions = s.positions
+                s.step(5, method, t)
     print("exercised the error paths", flush=True)
 
 
