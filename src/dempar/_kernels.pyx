@@ -2557,11 +2557,12 @@ def _int_arg(name, value):
 
 
 cdef inline double wall_gap(const State* s, Py_ssize_t i, int a) noexcept nogil:
-    """Distance of particle i's centre to the nearer wall of walled axis a (the serial
-    queries'; a sphere touches it when gap^2 <= r^2)."""
+    """Particle i's centre from the nearer wall of walled axis a, along the wall's
+    normal into the box: + from lo, - from hi (the serial queries'; a sphere touches
+    it when gap^2 <= r^2, overlapping by r - |gap|)."""
     cdef double del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
     cdef double del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
-    return del1 if del1 < del2 else del2
+    return del1 if del1 < del2 else -del2
 
 
 cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
@@ -2724,13 +2725,14 @@ cdef class Engine:
         if s.friction:
             s.om = <double*>malloc(3 * m * sizeof(double))
             s.tq = <double*>malloc(3 * m * sizeof(double))
-        if s.periodic[0] or s.periodic[1] or s.periodic[2]:
+        cdef bint wraps = s.periodic[0] or s.periodic[1] or s.periodic[2]
+        if wraps:
             s.img = <int*>calloc(3 * m, sizeof(int))
         if (s.x == NULL or s.v == NULL or s.f == NULL or s.x0 == NULL or s.tmp == NULL
                 or s.rad == NULL or s.mass == NULL or s.ids == NULL or s.tmpi == NULL
                 or s.cell_of == NULL or s.perm == NULL or s.seg == NULL or s.touch == NULL or s.ftouch == NULL or s.foff == NULL
                 or s.roff == NULL or s.flag == NULL or (s.friction and (s.om == NULL or s.tq == NULL))
-                or ((s.periodic[0] or s.periodic[1] or s.periodic[2]) and s.img == NULL)):
+                or (wraps and s.img == NULL)):
             raise MemoryError(f"cannot allocate the state of {n} particles")
         if n:
             memcpy(s.x, &x[0, 0], 3 * n * sizeof(double))
@@ -3141,7 +3143,8 @@ cdef class Engine:
         """The contacts of the current state, with the tests of contacts(): the touching
         pairs as (caller ids (M, 2), branch vectors x_a - x_b across the periodic image
         (M, 3), overlaps (M,)) in the order of the half list, then the wall contacts as
-        (caller ids (K,), axes (K,), overlaps (K,))."""
+        (caller ids (K,), axes (K,), signed gaps (K,): the centre from the nearer wall,
+        + from lo, - from hi; the overlap is radius - |gap|)."""
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e, k = 0, m, q = 0, mw
@@ -3154,13 +3157,13 @@ cdef class Engine:
         over = np.empty(m)
         wids = np.empty(mw, dtype=np.int64)
         waxes = np.empty(mw, dtype=np.int64)
-        wover = np.empty(mw)
+        wgap = np.empty(mw)
         cdef int64_t[:, ::1] rv = rows
         cdef double[:, ::1] bv = branch
         cdef double[::1] ov = over
         cdef int64_t[::1] wv = wids
         cdef int64_t[::1] av = waxes
-        cdef double[::1] wov = wover
+        cdef double[::1] gv = wgap
         for i in range(s.n):
             for a in range(3):
                 if s.has_lo[a] or s.has_hi[a]:
@@ -3168,7 +3171,7 @@ cdef class Engine:
                     if d * d <= s.rad[i] * s.rad[i] and q < mw:
                         wv[q] = s.ids[i]
                         av[q] = a
-                        wov[q] = s.rad[i] - fabs(d)
+                        gv[q] = d
                         q += 1
             for e in range(s.seg[8*i], s.seg[8*i + 8]):
                 rsq = entry_branch(s, i, e, &j, br)
@@ -3182,7 +3185,7 @@ cdef class Engine:
                     bv[k, 2] = br[2]
                     ov[k] = rs - sqrt(rsq)
                     k += 1
-        return rows[:k], branch[:k], over[:k], wids[:q], waxes[:q], wover[:q]
+        return rows[:k], branch[:k], over[:k], wids[:q], waxes[:q], wgap[:q]
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""

@@ -980,10 +980,8 @@ class ParticleSystem:
             raise ValueError(f"pressure_tensor: volume must be a finite number > 0, got {volume!r}")
         v = self._engine.velocities()
         kinetic = np.einsum("i,ia,ib->ab", self._masses, v, v) / volume
-        cl = self.contact_list()
-        r = self._radii[cl["pairs"]]
-        branch = -cl["normal"] * (r.sum(axis=1) - cl["overlap"])[:, None]
-        contact = np.einsum("ia,ib->ab", branch, cl["force"]) / volume
+        c = self._contacts()
+        contact = np.einsum("ia,ib->ab", c["d"], c["force"]) / volume
         total = kinetic + contact
         return {"kinetic": kinetic, "contact": contact, "total": total,
                 "volume": float(volume), "pressure": float(np.trace(total)) / 3.0}
@@ -1051,46 +1049,44 @@ class ParticleSystem:
         sphere, sorted by particle and axis.  With gravity these add up to
         :meth:`compute_forces`, to rounding.
         """
-        rows, branch, overlap, wp, wa, wd = self._engine.contact_list()
+        c = self._contacts()
+        normal = -c["d"] / c["dist"][:, None]
+        return {"pairs": c["pairs"], "normal": normal, "overlap": c["overlap"],
+                "spring_force": self._contact.kn * c["overlap"],
+                "normal_force": -np.einsum("ij,ij->i", c["force"] - c["tangential"], normal),
+                "tangential_force": c["tangential"], "force": c["force"],
+                "wall_particles": c["wp"], "wall_axes": c["wa"],
+                "wall_overlap": self._radii[c["wp"]] - np.abs(c["gap"]),
+                "wall_force": c["wall_force"]}
+
+    def _contacts(self) -> dict:
+        """contact_list()'s contacts, sorted, with their branch vectors ``d`` = x_first -
+        x_second (M, 3) and lengths ``dist``, and the contact law's forces at the
+        current velocities: ``force`` and ``tangential`` on the first of each pair,
+        ``wall_force`` on each walled sphere (``wp``, ``wa``, signed ``gap``)."""
+        rows, d, overlap, wp, wa, gap = self._engine.contact_list()
         worder = np.lexsort((wa, wp))
-        # branch = x_a - x_b: the normal from the lower id to the other one
-        flip = rows[:, 0] > rows[:, 1]
-        branch[~flip] *= -1.0
+        wp, wa, gap = wp[worder], wa[worder], gap[worder]
+        # d = x_a - x_b for the kernels' (a, b): the pair's lower id goes first
+        d[rows[:, 0] > rows[:, 1]] *= -1.0
         rows = np.sort(rows, axis=1)
         order = np.lexsort((rows[:, 1], rows[:, 0]))
-        rows, branch, overlap, wp, wa, wd = (rows[order], branch[order], overlap[order],
-                                             wp[worder], wa[worder], wd[worder])
-        dist = np.linalg.norm(branch, axis=1)
-        normal = branch / dist[:, None]
-        force, tangential, wall_force = self._contact_forces(rows, -branch, wp, wa)
-        return {"pairs": rows, "normal": normal, "overlap": overlap,
-                "spring_force": self._contact.kn * overlap,
-                "normal_force": -np.einsum("ij,ij->i", force - tangential, normal),
-                "tangential_force": tangential, "force": force,
-                "wall_particles": wp, "wall_axes": wa, "wall_overlap": wd, "wall_force": wall_force}
-
-    def _contact_forces(self, pairs: np.ndarray, d: np.ndarray, wp: np.ndarray,
-                        wa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """contact_list's forces: on the first of each pair (branch ``d`` from the second)
-        and its tangential part, and on each walled sphere, at the current velocities."""
-        x, v, w = self._engine.positions(), self._engine.velocities(), self._engine.angular_velocities()
+        rows, d, overlap = rows[order], d[order], overlap[order]
+        dist = np.linalg.norm(d, axis=1)
+        v, w = self._engine.velocities(), self._engine.angular_velocities()
         r, m = self._radii, self._masses
-        i, j = pairs[:, 0], pairs[:, 1]
-        wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / np.linalg.norm(
-            d, axis=1)[:, None]
+        i, j = rows[:, 0], rows[:, 1]
+        wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
         force, tangential = _contact_law(self._contact, d, r[i] + r[j], v[i] - v[j],
                                          m[i] * m[j] / (m[i] + m[j]), wr)
-        # the nearer wall of the axis, as the kernels pick it: the branch from the wall
-        lo = np.array([ax.lo if isinstance(ax, Walls) and ax.lo is not None else -np.inf
-                       for ax in self._box.axes])
-        hi = np.array([ax.hi if isinstance(ax, Walls) and ax.hi is not None else np.inf
-                       for ax in self._box.axes])
-        below, above = x[wp, wa] - lo[wa], hi[wa] - x[wp, wa]
+        # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
         e = np.zeros((wp.size, 3))
-        e[np.arange(wp.size), wa] = np.where(below < above, below, -above)
-        ww = None if w is None else r[wp, None] * w[wp] / np.abs(e.sum(axis=1))[:, None]
+        e[np.arange(wp.size), wa] = gap
+        ww = None if w is None else r[wp, None] * w[wp] / np.abs(gap)[:, None]
         wall_force, _ = _contact_law(self._contact, e, r[wp], v[wp], m[wp], ww)
-        return force, tangential, wall_force
+        return {"pairs": rows, "d": d, "dist": dist, "overlap": overlap, "force": force,
+                "tangential": tangential, "wp": wp, "wa": wa, "gap": gap,
+                "wall_force": wall_force}
 
     @_serialised
     def wall_contacts(self) -> int:
@@ -1383,13 +1379,14 @@ class ParticleSystem:
         for name in ("radius", "mass"):
             # one value per row, as get_state wrote it (the constructor would spread one number)
             _array(f"state {name}", state[name], (), n)
+        skin = field("skin", 1)
         # build from the saved list positions in the saved order: the stable counting
         # sort then keeps that order and reproduces the saved neighbour list
         try:
             new = cls(state["x0"], state["radius"], state["mass"],
                       angular_velocities=state.get("omega") if contact.has_friction else None,
                       box=Box(*axes), contact=contact, gravity=state["gravity"],
-                      dt=dt, skin=field("skin", 1))
+                      dt=dt, skin=skin)
         except OverlapError as exc:
             a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.particles)
             raise OverlapError.of("state x0", a, b, exc.depth, _FAILED_STATE) from None
@@ -1400,7 +1397,6 @@ class ParticleSystem:
         # every step ends within half a skin of its list's build (a step that moves a
         # sphere further rebuilds): beyond it the saved list misses contacts
         d = np.asarray(state["x"], dtype=float) - np.asarray(state["x0"], dtype=float)
-        skin = field("skin", 1)
         far = np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
                              > 0.25 * skin * skin)
         if far.size:

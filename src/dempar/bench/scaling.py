@@ -669,7 +669,7 @@ def run_scaling(cfg: ScalingConfig) -> dict:
     unresolved = contention["unresolved_samples"]
     if unresolved:
         notes.append(f"{unresolved} of {len(rows) * cfg.repeats} samples took under "
-                     f"{resolvable_seconds():.2f} s, too short for /proc/stat (one tick per CPU) "
+                     f"{contention['resolvable_seconds']:.2f} s, too short for /proc/stat (one tick per CPU) "
                      "to tell whether other processes ran meanwhile: they were not checked "
                      "(more --steps make them checkable).")
     kept = [(r["method"], r["threads"], r["contended_samples"]) for r in rows if r["contended_samples"]]
