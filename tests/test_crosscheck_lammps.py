@@ -152,3 +152,37 @@ def test_the_pressure_tensor_is_lammps_compute_pressure(lammps_ok, tmp_path, fri
     np.testing.assert_allclose(pv, [c[0, 0], c[1, 1], c[2, 2], c[0, 1], c[0, 2], c[1, 2]],
                                rtol=1e-12, atol=1e-12 * np.abs(c).max())
     np.testing.assert_allclose(pk, np.diag(p["kinetic"]), rtol=1e-12)
+
+
+def _drop_on_fixed(friction):
+    """25 spheres of mixed masses dropped onto 25 heavier fixed ones, each nearly on
+    top of one (oblique bounces, few many-body collisions: round-off stays small)."""
+    import dempar
+
+    rng = np.random.default_rng(5)
+    g = np.arange(5) * 1.2 + 0.6
+    bx, by = np.meshgrid(g, g)
+    base = np.column_stack([bx.ravel(), by.ravel(), 0.5 + 0.1 * rng.random(25)])
+    drop = base + np.column_stack([0.3 * rng.random(25) - 0.15, 0.3 * rng.random(25) - 0.15,
+                                   1.5 + rng.random(25)])
+    held = np.arange(50) < 25
+    box = dempar.Box(dempar.Periodic(0, 6), dempar.Periodic(0, 6), dempar.Walls(0.0, None))
+    return dempar.ParticleSystem(np.vstack([base, drop]), 0.5,
+                                 np.where(held, 3.0, 1.0 + 0.5 * rng.random(50)), box=box,
+                                 contact=dempar.ContactModel(2e4, 30.0, friction=friction),
+                                 gravity=(0, 0, -1), dt=1e-3, fixed=held)
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
+    """Against a fixed sphere m_eff is the other's mass (pair gran with fix freeze).
+    Observed when written: 1e-11 in positions after 4,000 steps; with the pair's m_eff
+    instead (a mutant of the kernel) 0.4-0.6."""
+    s = _drop_on_fixed(friction)
+    res = lammps.run(s.to_scene(), 0, 4000, threads=1, workdir=tmp_path)
+    s.step(4000, threads=1)
+    d = res["positions"] - s.positions
+    d[:, :2] -= 6.0 * np.round(d[:, :2] / 6.0)
+    assert np.abs(d).max() < 1e-9
+    np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-8)
+    assert not res["velocities"][:25].any() and res["contacts"] == s.contacts() > 0

@@ -52,6 +52,11 @@ def make(**kw):
     (dict(positions=[[0.5 + 1j, 0.5, 0.5], [1.6, 0.5, 0.5]]), ["positions", "complex"]),
     (dict(masses=[True, True]), ["masses", "booleans"]),
     (dict(radii=np.array([0.5, 0.5], dtype=complex)), ["radii", "complex"]),
+    (dict(fixed=[1, 0]), ["fixed", "boolean mask", "int"]),
+    (dict(fixed=np.array([True])), ["fixed", "shape (2,)", "(1,)"]),
+    (dict(fixed=np.ma.masked_array([True, False], mask=[0, 1])), ["fixed", "masked"]),
+    (dict(fixed=np.array([False, True]), velocities=[[0, 0, 0], [0, 0, 0.1]]),
+     ["velocities: particle 1 is fixed", "at rest"]),
 ])
 def test_bad_construction(kw, words):
     with pytest.raises(ValueError) as e:
@@ -135,6 +140,8 @@ def test_frictional_set_forces_needs_torques_before_it_writes():
     (dict(periodic=(True, False, False), hi=[1.0, 0.0, 0.0]), ["periodic axis 0", "3 cells"]),
     (dict(periodic=(True, False, False), hi=[-10.0, 0.0, 0.0]), ["periodic axis 0"]),
     (dict(friction=0.5), ["angular velocities"]),
+    (dict(fixed=np.array([1, 0])), ["fixed", "boolean"]),
+    (dict(fixed=np.array([True, False]), v=np.array([[0.0, 0, 1], [0, 0, 0]])), ["at rest"]),
 ])
 def test_raw_engine_checks_the_kernels_invariants(change, words):
     """Engine is the expert interface: built by hand, it must refuse what would crash
@@ -145,7 +152,7 @@ def test_raw_engine_checks_the_kernels_invariants(change, words):
                 radius=np.full(2, 0.5), mass=np.ones(2), omega=None,
                 periodic=(False,) * 3, has_lo=(False,) * 3, has_hi=(False,) * 3,
                 lo=[0.0] * 3, hi=[0.0] * 3, kn=2000.0, gamma_n=50.0, friction=0.0,
-                gamma_t=25.0, gravity=(0.0,) * 3, dt=1e-3, skin=0.3)
+                gamma_t=25.0, gravity=(0.0,) * 3, dt=1e-3, skin=0.3, fixed=None)
     kernels.Engine(*args.values())
     args.update(change)
     with pytest.raises(ValueError) as e:

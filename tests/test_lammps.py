@@ -207,3 +207,19 @@ def test_walls_and_no_normal_damping_are_refused_for_lammps(tmp_path):
         scene["axes"] = scene["axes"][:2] + [{"kind": "walls", "lo": floor, "hi": None}]
         lammps.write_inputs(scene, tmp_path / f"{gamma_n}-{friction}-{floor}", 0, 1)
 
+
+
+def test_fixed_spheres_become_a_frozen_group(tmp_path):
+    import dempar
+
+    held = np.array([True, False])
+    s = dempar.ParticleSystem([[1.0, 1.0, 0.5], [1.0, 1.0, 1.7]], 0.5, 1.0, fixed=held,
+                              box=dempar.Box(z=dempar.Walls(0.0)), gravity=(0, 0, -1),
+                              contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    deck = lammps.write_inputs(s.to_scene(), tmp_path, 0, 10).read_text()
+    assert "fix integrate mobile nve/sphere" in deck and "fix freeze fixed freeze" in deck
+    assert (tmp_path / lammps.FIXED_NAME).read_text().split()[-4:] == ["1", "1", "2", "0"]
+    plain = lammps.write_inputs(dempar.settle(4, 2).to_scene(), tmp_path / "p", 0, 10).read_text()
+    assert "fix integrate all nve/sphere" in plain and "freeze" not in plain
+    with pytest.raises(ValueError, match=r"scene fixed: expected a \(2,\) boolean mask"):
+        lammps.write_inputs({**s.to_scene(), "fixed": [1, 0]}, tmp_path / "bad", 0, 10)

@@ -479,3 +479,29 @@ def test_numbers_beyond_double_precision_are_named(old, new, key):
     """An integer too large for a double raised a bare OverflowError (a traceback from
     the command line); a density of 1e308 'm_eff must be a finite number'."""
     assert key in str(where(BASE.replace(old, new)))
+
+
+def test_fixed_groups():
+    """``fixed = true`` holds a group in place (the chute example's base); a fixed
+    group given a velocity is refused at that key."""
+    text = BASE.replace("[particles]", "[[particles]]").replace(
+        "mass = 1.0\n", "mass = 1.0\nfixed = true\n", 1).replace("[contact]", """\
+[[particles]]
+kind = "list"
+positions = [[1.0, 1.0, 4.0]]
+radius = 0.5
+mass = 1.0
+velocity = [0.0, 0.0, -1.0]
+
+[contact]""")
+    sc = parse(text)
+    assert sc.fixed.tolist() == [True] * 48 + [False]
+    s = sc.build()
+    s.step(20, threads=1)
+    assert s.fixed.sum() == 48 and not s.velocities[:48].any() and s.velocities[48, 2] < -1.0
+    assert parse(BASE).fixed is None and not parse(BASE).build().fixed.any()
+    with pytest.raises(SceneError, match=r"scene.toml:\d+: particles\[0\]\.velocity: a fixed "
+                                         "group stays at rest"):
+        parse(text.replace("fixed = true\n", "fixed = true\nvelocity = [1.0, 0.0, 0.0]\n"))
+    with pytest.raises(SceneError, match=r"particles\[0\]\.fixed: expected true or false, got 1"):
+        parse(text.replace("fixed = true", "fixed = 1"))

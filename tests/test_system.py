@@ -1,5 +1,6 @@
 """Forces of every method against the numpy reference; physics invariants; determinism."""
 
+import pickle
 import re
 
 import numpy as np
@@ -592,3 +593,131 @@ def test_the_pressure_tensor_of_a_squeezed_pair_and_a_gas():
     with pytest.raises(ValueError, match="the z axis is not closed"):
         dempar.settle(4, 2).pressure_tensor()
     assert dempar.settle(4, 2).pressure_tensor(volume=100.0)["volume"] == 100.0
+
+
+# ---------------------------------------------------------------- fixed spheres
+
+def _on_a_base(friction=0.0, seed=4):
+    """72 spheres of mixed masses and radii thrown onto a jittered base of 36 heavier
+    fixed spheres (periodic x, y, a floor), with a tilted gravity."""
+    rng = np.random.default_rng(seed)
+    g = np.arange(6) + 0.5
+    bx, by = np.meshgrid(g, g)
+    base = np.column_stack([bx.ravel(), by.ravel(), 0.5 + 0.1 * rng.random(36)])
+    tx, ty, tz = np.meshgrid(g, g, [1.5, 2.2])
+    top = np.column_stack([tx.ravel(), ty.ravel(), tz.ravel()]) + 0.1 * rng.random((72, 3))
+    x = np.vstack([base, top])
+    held = np.arange(len(x)) < 36
+    r = np.where(held, 0.5, 0.3 + 0.03 * rng.random(len(x)))
+    m = np.where(held, 3.0, 1.0 + 0.5 * rng.random(len(x)))
+    v = np.where(held[:, None], 0.0, [0.0, 0.0, -1.0])
+    box = dempar.Box(dempar.Periodic(0, 6), dempar.Periodic(0, 6), dempar.Walls(0.0, None))
+    law = dempar.ContactModel(kn=2e4, gamma_n=300.0, friction=friction)
+    return dempar.ParticleSystem(x, r, m, v, box=box, contact=law, gravity=(0.2, 0, -1),
+                                 dt=5e-4, fixed=held)
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_fixed_spheres_stay_put_and_carry_the_bed(method, friction):
+    """Bitwise in place at rest whatever lands on them; their forces are those of the
+    reference law (contacts, walls, gravity), as the moving spheres' are."""
+    from dempar import reference
+
+    s = _on_a_base(friction)
+    x0 = s.positions
+    s.step(3000, method=method, threads=2)
+    held = s.fixed
+    assert held.sum() == 36 and s.contacts() > 30
+    assert np.array_equal(s.positions[held], x0[held])
+    assert not s.velocities[held].any()
+    if friction:
+        assert not s.angular_velocities[held].any()
+        assert np.abs(s.angular_velocities[~held]).max() > 0
+    f, tq = reference.forces(s)
+    got = s.compute_forces(method, threads=2)
+    np.testing.assert_allclose(got, f, rtol=1e-9, atol=1e-9 * np.abs(f).max())
+    if friction:
+        np.testing.assert_allclose(s.torques, tq, rtol=1e-9, atol=1e-9 * np.abs(tq).max())
+    # contact_list's forces use the same m_eff
+    cl = s.contact_list()
+    total = s.masses[:, None] * s.gravity
+    np.add.at(total, cl["pairs"][:, 0], cl["force"])
+    np.add.at(total, cl["pairs"][:, 1], -cl["force"])
+    np.add.at(total, cl["wall_particles"], cl["wall_force"])
+    np.testing.assert_allclose(total, got, rtol=1e-9, atol=1e-9 * np.abs(f).max())
+
+
+def test_a_fixed_sphere_is_a_body_of_infinite_mass():
+    """Head on, without gravity: the rebound is the restitution of m_eff = m (a wall's),
+    not of m / 2 as against a free sphere of the same mass."""
+    law = dempar.ContactModel(kn=2000.0, gamma_n=20.0)
+    box = dempar.Box(dempar.Periodic(0, 8), dempar.Periodic(0, 8), dempar.Periodic(0, 8))
+    for held, m_eff in (([True, False], 1.0), (None, 0.5)):
+        s = dempar.ParticleSystem([[2.0, 4, 4], [3.2, 4, 4]], 0.5, 1.0,
+                                  velocities=[[0, 0, 0], [-1.0, 0, 0]], box=box, contact=law,
+                                  dt=1e-5, fixed=None if held is None else np.array(held))
+        s.step(30000, threads=1)
+        v = s.velocities[:, 0]
+        if held is None:
+            # momentum shared: the relative velocity rebounds
+            assert v[1] - v[0] == pytest.approx(law.restitution(m_eff), rel=1e-3)
+        else:
+            assert v[0] == 0.0 and v[1] == pytest.approx(law.restitution(m_eff), rel=1e-3)
+            assert law.restitution(1.0) != pytest.approx(law.restitution(0.5), rel=0.05)
+
+
+def test_fixed_spheres_survive_copies_setters_and_checkpoints(tmp_path):
+    from dempar.output import load_checkpoint, save_checkpoint
+
+    s = _on_a_base(0.5)
+    s.step(500, threads=1)
+    a, b = s.copy(), pickle.loads(pickle.dumps(s))
+    ck = load_checkpoint(save_checkpoint(tmp_path / "c.npz", s)).system()
+    for t in (s, a, b, ck):
+        t.step(700, threads=1)
+    for t in (a, b, ck):
+        assert np.array_equal(t.fixed, s.fixed)
+        assert np.array_equal(t.positions, s.positions)
+        assert np.array_equal(t.velocities, s.velocities)
+    # new positions keep the mask (a fixed sphere may be moved so)
+    x = s.positions
+    x[0, 2] += 0.05
+    s.positions = x
+    assert s.fixed[:36].all() and not s.fixed[36:].any() and s.positions[0, 2] == x[0, 2]
+    assert s.to_scene()["fixed"].sum() == 36
+    from dempar.output import frame_arrays
+
+    assert frame_arrays(s)[1]["fixed"].sum() == 36
+    assert "fixed" not in frame_arrays(dempar.settle(4, 2))[1]
+    assert not dempar.settle(4, 2).fixed.any()
+
+
+def test_fixed_spheres_refuse_to_move():
+    s = _on_a_base(0.5)
+    s.step(10, threads=1)
+    before = s.get_state()
+    v = s.velocities
+    v[3] = [0.0, 1e-3, 0.0]
+    with pytest.raises(ValueError, match=r"velocities: particle 3 is fixed"):
+        s.velocities = v
+    w = s.angular_velocities
+    w[7] = [1.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"angular velocities: particle 7 is fixed"):
+        s.angular_velocities = w
+    after = s.get_state()
+    assert all(np.array_equal(before[k], after[k]) for k in ("v", "omega", "x", "f"))
+    # the engine refuses it too
+    with pytest.raises(ValueError, match="particle 3 is fixed"):
+        s.engine.set_velocities(v)
+    # a state whose fixed sphere moves is corrupt
+    st = s.get_state()
+    k = int(np.flatnonzero(st["fixed"])[0])
+    st["v"] = st["v"].copy()
+    st["v"][k, 0] = 0.5
+    with pytest.raises(ValueError, match=f"state v: row {k} is a fixed sphere's"):
+        dempar.ParticleSystem.from_state(st)
+    st = s.get_state()
+    st["fixed"] = st["fixed"].astype(int)
+    with pytest.raises(ValueError, match="fixed: expected a boolean mask"):
+        dempar.ParticleSystem.from_state(st)

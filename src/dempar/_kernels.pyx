@@ -52,7 +52,7 @@ angular arrays and its pair loop contains no tangential terms.
 
 cimport cython
 from cython.parallel cimport parallel, prange
-from libc.math cimport sqrt, fabs, floor, fmin, fmax, INFINITY
+from libc.math cimport sqrt, fabs, floor, fmin, fmax, isinf, INFINITY
 from libc.stdlib cimport malloc, calloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
@@ -170,6 +170,10 @@ cdef struct State:
     double *x0
     double *rad
     double *mass
+    # the mass the kicks divide by: mass itself, or with fixed spheres a copy holding
+    # inf for those (dt / inf = 0: they keep their velocity, zero, and position)
+    double *kmass
+    int has_fixed
     int64_t *ids
     # box crossings per periodic axis (x + img L is the unwrapped position); NULL
     # without a periodic axis, where nothing wraps
@@ -363,6 +367,8 @@ cdef struct Ctx:
     const double *om
     const double *rad
     const double *mass
+    const double *kmass
+    int has_fixed
     State *owner         # for error reports only
     double kn, gn, xmu, gt
     int uniform_mass
@@ -374,6 +380,7 @@ cdef struct Ctx:
 
 cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.x = st.x; c.v = st.v; c.om = st.om; c.rad = st.rad; c.mass = st.mass
+    c.kmass = st.kmass; c.has_fixed = st.has_fixed
     c.owner = <State*>st
     c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
     c.uniform_mass = st.uniform_mass; c.meff0 = st.meff0
@@ -635,6 +642,17 @@ cdef inline void slab_fill(sink_t* s, const Ctx* c, const int* row, const entry_
     b.n = n
 
 
+cdef inline double pair_meff(const Ctx* c, Py_ssize_t i, Py_ssize_t j) noexcept nogil:
+    """m_eff of a pair; against a fixed sphere the other's mass (LAMMPS pair gran with
+    fix freeze).  Two fixed spheres are at rest, so their m_eff multiplies zero."""
+    if c.has_fixed:
+        if isinf(c.kmass[i]) and not isinf(c.kmass[j]):
+            return c.mass[j]
+        if isinf(c.kmass[j]) and not isinf(c.kmass[i]):
+            return c.mass[i]
+    return c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
+
+
 cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
                              bint uniform) noexcept nogil:
     """Copy what the contact law reads of kept pairs k0..k1 into the slab's columns.
@@ -660,7 +678,7 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             ri = c.rad[i]
             rj = c.rad[j]
             b.rs[k] = ri + rj
-            b.meff[k] = c.meff0 if c.uniform_mass else c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
+            b.meff[k] = c.meff0 if c.uniform_mass else pair_meff(c, i, j)
         vi = c.v + 3 * i
         vj = c.v + 3 * j
         b.vx[k] = vi[0] - vj[0]
@@ -1107,7 +1125,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef double* f = st.f
     cdef double* tq = st.tq
     cdef const double* x0 = st.x0
-    cdef const double* m = st.mass
+    cdef const double* m = st.kmass
     cdef const double* r = st.rad
     team_range(st, tid, nth, &lo, &hi)
     if hi <= lo:
@@ -1265,7 +1283,7 @@ cdef inline int final_kick(model_t* tag, State* st, Py_ssize_t b0, Py_ssize_t b1
     cdef double* om = st.om
     cdef const double* f = st.f
     cdef const double* tq = st.tq
-    cdef const double* mass = st.mass
+    cdef const double* mass = st.kmass
     cdef const double* rad = st.rad
     for k in range(3 * b0, 3 * b1):
         dtfm = dtfm0 if uniform else dtf / mass[k // 3]
@@ -1902,6 +1920,8 @@ cdef void sort_worker(State* st, int tid, int nth) noexcept nogil:
         permute_range(st.om, st, lo, hi, 3)
     permute_range(st.rad, st, lo, hi, 1)
     permute_range(st.mass, st, lo, hi, 1)
+    if st.has_fixed:
+        permute_range(st.kmass, st, lo, hi, 1)
     if st.img != NULL:
         permute_ints3(st.img, st, lo, hi)
     for k in range(lo, hi):
@@ -2645,11 +2665,13 @@ cdef class Engine:
                   <size_t>s.hrow, <size_t>s.frow, <size_t>s.rrow, <size_t>s.ment,
                   <size_t>s.lchunk):
             free(<void*><size_t>p)
+        if s.has_fixed:
+            free(s.kmass)      # else it is s.mass
 
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
                  double[::1] mass, omega, periodic, has_lo, has_hi, lo, hi,
                  double kn, double gamma_n, double friction, double gamma_t,
-                 gravity, double dt, double skin):
+                 gravity, double dt, double skin, fixed=None):
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
         cdef double edge
@@ -2679,6 +2701,14 @@ cdef class Engine:
                 raise ValueError(f"Engine: periodic axis {a} is {hi[a] - lo[a]!r} long, under 3 cells of {edge!r}")
             if has_lo[a] and has_hi[a] and not hi[a] > lo[a]:
                 raise ValueError(f"Engine: axis {a}: walls need hi > lo")
+        if fixed is not None:
+            fixed = np.asarray(fixed)
+            if fixed.dtype != np.bool_ or fixed.shape != (n,):
+                raise ValueError(f"Engine: fixed must be a boolean array of shape ({n},)")
+            if not fixed.any():
+                fixed = None
+            elif (np.asarray(v)[fixed] != 0).any() or (omega is not None and (np.asarray(omega)[fixed] != 0).any()):
+                raise ValueError("Engine: fixed spheres must be at rest")
         if friction > 0.0 and (omega is None or np.shape(omega) != (n, 3)
                                or not _within(omega)):
             raise ValueError("Engine: a frictional system needs finite angular velocities, (n, 3)")
@@ -2747,11 +2777,23 @@ cdef class Engine:
                 if mass[i] != mass[0]:
                     s.uniform_mass = 0
                     break
+            if fixed is not None:
+                # the kicks read kmass per particle: no uniform shortcut
+                s.uniform_mass = 0
             s.uniform_inertia = s.uniform_mass
             for i in range(1, n):
                 if radius[i] != radius[0]:
                     s.uniform_inertia = 0
                     break
+        s.kmass = s.mass
+        if fixed is not None:
+            s.kmass = <double*>malloc(m * sizeof(double))
+            if s.kmass == NULL:
+                s.kmass = s.mass
+                raise MemoryError(f"cannot allocate the state of {n} particles")
+            s.has_fixed = 1
+            km = np.ascontiguousarray(np.where(fixed, np.inf, np.asarray(mass)))
+            memcpy(s.kmass, <void*>cnp.PyArray_DATA(km), n * sizeof(double))
         for i in range(n):
             s.ids[i] = i
         if s.friction:
@@ -2906,6 +2948,34 @@ cdef class Engine:
         self._enter()
         return self._get3(self.st.v)
 
+    def fixed(self):
+        """(n,) bool in caller order: the spheres the kicks leave at rest (None if none)."""
+        self._enter()
+        if not self.st.has_fixed:
+            return None
+        out = np.zeros(self.st.n, dtype=bool)
+        ids = np.empty(self.st.n, dtype=np.int64)
+        if self.st.n:
+            memcpy(<void*>cnp.PyArray_DATA(ids), self.st.ids, self.st.n * sizeof(int64_t))
+        out[ids] = self._fixed_rows()
+        return out
+
+    cdef object _fixed_rows(self):
+        """(n,) bool in internal order: the rows whose kick mass is inf."""
+        km = np.empty(self.st.n)
+        if self.st.n:
+            memcpy(<void*>cnp.PyArray_DATA(km), self.st.kmass, self.st.n * sizeof(double))
+        return np.isinf(km)
+
+    cdef int _refuse_moving_fixed(self, str name, val) except -1:
+        """Refuse a nonzero velocity (caller order) for a fixed sphere."""
+        if self.st.has_fixed:
+            bad = np.flatnonzero(self.fixed() & (np.asarray(val) != 0).any(axis=1))
+            if bad.size:
+                raise ValueError(f"{name}: particle {int(bad[0])} is fixed; its row must "
+                                 f"be zero, got {np.asarray(val)[bad[0]].tolist()}")
+        return 0
+
     def forces(self):
         self._enter()
         return self._get3(self.st.f)
@@ -2935,6 +3005,7 @@ cdef class Engine:
     def set_velocities(self, double[:, ::1] v):
         self._enter()
         self._check3("velocities", v)
+        self._refuse_moving_fixed("velocities", v)
         self._set3(self.st.v, v)
 
     def set_angular_velocities(self, double[:, ::1] w):
@@ -2942,6 +3013,7 @@ cdef class Engine:
         if self.st.om == NULL:
             raise ValueError("angular velocities: a frictionless system carries no rotation")
         self._check3("angular velocities", w)
+        self._refuse_moving_fixed("angular velocities", w)
         self._set3(self.st.om, w)
 
     def set_positions(self, double[:, ::1] x):
@@ -3005,6 +3077,8 @@ cdef class Engine:
         if n:
             memcpy(<void*>cnp.PyArray_DATA(ids), s.ids, n * sizeof(int64_t))
         d["ids"] = ids
+        if s.has_fixed:
+            d["fixed"] = self._fixed_rows()
         if s.img != NULL:
             img = np.empty((n, 3), dtype=np.int32)
             if n:
@@ -3033,6 +3107,11 @@ cdef class Engine:
                 raise ValueError(f"state {name}: expected shape ({n}, 3), got {arr.shape}")
             if not _within(arr):
                 raise ValueError(f"state {name}: not finite, or beyond +-1e300")
+            if s.has_fixed and name in ("v", "omega"):
+                bad = np.flatnonzero(self._fixed_rows() & (arr != 0).any(axis=1))
+                if bad.size:
+                    raise ValueError(f"state {name}: row {int(bad[0])} is a fixed sphere's "
+                                     "and must be zero")
             arrays.append((arr, p))
         if ids.shape[0] != n or (n and (np.sort(np.asarray(ids)) != np.arange(n)).any()):
             raise ValueError("state ids: not a permutation of the particle indices")

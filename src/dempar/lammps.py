@@ -23,6 +23,9 @@ All quantities are in reduced units (LAMMPS ``units lj``).
 ``omega``      (N, 3) float or None (zeros); initial angular velocities.  Optional.
 ``radii``      (N,) float.
 ``masses``     (N,) float.
+``fixed``      (N,) bool or None: spheres held in place, LAMMPS ``fix freeze``
+               (left out of the integration; a pair's ``m_eff`` against one is
+               the other sphere's mass).  Optional.
 ``axes``       three dicts, x, y, z, each
                ``{"kind": "periodic", "lo": float, "hi": float}`` or
                ``{"kind": "walls", "lo": float | None, "hi": float | None}``
@@ -87,6 +90,7 @@ SCREEN_NAME = "screen.txt"
 FINAL_NAME = "final.dump"
 TRAJ_NAME = "traj.dump"
 MASS_NAME = "masses.atomfile"
+FIXED_NAME = "fixed.atomfile"
 RESULT_TAG = "DEMPAR_RESULT"
 
 
@@ -306,8 +310,15 @@ def _check_scene(scene: dict) -> dict:
             if ax["kind"] != "periodic" and images[:, d].any():
                 raise ValueError(f"scene images: crossings on the {'xyz'[d]} axis, which is "
                                  "not periodic")
+    fixed = scene.get("fixed")
+    if fixed is not None:
+        fixed = np.asarray(fixed)
+        if fixed.dtype != np.bool_ or fixed.shape != (n,):
+            raise ValueError(f"scene fixed: expected a ({n},) boolean mask, got {fixed.shape} "
+                             f"{fixed.dtype}")
+        fixed = fixed if fixed.any() else None
     return dict(
-        images=images,
+        images=images, fixed=fixed,
         positions=pos, velocities=per_atom("velocities", (n, 3)),
         omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
         kn=_number("kn", scene["kn"], 0.0, open_lo=True),
@@ -407,7 +418,8 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
     if threads >= 1:
         L += [f"package omp {threads}", "suffix omp"]
     uniform = bool(np.all(masses == masses[0]))
-    if not uniform:
+    fixed = sc["fixed"]
+    if not uniform or fixed is not None:
         L += ["atom_modify map yes"]  # an atomfile variable needs the id map
     L += [f"read_data {DATA_NAME}"]
     # read_data derives mass from density, which rounds; set it exactly.
@@ -423,8 +435,18 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
           f"neighbor {_num(sc['skin'])} bin",
           "neigh_modify delay 0 every 1 check yes",
           f"pair_style gran/hooke {granular}",
-          "pair_coeff * *",
-          "fix integrate all nve/sphere"]
+          "pair_coeff * *"]
+    if fixed is None:
+        L += ["fix integrate all nve/sphere"]
+    else:
+        with open(outdir / FIXED_NAME, "w") as fh:
+            fh.write(f"# 1: held in place\n{len(masses)}\n")
+            np.savetxt(fh, np.column_stack([np.arange(1, len(masses) + 1), fixed]), fmt="%d")
+        # freeze makes pair gran take the other sphere's m_eff; the fixed ones are
+        # also left out of the integration, so that no force ever moves them
+        L += [f"variable held atomfile {FIXED_NAME}", "group fixed variable held",
+              "group mobile subtract all fixed", "fix integrate mobile nve/sphere",
+              "fix freeze fixed freeze"]
     for ax, name in zip(sc["axes"], "xyz"):
         if ax["kind"] != "walls" or (ax.get("lo") is None and ax.get("hi") is None):
             continue

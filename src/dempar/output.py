@@ -338,6 +338,8 @@ def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
     if any(isinstance(a, Periodic) for a in system.box.axes):
         # net crossings of the periodic faces: points + image x box length unwrap them
         data["image"] = system.images
+    if system.fixed.any():
+        data["fixed"] = system.fixed
     return system.positions, data
 
 

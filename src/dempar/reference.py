@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .system import ParticleSystem, Periodic, _contact_law
+from .system import ParticleSystem, Periodic, _contact_law, _pair_meff
 
 
 def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
     """(forces (N, 3), torques (N, 3) or None) of the current state, caller order.
 
-    Same law as the kernels (LAMMPS gran/hooke, fix wall/gran hooke, gravity).
+    Same law as the kernels (LAMMPS gran/hooke, fix wall/gran hooke, gravity, fixed
+    spheres as fix freeze's m_eff).
     """
     x, v, r, m = system.positions, system.velocities, system.radii, system.masses
     c = system.contact
@@ -35,7 +36,7 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         touch = (rsq < radsum**2) & (rsq > 0)
         i, j, d, rsq, radsum = i[touch], j[touch], d[touch], rsq[touch], radsum[touch]
         rr = np.sqrt(rsq)
-        meff = m[i] * m[j] / (m[i] + m[j])
+        meff = _pair_meff(m, system.fixed if system.fixed.any() else None, i, j)
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
         fp, fsv = _contact_law(c, d, radsum, v[i] - v[j], meff, wr)
         if w is not None:

@@ -19,6 +19,7 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     radius = 0.5                    # lattice, random (or radius_range); list (or radii)
     mass = 1.0                      # or density = ...; file/list may give masses per row
     velocity = [0.0, 0.0, 0.0]      # initial velocity of every particle of the group
+    fixed = false                   # true: the group is held in place (a rough base)
     # lattice: simple cubic, row ix + nx*(iy + ny*iz), then a uniform jitter
     counts = [10, 10, 10]
     spacing = 1.1                   # a number or [sx, sy, sz]
@@ -214,6 +215,8 @@ class Scene:
     text: str = ""
     groups: list[tuple[tuple, int]] = field(default_factory=list, repr=False)
     key_lines: dict = field(default_factory=dict, repr=False)
+    #: (N,) bool, the spheres of ``fixed = true`` groups; None if none
+    fixed: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n(self) -> int:
@@ -224,7 +227,7 @@ class Scene:
         try:
             return ParticleSystem(self.positions, self.radii, self.masses, self.velocities,
                                   box=self.box, contact=self.contact, gravity=self.gravity,
-                                  dt=self.dt, skin=self.skin)
+                                  dt=self.dt, skin=self.skin, fixed=self.fixed)
         except ValueError as exc:
             msg = str(exc)
             key: tuple = ("particles",)
@@ -876,8 +879,12 @@ def _particles(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
         vel = np.tile(np.array(t.vector("velocity", default=[0.0, 0.0, 0.0])), (len(pos), 1))
     elif t.has("velocity"):
         raise t.err("velocity", "velocities are given per particle already; remove this key")
+    held = t.boolean("fixed", False)
+    if held and (vel != 0).any():
+        raise t.err("velocity" if t.has("velocity") else "velocities",
+                    "a fixed group stays at rest: its velocities must be zero")
     t.finish()
-    return pos, rad, mass, vel
+    return pos, rad, mass, vel, np.full(len(pos), held)
 
 
 # --------------------------------------------------------------------------
@@ -992,6 +999,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     rad = np.concatenate([p[1] for p in parts])
     mass = np.concatenate([p[2] for p in parts])
     vel = np.concatenate([p[3] for p in parts])
+    held = np.concatenate([p[4] for p in parts])
 
     run = top.table("run") or _Table(ctx, ("run",), {})
     t_c = contact.contact_time(0.5 * float(mass.min()))
@@ -1062,7 +1070,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     return Scene(name=name, description=description, positions=pos, radii=rad, masses=mass,
                  velocities=vel, box=box, contact=contact, gravity=gravity, dt=float(dt),
                  skin=skin, settings=settings, path=path, text=text, groups=counts,
-                 key_lines=ctx.lines)
+                 key_lines=ctx.lines, fixed=held if held.any() else None)
 
 
 def load_scene(path: str | Path) -> Scene:

@@ -273,6 +273,20 @@ class SimulationError(RuntimeError):
         return (type(self), (str(self), self.step, self.particles, self.reason))
 
 
+def _fixed_mask(fixed, n: int) -> np.ndarray | None:
+    """The ``fixed`` argument as an (n,) bool array, or None when no sphere is fixed."""
+    if fixed is None:
+        return None
+    _refuse_masked("fixed", fixed)
+    a = np.asarray(fixed)
+    if a.dtype != np.bool_:
+        raise ValueError(f"fixed: expected a boolean mask of shape ({n},), got dtype {a.dtype}"
+                         " (for indices k use: mask = np.zeros(n, bool); mask[k] = True)")
+    if a.shape != (n,):
+        raise ValueError(f"fixed: expected shape ({n},), got {a.shape}")
+    return a.copy() if a.any() else None
+
+
 def _refuse_masked(name: str, value) -> None:
     """A masked array's hidden entries would become values: refuse any masked one."""
     if np.ma.isMaskedArray(value) and np.ma.getmaskarray(value).any():
@@ -474,6 +488,16 @@ def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr:
     return f + ft, ft
 
 
+def _pair_meff(m: np.ndarray, fixed: np.ndarray | None, i: np.ndarray,
+               j: np.ndarray) -> np.ndarray:
+    """Effective masses of pairs (i, j): m_i m_j / (m_i + m_j), or against a fixed
+    sphere the other's mass (the kernels' rule; two fixed spheres are at rest)."""
+    meff = m[i] * m[j] / (m[i] + m[j])
+    if fixed is not None:
+        meff = np.where(fixed[i] & ~fixed[j], m[j], np.where(fixed[j] & ~fixed[i], m[i], meff))
+    return meff
+
+
 def _sum_weighted(weights: np.ndarray, vectors: np.ndarray) -> float:
     """sum_i weights_i |vectors_i|^2, without BLAS.
 
@@ -499,6 +523,11 @@ class ParticleSystem:
     gravity : acceleration 3-vector
     dt : time step; must not exceed :meth:`max_stable_dt`
     skin : neighbour-list skin (distance); default 0.3 x mean diameter
+    fixed : (N,) boolean mask of spheres held in place (a rough base, an obstacle),
+        as LAMMPS ``fix freeze``: they never move, other spheres feel them as a body
+        of infinite mass (a pair's ``m_eff`` is the moving sphere's mass), and
+        :attr:`forces` reports the total force on them (contacts, walls, gravity).
+        They start and stay at rest: a nonzero velocity for one is refused.
 
     All arrays go in and come out in the caller's particle order; internally the
     particles are reordered by cell at each neighbour-list rebuild.  Calls on one
@@ -509,7 +538,7 @@ class ParticleSystem:
 
     # a misspelt or made-up attribute (``s.dT = 1e-5``, ``s.threads = 4``) raises
     # AttributeError instead of being stored and silently ignored
-    __slots__ = ("_lock", "_box", "_contact", "_radii", "_masses", "_gravity", "_skin",
+    __slots__ = ("_lock", "_box", "_contact", "_radii", "_masses", "_fixed", "_gravity", "_skin",
                  "_dt", "_time0", "_steps0", "_engine", "_forces_valid", "_kept", "_failure",
                  "__weakref__")
 
@@ -528,7 +557,7 @@ class ParticleSystem:
     def __init__(self, positions, radii, masses=None, velocities=None,
                  angular_velocities=None, *, box: Box = Box(), contact: ContactModel,
                  gravity=(0.0, 0.0, 0.0), dt: float, skin: float | None = None,
-                 density: float | None = None):
+                 density: float | None = None, fixed=None):
         self._lock = threading.RLock()
         x = _array("positions", positions, (3,), None)
         n = x.shape[0]
@@ -547,6 +576,7 @@ class ParticleSystem:
             m = _array("masses", masses, (), n, scalar_ok=True)
             _positive("masses", m, 1e150)
         v = np.zeros((n, 3)) if velocities is None else _array("velocities", velocities, (3,), n)
+        held = _fixed_mask(fixed, n)
         if not isinstance(contact, ContactModel):
             raise ValueError(f"contact must be a ContactModel, got {type(contact).__name__}")
         if not isinstance(box, Box):
@@ -558,6 +588,13 @@ class ParticleSystem:
         if contact.has_friction:
             w = np.zeros((n, 3)) if angular_velocities is None else _array(
                 "angular_velocities", angular_velocities, (3,), n)
+        if held is not None:
+            for name, arr in (("velocities", v), ("angular_velocities", w)):
+                moving = np.flatnonzero(held & (arr != 0).any(axis=1)) if arr is not None else []
+                if len(moving):
+                    k = int(moving[0])
+                    raise ValueError(f"{name}: particle {k} is fixed and must be at rest, "
+                                     f"got {arr[k].tolist()}")
         g = _vector3("gravity", gravity)
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
@@ -573,6 +610,7 @@ class ParticleSystem:
         self._contact = contact
         self._radii = r.copy()
         self._masses = m.copy()
+        self._fixed = held
         self._gravity = g
         self._skin = float(skin)
         dt = self._check_dt(dt)
@@ -620,7 +658,7 @@ class ParticleSystem:
         self._engine = _kernels.Engine(
             x, v, r, m, w, periodic, has_lo, has_hi, lo, hi,
             float(contact.kn), float(contact.gamma_n), float(contact.friction),
-            contact.tangential_damping, g, dt, self._skin)
+            contact.tangential_damping, g, dt, self._skin, held)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
             # apart in the coordinates given, they may touch through a periodic face
@@ -777,7 +815,7 @@ class ParticleSystem:
                 new = ParticleSystem(x, self._radii, self._masses, self._engine.velocities(),
                                      self._engine.angular_velocities(), box=self._box,
                                      contact=self._contact, gravity=self._gravity, dt=self._dt,
-                                     skin=self._skin)
+                                     skin=self._skin, fixed=self._fixed)
             except OverlapError as exc:
                 raise OverlapError.of("positions", *exc.particles, exc.depth,
                                       "the positions were not changed") from None
@@ -901,6 +939,11 @@ class ParticleSystem:
     @property
     def masses(self) -> np.ndarray:
         return self._masses.copy()
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """(N,) bool copy: the spheres held in place (all False if none)."""
+        return np.zeros(self.n, dtype=bool) if self._fixed is None else self._fixed.copy()
 
     @property
     @_serialised
@@ -1078,7 +1121,7 @@ class ParticleSystem:
         i, j = rows[:, 0], rows[:, 1]
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
         force, tangential = _contact_law(self._contact, d, r[i] + r[j], v[i] - v[j],
-                                         m[i] * m[j] / (m[i] + m[j]), wr)
+                                         _pair_meff(m, self._fixed, i, j), wr)
         # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
         e = np.zeros((wp.size, 3))
         e[np.arange(wp.size), wa] = gap
@@ -1380,13 +1423,15 @@ class ParticleSystem:
             # one value per row, as get_state wrote it (the constructor would spread one number)
             _array(f"state {name}", state[name], (), n)
         skin = field("skin", 1)
+        # optional: states from before fixed spheres have none
+        fixed = _fixed_mask(state.get("fixed"), n)
         # build from the saved list positions in the saved order: the stable counting
         # sort then keeps that order and reproduces the saved neighbour list
         try:
             new = cls(state["x0"], state["radius"], state["mass"],
                       angular_velocities=state.get("omega") if contact.has_friction else None,
                       box=Box(*axes), contact=contact, gravity=state["gravity"],
-                      dt=dt, skin=skin)
+                      dt=dt, skin=skin, fixed=fixed)
         except OverlapError as exc:
             a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.particles)
             raise OverlapError.of("state x0", a, b, exc.depth, _FAILED_STATE) from None
@@ -1409,6 +1454,9 @@ class ParticleSystem:
         new._radii[ids] = np.asarray(state["radius"], dtype=float)
         new._masses = np.empty(n)
         new._masses[ids] = np.asarray(state["mass"], dtype=float)
+        if fixed is not None:
+            new._fixed = np.empty(n, dtype=bool)
+            new._fixed[ids] = fixed
         # the current positions too: a failed step's 'overlap' leaves them deeper than
         # x0 (the kernels' test, on the list the state carries)
         pairs, branch = new._engine.contact_list()[:2]
@@ -1448,4 +1496,5 @@ class ParticleSystem:
             "axes": axes, "kn": self._contact.kn, "gamma_n": self._contact.gamma_n,
             "friction": self._contact.friction, "gamma_t": self._contact.tangential_damping,
             "gravity": tuple(self._gravity), "dt": self._dt, "skin": self._skin,
+            **({"fixed": self._fixed.copy()} if self._fixed is not None else {}),
         }
