@@ -24,9 +24,23 @@ import dempar
 from dempar import scenes, schedule
 from dempar.build import kernels
 
+def _held_third() -> dempar.ParticleSystem:
+    """A frictional bed whose lowest third is held in place (the fixed spheres' kick
+    masses and m_eff rule, and their permutation at each rebuild)."""
+    s = scenes.random_dense(120, seed=3, friction=0.5)
+    low = s.positions[:, 2] < np.quantile(s.positions[:, 2], 1 / 3)
+    v, w = s.velocities, s.angular_velocities
+    v[low] = 0.0
+    w[low] = 0.0
+    s.velocities, s.angular_velocities = v, w
+    s.fixed = low
+    return s
+
+
 BEDS = {"settle 5x4": lambda: scenes.settle(5, 4),
         "random_dense 120, friction": lambda: scenes.random_dense(120, seed=1, friction=0.5),
-        "random_dense 120": lambda: scenes.random_dense(120, seed=2)}
+        "random_dense 120": lambda: scenes.random_dense(120, seed=2),
+        "random_dense 120, friction, lowest third fixed": _held_third}
 
 
 def exercise(threads: list[int]) -> None:

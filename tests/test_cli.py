@@ -232,6 +232,19 @@ def test_export_lammps_deck(tmp_path, capsys):
     assert not any(ln.startswith("package omp") for ln in deck)
     assert any(ln.startswith("fix gravity all gravity 1.0 vector") for ln in deck)
     assert (out / "scene.data").exists() and "mpirun" in (out / "README.txt").read_text()
+    assert "wrote in.dempar, scene.data and README.txt into" in capsys.readouterr().out
+
+
+def test_export_names_the_files_a_fixed_base_needs(tmp_path, capsys):
+    """The deck of a fixed base reads fixed.atomfile: the message and README.txt named
+    only the deck and the data file, so a copy of those two failed on a cluster."""
+    out = tmp_path / "lmp"
+    assert cli.main(["export-lammps", str(EXAMPLES / "chute.toml"), str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "wrote in.dempar, scene.data, masses.atomfile, fixed.atomfile and README.txt" in said
+    readme = (out / "README.txt").read_text()
+    assert "fixed.atomfile" in readme and "fix freeze" in readme
+    assert "fix freeze fixed freeze" in (out / "in.dempar").read_text()
 
 
 def test_exported_deck_matches_dempar_in_lammps(tmp_path):

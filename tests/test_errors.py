@@ -54,6 +54,7 @@ def make(**kw):
     (dict(radii=np.array([0.5, 0.5], dtype=complex)), ["radii", "complex"]),
     (dict(fixed=[1, 0]), ["fixed", "boolean mask", "int"]),
     (dict(fixed=np.array([True])), ["fixed", "shape (2,)", "(1,)"]),
+    (dict(fixed=[]), ["fixed", "shape (2,)"]),
     (dict(fixed=np.ma.masked_array([True, False], mask=[0, 1])), ["fixed", "masked"]),
     (dict(fixed=np.array([False, True]), velocities=[[0, 0, 0], [0, 0, 0.1]]),
      ["velocities: particle 1 is fixed", "at rest"]),

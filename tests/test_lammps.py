@@ -223,3 +223,14 @@ def test_fixed_spheres_become_a_frozen_group(tmp_path):
     assert "fix integrate all nve/sphere" in plain and "freeze" not in plain
     with pytest.raises(ValueError, match=r"scene fixed: expected a \(2,\) boolean mask"):
         lammps.write_inputs({**s.to_scene(), "fixed": [1, 0]}, tmp_path / "bad", 0, 10)
+
+
+def test_a_moving_fixed_sphere_is_refused(tmp_path):
+    """LAMMPS keeps a frozen atom's velocity (in ke and the dashpots) without moving it."""
+    import dempar
+
+    s = dempar.ParticleSystem([[1.0, 1.0, 0.5], [1.0, 1.0, 1.7]], 0.5, 1.0,
+                              fixed=np.array([True, False]), box=dempar.Box(z=dempar.Walls(0.0)),
+                              contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    with pytest.raises(ValueError, match=r"scene velocities: row 0 is fixed and must be at rest"):
+        lammps.write_inputs({**s.to_scene(), "velocities": [[0, 0, 5.0], [0, 0, 0]]}, tmp_path, 0, 1)

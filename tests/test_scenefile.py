@@ -481,19 +481,24 @@ def test_numbers_beyond_double_precision_are_named(old, new, key):
     assert key in str(where(BASE.replace(old, new)))
 
 
-def test_fixed_groups():
-    """``fixed = true`` holds a group in place (the chute example's base); a fixed
-    group given a velocity is refused at that key."""
-    text = BASE.replace("[particles]", "[[particles]]").replace(
-        "mass = 1.0\n", "mass = 1.0\nfixed = true\n", 1).replace("[contact]", """\
+def _on_fixed_lattice(base_mass="1.0", velocity="[0.0, 0.0, -1.0]"):
+    """BASE's lattice held in place (of the given mass), one sphere above it."""
+    return BASE.replace("[particles]", "[[particles]]").replace(
+        "mass = 1.0\n", f"mass = {base_mass}\nfixed = true\n", 1).replace("[contact]", f"""\
 [[particles]]
 kind = "list"
 positions = [[1.0, 1.0, 4.0]]
 radius = 0.5
 mass = 1.0
-velocity = [0.0, 0.0, -1.0]
+velocity = {velocity}
 
 [contact]""")
+
+
+def test_fixed_groups():
+    """``fixed = true`` holds a group in place (the chute example's base); a fixed
+    group given a velocity is refused at that key."""
+    text = _on_fixed_lattice()
     sc = parse(text)
     assert sc.fixed.tolist() == [True] * 48 + [False]
     s = sc.build()
@@ -505,3 +510,49 @@ velocity = [0.0, 0.0, -1.0]
         parse(text.replace("fixed = true\n", "fixed = true\nvelocity = [1.0, 0.0, 0.0]\n"))
     with pytest.raises(SceneError, match=r"particles\[0\]\.fixed: expected true or false, got 1"):
         parse(text.replace("fixed = true", "fixed = 1"))
+
+
+def test_particle_files_can_fix_rows(tmp_path):
+    """A .npz 'fixed' array or a .csv 'fixed' column holds those rows; an array of
+    another name is refused (a 'fixed' array, or a misspelt 'velocity', was dropped)."""
+    pos = np.array([[1.0, 1.0, 0.5], [1.0, 1.0, 1.6], [3.0, 3.0, 1.0]])
+    np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.5],
+             fixed=np.array([True, False, False]))
+    (tmp_path / "bed.csv").write_text("x,y,z,radius,vx,vy,vz,fixed\n1,1,0.5,0.5,0,0,0,1\n"
+                                      "1,1,1.6,0.5,0,0,-1,0\n3,3,1,0.5,0,0,0,0\n")
+    for name in ("bed.npz", "bed.csv"):
+        sc = parse(BASE.replace('kind = "lattice"', f'kind = "file"\npath = "{name}"').replace(
+            "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
+            base_dir=tmp_path)
+        assert sc.fixed.tolist() == [True, False, False], name
+    with pytest.raises(SceneError, match=r"bed.npz: unknown array 'velocity' \(a particle file "
+                                         r"holds positions, radii, masses, velocities, fixed\)"):
+        np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5] * 3, velocity=np.zeros((3, 3)))
+        parse(BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.npz"').replace(
+            "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
+            base_dir=tmp_path)
+    (tmp_path / "bed.csv").write_text("x,y,z,radius,vx,vy,vz,fixed\n1,1,0.5,0.5,0,0,2,1\n")
+    with pytest.raises(SceneError, match=r"particles\.path: .*bed.csv: row 0 is fixed and must "
+                                         r"be at rest, got velocity \[0.0, 0.0, 2.0\]"):
+        parse(BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"').replace(
+            "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
+            base_dir=tmp_path)
+    (tmp_path / "bed.csv").write_text("x,y,z,radius,vx,vy,vz\n1,1,0.5,0.5,0,0,2\n")
+    with pytest.raises(SceneError, match=r"particles\.path: a fixed group stays at rest.*the "
+                                         "file gives velocities"):
+        parse(BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"\nfixed = true')
+              .replace("counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
+              base_dir=tmp_path)
+
+
+def test_a_light_fixed_base_does_not_shrink_dt():
+    """Against a fixed sphere m_eff is the moving sphere's mass: the stable limit and
+    steps_per_contact follow the lightest moving sphere, not the base's mass."""
+    text = _on_fixed_lattice("1e-4", "[0.0, 0.0, 0.0]").replace("dt = 0.001\n", "")
+    sc = parse(text)
+    law = dempar.ContactModel(kn=2000.0, gamma_n=50.0)
+    assert sc.dt == pytest.approx(law.contact_time(0.5) / 50, rel=1e-12)
+    s = sc.build()
+    assert s.max_stable_dt() == law.max_stable_dt(1.0)
+    free = dempar.ParticleSystem(s.positions, s.radii, s.masses, box=s.box, contact=law, dt=1e-6)
+    assert free.max_stable_dt() == law.max_stable_dt(1e-4) < s.max_stable_dt()

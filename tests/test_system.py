@@ -691,6 +691,9 @@ def test_fixed_spheres_survive_copies_setters_and_checkpoints(tmp_path):
     assert frame_arrays(s)[1]["fixed"].sum() == 36
     assert "fixed" not in frame_arrays(dempar.settle(4, 2))[1]
     assert not dempar.settle(4, 2).fixed.any()
+    empty = dempar.ParticleSystem(np.zeros((0, 3)), [], [], fixed=[],
+                                  contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    assert empty.fixed.shape == (0,) and empty.step(3).steps_done == 3
 
 
 def test_fixed_spheres_refuse_to_move():
@@ -721,3 +724,36 @@ def test_fixed_spheres_refuse_to_move():
     st["fixed"] = st["fixed"].astype(int)
     with pytest.raises(ValueError, match="fixed: expected a boolean mask"):
         dempar.ParticleSystem.from_state(st)
+
+
+def test_settle_then_hold_the_bottom_layer():
+    """The usual way to make a rough base: settle a bed, stop its lowest spheres and
+    hold them; then the rest flows over them and they stay.  Letting them go again
+    makes them fall with the rest."""
+    bed = dempar.settle(6, 4)
+    bed.step(3000, threads=1)
+    low = bed.positions[:, 2] < 0.8
+    assert 20 < low.sum() < 50
+    moving = bed.velocities
+    with pytest.raises(ValueError, match=r"velocities: particle \d+ is fixed; its row must be zero"):
+        bed.fixed = low
+    assert not bed.fixed.any()
+    moving[low] = 0.0
+    bed.velocities = moving
+    bed.fixed = low
+    x = bed.positions
+    bed.gravity = (0.3, 0.0, -1.0)
+    bed.step(2000, threads=1)
+    assert np.array_equal(bed.positions[low], x[low]) and not bed.velocities[low].any()
+    assert np.array_equal(bed.copy().fixed, low)
+    # a pair against a held sphere now takes the other's mass: the reference agrees
+    from dempar import reference
+
+    np.testing.assert_allclose(bed.compute_forces(threads=1), reference.forces(bed)[0],
+                               rtol=1e-9, atol=1e-9)
+    bed.fixed = np.zeros(bed.n, dtype=bool)
+    assert not bed.fixed.any()
+    bed.step(500, threads=1)
+    assert not np.array_equal(bed.positions[low], x[low])
+    with pytest.raises(ValueError, match=r"fixed: expected shape"):
+        bed.fixed = np.ones(3, dtype=bool)

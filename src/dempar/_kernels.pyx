@@ -2772,30 +2772,10 @@ cdef class Engine:
             memset(s.f, 0, 3 * n * sizeof(double))
             # the same expression as the general m_eff, so results are bitwise the same
             s.meff0 = mass[0] * mass[0] / (mass[0] + mass[0])
-            s.uniform_mass = 1
-            for i in range(1, n):
-                if mass[i] != mass[0]:
-                    s.uniform_mass = 0
-                    break
-            if fixed is not None:
-                # the kicks read kmass per particle: no uniform shortcut
-                s.uniform_mass = 0
-            s.uniform_inertia = s.uniform_mass
-            for i in range(1, n):
-                if radius[i] != radius[0]:
-                    s.uniform_inertia = 0
-                    break
         s.kmass = s.mass
-        if fixed is not None:
-            s.kmass = <double*>malloc(m * sizeof(double))
-            if s.kmass == NULL:
-                s.kmass = s.mass
-                raise MemoryError(f"cannot allocate the state of {n} particles")
-            s.has_fixed = 1
-            km = np.ascontiguousarray(np.where(fixed, np.inf, np.asarray(mass)))
-            memcpy(s.kmass, <void*>cnp.PyArray_DATA(km), n * sizeof(double))
         for i in range(n):
             s.ids[i] = i
+        self._hold(fixed)
         if s.friction:
             om = omega
             if om.shape[0] != n or om.shape[1] != 3:
@@ -2948,6 +2928,56 @@ cdef class Engine:
         self._enter()
         return self._get3(self.st.v)
 
+    cdef int _hold(self, fixed) except -1:
+        """Make the spheres of ``fixed`` ((n,) bool, caller order, or None) the fixed
+        ones: the kick masses and the uniform shortcuts (which they rule out)."""
+        cdef State* s = &self.st
+        cdef Py_ssize_t i, n = s.n
+        cdef double* km
+        cdef const unsigned char[::1] held
+        if fixed is not None and not s.has_fixed:
+            km = <double*>malloc(max(n, 1) * sizeof(double))
+            if km == NULL:
+                raise MemoryError(f"cannot allocate the state of {n} particles")
+            s.kmass = km
+            s.has_fixed = 1
+        elif fixed is None and s.has_fixed:
+            free(s.kmass)
+            s.kmass = s.mass
+            s.has_fixed = 0
+        if fixed is not None:
+            held = np.ascontiguousarray(fixed, dtype=np.uint8)
+            for i in range(n):
+                s.kmass[i] = INFINITY if held[s.ids[i]] else s.mass[i]
+        # the kicks read kmass per particle with fixed spheres: no uniform shortcut
+        s.uniform_mass = n > 0 and fixed is None
+        for i in range(1, n):
+            if s.mass[i] != s.mass[0]:
+                s.uniform_mass = 0
+                break
+        s.uniform_inertia = s.uniform_mass
+        for i in range(1, n):
+            if s.rad[i] != s.rad[0]:
+                s.uniform_inertia = 0
+                break
+        return 0
+
+    def set_fixed(self, fixed):
+        """Hold the spheres of ``fixed`` ((n,) bool, caller order; None or all False:
+        none) from now on; those newly held must be at rest."""
+        self._enter()
+        if fixed is not None:
+            fixed = np.asarray(fixed)
+            if fixed.dtype != np.bool_ or fixed.shape != (self.st.n,):
+                raise ValueError(f"fixed must be a boolean array of shape ({self.st.n},)")
+            if not fixed.any():
+                fixed = None
+        if fixed is not None:
+            self._refuse_moving_fixed("velocities", self._get3(self.st.v), fixed)
+            if self.st.friction:
+                self._refuse_moving_fixed("angular velocities", self._get3(self.st.om), fixed)
+        self._hold(fixed)
+
     def fixed(self):
         """(n,) bool in caller order: the spheres the kicks leave at rest (None if none)."""
         self._enter()
@@ -2967,10 +2997,13 @@ cdef class Engine:
             memcpy(<void*>cnp.PyArray_DATA(km), self.st.kmass, self.st.n * sizeof(double))
         return np.isinf(km)
 
-    cdef int _refuse_moving_fixed(self, str name, val) except -1:
-        """Refuse a nonzero velocity (caller order) for a fixed sphere."""
-        if self.st.has_fixed:
-            bad = np.flatnonzero(self.fixed() & (np.asarray(val) != 0).any(axis=1))
+    cdef int _refuse_moving_fixed(self, str name, val, held=None) except -1:
+        """Refuse a nonzero velocity (caller order) for a fixed sphere (of ``held``,
+        caller order, if given)."""
+        if held is None and self.st.has_fixed:
+            held = self.fixed()
+        if held is not None:
+            bad = np.flatnonzero(held & (np.asarray(val) != 0).any(axis=1))
             if bad.size:
                 raise ValueError(f"{name}: particle {int(bad[0])} is fixed; its row must "
                                  f"be zero, got {np.asarray(val)[bad[0]].tolist()}")
@@ -3058,7 +3091,8 @@ cdef class Engine:
         """Internal-order copies of every per-particle array, for exact checkpoints.
 
         Keys: x, v, f, x0 (positions at the last list build), radius, mass, ids,
-        omega, torque with friction, and image (int32 box crossings) with a periodic axis.
+        omega, torque with friction, image (int32 box crossings) with a periodic axis,
+        and fixed (bool) with fixed spheres.
         """
         self._enter()
         cdef State* s = &self.st

@@ -628,10 +628,10 @@ LAMMPS input for the dempar scene {name!r} ({n} spheres, {steps} steps of dt = {
 
   {deck}     input deck: units lj, atom_style sphere, pair_style gran/hooke,
                  fix wall/gran hooke per wall, fix gravity, fix nve/sphere
+                 (with fixed spheres: fix freeze on them, nve/sphere on the others)
   {data}    data file: one atom per sphere (id = dempar particle index + 1),
                  diameter, density, position; velocities
-  masses.atomfile  exact per-atom masses (only when the masses differ)
-
+{extra}
 Run it (LAMMPS with the GRANULAR package; the PyPI wheel `pip install lammps mpich`
 ships one):
 
@@ -675,10 +675,21 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
     nsteps, threads = int(nsteps), int(threads)
     out = Path(out_dir)
     deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
+    extra = "".join(f"  {f:<15}  {what}\n" for f, what in _atomfiles(deck))
     (out / "README.txt").write_text(_LAMMPS_README.format(
         name=name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
-        data=lammps.DATA_NAME))
+        data=lammps.DATA_NAME, extra=extra))
     return deck
+
+
+def _atomfiles(deck: Path) -> list[tuple[str, str]]:
+    """The per-atom files a deck reads beside its data file, with what each holds."""
+    from . import lammps
+
+    text = deck.read_text()
+    return [(f, what) for f, what in ((lammps.MASS_NAME, "exact per-atom masses"),
+                                      (lammps.FIXED_NAME, "1 for each fixed sphere (group fixed)"))
+            if f in text]
 
 
 # --------------------------------------------------------------------------
@@ -763,7 +774,7 @@ def _cmd_export(argv: list[str]) -> int:
     p = argparse.ArgumentParser(
         prog="python -m dempar export-lammps",
         description="Write a LAMMPS input deck and data file reproducing a scene "
-                    "(gran/hooke, walls, gravity, dt, fix nve/sphere).")
+                    "(gran/hooke, walls, gravity, dt, fix nve/sphere; fixed spheres as fix freeze).")
     p.add_argument("scene", help="scene file (.toml), or a run's checkpoint (.npz) to go on "
                    "from its state")
     p.add_argument("out", help="output folder (created)")
@@ -775,8 +786,9 @@ def _cmd_export(argv: list[str]) -> int:
     if a.threads < 0:
         p.error("--threads must be >= 0")
     deck = export_lammps(a.scene, a.out, steps=a.steps, threads=a.threads)
-    print(f"wrote {deck} and {deck.parent / 'scene.data'}; run with: "
-          f"cd {deck.parent} && mpirun -np 4 lmp -in {deck.name}")
+    names = [deck.name, "scene.data"] + [f for f, _ in _atomfiles(deck)]
+    print(f"wrote {', '.join(names)} and README.txt into {deck.parent} (copy them together); "
+          f"run with: cd {deck.parent} && mpirun -np 4 lmp -in {deck.name}")
     return 0
 
 

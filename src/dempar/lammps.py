@@ -317,6 +317,15 @@ def _check_scene(scene: dict) -> dict:
             raise ValueError(f"scene fixed: expected a ({n},) boolean mask, got {fixed.shape} "
                              f"{fixed.dtype}")
         fixed = fixed if fixed.any() else None
+    if fixed is not None:
+        for key in ("velocities", "omega"):
+            arr = per_atom(key, (n, 3))
+            moving = np.flatnonzero(fixed & (arr != 0).any(axis=1))
+            if moving.size:
+                # LAMMPS would keep the velocity (in ke and the dashpots) of a sphere
+                # it never moves; dempar refuses it
+                raise ValueError(f"scene {key}: row {int(moving[0])} is fixed and must be "
+                                 f"at rest, got {arr[moving[0]].tolist()}")
     return dict(
         images=images, fixed=fixed,
         positions=pos, velocities=per_atom("velocities", (n, 3)),

@@ -33,8 +33,9 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     hi = [10.0, 10.0, 10.0]         # (on a periodic axis: the box's extent)
     radius_range = [0.4, 0.5]       # uniform radii instead of one radius
     min_gap = 0.0                   # smallest surface gap between spheres
-    # file: .npz (positions, radii, optional masses, velocities) or .csv with a
-    # header row x,y,z,radius[,mass][,vx,vy,vz]; path relative to the scene file
+    # file: .npz (positions, radii, optional masses, velocities, fixed) or .csv
+    # with a header row x,y,z,radius[,mass][,vx,vy,vz][,fixed]; path relative to
+    # the scene file; a fixed array or 0/1 column holds those rows in place
     path = "bed.npz"
     # list: positions = [[x, y, z], ...], radii = [...] (or radius),
     # optional velocities = [[...], ...] and masses = [...]
@@ -65,7 +66,7 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     plot = true                     # snapshot.png at the end
 
 ``steps_per_contact`` sets ``dt`` from the contact time of the stiffest contact
-(the smallest effective mass, half the lightest particle's), as
+(the smallest effective mass, half the lightest moving particle's), as
 :meth:`ParticleSystem.max_stable_dt` does; it must be at least 10.  With neither
 ``dt`` nor ``steps_per_contact`` the time step is ``t_c / 50``.
 
@@ -93,7 +94,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .output import check_file_name
 from .system import (Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls, _integer,
-                     _positive, step_method)
+                     _lightest_moving, _positive, step_method)
 from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
@@ -768,7 +769,7 @@ def _read_file(t: _Table):
         p = t.ctx.base_dir / p
     if not p.exists():
         raise t.err("path", f"file not found: {p}")
-    vel = mass = None
+    vel = mass = held = None
     if p.suffix.lower() == ".npz":
         try:
             with np.load(p, allow_pickle=False) as z:
@@ -778,6 +779,15 @@ def _read_file(t: _Table):
         for k in ("positions", "radii"):
             if k not in data:
                 raise t.err("path", f"{p} has no array '{k}' (found: {', '.join(data) or 'none'})")
+        unknown = [k for k in data if k not in _FILE_ARRAYS]
+        if unknown:
+            # as a .csv's unknown column: a misspelt 'velocity' would be dropped unseen
+            raise t.err("path", f"{p}: unknown array '{unknown[0]}' (a particle file holds "
+                        f"{', '.join(_FILE_ARRAYS)})")
+        if "fixed" in data:
+            held = data["fixed"]
+            if held.dtype != np.bool_:
+                raise t.err("path", f"{p}: array 'fixed' holds {held.dtype} values, not booleans")
         def real(k):
             if k not in data:
                 return None
@@ -801,8 +811,9 @@ def _read_file(t: _Table):
         missing = [h for h in ("x", "y", "z", "radius") if h not in head]
         if missing:
             raise t.err("path", f"{p}: the header row must name x, y, z, radius "
-                        f"(and optionally mass, vx, vy, vz); missing {', '.join(missing)}")
-        unknown = [h for h in head if h not in ("x", "y", "z", "radius", "mass", "vx", "vy", "vz")]
+                        f"(and optionally mass, vx, vy, vz, fixed); missing {', '.join(missing)}")
+        unknown = [h for h in head if h not in ("x", "y", "z", "radius", "mass", "vx", "vy", "vz",
+                                                "fixed")]
         if unknown:
             raise t.err("path", f"{p}: unknown column '{unknown[0]}'")
         twice = [h for i, h in enumerate(head) if h in head[:i]]
@@ -822,12 +833,17 @@ def _read_file(t: _Table):
             if not all(h in col for h in ("vx", "vy", "vz")):
                 raise t.err("path", f"{p}: give all of vx, vy, vz or none")
             vel = np.column_stack([col["vx"], col["vy"], col["vz"]])
+        if "fixed" in col:
+            if not np.isin(col["fixed"], (0.0, 1.0)).all():
+                raise t.err("path", f"{p}: column 'fixed' must hold 0 or 1")
+            held = col["fixed"] == 1.0
     else:
         raise t.err("path", f"expected a .npz or .csv file, got {p.name}")
     n = len(pos) if pos.ndim == 2 else 0
     if pos.ndim != 2 or pos.shape[1] != 3 or n == 0:
         raise t.err("path", f"{p}: positions must be (N, 3) with N >= 1, got {pos.shape}")
-    for label, arr, shape in (("radii", rad, (n,)), ("masses", mass, (n,)), ("velocities", vel, (n, 3))):
+    for label, arr, shape in (("radii", rad, (n,)), ("masses", mass, (n,)), ("velocities", vel, (n, 3)),
+                              ("fixed", held, (n,))):
         if arr is not None and arr.shape != shape:
             raise t.err("path", f"{p}: {label} must have shape {shape}, got {arr.shape}")
         if arr is not None and not np.all(np.isfinite(arr)):
@@ -836,7 +852,11 @@ def _read_file(t: _Table):
         raise t.err("path", f"{p}: positions has non-finite values")
     if np.any(rad <= 0):
         raise t.err("path", f"{p}: radii must be > 0")
-    return pos, rad, mass, vel
+    if held is not None and vel is not None and (vel[held] != 0).any():
+        k = int(np.flatnonzero(held & (vel != 0).any(axis=1))[0])
+        raise t.err("path", f"{p}: row {k} is fixed and must be at rest, got velocity "
+                    f"{vel[k].tolist()}")
+    return pos, rad, mass, vel, held
 
 
 def _listed(t: _Table):
@@ -862,16 +882,19 @@ def _listed(t: _Table):
 
 
 _KINDS = ("lattice", "random", "file", "list")
+#: the arrays a particle .npz may hold (positions and radii required)
+_FILE_ARRAYS = ("positions", "radii", "masses", "velocities", "fixed")
 
 
 def _particles(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
     kind = t.string("kind", required=True, choices=_KINDS)
+    rows = None     # a file's per-row fixed flags
     if kind == "lattice":
         pos, rad, mass, vel = _lattice(t)
     elif kind == "random":
         pos, rad, mass, vel = _random(t, box, before)
     elif kind == "file":
-        pos, rad, mass, vel = _read_file(t)
+        pos, rad, mass, vel, rows = _read_file(t)
     else:
         pos, rad, mass, vel = _listed(t)
     mass = _masses_for(t, rad, mass)
@@ -881,10 +904,12 @@ def _particles(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
         raise t.err("velocity", "velocities are given per particle already; remove this key")
     held = t.boolean("fixed", False)
     if held and (vel != 0).any():
-        raise t.err("velocity" if t.has("velocity") else "velocities",
-                    "a fixed group stays at rest: its velocities must be zero")
+        key = "velocity" if t.has("velocity") else "path" if kind == "file" else "velocities"
+        raise t.err(key, "a fixed group stays at rest: its velocities must be zero"
+                    + (" (the file gives velocities)" if key == "path" else ""))
     t.finish()
-    return pos, rad, mass, vel, np.full(len(pos), held)
+    held = np.full(len(pos), held)
+    return pos, rad, mass, vel, held if rows is None else held | rows
 
 
 # --------------------------------------------------------------------------
@@ -1002,8 +1027,9 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     held = np.concatenate([p[4] for p in parts])
 
     run = top.table("run") or _Table(ctx, ("run",), {})
-    t_c = contact.contact_time(0.5 * float(mass.min()))
-    limit = contact.max_stable_dt(float(mass.min()))
+    m_min = _lightest_moving(mass, held if held.any() else None)
+    t_c = contact.contact_time(0.5 * m_min)
+    limit = contact.max_stable_dt(m_min)
     if run.has("dt") and run.has("steps_per_contact"):
         run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
     if run.has("dt"):

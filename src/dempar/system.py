@@ -279,6 +279,8 @@ def _fixed_mask(fixed, n: int) -> np.ndarray | None:
         return None
     _refuse_masked("fixed", fixed)
     a = np.asarray(fixed)
+    if a.size == 0 and a.shape == (n,):
+        return None     # [] reads as float: no sphere to hold
     if a.dtype != np.bool_:
         raise ValueError(f"fixed: expected a boolean mask of shape ({n},), got dtype {a.dtype}"
                          " (for indices k use: mask = np.zeros(n, bool); mask[k] = True)")
@@ -488,6 +490,13 @@ def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr:
     return f + ft, ft
 
 
+def _lightest_moving(masses: np.ndarray, fixed: np.ndarray | None) -> float:
+    """The smallest mass of a sphere that moves (of all, if every one is fixed): the
+    stiffest contact's m_eff is half of it, whatever the fixed spheres weigh."""
+    moving = masses if fixed is None or fixed.all() else masses[~fixed]
+    return float(moving.min())
+
+
 def _pair_meff(m: np.ndarray, fixed: np.ndarray | None, i: np.ndarray,
                j: np.ndarray) -> np.ndarray:
     """Effective masses of pairs (i, j): m_i m_j / (m_i + m_j), or against a fixed
@@ -550,7 +559,7 @@ class ParticleSystem:
                 raise
             raise AttributeError(
                 f"ParticleSystem has no attribute {name!r}: what can be set is positions, "
-                "velocities, angular_velocities, gravity, contact and dt; method and threads "
+                "velocities, angular_velocities, fixed, gravity, contact and dt; method and threads "
                 "are arguments of step(); the box, radii, masses and skin are fixed when the "
                 "system is made") from None
 
@@ -684,8 +693,8 @@ class ParticleSystem:
         friction also 1 / (3.5 gamma_t).
 
         ``t_c`` is the contact time of the stiffest contact (the smallest effective
-        mass, half the lightest particle's), so every collision is resolved by at
-        least 10 steps.  The dashpot is explicit: a sphere with z contacts damps at
+        mass, half the lightest moving particle's: against a fixed sphere m_eff is
+        the moving one's mass), so every collision is resolved by at least 10 steps.  The dashpot is explicit: a sphere with z contacts damps at
         a rate up to ~z gamma_n / 2 (about 4 gamma_n in a 12-contact crystal), and
         ``0.25 / gamma_n`` keeps that rate times dt well inside velocity-Verlet's
         stable range.  The tangential dashpot turns a sphere as well as sliding it,
@@ -698,14 +707,14 @@ class ParticleSystem:
         """
         if self._masses.size == 0:
             return math.inf
-        return self._contact.max_stable_dt(float(self._masses.min()))
+        return self._contact.max_stable_dt(_lightest_moving(self._masses, self._fixed))
 
     def _check_dt(self, dt, contact: "ContactModel | None" = None) -> float:
         """``dt`` as a float, refused beyond the stable limit (of ``contact`` if given)."""
         if _real("dt", dt) <= 0:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         limit = (self.max_stable_dt() if contact is None or self._masses.size == 0
-                 else contact.max_stable_dt(float(self._masses.min())))
+                 else contact.max_stable_dt(_lightest_moving(self._masses, self._fixed)))
         if dt > limit:
             raise ValueError(
                 f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} (contact time / 10 of the "
@@ -942,8 +951,23 @@ class ParticleSystem:
 
     @property
     def fixed(self) -> np.ndarray:
-        """(N,) bool copy: the spheres held in place (all False if none)."""
+        """(N,) bool copy: the spheres held in place (all False if none).
+
+        Settable: to settle a bed and then hold its bottom layer, say, set the
+        velocities (and angular velocities) of the spheres to hold to zero first;
+        a sphere given a nonzero one is refused, with nothing changed.  Released
+        spheres move again from the next step.
+        """
         return np.zeros(self.n, dtype=bool) if self._fixed is None else self._fixed.copy()
+
+    @fixed.setter
+    @_serialised
+    def fixed(self, value) -> None:
+        held = _fixed_mask(value, self.n)
+        self._engine.set_fixed(held)
+        self._fixed = held
+        # m_eff against a sphere changes when it is held or let go: evaluate afresh
+        self._forces_valid, self._kept = False, None
 
     @property
     @_serialised
