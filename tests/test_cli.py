@@ -691,3 +691,21 @@ def test_a_checkpoint_exports_its_state_to_lammps(tmp_path):
         "Velocities")[0].split()
     rows = np.array(atoms, dtype=float).reshape(system.n, -1)
     np.testing.assert_array_equal(rows[:, 4:7], system.positions)
+
+
+def test_plot_draws_fixed_spheres_apart(tmp_path):
+    """Fixed spheres are drawn grey, off the speed scale, and counted in the title; a
+    bed of fixed spheres only draws too."""
+    out = tmp_path / "chute"
+    assert cli.main(["run", str(EXAMPLES / "chute.toml"), "--steps", "20", "--out", str(out),
+                     "--quiet", "--threads", "1"]) == 0
+    title, x, r, speed, held, series = cli._snapshot_data(out)
+    assert "(98 fixed, grey)" in title and held.sum() == 98 and len(series)
+    assert cli.plot_run(out).exists()
+    import dempar
+
+    still = dempar.ParticleSystem([[1.0, 1.0, 1.0]], 0.5, 1.0, fixed=np.array([True]),
+                                  contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    from dempar.output import save_checkpoint
+
+    assert cli.plot_run(save_checkpoint(tmp_path / "still.npz", still)).exists()

@@ -510,7 +510,8 @@ def _owner(out: Path, restart) -> str | None:
 
 
 def _snapshot_data(source: str | Path):
-    """(title, positions, radii, speeds, series) from a folder, checkpoint or scene."""
+    """(title, positions, radii, speeds, fixed mask, series) from a folder, checkpoint
+    or scene."""
     p = Path(source)
     if p.is_dir():
         p = p / CHECKPOINT_NAME
@@ -531,14 +532,18 @@ def _snapshot_data(source: str | Path):
         name = ck.meta.get("settings", {}).get("name", p.stem)
     v = system.velocities
     title = f"{name}: {system.n} spheres, step {system.steps_done}, t = {system.time:.4g}"
-    return title, system.positions, radii, np.sqrt(np.einsum("ij,ij->i", v, v)), series
+    held = system.fixed
+    if held.any():
+        title += f" ({int(held.sum())} fixed, grey)"
+    return title, system.positions, radii, np.sqrt(np.einsum("ij,ij->i", v, v)), held, series
 
 
 def plot_run(source: str | Path, output: str | Path | None = None, *, max_points: int = 30000,
              dpi: int = 110) -> Path:
     """Draw the bed and its time series from a run folder, checkpoint or scene file.
 
-    Left: 3D scatter of the spheres, marker size from the radius, colour = speed.
+    Left: 3D scatter of the spheres, marker size from the radius, colour = speed
+    (fixed spheres grey).
     Right: kinetic energy and contact count over time (from ``series``).  Writes
     ``output`` (default ``snapshot.png`` beside the checkpoint) and returns it;
     the format follows the suffix (.png, .svg, .pdf).
@@ -548,7 +553,7 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
 
     if not _is_int(max_points) or max_points < 1:
         raise CLIError(f"max_points: expected an integer >= 1, got {max_points!r}")
-    title, x, r, speed, series = _snapshot_data(source)
+    title, x, r, speed, held, series = _snapshot_data(source)
     if len(x) == 0:
         raise CLIError(f"{source}: no particles to draw")
     if output is None:
@@ -561,7 +566,7 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
     n = len(x)
     if n > max_points:  # a deterministic subset keeps big beds drawable
         keep = np.random.default_rng(0).choice(n, max_points, replace=False)
-        x, r, speed = x[keep], r[keep], speed[keep]
+        x, r, speed, held = x[keep], r[keep], speed[keep], held[keep]
         title += f" ({max_points} shown)"
     fig = Figure(figsize=(11.5, 5.2), dpi=dpi)
     FigureCanvasAgg(fig)
@@ -579,8 +584,14 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
     pts_per_unit = 0.55 * fig.get_figwidth() * 72 * 0.5 / span
     sizes = (2.0 * r * pts_per_unit) ** 2
     order = np.argsort(x[:, 1] - x[:, 0])  # paint back to front for the default view
+    if held.any():
+        # first, in grey and off the speed scale: a base is mostly behind and below
+        k = order[held[order]]
+        ax.scatter(x[k, 0], x[k, 1], x[k, 2], s=sizes[k], color="0.72", depthshade=False,
+                   edgecolors="none", alpha=0.95)
+        order = order[~held[order]]
     # speeds from 0 (a bed at rest drew a bar from -0.1 to 0.1)
-    top = float(speed.max())
+    top = float(speed[order].max()) if order.size else 0.0
     sc = ax.scatter(x[order, 0], x[order, 1], x[order, 2], s=sizes[order], c=speed[order],
                     cmap="viridis", depthshade=False, edgecolors="none", alpha=0.95,
                     vmin=0.0, vmax=top if top > 0 else 1.0)
