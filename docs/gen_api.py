@@ -113,7 +113,10 @@ def render() -> str:
                 props = [(n, m) for n, m, k in members if k == "property"]
                 if props:
                     L += ["Properties:", ""]
-                    L += [f"- **`{n}`**" + (f": {_doc(m).splitlines()[0]}" if _doc(m) else "")
+                    # the first paragraph whole (its first line stopped mid-sentence), and
+                    # whether a user may set it
+                    L += [f"- **`{n}`**" + (" *(settable)*" if m.fset else "")
+                          + (f": {' '.join(_doc(m).split(chr(10) * 2)[0].split())}" if _doc(m) else "")
                           for n, m in props]
                     L += [""]
                 for mname, m, kind in members:

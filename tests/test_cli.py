@@ -709,3 +709,19 @@ def test_plot_draws_fixed_spheres_apart(tmp_path):
     from dempar.output import save_checkpoint
 
     assert cli.plot_run(save_checkpoint(tmp_path / "still.npz", still)).exists()
+
+
+def test_messages_say_what_was_missing_or_where(tmp_path, monkeypatch):
+    """run_scene() with neither scene nor restart said 'not both'; an unwritable plot
+    output raised a bare OSError; OMP_NUM_THREADS beyond the limit was 'threads'."""
+    with pytest.raises(cli.CLIError, match=r"^give a scene file, or --restart CHECKPOINT"):
+        cli.run_scene(steps=10)
+    (tmp_path / "afile").write_text("")
+    scene = small_scene(tmp_path, steps=5)
+    with pytest.raises(cli.CLIError, match=r"plot output .*afile.*x\.png: cannot write it"):
+        cli.plot_run(scene, tmp_path / "afile" / "x.png")
+    import dempar
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "99999")
+    with pytest.raises(ValueError, match=r"OMP_NUM_THREADS must be in 1\.\.1024, got 99999"):
+        dempar.resolve_threads(None)

@@ -532,7 +532,7 @@ def test_particle_files_can_fix_rows(tmp_path):
             "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
             base_dir=tmp_path)
     (tmp_path / "bed.csv").write_text("x,y,z,radius,vx,vy,vz,fixed\n1,1,0.5,0.5,0,0,2,1\n")
-    with pytest.raises(SceneError, match=r"particles\.path: .*bed.csv: row 0 is fixed and must "
+    with pytest.raises(SceneError, match=r"particles\.path: .*bed.csv:2: a fixed sphere must "
                                          r"be at rest, got velocity \[0.0, 0.0, 2.0\]"):
         parse(BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"').replace(
             "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", ""),
@@ -556,3 +556,38 @@ def test_a_light_fixed_base_does_not_shrink_dt():
     assert s.max_stable_dt() == law.max_stable_dt(1.0)
     free = dempar.ParticleSystem(s.positions, s.radii, s.masses, box=s.box, contact=law, dt=1e-6)
     assert free.max_stable_dt() == law.max_stable_dt(1e-4) < s.max_stable_dt()
+
+
+@pytest.mark.parametrize("body, words", [
+    ("\ufeffx,y,z,radius\n1,1,1,0.5\n", None),          # a spreadsheet's byte-order mark
+    ("x,y,z,radius\n1,1,1,0.5\n# c\n2,2,2\n", "bed.csv:4: 3 fields, the header has 4"),
+    ("x,y,z,radius,fixed\n1,1,1,0.5,true\n",
+     "bed.csv:2: column 'fixed': not a number: 'true' (fixed is 0 or 1)"),
+    ("x,y,z,radius,fixed\n1,1,1,0.5,0\n3,3,3,0.5,2\n", "bed.csv:3: column 'fixed' must hold 0 or 1, got 2"),
+    ("x,y,z,radius\n", "bed.csv: no rows after the header"),
+])
+def test_csv_particle_files_name_the_line(tmp_path, body, words):
+    (tmp_path / "bed.csv").write_text(body, encoding="utf-8")
+    text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"').replace(
+        "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
+    if words is None:
+        assert parse(text, base_dir=tmp_path).n == 1
+    else:
+        with pytest.raises(SceneError, match=re.escape(words)):
+            parse(text, base_dir=tmp_path)
+
+
+def test_fixed_flags_in_one_place(tmp_path):
+    """A file's fixed flags and the group's fixed key were OR-ed (fixed = false was
+    ignored); a list of flags on a list group is pointed to the ways that work."""
+    (tmp_path / "bed.csv").write_text("x,y,z,radius,fixed\n1,1,1,0.5,1\n3,3,3,0.5,0\n")
+    text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"\nfixed = false').replace(
+        "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
+    with pytest.raises(SceneError, match=r"particles\.fixed: .*bed.csv gives each row's fixed flag"):
+        parse(text, base_dir=tmp_path)
+    listed = BASE.replace('kind = "lattice"', 'kind = "list"\npositions = [[1, 1, 1], [3, 3, 3]]'
+                          '\nfixed = [true, false]').replace(
+        "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\n", "")
+    with pytest.raises(SceneError, match=r"particles\.fixed: holds a whole group .* a group of "
+                                         "their own, or use a particle file"):
+        parse(listed)

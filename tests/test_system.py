@@ -735,7 +735,8 @@ def test_settle_then_hold_the_bottom_layer():
     low = bed.positions[:, 2] < 0.8
     assert 20 < low.sum() < 50
     moving = bed.velocities
-    with pytest.raises(ValueError, match=r"velocities: particle \d+ is fixed; its row must be zero"):
+    with pytest.raises(ValueError, match=r"^fixed: particle \d+ is moving \(velocities \[.*\]\); "
+                                         "set its velocities to zero first"):
         bed.fixed = low
     assert not bed.fixed.any()
     moving[low] = 0.0
@@ -757,3 +758,19 @@ def test_settle_then_hold_the_bottom_layer():
     assert not np.array_equal(bed.positions[low], x[low])
     with pytest.raises(ValueError, match=r"fixed: expected shape"):
         bed.fixed = np.ones(3, dtype=bool)
+
+
+def test_releasing_a_light_sphere_is_refused_at_too_large_a_dt():
+    """The limit follows the lightest moving sphere: letting a light one go at a dt
+    set for the heavy ones left an unstable run that no copy or checkpoint could
+    load (a damped collision gained 5x in energy)."""
+    s = dempar.ParticleSystem([[0, 0, 0], [1.05, 0, 0]], 0.5, [0.01, 1.0],
+                              fixed=np.array([True, False]), dt=4e-3,
+                              contact=dempar.ContactModel(kn=2000.0, gamma_n=5.0))
+    with pytest.raises(ValueError, match=r"^fixed: releasing these spheres would leave dt = "
+                                         r"0.004 exceeds the stable limit .* \(lower dt first\)"):
+        s.fixed = np.zeros(2, dtype=bool)
+    assert s.fixed.tolist() == [True, False]
+    s.dt = 4e-4
+    s.fixed = np.zeros(2, dtype=bool)
+    assert not s.fixed.any() and s.copy().dt == 4e-4

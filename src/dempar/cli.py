@@ -236,7 +236,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     overrides, a checkpoint without run settings or already at its end step) or
     :class:`~dempar.system.SimulationError` (after writing the series so far).
     """
-    if (scene is None) == (restart is None):
+    if scene is None and restart is None:
+        raise CLIError("give a scene file, or --restart CHECKPOINT to continue a run")
+    if scene is not None and restart is not None:
         raise CLIError("give a scene file or --restart CHECKPOINT (not both: a checkpoint "
                        "holds its scene)")
     t_start = time.perf_counter()
@@ -626,8 +628,11 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
         a.yaxis.set_label_position("right")
         a.yaxis.tick_right()
         a.grid(alpha=0.3)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output)
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(output)
+    except OSError as exc:
+        raise CLIError(f"plot output {output}: cannot write it: {exc.strerror or exc}") from None
     return output
 
 

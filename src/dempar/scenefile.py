@@ -798,11 +798,16 @@ def _read_file(t: _Table):
         pos, rad, mass, vel = real("positions"), real("radii"), real("masses"), real("velocities")
     elif p.suffix.lower() == ".csv":
         try:
-            with open(p, newline="", encoding="utf-8") as fh:
-                rows = list(csv.reader(fh))
+            # utf-8-sig: spreadsheets write a byte-order mark before the header
+            with open(p, newline="", encoding="utf-8-sig") as fh:
+                reader = csv.reader(fh)
+                rows, lines = [], []
+                for r in reader:
+                    if r and not r[0].lstrip().startswith("#"):
+                        rows.append(r)
+                        lines.append(reader.line_num)
         except UnicodeDecodeError as exc:
             raise t.err("path", f"{p}: not UTF-8 text (byte {exc.start})") from None
-        rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
         if not rows:
             raise t.err("path", f"{p} is empty")
         head = [h.strip().lower() for h in rows[0]]
@@ -819,12 +824,18 @@ def _read_file(t: _Table):
         twice = [h for i, h in enumerate(head) if h in head[:i]]
         if twice:
             raise t.err("path", f"{p}: column '{twice[0]}' appears twice")
-        try:
-            body = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
-        except ValueError as exc:
-            raise t.err("path", f"{p}: not a number: {exc}") from None
-        if body.ndim != 2 or body.shape[0] == 0 or body.shape[1] != len(head):
-            raise t.err("path", f"{p}: expected rows of {len(head)} numbers after the header")
+        body = np.empty((len(rows) - 1, len(head)))
+        for k, (r, line) in enumerate(zip(rows[1:], lines[1:])):
+            if len(r) != len(head):
+                raise t.err("path", f"{p}:{line}: {len(r)} fields, the header has {len(head)}")
+            for c, (h, cell) in enumerate(zip(head, r)):
+                try:
+                    body[k, c] = float(cell)
+                except ValueError:
+                    raise t.err("path", f"{p}:{line}: column '{h}': not a number: {cell.strip()!r}"
+                                + (" (fixed is 0 or 1)" if h == "fixed" else "")) from None
+        if body.shape[0] == 0:
+            raise t.err("path", f"{p}: no rows after the header")
         col = {h: body[:, i] for i, h in enumerate(head)}
         pos = np.column_stack([col["x"], col["y"], col["z"]])
         rad = col["radius"]
@@ -834,8 +845,10 @@ def _read_file(t: _Table):
                 raise t.err("path", f"{p}: give all of vx, vy, vz or none")
             vel = np.column_stack([col["vx"], col["vy"], col["vz"]])
         if "fixed" in col:
-            if not np.isin(col["fixed"], (0.0, 1.0)).all():
-                raise t.err("path", f"{p}: column 'fixed' must hold 0 or 1")
+            bad = np.flatnonzero(~np.isin(col["fixed"], (0.0, 1.0)))
+            if bad.size:
+                raise t.err("path", f"{p}:{lines[1 + bad[0]]}: column 'fixed' must hold 0 or "
+                            f"1, got {col['fixed'][bad[0]]:g}")
             held = col["fixed"] == 1.0
     else:
         raise t.err("path", f"expected a .npz or .csv file, got {p.name}")
@@ -854,8 +867,12 @@ def _read_file(t: _Table):
         raise t.err("path", f"{p}: radii must be > 0")
     if held is not None and vel is not None and (vel[held] != 0).any():
         k = int(np.flatnonzero(held & (vel != 0).any(axis=1))[0])
-        raise t.err("path", f"{p}: row {k} is fixed and must be at rest, got velocity "
+        where = f"{p}:{lines[1 + k]}" if p.suffix.lower() == ".csv" else f"{p}: row {k}"
+        raise t.err("path", f"{where}: a fixed sphere must be at rest, got velocity "
                     f"{vel[k].tolist()}")
+    if held is not None and t.has("fixed"):
+        raise t.err("fixed", f"{p} gives each row's fixed flag: drop this key (or the "
+                    "file's fixed flags)")
     return pos, rad, mass, vel, held
 
 
@@ -902,6 +919,10 @@ def _particles(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
         vel = np.tile(np.array(t.vector("velocity", default=[0.0, 0.0, 0.0])), (len(pos), 1))
     elif t.has("velocity"):
         raise t.err("velocity", "velocities are given per particle already; remove this key")
+    if isinstance(t.data.get("fixed"), list):
+        raise t.err("fixed", "holds a whole group (true or false); to hold some of its "
+                    "spheres, put them in a group of their own, or use a particle file with "
+                    "a fixed column")
     held = t.boolean("fixed", False)
     if held and (vel != 0).any():
         key = "velocity" if t.has("velocity") else "path" if kind == "file" else "velocities"
@@ -1038,7 +1059,8 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
             raise run.err("dt", f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} "
                           "(contact time "
                           f"{t_c:.4g} / 10 of the stiffest contact, 0.25 / gamma_n, or with "
-                          "friction 1 / (3.5 gamma_t))")
+                          "friction 1 / (3.5 gamma_t)); give a smaller dt, or steps_per_contact "
+                          "instead of dt")
     else:
         spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
         dt = t_c / spc

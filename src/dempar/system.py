@@ -289,6 +289,23 @@ def _fixed_mask(fixed, n: int) -> np.ndarray | None:
     return a.copy() if a.any() else None
 
 
+def _refuse_moving(held: np.ndarray | None, v: np.ndarray, w: np.ndarray | None,
+                   setting: str | None) -> None:
+    """Refuse a held sphere with a nonzero velocity or angular velocity, naming the
+    array given (``setting`` None) or the setting that would hold it."""
+    if held is None:
+        return
+    for name, arr in (("velocities", v), ("angular_velocities", w)):
+        moving = np.flatnonzero(held & (arr != 0).any(axis=1)) if arr is not None else []
+        if len(moving):
+            k = int(moving[0])
+            if setting is None:
+                raise ValueError(f"{name}: particle {k} is fixed and must be at rest, got "
+                                 f"{arr[k].tolist()}")
+            raise ValueError(f"{setting}: particle {k} is moving ({name} {arr[k].tolist()}); "
+                             f"set its {name} to zero first")
+
+
 def _refuse_masked(name: str, value) -> None:
     """A masked array's hidden entries would become values: refuse any masked one."""
     if np.ma.isMaskedArray(value) and np.ma.getmaskarray(value).any():
@@ -597,13 +614,7 @@ class ParticleSystem:
         if contact.has_friction:
             w = np.zeros((n, 3)) if angular_velocities is None else _array(
                 "angular_velocities", angular_velocities, (3,), n)
-        if held is not None:
-            for name, arr in (("velocities", v), ("angular_velocities", w)):
-                moving = np.flatnonzero(held & (arr != 0).any(axis=1)) if arr is not None else []
-                if len(moving):
-                    k = int(moving[0])
-                    raise ValueError(f"{name}: particle {k} is fixed and must be at rest, "
-                                     f"got {arr[k].tolist()}")
+        _refuse_moving(held, v, w, None)
         g = _vector3("gravity", gravity)
         if skin is None:
             skin = 0.3 * float(2.0 * r.mean()) if n else 0.3
@@ -709,12 +720,14 @@ class ParticleSystem:
             return math.inf
         return self._contact.max_stable_dt(_lightest_moving(self._masses, self._fixed))
 
-    def _check_dt(self, dt, contact: "ContactModel | None" = None) -> float:
-        """``dt`` as a float, refused beyond the stable limit (of ``contact`` if given)."""
+    def _check_dt(self, dt, contact: "ContactModel | None" = None, fixed=False) -> float:
+        """``dt`` as a float, refused beyond the stable limit (of ``contact`` and the
+        fixed mask ``fixed`` if given)."""
         if _real("dt", dt) <= 0:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        limit = (self.max_stable_dt() if contact is None or self._masses.size == 0
-                 else contact.max_stable_dt(_lightest_moving(self._masses, self._fixed)))
+        held = self._fixed if fixed is False else fixed
+        limit = (math.inf if self._masses.size == 0 else (contact or self._contact).max_stable_dt(
+            _lightest_moving(self._masses, held)))
         if dt > limit:
             raise ValueError(
                 f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} (contact time / 10 of the "
@@ -883,7 +896,9 @@ class ParticleSystem:
         +1 for each pass out through ``hi``, -1 through ``lo``; 0 on other axes.
 
         ``positions + images * L`` is :attr:`unwrapped_positions` to rounding; for
-        displacements use :attr:`unwrapped_positions`, which has no rounding of its own.
+        displacements use :attr:`unwrapped_positions`, which is rounded only when a
+        build wraps a coordinate (x - L is kept, x - L + L may differ from x in its last
+        digit).
         """
         return self._engine.images()
 
@@ -951,9 +966,10 @@ class ParticleSystem:
 
     @property
     def fixed(self) -> np.ndarray:
-        """(N,) bool copy: the spheres held in place (all False if none).
+        """(N,) bool copy: the spheres held in place (all False if none); set it to hold
+        or release spheres (those held must be at rest).
 
-        Settable: to settle a bed and then hold its bottom layer, say, set the
+        To settle a bed and then hold its bottom layer, say, set the
         velocities (and angular velocities) of the spheres to hold to zero first;
         a sphere given a nonzero one is refused, with nothing changed.  Released
         spheres move again from the next step.
@@ -964,6 +980,14 @@ class ParticleSystem:
     @_serialised
     def fixed(self, value) -> None:
         held = _fixed_mask(value, self.n)
+        try:
+            # a released sphere lighter than every moving one lowers the limit
+            self._check_dt(self._dt, fixed=held)
+        except ValueError as exc:
+            raise ValueError(f"fixed: releasing these spheres would leave {exc} (lower dt "
+                             "first)") from None
+        _refuse_moving(held, self._engine.velocities(), self._engine.angular_velocities(),
+                       "fixed")
         self._engine.set_fixed(held)
         self._fixed = held
         # m_eff against a sphere changes when it is held or let go: evaluate afresh

@@ -66,8 +66,8 @@ def resolve_threads(threads: int | None) -> int:
                 what = "an integer" if "," not in full else "a list of integers"
                 raise ValueError(f"OMP_NUM_THREADS={full!r} is not {what}")
             threads = int(full.split(",")[0])
-            if threads < 1:
-                raise ValueError(f"OMP_NUM_THREADS must be >= 1, got {threads}")
+            if not 1 <= threads <= MAX_THREADS:
+                raise ValueError(f"OMP_NUM_THREADS must be in 1..{MAX_THREADS}, got {threads}")
         else:
             threads = usable_cores()
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
