@@ -725,3 +725,11 @@ def test_messages_say_what_was_missing_or_where(tmp_path, monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "99999")
     with pytest.raises(ValueError, match=r"OMP_NUM_THREADS must be in 1\.\.1024, got 99999"):
         dempar.resolve_threads(None)
+
+
+def test_export_names_the_scene_lammps_cannot_run(tmp_path):
+    scene = small_scene(tmp_path, steps=5)
+    scene.write_text(scene.read_text().replace("gamma_n = 50.0", "gamma_n = 0.0"))
+    with pytest.raises(cli.CLIError, match=rf"^{re.escape(str(scene))}: LAMMPS's fix wall/gran "
+                                           "hooke fails with gamma_n = 0"):
+        cli.export_lammps(scene, tmp_path / "lmp")

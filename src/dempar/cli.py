@@ -690,7 +690,12 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
             raise CLIError(f"export-lammps --{key}: expected an integer >= {lo}, got {val!r}")
     nsteps, threads = int(nsteps), int(threads)
     out = Path(out_dir)
-    deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
+    try:
+        deck = lammps.write_inputs(system.to_scene(), out, 0, nsteps, threads)
+    except ValueError as exc:
+        # what LAMMPS cannot run (walls with gamma_n = 0): name the source
+        src = scene.path if isinstance(scene, Scene) else str(scene)
+        raise CLIError(f"{src}: {exc}") from None
     extra = "".join(f"  {f:<15}  {what}\n" for f, what in _atomfiles(deck))
     (out / "README.txt").write_text(_LAMMPS_README.format(
         name=name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
