@@ -767,8 +767,8 @@ def test_releasing_a_light_sphere_is_refused_at_too_large_a_dt():
     s = dempar.ParticleSystem([[0, 0, 0], [1.05, 0, 0]], 0.5, [0.01, 1.0],
                               fixed=np.array([True, False]), dt=4e-3,
                               contact=dempar.ContactModel(kn=2000.0, gamma_n=5.0))
-    with pytest.raises(ValueError, match=r"^fixed: releasing these spheres would leave dt = "
-                                         r"0.004 exceeds the stable limit .* \(lower dt first\)"):
+    with pytest.raises(ValueError, match=r"^fixed: with these spheres released, dt = 0.004 "
+                                         r"exceeds the stable limit .*use a smaller time step first"):
         s.fixed = np.zeros(2, dtype=bool)
     assert s.fixed.tolist() == [True, False]
     s.dt = 4e-4

@@ -705,8 +705,8 @@ class ParticleSystem:
 
         ``t_c`` is the contact time of the stiffest contact (the smallest effective
         mass, half the lightest moving particle's: against a fixed sphere m_eff is
-        the moving one's mass), so every collision is resolved by at least 10 steps.  The dashpot is explicit: a sphere with z contacts damps at
-        a rate up to ~z gamma_n / 2 (about 4 gamma_n in a 12-contact crystal), and
+        the moving one's mass), so every collision is resolved by at least 10
+        steps.  The dashpot is explicit: a sphere with z contacts damps at a rate up to ~z gamma_n / 2 (about 4 gamma_n in a 12-contact crystal), and
         ``0.25 / gamma_n`` keeps that rate times dt well inside velocity-Verlet's
         stable range.  The tangential dashpot turns a sphere as well as sliding it,
         so it damps a contact's slip at 3.5 gamma_t (m_eff (1/m_i + 1/m_j) plus the
@@ -984,8 +984,7 @@ class ParticleSystem:
             # a released sphere lighter than every moving one lowers the limit
             self._check_dt(self._dt, fixed=held)
         except ValueError as exc:
-            raise ValueError(f"fixed: releasing these spheres would leave {exc} (lower dt "
-                             "first)") from None
+            raise ValueError(f"fixed: with these spheres released, {exc} first") from None
         _refuse_moving(held, self._engine.velocities(), self._engine.angular_velocities(),
                        "fixed")
         self._engine.set_fixed(held)
