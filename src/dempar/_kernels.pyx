@@ -2613,6 +2613,16 @@ def _within(a) -> bool:
     return bool((np.abs(np.asarray(a)) < 1e300).all())
 
 
+def _fixed_arg(fixed, n):
+    """The Engine's ``fixed``: an (n,) bool array, or None for none (None or all False)."""
+    if fixed is None:
+        return None
+    fixed = np.asarray(fixed)
+    if fixed.dtype != np.bool_ or fixed.shape != (n,):
+        raise ValueError(f"Engine: fixed must be a boolean array of shape ({n},)")
+    return fixed if fixed.any() else None
+
+
 def _check_reach(x, periodic, lo, L) -> None:
     """Refuse a coordinate more than 2**30 box lengths from a periodic axis's box: its
     crossing count (an int) would not hold it."""
@@ -2701,14 +2711,10 @@ cdef class Engine:
                 raise ValueError(f"Engine: periodic axis {a} is {hi[a] - lo[a]!r} long, under 3 cells of {edge!r}")
             if has_lo[a] and has_hi[a] and not hi[a] > lo[a]:
                 raise ValueError(f"Engine: axis {a}: walls need hi > lo")
-        if fixed is not None:
-            fixed = np.asarray(fixed)
-            if fixed.dtype != np.bool_ or fixed.shape != (n,):
-                raise ValueError(f"Engine: fixed must be a boolean array of shape ({n},)")
-            if not fixed.any():
-                fixed = None
-            elif (np.asarray(v)[fixed] != 0).any() or (omega is not None and (np.asarray(omega)[fixed] != 0).any()):
-                raise ValueError("Engine: fixed spheres must be at rest")
+        fixed = _fixed_arg(fixed, n)
+        self._refuse_moving_fixed("velocities", v, fixed)
+        if omega is not None:
+            self._refuse_moving_fixed("angular velocities", omega, fixed)
         if friction > 0.0 and (omega is None or np.shape(omega) != (n, 3)
                                or not _within(omega)):
             raise ValueError("Engine: a frictional system needs finite angular velocities, (n, 3)")
@@ -2966,12 +2972,7 @@ cdef class Engine:
         """Hold the spheres of ``fixed`` ((n,) bool, caller order; None or all False:
         none) from now on; those newly held must be at rest."""
         self._enter()
-        if fixed is not None:
-            fixed = np.asarray(fixed)
-            if fixed.dtype != np.bool_ or fixed.shape != (self.st.n,):
-                raise ValueError(f"fixed must be a boolean array of shape ({self.st.n},)")
-            if not fixed.any():
-                fixed = None
+        fixed = _fixed_arg(fixed, self.st.n)
         if fixed is not None:
             self._refuse_moving_fixed("velocities", self._get3(self.st.v), fixed)
             if self.st.friction:
@@ -3005,8 +3006,8 @@ cdef class Engine:
         if held is not None:
             bad = np.flatnonzero(held & (np.asarray(val) != 0).any(axis=1))
             if bad.size:
-                raise ValueError(f"{name}: particle {int(bad[0])} is fixed; its row must "
-                                 f"be zero, got {np.asarray(val)[bad[0]].tolist()}")
+                raise ValueError(f"{name}: particle {int(bad[0])} is fixed and must be at "
+                                 f"rest, got {np.asarray(val)[bad[0]].tolist()}")
         return 0
 
     def forces(self):

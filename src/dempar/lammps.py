@@ -317,9 +317,9 @@ def _check_scene(scene: dict) -> dict:
             raise ValueError(f"scene fixed: expected a ({n},) boolean mask, got {fixed.shape} "
                              f"{fixed.dtype}")
         fixed = fixed if fixed.any() else None
+    vel, omega = per_atom("velocities", (n, 3)), per_atom("omega", (n, 3))
     if fixed is not None:
-        for key in ("velocities", "omega"):
-            arr = per_atom(key, (n, 3))
+        for key, arr in (("velocities", vel), ("omega", omega)):
             moving = np.flatnonzero(fixed & (arr != 0).any(axis=1))
             if moving.size:
                 # LAMMPS would keep the velocity (in ke and the dashpots) of a sphere
@@ -328,8 +328,8 @@ def _check_scene(scene: dict) -> dict:
                                  f"at rest, got {arr[moving[0]].tolist()}")
     return dict(
         images=images, fixed=fixed,
-        positions=pos, velocities=per_atom("velocities", (n, 3)),
-        omega=per_atom("omega", (n, 3)), radii=radii, masses=masses, axes=axes,
+        positions=pos, velocities=vel,
+        omega=omega, radii=radii, masses=masses, axes=axes,
         kn=_number("kn", scene["kn"], 0.0, open_lo=True),
         gamma_n=gamma_n, friction=friction,
         gamma_t=gamma_t, gravity=gravity, dt=_number("dt", scene["dt"], 0.0, open_lo=True),
