@@ -602,8 +602,9 @@ def test_the_series_carries_the_energies(tmp_path):
     res = cli.run_scene(small_scene(tmp_path, steps=600, vtk=0), out_dir=tmp_path / "o")
     s = read_series(tmp_path / "o" / "series.csv")
     assert s.shape == (61, 8)
-    assert s[-1, 6] == pytest.approx(res.system.elastic_energy(), rel=1e-12)
-    assert s[-1, 7] == pytest.approx(res.system.potential_energy(), rel=1e-12)
+    # the last row is the final state's observables, read back exactly
+    assert s[-1].tolist() == list(res.system.observables().values())
+    assert s[-1, 7] == res.system.potential_energy()
     assert (s[1:, 6] > 0).any()
     total = s[:, 2] + s[:, 3] + s[:, 7]
     assert (np.diff(total) <= 1e-9 * np.abs(total).max()).all()      # damped: never gains

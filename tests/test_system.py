@@ -1,5 +1,6 @@
 """Forces of every method against the numpy reference; physics invariants; determinism."""
 
+import math
 import pickle
 import re
 
@@ -302,6 +303,30 @@ def test_elastic_energy_of_two_overlapping_spheres_and_a_wall():
                                                "gravity": np.array([0.1, 0.0, -1.0])})
     with pytest.raises(ValueError, match="periodic x axis"):
         tilted.potential_energy()
+    assert math.isnan(tilted.observables()["potential_energy"])
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+def test_observables_are_each_method_s_value_in_one_call(friction):
+    """observables() feeds series.csv: each entry is exactly what its own method says,
+    and the energies are those of the state (checked against numpy sums)."""
+    s = dempar.random_dense(300, seed=4, friction=friction, periodic=(True, True, False))
+    s.gravity = (0.0, 0.0, -1.0)
+    s.step(200, "private", 1)
+    obs = s.observables()
+    from dempar.output import SERIES_COLUMNS
+    assert tuple(obs) == SERIES_COLUMNS
+    assert obs["step"] == 200 and obs["time"] == s.time
+    for key in SERIES_COLUMNS[2:]:
+        assert obs[key] == getattr(s, key)(), key
+    m, v, x = s.masses, s.velocities, s.positions
+    assert obs["kinetic_energy"] == pytest.approx(0.5 * np.sum(m * (v**2).sum(1)), rel=1e-12)
+    w = s.angular_velocities
+    rot = 0.0 if w is None else 0.2 * np.sum(m * s.radii**2 * (w**2).sum(1))
+    assert obs["rotational_energy"] == pytest.approx(rot, rel=1e-12, abs=0.0)
+    assert (obs["rotational_energy"] > 0) == (friction > 0)
+    assert obs["potential_energy"] == pytest.approx(obs["elastic_energy"] + np.sum(m * x[:, 2]),
+                                                    rel=1e-12)
 
 
 def test_gravity_contact_and_dt_can_change_between_steps(tmp_path):

@@ -3253,6 +3253,34 @@ cdef class Engine:
             self.busy = 0
         return int(npair), int(nwall), sq_pair, sq_wall
 
+    def sums(self, double gx, double gy, double gz):
+        """(sum m |v|^2, sum (2/5) m r^2 |w|^2 (0 without friction), sum m g.x) in one
+        pass over the stored order, which a checkpoint keeps: a run's energies, and
+        those of its restart, do not depend on the thread count or the split into calls.
+        ``g.x`` takes the stored coordinates: with gravity along a periodic axis it is
+        no potential (the caller refuses that case)."""
+        cdef State* s = &self.st
+        cdef Py_ssize_t i
+        cdef const double* v
+        cdef const double* x
+        cdef double mv2 = 0.0, iw2 = 0.0, mgx = 0.0
+        self._enter(True)
+        try:
+            with nogil:
+                for i in range(s.n):
+                    v = s.v + 3 * i
+                    x = s.x + 3 * i
+                    mv2 += s.mass[i] * (v[0]*v[0] + v[1]*v[1] + v[2]*v[2])
+                    mgx += s.mass[i] * (gx * x[0] + gy * x[1] + gz * x[2])
+                if s.friction:
+                    for i in range(s.n):
+                        v = s.om + 3 * i
+                        iw2 += (0.4 * s.mass[i] * s.rad[i] * s.rad[i]
+                                * (v[0]*v[0] + v[1]*v[1] + v[2]*v[2]))
+        finally:
+            self.busy = 0
+        return mv2, iw2, mgx
+
     def contact_list(self):
         """The contacts of the current state, with the tests of contacts(): the touching
         pairs as (caller ids (M, 2), branch vectors x_a - x_b across the periodic image

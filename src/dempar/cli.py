@@ -336,16 +336,12 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             vtk.pvd.unlink()
 
     def record():
-        ke, er = system.kinetic_energy(), system.rotational_energy()
-        try:
-            pe = system.potential_energy()
-        except ValueError:
-            pe = math.nan          # gravity along a periodic axis has no potential
-        row = [system.steps_done, system.time, ke, er, system.contacts(), system.wall_contacts(),
-               system.elastic_energy(), pe]
+        obs = system.observables()
+        row = [obs[k] for k in SERIES_COLUMNS]
         rows.append(row)
-        with open(series_path, "a") as fh:
-            fh.write(_series_line(row))
+        series_file.write(_series_line(row))
+        # a row is on disk as soon as it is recorded, whatever stops the run after it
+        series_file.flush()
         return row
 
     def checkpoint():
@@ -357,77 +353,83 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
                                extra={"threads_used": used} if used else None)
 
     write_series(series_path, rows)
-    # a new run records its first step; a restart goes on, so that its series and
-    # frames are those of the run it continues (a checkpoint step off the intervals
-    # gets no row or frame of its own), except that a folder with none of the run's
-    # frames (a restart elsewhere) starts its sequence with one
-    if not rows:
-        record()
-    if settings.vtk_every and (restart is None or not vtk.entries):
-        if restart is None:
-            # a new system has evaluated no forces yet (a checkpoint carries its own); a
-            # query, so the run that follows is bit for bit the same
-            system.compute_forces(settings.method, settings.threads)
-        vtk.add(start, system.time, system, radii, masses)
-
-    chunk = _chunk(system.n)
-    intervals = [chunk] + [k for k in (settings.series_every, settings.vtk_every,
-                                        settings.checkpoint_every) if k]
-    threads_used = 0
-    if not quiet:
-        print(f"dempar run {name}: {system.n} particles, dt = {system.dt:.6g}, "
-              f"steps {start} -> {target}, method {settings.method}, threads "
-              f"{settings.threads or 'auto'}; output in {out}", file=sys.stderr)
-    if before is not None:
-        note = _continuation_note(*before, settings.method, resolve_threads(settings.threads))
-        if note:
-            print(f"dempar run {name}: note: {note}", file=sys.stderr)
-    progress = _Progress(target, start, quiet, name)
-    step_seconds = 0.0
-    interrupted = False
-    last = rows[-1]
+    # one handle for the run: reopening the file for each row cost as much as a
+    # step of a thousand spheres
+    series_file = open(series_path, "a")
     try:
-        with _Interrupt(quiet) as stop:
-            while system.steps_done < target and not stop.hit:
-                s = system.steps_done
-                nxt = min([target] + [(s // k + 1) * k for k in intervals])
-                t0 = time.perf_counter()
-                try:
-                    system.step(nxt - s, settings.method, settings.threads)
-                finally:
-                    step_seconds += time.perf_counter() - t0
-                threads_used = system.threads_used
-                s = system.steps_done
-                if s % settings.series_every == 0 or s == target:
+        # a new run records its first step; a restart goes on, so that its series and
+        # frames are those of the run it continues (a checkpoint step off the intervals
+        # gets no row or frame of its own), except that a folder with none of the run's
+        # frames (a restart elsewhere) starts its sequence with one
+        if not rows:
+            record()
+        if settings.vtk_every and (restart is None or not vtk.entries):
+            if restart is None:
+                # a new system has evaluated no forces yet (a checkpoint carries its own); a
+                # query, so the run that follows is bit for bit the same
+                system.compute_forces(settings.method, settings.threads)
+            vtk.add(start, system.time, system, radii, masses)
+
+        chunk = _chunk(system.n)
+        intervals = [chunk] + [k for k in (settings.series_every, settings.vtk_every,
+                                            settings.checkpoint_every) if k]
+        threads_used = 0
+        if not quiet:
+            print(f"dempar run {name}: {system.n} particles, dt = {system.dt:.6g}, "
+                  f"steps {start} -> {target}, method {settings.method}, threads "
+                  f"{settings.threads or 'auto'}; output in {out}", file=sys.stderr)
+        if before is not None:
+            note = _continuation_note(*before, settings.method, resolve_threads(settings.threads))
+            if note:
+                print(f"dempar run {name}: note: {note}", file=sys.stderr)
+        progress = _Progress(target, start, quiet, name)
+        step_seconds = 0.0
+        interrupted = False
+        last = rows[-1]
+        try:
+            with _Interrupt(quiet) as stop:
+                while system.steps_done < target and not stop.hit:
+                    s = system.steps_done
+                    nxt = min([target] + [(s // k + 1) * k for k in intervals])
+                    t0 = time.perf_counter()
+                    try:
+                        system.step(nxt - s, settings.method, settings.threads)
+                    finally:
+                        step_seconds += time.perf_counter() - t0
+                    threads_used = system.threads_used
+                    s = system.steps_done
+                    if s % settings.series_every == 0 or s == target:
+                        last = record()
+                    if settings.vtk_every and (s % settings.vtk_every == 0 or s == target):
+                        vtk.add(s, system.time, system, radii, masses)
+                    if settings.checkpoint_every and s % settings.checkpoint_every == 0 and s < target:
+                        checkpoint()
+                    progress.update(s, f"KE {last[2]:.3g}, {int(last[4])} contacts")
+                interrupted = stop.hit and system.steps_done < target
+                if interrupted and rows[-1][0] != system.steps_done:
                     last = record()
-                if settings.vtk_every and (s % settings.vtk_every == 0 or s == target):
-                    vtk.add(s, system.time, system, radii, masses)
-                if settings.checkpoint_every and s % settings.checkpoint_every == 0 and s < target:
-                    checkpoint()
-                progress.update(s, f"KE {last[2]:.3g}, {int(last[4])} contacts")
-            interrupted = stop.hit and system.steps_done < target
-            if interrupted and rows[-1][0] != system.steps_done:
-                last = record()
-            if interrupted and settings.vtk_every and not any(
-                    int(e[0]) == system.steps_done for e in vtk.entries):
-                # a run's last step has its frame, an interrupted run's too
+                if interrupted and settings.vtk_every and not any(
+                        int(e[0]) == system.steps_done for e in vtk.entries):
+                    # a run's last step has its frame, an interrupted run's too
+                    vtk.add(system.steps_done, system.time, system, radii, masses)
+        except SimulationError:
+            progress.close()
+            if settings.vtk_every:
                 vtk.add(system.steps_done, system.time, system, radii, masses)
-    except SimulationError:
+            raise
         progress.close()
-        if settings.vtk_every:
-            vtk.add(system.steps_done, system.time, system, radii, masses)
-        raise
-    progress.close()
-    ck_written = checkpoint()
-    result = RunResult(
-        name=name, system=system, start_step=start, steps=system.steps_done,
-        wall_seconds=time.perf_counter() - t_start, step_seconds=step_seconds,
-        kinetic_energy=float(last[2]), contacts=int(last[4]), wall_contacts=int(last[5]),
-        method=settings.method, threads=threads_used or (settings.threads or 0),
-        out_dir=out, checkpoint=ck_written, interrupted=interrupted)
-    if settings.plot and not interrupted:
-        result.snapshot = plot_run(ck_written, out / SNAPSHOT_NAME)
-    return result
+        ck_written = checkpoint()
+        result = RunResult(
+            name=name, system=system, start_step=start, steps=system.steps_done,
+            wall_seconds=time.perf_counter() - t_start, step_seconds=step_seconds,
+            kinetic_energy=float(last[2]), contacts=int(last[4]), wall_contacts=int(last[5]),
+            method=settings.method, threads=threads_used or (settings.threads or 0),
+            out_dir=out, checkpoint=ck_written, interrupted=interrupted)
+        if settings.plot and not interrupted:
+            result.snapshot = plot_run(ck_written, out / SNAPSHOT_NAME)
+        return result
+    finally:
+        series_file.close()
 
 
 def _continuation_note(method0: str, threads0, method: str, threads: int) -> str | None:

@@ -524,16 +524,6 @@ def _pair_meff(m: np.ndarray, fixed: np.ndarray | None, i: np.ndarray,
     return meff
 
 
-def _sum_weighted(weights: np.ndarray, vectors: np.ndarray) -> float:
-    """sum_i weights_i |vectors_i|^2, without BLAS.
-
-    np.dot on long vectors runs OpenBLAS's thread pool, whose workers then spin
-    for ~0.1 s and take a core from the kernels' next parallel run (benchmarks
-    call this between timed segments).
-    """
-    return float(np.sum(weights * np.einsum("ij,ij->i", vectors, vectors)))
-
-
 class ParticleSystem:
     """Spheres in a box under a contact law, advanced by velocity-Verlet.
 
@@ -1037,8 +1027,7 @@ class ParticleSystem:
     @_serialised
     def kinetic_energy(self) -> float:
         """Translational kinetic energy, sum of m v^2 / 2 (LAMMPS ``compute ke``)."""
-        v = self._engine.velocities()
-        return 0.5 * _sum_weighted(self._masses, v)
+        return 0.5 * self._engine.sums(0.0, 0.0, 0.0)[0]
 
     @_serialised
     def pressure_tensor(self, volume: float | None = None) -> dict:
@@ -1079,10 +1068,7 @@ class ParticleSystem:
     @_serialised
     def rotational_energy(self) -> float:
         """Rotational kinetic energy of solid spheres (0 without friction)."""
-        w = self._engine.angular_velocities()
-        if w is None:
-            return 0.0
-        return 0.5 * _sum_weighted(0.4 * self._masses * self._radii**2, w)
+        return 0.5 * self._engine.sums(0.0, 0.0, 0.0)[1]
 
     @_serialised
     def elastic_energy(self) -> float:
@@ -1104,13 +1090,37 @@ class ParticleSystem:
         energy is conserved up to velocity Verlet's O(dt^2) error.  Gravity along a
         periodic axis has no potential (positions wrap): a ValueError.
         """
+        if self._gravity_along_periodic():
+            a, g = self._gravity_along_periodic()
+            raise ValueError(f"potential_energy: gravity has a component along the periodic "
+                             f"{a} axis ({g:g}), where the positions wrap and no potential "
+                             "exists; use elastic_energy() and kinetic_energy() there")
+        return self.elastic_energy() - self._engine.sums(*self._gravity)[2]
+
+    def _gravity_along_periodic(self) -> tuple[str, float] | None:
+        """(axis, component) of gravity along a periodic axis, where it has no potential."""
         for a, ax, g in zip("xyz", self._box.axes, self._gravity):
             if isinstance(ax, Periodic) and g != 0.0:
-                raise ValueError(f"potential_energy: gravity has a component along the periodic "
-                                 f"{a} axis ({g:g}), where the positions wrap and no potential "
-                                 "exists; use elastic_energy() and kinetic_energy() there")
-        x = self._engine.positions()
-        return self.elastic_energy() - float(self._masses @ (x @ self._gravity))
+                return a, g
+        return None
+
+    @_serialised
+    def observables(self) -> dict:
+        """The scalar observables of the current state, as :data:`dempar.output.SERIES_COLUMNS`
+        names them, from one pass over the spheres and one over the contacts.
+
+        ``step``, ``time``, ``kinetic_energy``, ``rotational_energy``, ``contacts``,
+        ``wall_contacts``, ``elastic_energy`` and ``potential_energy`` (NaN where
+        gravity runs along a periodic axis), each equal to what its own method
+        returns.  These are the rows of a run's ``series.csv``.
+        """
+        npair, nwall, sq_pair, sq_wall = self._engine.contacts()
+        mv2, iw2, mgx = self._engine.sums(*self._gravity)
+        elastic = 0.5 * self._contact.kn * (sq_pair + sq_wall)
+        return {"step": self.steps_done, "time": self.time, "kinetic_energy": 0.5 * mv2,
+                "rotational_energy": 0.5 * iw2, "contacts": npair, "wall_contacts": nwall,
+                "elastic_energy": elastic,
+                "potential_energy": math.nan if self._gravity_along_periodic() else elastic - mgx}
 
     @_serialised
     def contacts(self) -> int:
