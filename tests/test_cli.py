@@ -734,3 +734,13 @@ def test_export_names_the_scene_lammps_cannot_run(tmp_path):
     with pytest.raises(cli.CLIError, match=rf"^{re.escape(str(scene))}: LAMMPS's fix wall/gran "
                                            "hooke fails with gamma_n = 0"):
         cli.export_lammps(scene, tmp_path / "lmp")
+
+
+@pytest.mark.parametrize("kwargs, name", [({"steps": -1}, "steps (--steps)"),
+                                          ({"series_every": 0}, "series_every (--series-every)"),
+                                          ({"threads": 0}, "threads (--threads)")])
+def test_run_scene_names_its_keyword_and_the_flag(tmp_path, kwargs, name):
+    """run_scene(steps=-1) answered '--steps: ...', a flag a Python caller never gave."""
+    with pytest.raises(cli.CLIError, match=re.escape(name)):
+        cli.run_scene(small_scene(tmp_path), out_dir=tmp_path / "o", **kwargs)
+    assert not (tmp_path / "o").exists()

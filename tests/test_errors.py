@@ -206,6 +206,7 @@ def test_thread_binding_does_not_shrink_the_core_count():
     (dict(nz=True), "nz must be an integer"),
     (dict(nx=None), "nx must be an integer"),
     (dict(nx=3), "nx must be >= 4"),               # blamed the box length
+    (dict(nx=0), "nx must be >= 4"),               # said >= 1, and 1 then said >= 4
     (dict(friction=0.3), "friction is a flag"),    # gave Coulomb 0.5
     (dict(seed=-1), "seed"),
     (dict(size=["small"]), "size"),

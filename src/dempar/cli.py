@@ -275,7 +275,8 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
                      ("checkpoint_every", checkpoint_every), ("series_every", series_every)):
         if val is not None:
             if not _is_int(val) or val < (1 if key == "series_every" else 0):
-                raise CLIError(f"--{key.replace('_', '-')}: expected an integer >= "
+                # run_scene's keyword, and the command line's flag
+                raise CLIError(f"{key} (--{key.replace('_', '-')}): expected an integer >= "
                                f"{1 if key == 'series_every' else 0}, got {val!r}")
             setattr(settings, key, int(val))
     if method is not None:
@@ -289,7 +290,9 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             auto = isinstance(threads, str) and threads == "auto"
             settings.threads = None if auto else resolve_threads(threads)
         except ValueError as exc:
-            raise CLIError(f"--threads: {exc}") from None
+            msg = str(exc).removeprefix("threads ")
+            raise CLIError(f"threads (--threads) {msg}" if msg != str(exc)
+                           else f"threads (--threads): {msg}") from None
     if plot is not None:
         settings.plot = plot
     if out_dir is not None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from .system import (LOST, MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls,
-                     _integer, _real)
+                     _integer, _is_int, _real)
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
 SIZES: dict[str, tuple[int, int]] = {"small": (25, 10), "large": (40, 40), "huge": (80, 80)}
@@ -55,9 +55,10 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
         raise ValueError(f"settle: friction is a flag (True: the friction variant, Coulomb "
                          f"0.5), got {friction!r}")
     # the x-y periodic box of 1.1 nx must hold 3 cells of a diameter plus the skin
-    if _integer("settle: nx", nx, 1) < 4 and skin is None:
+    if skin is None and _is_int(nx) and nx < 4:
         raise ValueError(f"settle: nx must be >= 4 (the periodic box needs 3 neighbour "
                          f"cells across), got {nx}")
+    _integer("settle: nx", nx, 1)
     x = settle_positions(nx, nz, seed)
     n = x.shape[0]
     length = 1.1 * nx
