@@ -655,6 +655,8 @@ def test_a_failed_system_is_not_stepped_on():
     (dict(friction=True), "friction must be a number"),   # Coulomb 1
     (dict(gamma_t="1", friction=0.5), "gamma_t must be a number"),   # TypeError
     (dict(kn=10**400), "does not fit a double"),   # OverflowError
+    # accepted and ignored, where a scene file refused it
+    (dict(gamma_t=3.0), "gamma_t = 3 is only used with friction > 0"),
 ])
 def test_contact_model_numbers(kw, words):
     args = dict(kn=2000.0, gamma_n=50.0)
@@ -705,10 +707,14 @@ def test_stable_dt_of_extreme_stiffness_and_mass():
 
 
 def test_a_copy_has_an_equal_contact_model():
-    """gamma_t came back resolved (None -> 25) or dropped (frictionless 10 -> None)."""
-    for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.0, 10.0)):
+    """gamma_t came back resolved (None -> 25) or dropped (10 -> None)."""
+    for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.5, 10.0)):
         s = make(contact=c)
         assert s.copy().contact == c
+    # a state saved when a frictionless model could still hold a gamma_t loads without it
+    state = make(contact=ContactModel(2000.0, 50.0)).get_state()
+    state["contact"] = np.array([2000.0, 50.0, 0.0, 10.0])
+    assert ParticleSystem.from_state(state).contact == ContactModel(2000.0, 50.0)
 
 
 def test_an_overlap_names_its_pair_the_same_way_for_every_method():

@@ -372,3 +372,13 @@ def test_frames_carry_image_counts_in_a_periodic_box(tmp_path):
     walled = dempar.ParticleSystem([[0.0, 0.0, 1.0]], 0.5, 1.0, box=dempar.Box(),
                                    contact=dempar.ContactModel(kn=2000.0, gamma_n=50.0), dt=1e-3)
     assert "image" not in frame_arrays(walled)[1]
+
+
+def test_save_checkpoint_with_its_arguments_swapped_says_so(tmp_path, bed):
+    """save_checkpoint(system, path) failed inside with "'str' object has no attribute
+    '_check_restorable'"."""
+    with pytest.raises(TypeError, match=r"the arguments are \(path, system\)"):
+        save_checkpoint(bed, tmp_path / "ck.npz")
+    with pytest.raises(TypeError, match="path must be a file name, got int"):
+        save_checkpoint(3, bed)
+    assert not list(tmp_path.iterdir())

@@ -799,3 +799,34 @@ def test_releasing_a_light_sphere_is_refused_at_too_large_a_dt():
     s.dt = 4e-4
     s.fixed = np.zeros(2, dtype=bool)
     assert not s.fixed.any() and s.copy().dt == 4e-4
+
+
+def _forked_child_steps(_):
+    import warnings as w
+    with w.catch_warnings(record=True) as caught:
+        w.simplefilter("always")
+        s = dempar.settle(6, 3)
+        s.step(40, "private", 2)
+        engine_run = s.engine.run(10, dempar.system._method_code("hybrid"), 2)
+    return (s.threads_used, engine_run, s.engine.threads_used,
+            [str(c.message) for c in caught if issubclass(c.category, RuntimeWarning)])
+
+
+@pytest.mark.skipif(not dempar.openmp_enabled(), reason="needs OpenMP")
+def test_a_child_forked_after_threads_runs_on_one_instead_of_hanging():
+    """libgomp's team does not survive fork(): a multiprocessing pool (fork, Linux's
+    default before Python 3.14) stepping on 2 threads after its parent did hung."""
+    import multiprocessing
+    parent = dempar.settle(6, 3)
+    parent.step(20, "multicolour", 2)
+    assert parent.threads_used == 2
+    pool = multiprocessing.get_context("fork").Pool(1)
+    try:
+        used, done, engine_used, warned = pool.apply_async(_forked_child_steps, (0,)).get(60)
+    finally:
+        pool.terminate()
+    assert (used, done, engine_used) == (1, 10, 1)
+    assert len(warned) == 1 and "forked" in warned[0] and "spawn" in warned[0]
+    # the parent's own team is untouched
+    parent.step(20, "multicolour", 2)
+    assert parent.threads_used == 2

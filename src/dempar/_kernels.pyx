@@ -56,6 +56,8 @@ from libc.math cimport sqrt, fabs, floor, fmin, fmax, isinf, INFINITY
 from libc.stdlib cimport malloc, calloc, realloc, free
 from libc.string cimport memcpy, memset
 from libc.stdint cimport int64_t, uint32_t
+import os
+
 import numpy as np
 cimport numpy as cnp
 
@@ -283,6 +285,40 @@ cdef struct State:
     Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
     int pfill            # forces_team: plan_start's result (1, 2: the team finishes the plan)
     int stale            # the lists are unusable (an allocation failed): rebuild before forces
+
+
+# ---------------------------------------------------------------- fork
+
+# libgomp's thread pool does not survive fork(): a child whose parent ran a team of
+# more than one thread hangs in its first such team.  The child learns it here (the
+# hook below), and its teams get one thread, as if the runtime granted no more
+# (which every kernel allows); resolve_threads asks for one there and says why.
+cdef bint TEAM_STARTED = False
+cdef bint FORKED_AFTER_TEAM = False
+
+
+cdef inline int team_size(int T) noexcept nogil:
+    """The threads to ask for a team of T: 1 in a child forked after a team."""
+    global TEAM_STARTED
+    if T > 1:
+        if FORKED_AFTER_TEAM:
+            return 1
+        TEAM_STARTED = True
+    return T
+
+
+def _after_fork_in_child():
+    global FORKED_AFTER_TEAM
+    if TEAM_STARTED:
+        FORKED_AFTER_TEAM = True
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def forked_after_team() -> bool:
+    """Whether this process was forked from one that had run a team of threads."""
+    return bool(FORKED_AFTER_TEAM)
 
 
 # ---------------------------------------------------------------- helpers
@@ -1675,7 +1711,7 @@ cdef int build_list(State* st, int T, bint half) noexcept nogil:
     cdef int tid, nth
     if team_prepare(st, T) < 0:
         return -1
-    with parallel(num_threads=T):
+    with parallel(num_threads=team_size(T)):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         build_list_team(st, T, half, tid, nth)
@@ -1993,7 +2029,7 @@ cdef int rebuild(State* st, int T) noexcept nogil:
     cdef int tid, nth
     if team_prepare(st, T) < 0:
         return -1
-    with parallel(num_threads=T):
+    with parallel(num_threads=team_size(T)):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         rebuild_team(st, T, tid, nth)
@@ -2493,7 +2529,7 @@ cdef int run_steps(model_t* tag, State* st, int nsteps, int method, int T,
     if team_prepare(st, T) < 0:
         return -1
     st.steps_done = 0
-    with parallel(num_threads=T):
+    with parallel(num_threads=team_size(T)):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         step_team(tag, st, nsteps, method, T, tid, nth)
@@ -2506,7 +2542,7 @@ cdef void forces_now(model_t* tag, State* st, int method, int T) noexcept nogil:
     cdef int tid, nth
     if team_prepare(st, T) < 0:
         return
-    with parallel(num_threads=T):
+    with parallel(num_threads=team_size(T)):
         tid = omp_get_thread_num()
         nth = omp_get_num_threads()
         moved_worker(st, tid, nth)

@@ -472,8 +472,14 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     """Write ``system``'s exact state and the run's bookkeeping to ``path`` atomically."""
     from . import __version__
 
-    from .system import _refuse_escaped
+    from .system import ParticleSystem, _refuse_escaped
 
+    if not isinstance(system, ParticleSystem):
+        swapped = " (the arguments are (path, system))" if isinstance(path, ParticleSystem) else ""
+        raise TypeError(f"save_checkpoint: system must be a ParticleSystem, got "
+                        f"{type(system).__name__}{swapped}")
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"save_checkpoint: path must be a file name, got {type(path).__name__}")
     # what could not be loaded again is refused now, not found at the restart
     system._check_restorable("save_checkpoint")
     state = system.get_state()

@@ -190,6 +190,11 @@ class ContactModel:
             raise ValueError(f"ContactModel.friction must be >= 0, got {self.friction}")
         if self.gamma_t is not None and (not math.isfinite(self.gamma_t) or self.gamma_t < 0):
             raise ValueError(f"ContactModel.gamma_t must be finite and >= 0, got {self.gamma_t}")
+        if self.gamma_t is not None and self.friction == 0:
+            # gran/hooke's tangential force is capped at friction |F_n|: without friction
+            # there is none, and a gamma_t given is a friction forgotten (as scene files say)
+            raise ValueError(f"ContactModel.gamma_t = {self.gamma_t:g} is only used with "
+                             "friction > 0: give friction > 0, or leave gamma_t out")
         if self.friction > 0 and self.tangential_damping == 0:
             # gran/hooke's tangential force is the dashpot capped at friction |F_n|: none
             # at all, while rotation would still be integrated and paid for
@@ -1435,7 +1440,8 @@ class ParticleSystem:
             return val if size > 1 else float(val[0])
 
         kn, gn, mu, gt = (float(v) for v in field("contact", 4))
-        contact = ContactModel(kn, gn, mu, None if math.isnan(gt) else gt)
+        # states saved before ContactModel refused gamma_t without friction may hold one
+        contact = ContactModel(kn, gn, mu, None if math.isnan(gt) or mu == 0.0 else gt)
         for key in ("steps", "ids") + (("steps0",) if "steps0" in state else ()):
             try:
                 a = np.asarray(state[key])

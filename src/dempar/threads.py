@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import re
+import sys
+import warnings
 
 import numpy as np
 
@@ -79,4 +81,32 @@ def resolve_threads(threads: int | None) -> int:
         raise ValueError(f"threads must be <= {MAX_THREADS}, got {threads}")
     if not _kernels.openmp_enabled():
         return 1
+    if threads > 1 and _kernels.forked_after_team():
+        _warn_forked(threads)
+        return 1
     return threads
+
+
+_warned_fork = False
+
+
+def _warn_forked(threads: int) -> None:
+    """Say once per process why a forked child runs on one thread."""
+    global _warned_fork
+    if not _warned_fork:
+        _warned_fork = True
+        warnings.warn(f"dempar: this process was forked after its parent ran threads; "
+                      f"libgomp's thread team does not survive fork() and {threads} threads "
+                      "would hang, so dempar runs on 1 thread here (results as with "
+                      "threads=1).  For parallel workers use "
+                      "multiprocessing.get_context('spawn')", RuntimeWarning,
+                      stacklevel=_outside_package())
+
+
+def _outside_package() -> int:
+    """The stacklevel of the first caller outside dempar (the user's line)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    frame, level = sys._getframe(1), 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(here):
+        frame, level = frame.f_back, level + 1
+    return level
