@@ -358,6 +358,9 @@ def test_bad_arguments_are_refused(capsys):
     (["--max-foreign-load", "nan"], "finite"),               # measured, then no JSON
     (["--wait-quiet", "nan"], "finite"),
     (["--retry-wait", "-1"], "finite number >= 0"),           # failed mid-run
+    # the racy test variant: failed after the warm-up, or measured as "failed"
+    (["--methods", "unprotected"], "races on purpose"),
+    (["--memory", "private,unprotected"], "races on purpose"),
 ])
 def test_bad_values_are_refused_before_measuring(capsys, args, words):
     with pytest.raises(SystemExit) as exc:

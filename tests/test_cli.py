@@ -144,6 +144,9 @@ def test_restart_is_bitwise(tmp_path, method):
     # and through the command line, from the restart's own final checkpoint
     rc = cli.main(["run", "--restart", str(ck), "--steps", "220", "--quiet"])
     assert rc == 0 and load_checkpoint(ck).steps == 220
+    # or from the run's folder, as plot takes it (it said "truncated or corrupt")
+    rc = cli.main(["run", "--restart", str(ck.parent), "--steps", "230", "--quiet"])
+    assert rc == 0 and load_checkpoint(ck).steps == 230
 
 
 def test_restart_errors(tmp_path, capsys):
@@ -163,6 +166,10 @@ def test_restart_errors(tmp_path, capsys):
     assert "truncated or corrupt" in err and "Traceback" not in err
     assert cli.main(["run", str(scene), "--restart", str(ck)]) == 2
     assert "not both" in capsys.readouterr().err
+    assert cli.main(["run", "--restart", str(tmp_path)]) == 2
+    assert "is a folder without a checkpoint.npz" in capsys.readouterr().err
+    with pytest.raises(CheckpointError, match="a folder, not a checkpoint file"):
+        load_checkpoint(tmp_path)
 
 
 def test_bad_threads_are_refused_before_the_run(tmp_path, capsys):

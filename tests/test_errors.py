@@ -593,6 +593,7 @@ assert np.array_equal(s.positions, ref.positions), "serialised steps differ from
 @pytest.mark.parametrize("kw, words", [
     (dict(n=-1), ["n", "-1"]),
     (dict(n=5, radius_range=(0.5, 0.1)), ["radius_range"]),
+    (dict(n=5, radius_range=(True, True)), ["radius_range must be two numbers"]),   # 1.0
     (dict(n=5, fill=0.9), ["fill", "0.9"]),
     (dict(n=5, box_length=float("nan")), ["box_length"]),
 ])
@@ -601,6 +602,20 @@ def test_random_dense_refuses_bad_arguments(kw, words):
         dempar.random_dense(**kw)
     for w in words:
         assert w in str(e.value)
+
+
+def test_settle_positions_refuses_a_jitter_that_loses_the_lattice():
+    """jitter = 1e308 raised numpy's OverflowError from the uniform draw."""
+    with pytest.raises(ValueError, match="jitter = 1e.308 is over 10.6 half-spacings"):
+        dempar.scenes.settle_positions(2, 1, jitter=1e308)
+
+
+def test_random_dense_fill_the_placement_cannot_reach_names_fill():
+    """fill = 0.6 was refused as 'fill 0.6, above the 0.6 that fill allows' (rounding);
+    a fill beyond what placement reaches was a RuntimeError after seconds of tries."""
+    with pytest.raises(ValueError, match=r"fill = 0.6 is beyond what random placement"):
+        dempar.random_dense(150, fill=0.6)
+    assert dempar.random_dense(300, fill=0.5, radius_range=(0.5, 0.5)).n == 300
 
 
 def test_random_dense_tiny_spheres_in_a_skin_sized_box():
@@ -1176,3 +1191,17 @@ def test_an_overlap_through_a_periodic_face_says_so():
         ParticleSystem([[1.0, 1, 1], [1.3, 1, 1]], 0.5, 1.0, box=Box(Periodic(0, 4.5)),
                        contact=C, dt=1e-3)
     assert "across" not in str(e.value)
+
+
+def test_far_walls_build_quietly_and_their_volume_is_refused():
+    """Walls at +-1e200 warned of an overflow in the build's wall check, and
+    pressure_tensor() divided by an infinite volume: pressure 0."""
+    import warnings as w
+    box = Box(*[Walls(-1e200, 1e200)] * 3)
+    with w.catch_warnings():
+        w.simplefilter("error")
+        s = ParticleSystem([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]], 0.5, 1.0, box=box, contact=C,
+                           dt=1e-3)
+    with pytest.raises(ValueError, match=r"volume overflows \(inf\); give the volume"):
+        s.pressure_tensor()
+    assert s.pressure_tensor(volume=8.0)["pressure"] > 0

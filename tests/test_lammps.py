@@ -85,6 +85,17 @@ def test_deck_settle(tmp_path):
     assert lines.index("run 50") < lines.index("run 20 pre no")
 
 
+@pytest.mark.parametrize("g, line", [
+    ((1e299, 1e299, 0.0), "gravity 1.4142135623730952e+299 vector 1.0 1.0 0.0"),   # was inf
+    ((1e-170, 0.0, 0.0), "gravity 1e-170 vector 1.0 0.0 0.0"),      # the line was left out
+    ((0.0, -3e-320, 0.0), "gravity 3e-320 vector 0.0 -1.0 0.0"),
+    ((0.3, 0.0, -0.9), "gravity 0.9486832980505138 vector 0.3 0.0 -0.9"),   # as given
+])
+def test_deck_gravity_of_any_magnitude(tmp_path, g, line):
+    lines = deck_lines(tmp_path, {**settle_scene(), "gravity": g})
+    assert [ln for ln in lines if "gravity" in ln] == [f"fix gravity all {line}"]
+
+
 def test_deck_friction_and_serial(tmp_path):
     lines = deck_lines(tmp_path, settle_scene(friction=0.5), threads=0)
     assert "pair_style gran/hooke 2000.0 NULL 50.0 25.0 0.5 1" in lines

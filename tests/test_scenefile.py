@@ -565,6 +565,9 @@ def test_a_light_fixed_base_does_not_shrink_dt():
      "bed.csv:2: column 'fixed': not a number: 'true' (fixed is 0 or 1)"),
     ("x,y,z,radius,fixed\n1,1,1,0.5,0\n3,3,3,0.5,2\n", "bed.csv:3: column 'fixed' must hold 0 or 1, got 2"),
     ("x,y,z,radius\n", "bed.csv: no rows after the header"),
+    # said "particles.masses: masses must be > 0", a key the scene does not have
+    ("x,y,z,radius,mass\n1,1,1,0.5,1\n# c\n3,3,3,0.5,0\n", "bed.csv:4: mass must be > 0, got 0"),
+    ("x,y,z,radius\n1,1,1,-0.5\n", "bed.csv:2: radius must be > 0, got -0.5"),
 ])
 def test_csv_particle_files_name_the_line(tmp_path, body, words):
     (tmp_path / "bed.csv").write_text(body, encoding="utf-8")
@@ -591,3 +594,11 @@ def test_fixed_flags_in_one_place(tmp_path):
     with pytest.raises(SceneError, match=r"particles\.fixed: holds a whole group .* a group of "
                                          "their own, or use a particle file"):
         parse(listed)
+
+
+def test_a_file_group_naming_a_folder_says_so(tmp_path):
+    """path = "." said "expected a .npz or .csv file, got " (an empty name)."""
+    text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "."').replace(
+        "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
+    with pytest.raises(SceneError, match="expected a .npz or .csv file, got a folder"):
+        parse(text, base_dir=tmp_path)

@@ -5,7 +5,7 @@
     and an ETA, the time series ``series.csv``, ParaView frames (``.vtp`` + a
     ``.pvd`` index), checkpoints, and a one-line summary at the end.  Ctrl-C
     stops after the step in progress, writes a checkpoint and says how to go on.
-``run --restart OUT/checkpoint.npz``
+``run --restart OUT/checkpoint.npz`` (or ``OUT/``)
     Continues a run from its checkpoint, bit for bit with ``full-list`` or
     ``multicolour`` (any thread count) or any method on one thread.
 ``plot OUT/`` (or a checkpoint, or a scene file)
@@ -221,7 +221,8 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
               quiet: bool = True, plot: bool | None = None,
               vtk_every: int | None = None, checkpoint_every: int | None = None,
               series_every: int | None = None) -> RunResult:
-    """Run a scene (a :class:`Scene` or a path to a TOML file) or continue a checkpoint.
+    """Run a scene (a :class:`Scene` or a path to a TOML file) or continue a checkpoint
+    (``restart``: its file, or the output folder that holds it).
 
     ``steps`` is the step number to stop at: by default the scene's own, or on
     restart the end step of the run that wrote the checkpoint (the scene's, or the
@@ -243,6 +244,12 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
                        "holds its scene)")
     t_start = time.perf_counter()
     if restart is not None:
+        if Path(restart).is_dir():
+            # a run's output folder, as plot takes it: its checkpoint
+            if not (Path(restart) / CHECKPOINT_NAME).is_file():
+                raise CLIError(f"{restart} is a folder without a {CHECKPOINT_NAME}: give a "
+                               "run's output folder or its checkpoint file")
+            restart = Path(restart) / CHECKPOINT_NAME
         if Path(restart).suffix.lower() == ".toml":
             raise CLIError(f"{restart} is a scene file, not a checkpoint: run it without "
                            "--restart, or give the run's OUT/checkpoint.npz")
@@ -740,7 +747,8 @@ def _parser_run() -> argparse.ArgumentParser:
                "OUT/NAME.pvd + OUT/frames/*.vtp for ParaView. Ctrl-C stops cleanly after "
                "writing a checkpoint; continue with --restart OUT/checkpoint.npz.")
     p.add_argument("scene", nargs="?", help="scene file (.toml); omit with --restart")
-    p.add_argument("--restart", metavar="CHECKPOINT", help="continue from this checkpoint .npz")
+    p.add_argument("--restart", metavar="CHECKPOINT",
+                   help="continue from this checkpoint .npz (or a run's output folder)")
     p.add_argument("--steps", type=int, help="stop at this step number (default: the scene's)")
     p.add_argument("--method", help="force method (default: the scene's run.method)")
     p.add_argument("--threads", type=_threads_arg, metavar="T",

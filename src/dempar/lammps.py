@@ -462,11 +462,16 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
         lo = "NULL" if ax.get("lo") is None else _num(ax["lo"])
         hi = "NULL" if ax.get("hi") is None else _num(ax["hi"])
         L += [f"fix wall_{name} all wall/gran hooke {granular} {name}plane {lo} {hi}"]
-    g = sc["gravity"]
-    gmag = float(np.linalg.norm(g))
-    if gmag > 0.0:
+    g = np.asarray(sc["gravity"], dtype=float)
+    big = float(np.max(np.abs(g)))
+    if big > 0.0:
+        # LAMMPS takes a magnitude and a direction that it normalises; beyond 1e+-150
+        # their squares over- or underflow (inf, or no gravity line at all): there
+        # the direction is scaled to a largest component of 1
+        vec = g if 1e-150 < big < 1e150 else g / big
+        gmag = float(np.linalg.norm(g)) if vec is g else math.hypot(*g)
         L += [f"fix gravity all gravity {_num(gmag)} vector "
-              + " ".join(_num(c) for c in g)]
+              + " ".join(_num(c) for c in vec)]
     L += [f"timestep {_num(sc['dt'])}",
           "compute ke all ke",
           "compute erot all erotate/sphere",

@@ -517,6 +517,9 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint")
+    if path.is_dir():
+        raise CheckpointError(f"{path}: a folder, not a checkpoint file (a run writes its "
+                              "checkpoint.npz into its output folder)")
     if not zipfile.is_zipfile(path):
         # np.load would try it as a pickle and answer with allow_pickle advice
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt, or "

@@ -851,7 +851,8 @@ def _read_file(t: _Table):
                             f"1, got {col['fixed'][bad[0]]:g}")
             held = col["fixed"] == 1.0
     else:
-        raise t.err("path", f"expected a .npz or .csv file, got {p.name}")
+        what = "a folder" if p.is_dir() else str(p)
+        raise t.err("path", f"expected a .npz or .csv file, got {what}")
     n = len(pos) if pos.ndim == 2 else 0
     if pos.ndim != 2 or pos.shape[1] != 3 or n == 0:
         raise t.err("path", f"{p}: positions must be (N, 3) with N >= 1, got {pos.shape}")
@@ -863,12 +864,16 @@ def _read_file(t: _Table):
             raise t.err("path", f"{p}: {label} has non-finite values")
     if not np.all(np.isfinite(pos)):
         raise t.err("path", f"{p}: positions has non-finite values")
-    if np.any(rad <= 0):
-        raise t.err("path", f"{p}: radii must be > 0")
+    def where(k: int) -> str:
+        return f"{p}:{lines[1 + k]}" if p.suffix.lower() == ".csv" else f"{p}: row {k}"
+
+    for label, arr in (("radius", rad), ("mass", mass)):
+        if arr is not None and np.any(arr <= 0):
+            k = int(np.flatnonzero(arr <= 0)[0])
+            raise t.err("path", f"{where(k)}: {label} must be > 0, got {arr[k]:g}")
     if held is not None and vel is not None and (vel[held] != 0).any():
         k = int(np.flatnonzero(held & (vel != 0).any(axis=1))[0])
-        where = f"{p}:{lines[1 + k]}" if p.suffix.lower() == ".csv" else f"{p}: row {k}"
-        raise t.err("path", f"{where}: a fixed sphere must be at rest, got velocity "
+        raise t.err("path", f"{where(k)}: a fixed sphere must be at rest, got velocity "
                     f"{vel[k].tolist()}")
     if held is not None and t.has("fixed"):
         raise t.err("fixed", f"{p} gives each row's fixed flag: drop this key (or the "

@@ -35,6 +35,10 @@ def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
         raise ValueError(f"settle: spacing must be a finite number > 0, got {spacing!r}")
     if not _real("settle: jitter", jitter) >= 0:
         raise ValueError(f"settle: jitter must be a finite number >= 0, got {jitter!r}")
+    if jitter > 0.5 * spacing * 1e6:
+        # as scene files' lattices; also keeps the uniform draw's width 2 jitter finite
+        raise ValueError(f"settle: jitter = {jitter:g} is over 10^6 half-spacings: the "
+                         "lattice would be lost")
     iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(nx), indexing="ij")
     lattice = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1) * spacing + 0.5 * spacing
     rng = np.random.default_rng(seed)
@@ -115,7 +119,10 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
 
     Used to compare every method with the serial reference.  Placement is
     sequential: a candidate is rejected when it would overlap an earlier sphere by
-    more than a third of the smaller radius.  Masses are uniform in [0.5, 2],
+    more than a third of the smaller radius.  How dense that gets depends on the
+    radii: at n = 300, fill 0.48 places the default range and 0.5 equal radii,
+    while (0.1, 0.6) stops below 0.48; a fill it cannot reach is a ValueError
+    after 200 n + 1000 tries.  Masses are uniform in [0.5, 2],
     velocities (and with friction spins) normal with ``velocity_scale``, and
     gravity is tilted, (0.1, -0.2, -1), so that no symmetry hides an error: in a
     box periodic along a gravity component the momentum grows and
@@ -128,6 +135,8 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
         raise ValueError(f"random_dense: n = {n} is above the {MAX_PARTICLES} particles a "
                          "system holds")
     try:
+        if any(isinstance(r, (bool, np.bool_)) for r in radius_range):
+            raise TypeError     # not taken as 1.0, as no other number here takes them
         rmin, rmax = (float(r) for r in radius_range)
     except (TypeError, ValueError):
         raise ValueError(f"random_dense: radius_range must be two numbers, got {radius_range!r}") from None
@@ -167,7 +176,8 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
         box_length = max(vol ** (1.0 / 3.0), 3.2 * (2 * rmax + skin))
     L = float(box_length)
     frac = (4.0 / 3.0) * np.pi * np.sum(radii**3) / L / L / L     # L**3 may overflow
-    if frac > 0.6:
+    # fill = 0.6 gives a box whose fraction rounds a hair above 0.6
+    if frac > 0.6 * (1.0 + 1e-12):
         raise ValueError(f"random_dense: {n} spheres in a box of {L:g} would fill {frac:.3g} "
                          "of it, above the 0.6 that fill allows; enlarge box_length or lower n")
     pos = np.empty((n, 3))
@@ -182,7 +192,10 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     while placed < n:
         tries += 1
         if tries > 200 * n + 1000:
-            raise RuntimeError("random_dense: could not place the spheres; lower fill")
+            raise ValueError(f"random_dense: fill = {fill:g} is beyond what random "
+                             f"placement reaches for radius_range {radius_range!r}: "
+                             f"{placed} of {n} spheres placed in {tries - 1} tries; lower "
+                             "fill (0.45 is the default)")
         c = rng.uniform(0.0, L, size=3)
         if grid is not None:
             cell = grid.cell(c)

@@ -415,7 +415,8 @@ def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
                 raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {side} the {axis} wall "
                                  f"at {wall}")
             # the kernels' test, d^2 < r^2 / 4, so that both sides agree to the last bit
-            deep = np.flatnonzero(d * d < 0.25 * r * r)
+            with np.errstate(over="ignore"):      # a far wall's d^2 is inf: not deep
+                deep = np.flatnonzero(d * d < 0.25 * r * r)
             if deep.size:
                 k = int(deep[0])
                 raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {d[k]:.4g} from the {axis} "
@@ -1060,6 +1061,9 @@ class ParticleSystem:
                     raise ValueError(f"pressure_tensor: the {a} axis is not closed (open, or "
                                      "one wall): give the volume the bed fills, volume=")
                 volume *= ax.hi - ax.lo
+            if not math.isfinite(volume):
+                raise ValueError(f"pressure_tensor: the box volume overflows ({volume}); "
+                                 "give the volume the bed fills, volume=")
         elif _real("pressure_tensor: volume", volume) <= 0:
             raise ValueError(f"pressure_tensor: volume must be a finite number > 0, got {volume!r}")
         v = self._engine.velocities()
@@ -1210,7 +1214,9 @@ class ParticleSystem:
         between steps leaves the trajectory bit for bit as it was.  Besides the
         ``METHODS`` it takes ``"unprotected"``, action-reaction with plain writes,
         which races on purpose: it shows what the other methods prevent (lost
-        updates from 2 threads on); :meth:`step` refuses it.
+        updates from 2 threads on); :meth:`step` refuses it.  On a state that a
+        step would stop at (the one a failed step leaves: an overlap beyond half a
+        radius, a sphere through a wall) it raises the same :class:`SimulationError`.
         """
         code = _method_code(method, racy_ok=True)
         t = resolve_threads(threads)

@@ -134,7 +134,8 @@ class ScalingConfig:
         if not self.methods:
             raise ValueError("methods: give at least one method")
         for m in tuple(self.methods) + tuple(self.memory):
-            dempar.method_name(m)
+            # the racy test variant too: steps refuse it, after the warm-up
+            dempar.system.step_method(m)
         # everything a run would trip on after its warm-up is checked before it
         for name in ("threads", "peer_threads"):
             counts = getattr(self, name)
