@@ -830,3 +830,67 @@ def test_a_child_forked_after_threads_runs_on_one_instead_of_hanging():
     # the parent's own team is untouched
     parent.step(20, "multicolour", 2)
     assert parent.threads_used == 2
+
+
+def _same(a, b):
+    return a is None and b is None or np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_remove_keeps_the_others_as_they_were(friction):
+    """Spheres that left the region of interest could not be taken out of a system."""
+    s = dempar.settle(6, 4, friction=friction)
+    s.fixed = s.positions[:, 2] < 0.6
+    s.step(300, "multicolour", 1)
+    s.velocities = s.velocities + np.array([3.0, 0.0, 0.0]) * ~s.fixed[:, None]  # cross x
+    s.step(400, "multicolour", 1)
+    assert s.images[:, 0].any()
+    before = {k: getattr(s, k) for k in ("positions", "velocities", "angular_velocities",
+                                         "images", "radii", "masses", "fixed")}
+    steps, t, builds = s.steps_done, s.time, s.neighbour_builds
+    gone = np.zeros(s.n, dtype=bool)
+    gone[[0, 7, 50, s.n - 1]] = True
+    kept = s.remove(gone)
+    assert kept.tolist() == np.flatnonzero(~gone).tolist() and s.n == kept.size
+    for k, old in before.items():
+        assert _same(getattr(s, k), None if old is None else old[kept]), k
+    assert (s.steps_done, s.time, s.neighbour_builds) == (steps, t, builds)
+    # the forces are those of the spheres left, and stepping goes on
+    fresh = dempar.ParticleSystem(s.positions, s.radii, s.masses, s.velocities,
+                                  s.angular_velocities, box=s.box, contact=s.contact,
+                                  gravity=s.gravity, dt=s.dt, skin=s.skin, fixed=s.fixed)
+    assert np.array_equal(s.compute_forces("private", 1), fresh.compute_forces("private", 1))
+    s.step(50, "private", 1)
+    fresh.step(50, "private", 1)
+    assert np.array_equal(s.positions, fresh.positions)
+    # (the fresh system counts its crossings from its own start)
+    assert (s.images - fresh.images == before["images"][kept]).all()
+    # all of them: an empty system
+    s.remove(np.ones(s.n, dtype=bool))
+    assert s.n == 0 and s.steps_done == steps + 50
+    s.step(5)
+
+
+def test_remove_takes_out_a_sphere_that_escaped_and_refuses_bad_masks():
+    s = dempar.ParticleSystem([[0.0, 0.0, 0.6], [3.0, 0.0, 0.6]], 0.5, 1.0,
+                              velocities=[[0.0, 0.0, -2000.0], [0.0, 0.0, 0.0]],
+                              box=dempar.Box(z=dempar.Walls(lo=0.0)),
+                              contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    with pytest.raises(dempar.SimulationError) as e:
+        s.step(10, threads=1)
+    assert e.value.reason == "escaped"
+    state = s._state()
+    for bad, words in (([0], "expected a boolean mask of shape (2,)"),
+                       (np.ones(3, bool), "expected shape (2,)"),
+                       (np.zeros(2, bool), None)):
+        if words is None:
+            continue
+        with pytest.raises(ValueError, match=re.escape(words)):
+            s.remove(bad)
+        assert all(np.array_equal(state[k], v, equal_nan=v.dtype.kind == "f")
+                   for k, v in s._state().items())
+    with pytest.raises(ValueError, match="the last step failed"):
+        s.copy()
+    assert s.remove(np.array([True, False])).tolist() == [1]
+    s.step(10, threads=1)
+    assert s.n == 1 and s.copy().n == 1

@@ -293,18 +293,15 @@ cdef struct State:
 # more than one thread hangs in its first such team.  The child learns it here (the
 # hook below), and its teams get one thread, as if the runtime granted no more
 # (which every kernel allows); resolve_threads asks for one there and says why.
+# TEAM_STARTED is set by Engine._enter for any call on more than one thread.
 cdef bint TEAM_STARTED = False
 cdef bint FORKED_AFTER_TEAM = False
 
 
 cdef inline int team_size(int T) noexcept nogil:
-    """The threads to ask for a team of T: 1 in a child forked after a team."""
-    global TEAM_STARTED
-    if T > 1:
-        if FORKED_AFTER_TEAM:
-            return 1
-        TEAM_STARTED = True
-    return T
+    """The threads to ask for a team of T: 1 in a child forked after a team (set
+    before any thread of the child runs, so only read here)."""
+    return 1 if T > 1 and FORKED_AFTER_TEAM else T
 
 
 def _after_fork_in_child():
@@ -2838,6 +2835,7 @@ cdef class Engine:
 
         With ``hold`` the caller is about to release the GIL and must clear busy.
         """
+        global TEAM_STARTED
         if not self.ready:
             raise RuntimeError("Engine: not built (Engine.__new__ without __init__); use "
                                "ParticleSystem, or Engine(...) with its arguments")
@@ -2848,6 +2846,11 @@ cdef class Engine:
             raise ValueError(f"method code must be {CRITICAL}..{UNPROTECTED}, got {method}")
         if not (1 <= threads <= MAX_TEAM):
             raise ValueError(f"threads must be 1..{MAX_TEAM}, got {threads}")
+        if threads > 1:
+            # under the GIL: calls on two systems from two threads may start teams
+            # at once (a schedule's T chunks count too; a child then runs one
+            # thread where it need not, which is harmless)
+            TEAM_STARTED = True
         if hold:
             self.busy = 1
         return 0

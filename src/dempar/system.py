@@ -278,20 +278,26 @@ class SimulationError(RuntimeError):
         return (type(self), (str(self), self.step, self.particles, self.reason))
 
 
+def _bool_mask(name: str, value, n: int) -> np.ndarray:
+    """``value`` as an (n,) bool array (a copy); [] for n = 0."""
+    _refuse_masked(name, value)
+    a = np.asarray(value)
+    if a.size == 0 and a.shape == (n,):
+        return np.zeros(n, dtype=bool)     # [] reads as float
+    if a.dtype != np.bool_:
+        raise ValueError(f"{name}: expected a boolean mask of shape ({n},), got dtype {a.dtype}"
+                         " (for indices k use: mask = np.zeros(n, bool); mask[k] = True)")
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {a.shape}")
+    return a.copy()
+
+
 def _fixed_mask(fixed, n: int) -> np.ndarray | None:
     """The ``fixed`` argument as an (n,) bool array, or None when no sphere is fixed."""
     if fixed is None:
         return None
-    _refuse_masked("fixed", fixed)
-    a = np.asarray(fixed)
-    if a.size == 0 and a.shape == (n,):
-        return None     # [] reads as float: no sphere to hold
-    if a.dtype != np.bool_:
-        raise ValueError(f"fixed: expected a boolean mask of shape ({n},), got dtype {a.dtype}"
-                         " (for indices k use: mask = np.zeros(n, bool); mask[k] = True)")
-    if a.shape != (n,):
-        raise ValueError(f"fixed: expected shape ({n},), got {a.shape}")
-    return a.copy() if a.any() else None
+    a = _bool_mask("fixed", fixed, n)
+    return a if a.any() else None
 
 
 def _refuse_moving(held: np.ndarray | None, v: np.ndarray, w: np.ndarray | None,
@@ -858,6 +864,54 @@ class ParticleSystem:
             self._undo(before, counters, shown)
             raise OverlapError.of("positions", a, b, val, "the positions were not changed")
         self._forces_valid, self._kept, self._failure = False, None, None
+
+    @_serialised
+    def remove(self, which) -> np.ndarray:
+        """Take the spheres of the (N,) bool mask ``which`` out of the system.
+
+        The others keep their order and are numbered 0..N'-1; the return value is
+        their old indices, so that ``old_array[kept]`` lines up with the new
+        numbering.  Positions, velocities, spins, image counts, fixed flags, the
+        step count, time, dt and the settings carry on; the neighbour list and the
+        forces are made afresh (the next step evaluates them), so from here the
+        trajectory parts from the one the whole system would have followed.  For
+        spheres that left the region of interest (LAMMPS ``delete_atoms``), also
+        a sphere that a failed step ('escaped') put beyond a wall: once removed,
+        the rest steps on.  A bad mask, or a rest that no system can hold (an
+        overlap beyond half a radius left by a failed step), is refused with
+        nothing changed.
+        """
+        n = self.n
+        gone = _bool_mask("remove", which, n)
+        kept = np.flatnonzero(~gone)
+        x = self._engine.positions()[kept]
+        v = self._engine.velocities()[kept]
+        w = self._engine.angular_velocities()
+        images = self._engine.images()[kept]
+        try:
+            new = ParticleSystem(x, self._radii[kept], self._masses[kept], v,
+                                 None if w is None else w[kept], box=self._box,
+                                 contact=self._contact, gravity=self._gravity, dt=self._dt,
+                                 skin=self._skin,
+                                 fixed=None if self._fixed is None else self._fixed[kept])
+        except OverlapError as exc:
+            a, b = (int(kept[k]) for k in exc.particles)
+            raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
+                                  "nothing was removed") from None
+        except ValueError as exc:
+            raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
+                             "numbered among the spheres left); nothing was removed") from None
+        if images.any():
+            # the new system counted none (its positions are wrapped): give it these
+            st = new._engine.state_arrays()
+            st["image"] = images[st["ids"]].astype(np.int32)
+            new._engine.load_state_arrays(st)
+        new._engine.set_steps_total(self._engine.steps_total)
+        new._engine.set_counters(self._engine.counters())
+        self._engine.take_state(new._engine)
+        self._radii, self._masses, self._fixed = new._radii, new._masses, new._fixed
+        self._forces_valid, self._kept, self._failure = False, None, None
+        return kept
 
     def _undo(self, before: dict, counters: tuple, shown: tuple | None) -> None:
         """Put back the state, counters and forces on show from before a refused change."""
