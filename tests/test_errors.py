@@ -51,6 +51,9 @@ def make(**kw):
     # numpy took True as 1.0, and dropped an imaginary part with only a warning
     (dict(positions=[[0.5 + 1j, 0.5, 0.5], [1.6, 0.5, 0.5]]), ["positions", "complex"]),
     (dict(masses=[True, True]), ["masses", "booleans"]),
+    # mixed in a list of numbers, True read as 1.0
+    (dict(positions=[[0.5, 0.5, 0.5], [True, 0.5, 0.5]]), ["positions", "booleans"]),
+    (dict(masses=[1.0, np.bool_(True)]), ["masses", "booleans"]),
     (dict(radii=np.array([0.5, 0.5], dtype=complex)), ["radii", "complex"]),
     (dict(fixed=[1, 0]), ["fixed", "boolean mask", "int"]),
     (dict(fixed=np.array([True])), ["fixed", "shape (2,)", "(1,)"]),

@@ -325,6 +325,10 @@ def _refuse_masked(name: str, value) -> None:
                          "(np.ma.filled(a, v) fills the masked ones)")
 
 
+#: whether each element of an object array is a bool (in a C loop)
+_IS_BOOL = np.frompyfunc(lambda e: isinstance(e, (bool, np.bool_)), 1, 1)
+
+
 def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
            scalar_ok: bool = False) -> np.ndarray:
     _refuse_masked(name, value)
@@ -339,6 +343,10 @@ def _array(name: str, value, shape_tail: tuple[int, ...], n: int | None,
         arr = np.ascontiguousarray(raw, dtype=np.float64) if kind in "iufO" else None
     except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}: cannot be read as an array of floats") from None
+    if arr is not None and kind in "iuf" and not isinstance(value, np.ndarray) and raw.size:
+        # a list mixing True with numbers reads as numbers: look at its elements
+        if np.asarray(_IS_BOOL(np.asarray(value, dtype=object)), dtype=bool).any():
+            kind, arr = "b", None
     if arr is None:
         # numpy would take True as 1.0, "0.5" as 0.5 and a date as its count of
         # seconds, and drop an imaginary part with only a warning
@@ -1153,8 +1161,9 @@ class ParticleSystem:
         energy is conserved up to velocity Verlet's O(dt^2) error.  Gravity along a
         periodic axis has no potential (positions wrap): a ValueError.
         """
-        if self._gravity_along_periodic():
-            a, g = self._gravity_along_periodic()
+        along = self._gravity_along_periodic()
+        if along:
+            a, g = along
             raise ValueError(f"potential_energy: gravity has a component along the periodic "
                              f"{a} axis ({g:g}), where the positions wrap and no potential "
                              "exists; use elastic_energy() and kinetic_energy() there")
