@@ -894,3 +894,19 @@ def test_remove_takes_out_a_sphere_that_escaped_and_refuses_bad_masks():
     assert s.remove(np.array([True, False])).tolist() == [1]
     s.step(10, threads=1)
     assert s.n == 1 and s.copy().n == 1
+
+
+def test_wall_forces_balance_the_forces_on_the_spheres():
+    """The load on each wall (a silo's base, a chute's basal friction) had to be summed
+    by hand from contact_list."""
+    s = dempar.random_dense(400, seed=2, friction=0.5, periodic=(False, True, False))
+    s.step(100, "private", 1)
+    w = s.wall_forces()
+    assert w.shape == (3, 2, 3) and not w[1].any()            # y is periodic
+    assert (w[0, 0, 0] <= 0 and w[0, 1, 0] >= 0) and w[2, 0, 2] < 0 and w[2, 1, 2] >= 0
+    assert (w[[0, 2], :, 0] != 0).any() and (w[0, :, 1:] != 0).any()    # with friction
+    total = s.compute_forces("private", 1).sum(axis=0)
+    weight = s.masses.sum() * np.asarray(s.gravity)
+    assert np.allclose(total, weight - w.sum(axis=(0, 1)), rtol=0, atol=1e-9 * np.abs(w).max())
+    c = s.contact_list()
+    assert np.allclose(w.sum(axis=(0, 1)), -c["wall_force"].sum(axis=0), rtol=1e-12)

@@ -1231,6 +1231,22 @@ class ParticleSystem:
                 "wall_overlap": self._radii[c["wp"]] - np.abs(c["gap"]),
                 "wall_force": c["wall_force"]}
 
+    @_serialised
+    def wall_forces(self) -> np.ndarray:
+        """The force the spheres exert on each wall, (3, 2, 3): ``[axis, side]`` with
+        side 0 the ``lo`` wall and 1 the ``hi`` one (zeros where there is no wall).
+
+        The sum of :meth:`contact_list`'s ``wall_force`` over each wall's contacts,
+        reversed (the force on the wall, not on the spheres), at the current
+        positions and velocities.  A bed at rest on a floor presses it with its
+        weight: ``wall_forces()[2, 0]`` is ``M g`` (``g`` pointing down), whose
+        tangential part against the normal one gives a chute's basal friction.
+        """
+        c = self._contacts()
+        out = np.zeros((3, 2, 3))
+        np.add.at(out, (c["wa"], (c["gap"] < 0).astype(np.intp)), -c["wall_force"])
+        return out
+
     def _contacts(self) -> dict:
         """contact_list()'s contacts, sorted, with their branch vectors ``d`` = x_first -
         x_second (M, 3) and lengths ``dist``, and the contact law's forces at the
