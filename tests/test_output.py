@@ -4,6 +4,7 @@ import copy
 import json
 import os
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -382,3 +383,39 @@ def test_save_checkpoint_with_its_arguments_swapped_says_so(tmp_path, bed):
     with pytest.raises(TypeError, match="path must be a file name, got int"):
         save_checkpoint(3, bed)
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_contacts_vtp_draws_each_pair_once_and_none_across_the_box(tmp_path, binary):
+    """Force chains needed contact_list and a VTK writer of one's own."""
+    from dempar.output import write_contacts_vtp
+    s = dempar.random_dense(300, seed=5, friction=0.5)            # periodic on every axis
+    s.step(50, "private", 1)
+    c = s.contact_list()
+    path = write_contacts_vtp(tmp_path / "c.vtp", s, time=s.time, binary=binary)
+    r = read_vtp(path)
+    m = s.contacts()
+    assert r["lines"].shape == (m, 2) and r["points"].shape == (2 * m, 3)
+    ends = r["points"][r["lines"]]
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    assert np.allclose(length, s.radii[c["pairs"]].sum(axis=1) - c["overlap"], rtol=1e-12)
+    assert length.max() < 2 * s.radii.max()                     # none spans the box
+    across = np.abs(s.positions[c["pairs"][:, 1]] - ends[:, 1]).max(axis=1) > 1.0
+    assert across.any()                                        # some pairs touch through a face
+    assert np.array_equal(r["cell_data"]["ids"], c["pairs"])
+    for k in ("normal_force", "force", "overlap"):
+        assert np.array_equal(r["cell_data"][k], c[k]) if binary else np.allclose(
+            r["cell_data"][k], c[k], rtol=1e-15)
+    assert r["field_data"]["TimeValue"][0] == s.time
+
+
+def test_write_vtp_refuses_bad_lines(tmp_path):
+    pts = np.zeros((3, 3))
+    for kw, words in ((dict(lines=[[0, 1, 2]]), "(M, 2) point indices"),
+                      (dict(lines=[[0, 3]]), "in 0..2"),
+                      (dict(lines=[[0.0, 1.0]]), "(M, 2) point indices"),
+                      (dict(cell_data={"f": [1.0]}), "cell_data needs lines"),
+                      (dict(lines=[[0, 1]], cell_data={"f": [1.0, 2.0]}), "expected 1 rows")):
+        with pytest.raises(ValueError, match=re.escape(words)):
+            write_vtp(tmp_path / "x.vtp", pts, **kw)
+    assert not (tmp_path / "x.vtp").exists()

@@ -35,7 +35,7 @@ import numpy as np
 
 __all__ = [
     "SERIES_COLUMNS", "CheckpointError", "Checkpoint", "VTKSeries", "atomic_write",
-    "write_vtp", "read_vtp", "write_pvd", "read_pvd", "frame_arrays", "write_series",
+    "write_vtp", "write_contacts_vtp", "read_vtp", "write_pvd", "read_pvd", "frame_arrays", "write_series",
     "read_series", "save_checkpoint", "load_checkpoint",
 ]
 
@@ -112,23 +112,41 @@ def _le(name: str, arr) -> np.ndarray:
 
 
 def write_vtp(path: str | Path, points, point_data: dict | None = None,
-              field_data: dict | None = None, *, binary: bool = True) -> Path:
+              field_data: dict | None = None, *, lines=None, cell_data: dict | None = None,
+              binary: bool = True) -> Path:
     """Write points (N, 3) with per-point arrays as a VTK XML PolyData file.
 
     ``point_data`` maps names to (N,) or (N, k) arrays; ``field_data`` to small
     arrays for the whole frame (e.g. ``TimeValue``).  One vertex cell per point so
-    ParaView shows them without a filter.  ``binary=False`` writes ASCII.
+    ParaView shows them without a filter; or, with ``lines`` (M, 2) point indices,
+    those line cells instead, ``cell_data`` giving their (M,) or (M, k) arrays.
+    ``binary=False`` writes ASCII.
     """
     pts = _le("points", np.asarray(points, dtype=float))
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {pts.shape}")
     n = pts.shape[0]
+    if lines is None:
+        if cell_data:
+            raise ValueError("cell_data needs lines (the vertex cells carry point_data)")
+        cells = np.arange(n, dtype="<i8").reshape(n, 1)
+    else:
+        cells = np.asarray(lines)
+        if cells.dtype.kind not in "iu" or cells.ndim != 2 or cells.shape[1] != 2:
+            raise ValueError(f"lines must be (M, 2) point indices, got {cells.dtype} "
+                             f"{cells.shape}")
+        if cells.size and (cells.min() < 0 or cells.max() >= n):
+            raise ValueError(f"lines: point indices must be in 0..{n - 1}")
+        cells = cells.astype("<i8")
+    m = cells.shape[0]
     point_data = {str(k): _le(str(k), v) for k, v in (point_data or {}).items()}
+    cell_data = {str(k): _le(str(k), v) for k, v in (cell_data or {}).items()}
     field_data = {str(k): _le(str(k), np.atleast_1d(v)) for k, v in (field_data or {}).items()}
-    for k, v in point_data.items():
-        if v.ndim not in (1, 2) or v.shape[0] != n:
-            raise ValueError(f"point array {k!r}: expected {n} rows (N or N x k), got shape "
-                             f"{v.shape}")
+    for what, arrays, rows, sym in (("point", point_data, n, "N"), ("cell", cell_data, m, "M")):
+        for k, v in arrays.items():
+            if v.ndim not in (1, 2) or v.shape[0] != rows:
+                raise ValueError(f"{what} array {k!r}: expected {rows} rows ({sym} or {sym} x k), "
+                                 f"got shape {v.shape}")
     for k, v in field_data.items():
         if v.ndim > 2:
             raise ValueError(f"field array {k!r}: expected 1 or 2 dimensions, got shape {v.shape}")
@@ -152,11 +170,14 @@ def write_vtp(path: str | Path, points, point_data: dict | None = None,
             body = " ".join(str(int(x)) for x in a.ravel())
         return f'<DataArray {attrs} format="ascii">{body}</DataArray>'
 
-    # the arrays ParaView shows first: radius and velocity when present
-    scal = "radius" if "radius" in point_data else next(
-        iter(k for k, v in point_data.items() if v.ndim == 1), None)
-    vec = "velocity" if "velocity" in point_data else next(
-        iter(k for k, v in point_data.items() if v.ndim == 2 and v.shape[1] == 3), None)
+    def shown(arrays: dict, scalar: str, vector: str) -> str:
+        # the arrays ParaView shows first: radius and velocity (points) when present
+        s = scalar if scalar in arrays else next(
+            iter(k for k, v in arrays.items() if v.ndim == 1), None)
+        v = vector if vector in arrays else next(
+            iter(k for k, v in arrays.items() if v.ndim == 2 and v.shape[1] == 3), None)
+        return (f" Scalars={quoteattr(s)}" if s else "") + (f" Vectors={quoteattr(v)}" if v else "")
+
     head = ['<?xml version="1.0"?>',
             '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">',
             "<PolyData>"]
@@ -165,17 +186,24 @@ def write_vtp(path: str | Path, points, point_data: dict | None = None,
         for k, v in field_data.items():
             head.append(array_xml(k, v, f' NumberOfTuples="{v.shape[0]}"'))
         head.append("</FieldData>")
-    head.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" '
-                'NumberOfStrips="0" NumberOfPolys="0">')
-    pd_attrs = (f" Scalars={quoteattr(scal)}" if scal else "") + (
-        f" Vectors={quoteattr(vec)}" if vec else "")
-    head.append(f"<PointData{pd_attrs}>")
+    kind = "Verts" if lines is None else "Lines"
+    head.append(f'<Piece NumberOfPoints="{n}" NumberOfVerts="{m if lines is None else 0}" '
+                f'NumberOfLines="{0 if lines is None else m}" NumberOfStrips="0" '
+                'NumberOfPolys="0">')
+    head.append(f"<PointData{shown(point_data, 'radius', 'velocity')}>")
     for k, v in point_data.items():
         head.append(array_xml(k, v))
-    head += ["</PointData>", "<Points>", array_xml("Points", pts), "</Points>", "<Verts>",
-             array_xml("connectivity", np.arange(n, dtype="<i8")),
-             array_xml("offsets", np.arange(1, n + 1, dtype="<i8")),
-             "</Verts>", "</Piece>", "</PolyData>"]
+    head.append("</PointData>")
+    if cell_data:
+        head.append(f"<CellData{shown(cell_data, 'normal_force', 'force')}>")
+        for k, v in cell_data.items():
+            head.append(array_xml(k, v))
+        head.append("</CellData>")
+    width = cells.shape[1]
+    head += ["<Points>", array_xml("Points", pts), "</Points>", f"<{kind}>",
+             array_xml("connectivity", cells.reshape(-1)),
+             array_xml("offsets", np.arange(width, width * m + 1, width, dtype="<i8")),
+             f"</{kind}>", "</Piece>", "</PolyData>"]
     text = "\n".join(head) + "\n"
 
     def write(fh):
@@ -285,6 +313,17 @@ def read_vtp(path: str | Path) -> dict:
         out["point_data"][el.get("Name")] = values(el, n)
     for el in piece.findall("Verts/DataArray"):
         out[el.get("Name")] = values(el, n)
+    try:
+        m = int(piece.get("NumberOfLines", "0"))
+    except ValueError:
+        raise ValueError(f"{path}: Piece NumberOfLines {piece.get('NumberOfLines')!r}") from None
+    if m:
+        conn = {el.get("Name"): values(el) for el in piece.findall("Lines/DataArray")}
+        if "connectivity" not in conn or conn["connectivity"].shape != (2 * m,):
+            raise ValueError(f"{path}: Lines connectivity does not hold {m} lines of 2 points")
+        out["lines"] = conn["connectivity"].reshape(m, 2)
+        out["cell_data"] = {el.get("Name"): values(el, m)
+                            for el in piece.findall("CellData/DataArray")}
     return out
 
 
@@ -341,6 +380,30 @@ def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
     if system.fixed.any():
         data["fixed"] = system.fixed
     return system.positions, data
+
+
+def write_contacts_vtp(path: str | Path, system, *, time: float | None = None,
+                       binary: bool = True) -> Path:
+    """Write ``system``'s touching pairs as a ``.vtp`` of line cells, for force chains
+    in ParaView (a Tube filter coloured by ``normal_force``).
+
+    One line per pair of :meth:`~dempar.ParticleSystem.contact_list`, from the first
+    sphere's centre to the second's as the pair sees it: across a periodic face that
+    is the image beside it, so no line spans the box.  Cell arrays: ``ids`` (M, 2),
+    ``normal_force`` (M,), ``force`` (M, 3) on the first sphere, ``overlap`` (M,).
+    ``time`` goes in as the frame's ``TimeValue``.
+    """
+    c = system.contact_list()
+    first = system.positions[c["pairs"][:, 0]]
+    dist = system.radii[c["pairs"]].sum(axis=1) - c["overlap"]
+    pts = np.empty((2 * len(first), 3))
+    pts[0::2] = first
+    pts[1::2] = first + c["normal"] * dist[:, None]
+    field = {} if time is None else {"TimeValue": np.array([float(time)])}
+    return write_vtp(path, pts, None, field, lines=np.arange(len(pts)).reshape(-1, 2),
+                     cell_data={"ids": c["pairs"].astype(np.int64),
+                                "normal_force": c["normal_force"], "force": c["force"],
+                                "overlap": c["overlap"]}, binary=binary)
 
 
 class VTKSeries:
