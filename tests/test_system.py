@@ -1,5 +1,6 @@
 """Forces of every method against the numpy reference; physics invariants; determinism."""
 
+import dataclasses
 import math
 import pickle
 import re
@@ -910,3 +911,87 @@ def test_wall_forces_balance_the_forces_on_the_spheres():
     assert np.allclose(total, weight - w.sum(axis=(0, 1)), rtol=0, atol=1e-9 * np.abs(w).max())
     c = s.contact_list()
     assert np.allclose(w.sum(axis=(0, 1)), -c["wall_force"].sum(axis=0), rtol=1e-12)
+
+
+def _energy_of_the_shared_system(_):
+    try:
+        return _SHARED[0].kinetic_energy()
+    except RuntimeError as exc:
+        return str(exc)
+
+
+_SHARED: list = []
+
+
+def test_a_child_forked_while_a_thread_is_in_a_call_says_so_instead_of_hanging():
+    """The child inherited the system's lock held by a thread it does not have: any
+    call on that system waited forever."""
+    import multiprocessing
+    import threading
+    import time
+    s = dempar.settle(8, 6)
+    t0 = time.perf_counter()
+    s.step(200, "private", 1)
+    steps = 200 + int(3.0 / ((time.perf_counter() - t0) / 200))     # about 3 s in one call
+    _SHARED[:] = [s]
+    t = threading.Thread(target=lambda: s.step(steps - 200, "private", 1))
+    t.start()
+    time.sleep(0.3)
+    assert t.is_alive()
+    pool = multiprocessing.get_context("fork").Pool(1)
+    try:
+        answer = pool.apply_async(_energy_of_the_shared_system, (0,)).get(60)
+    finally:
+        pool.terminate()
+        t.join()
+        _SHARED.clear()
+    assert "forked while another thread was in a call on this system" in answer
+    assert s.steps_done == steps and s.kinetic_energy() >= 0.0     # the parent's is fine
+
+
+def test_a_checkpoint_s_bookkeeping_is_its_state_s_while_a_thread_steps(tmp_path):
+    """n, steps and time were read after the state, outside the lock: 45 of 200
+    checkpoints said another step than their state."""
+    import threading
+    from dempar.output import load_checkpoint, save_checkpoint
+    s = dempar.settle(5, 3)
+    stop = []
+    t = threading.Thread(target=lambda: [s.step(1, "private", 1) for _ in iter(lambda: stop, [1])])
+    t.start()
+    try:
+        for k in range(60):
+            ck = load_checkpoint(save_checkpoint(tmp_path / "ck.npz", s))
+            assert ck.meta["steps"] == int(ck.state["steps"])
+            assert ck.meta["time"] == float(ck.state["time"])
+    finally:
+        stop.append(1)
+        t.join()
+
+
+def test_remove_nothing_changes_nothing_and_names_the_sphere_beyond_a_wall():
+    s = dempar.settle(6, 4)
+    s.step(300, "multicolour", 1)
+    twin = s.copy()
+    assert s.remove(np.zeros(s.n, dtype=bool)).tolist() == list(range(s.n))
+    s.step(200, "multicolour", 1)
+    twin.step(200, "multicolour", 1)
+    assert np.array_equal(s.positions, twin.positions)         # it recomputed the forces
+    three = dempar.ParticleSystem([[0.0, 0.0, 0.6], [1.5, 0.0, 0.6], [3.0, 0.0, 0.6]], 0.5,
+                                  1.0, velocities=[[0, 0, 0], [0, 0, -650.0], [0, 0, 0]],
+                                  box=dempar.Box(z=dempar.Walls(lo=0.0)),
+                                  contact=dempar.ContactModel(2000.0, 50.0), dt=1e-3)
+    with pytest.raises(dempar.SimulationError) as e:
+        three.step(5, threads=1)
+    assert e.value.particles == (1,)
+    with pytest.raises(ValueError, match=r"positions\[1, 2\] = .* below the z wall"):
+        three.remove(np.array([True, False, False]))           # said positions[0, 2]
+    assert three.remove(np.array([False, True, False])).tolist() == [0, 2]
+
+
+def test_to_scene_gives_a_model_contact_model_takes():
+    """A frictionless system's to_scene() gave gamma_t = gamma_n / 2, which
+    ContactModel(..., friction=0, gamma_t=25) refuses."""
+    for s in (dempar.settle(4, 2), dempar.settle(4, 2, friction=True)):
+        sc = s.to_scene()
+        assert dempar.ContactModel(sc["kn"], sc["gamma_n"], sc["friction"], sc["gamma_t"]) \
+            == dataclasses.replace(s.contact, gamma_t=sc["gamma_t"])

@@ -543,10 +543,14 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
                         f"{type(system).__name__}{swapped}")
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"save_checkpoint: path must be a file name, got {type(path).__name__}")
-    # what could not be loaded again is refused now, not found at the restart
-    system._check_restorable("save_checkpoint")
-    state = system.get_state()
-    _refuse_escaped(state, system.box, system.n)
+    # the state and its step, time and size read under the system's lock, as one
+    # (another thread may be stepping it)
+    with system._lock:
+        # what could not be loaded again is refused now, not found at the restart
+        system._check_restorable("save_checkpoint")
+        state = system.get_state()
+        n, steps, sim_time = int(system.n), int(system.steps_done), float(system.time)
+    _refuse_escaped(state, system.box, n)
     clash = sorted(set(extra or {}) & set(_META_KEYS))
     if clash:
         raise ValueError(f"extra: the keys {', '.join(clash)} are the checkpoint's own")
@@ -555,7 +559,7 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     meta = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "dempar": __version__,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "n": int(system.n), "steps": int(system.steps_done), "time": float(system.time),
+        "n": n, "steps": steps, "time": sim_time,
         "settings": settings or {}, "frames": list(frames or []),
         "scene_path": str(scene_path), "scene_text": scene_text,
     }

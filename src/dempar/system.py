@@ -11,9 +11,11 @@ from __future__ import annotations
 import functools
 import math
 import numbers
+import os
 import threading
 import time
 import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Union
 
@@ -168,7 +170,8 @@ class ContactModel:
     ``m_eff = m_i m_j / (m_i + m_j)``.  With ``friction > 0`` (LAMMPS ``xmu``) a
     tangential force ``-m_eff * gamma_t * v_t`` capped at ``friction * |F_n|`` acts at
     the contact point and rotation is integrated.  ``gamma_t=None`` means
-    ``gamma_n / 2``, LAMMPS's default for ``NULL``.
+    ``gamma_n / 2``, LAMMPS's default for ``NULL``; a ``gamma_t`` given without
+    friction is refused (it would act on nothing).
 
     Mapping to LAMMPS: ``pair_style gran/hooke kn NULL gamma_n gamma_t friction 1``.
     """
@@ -401,9 +404,11 @@ def _positive(name: str, arr: np.ndarray, limit: float) -> None:
                          f"{limit:g}]; rescale the units")
 
 
-def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
+def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray,
+                  ids: np.ndarray | None = None) -> None:
     """Refuse a particle centre beyond a wall, or nearer to it than half its radius,
-    or more than 2**30 box lengths from a periodic axis's box.
+    or more than 2**30 box lengths from a periodic axis's box (``ids``: the numbers
+    to name rows by, default their index).
 
     The second is an overlap deeper than a pair may have (the kernels stop a run
     there too); a centre on the wall would have no normal to be pushed back along.
@@ -414,7 +419,7 @@ def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
             far = np.flatnonzero(np.abs(x[:, col] - ax.lo) > 2.0**30 * (ax.hi - ax.lo))
             if far.size:
                 k = int(far[0])
-                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is more than 2**30 box "
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is more than 2**30 box "
                                  f"lengths from the periodic {axis} axis [{ax.lo}, {ax.hi}): its "
                                  "box crossings would not fit the image count; give a "
                                  "position nearer the box")
@@ -426,14 +431,14 @@ def _check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray) -> None:
             d = sign * (x[:, col] - wall)
             k = int(np.argmin(d))
             if d[k] < 0:
-                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {side} the {axis} wall "
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is {side} the {axis} wall "
                                  f"at {wall}")
             # the kernels' test, d^2 < r^2 / 4, so that both sides agree to the last bit
             with np.errstate(over="ignore"):      # a far wall's d^2 is inf: not deep
                 deep = np.flatnonzero(d * d < 0.25 * r * r)
             if deep.size:
                 k = int(deep[0])
-                raise ValueError(f"{name}[{k}, {col}] = {x[k, col]} is {d[k]:.4g} from the {axis} "
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is {d[k]:.4g} from the {axis} "
                                  f"wall at {wall}, less than half its radius {r[k]:g}: a sphere "
                                  "may overlap a wall by at most half its radius, as a pair may")
 
@@ -494,8 +499,30 @@ def _serialised(method):
     @functools.wraps(method)
     def locked(self, *args, **kwargs):
         with self._lock:
+            if self._forked_mid_call:
+                raise RuntimeError(
+                    "dempar: this process was forked while another thread was in a call on "
+                    "this system, which the child holds half done; it cannot be used here: "
+                    "fork before the threads start, or use multiprocessing.get_context('spawn')")
             return method(self, *args, **kwargs)
     return locked
+
+
+#: every live system, so that a forked child can tell those a thread was in when
+#: the fork left that thread behind (their locks would never be released)
+_SYSTEMS: "weakref.WeakSet[ParticleSystem]" = weakref.WeakSet()
+
+
+def _after_fork_in_child() -> None:
+    for system in list(_SYSTEMS):
+        if system._lock.acquire(blocking=False):
+            system._lock.release()
+        else:
+            system._lock = threading.RLock()
+            system._forked_mid_call = True
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr: np.ndarray,
@@ -576,7 +603,7 @@ class ParticleSystem:
     # AttributeError instead of being stored and silently ignored
     __slots__ = ("_lock", "_box", "_contact", "_radii", "_masses", "_fixed", "_gravity", "_skin",
                  "_dt", "_time0", "_steps0", "_engine", "_forces_valid", "_kept", "_failure",
-                 "__weakref__")
+                 "_forked_mid_call", "__weakref__")
 
     def __setattr__(self, name: str, value) -> None:
         try:
@@ -595,6 +622,8 @@ class ParticleSystem:
                  gravity=(0.0, 0.0, 0.0), dt: float, skin: float | None = None,
                  density: float | None = None, fixed=None):
         self._lock = threading.RLock()
+        self._forked_mid_call = False
+        _SYSTEMS.add(self)
         x = _array("positions", positions, (3,), None)
         n = x.shape[0]
         if n > MAX_PARTICLES:
@@ -892,23 +921,39 @@ class ParticleSystem:
         n = self.n
         gone = _bool_mask("remove", which, n)
         kept = np.flatnonzero(~gone)
-        x = self._engine.positions()[kept]
+        if kept.size == n:
+            return kept        # nothing to remove: the run goes on as it was
+        x_all = self._engine.positions()
+        if kept.size:
+            # a sphere left beyond a wall (a failed step's), named by its number now
+            try:
+                _check_inside("positions", self._box, x_all[kept], self._radii[kept], kept)
+            except ValueError as exc:
+                raise ValueError(f"remove: the spheres left cannot make a system ({exc}); "
+                                 "nothing was removed") from None
         v = self._engine.velocities()[kept]
         w = self._engine.angular_velocities()
-        images = self._engine.images()[kept]
-        try:
-            new = ParticleSystem(x, self._radii[kept], self._masses[kept], v,
-                                 None if w is None else w[kept], box=self._box,
-                                 contact=self._contact, gravity=self._gravity, dt=self._dt,
-                                 skin=self._skin,
-                                 fixed=None if self._fixed is None else self._fixed[kept])
-        except OverlapError as exc:
-            a, b = (int(kept[k]) for k in exc.particles)
-            raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
-                                  "nothing was removed") from None
-        except ValueError as exc:
-            raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
-                             "numbered among the spheres left); nothing was removed") from None
+        with np.errstate(invalid="ignore"):    # a non-finite sphere's count, dropped here
+            images = self._engine.images()[kept]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                new = ParticleSystem(x_all[kept], self._radii[kept], self._masses[kept], v,
+                                     None if w is None else w[kept], box=self._box,
+                                     contact=self._contact, gravity=self._gravity, dt=self._dt,
+                                     skin=self._skin,
+                                     fixed=None if self._fixed is None else self._fixed[kept])
+            except OverlapError as exc:
+                a, b = (int(kept[k]) for k in exc.particles)
+                raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
+                                      "nothing was removed") from None
+            except ValueError as exc:
+                # (a non-finite velocity a failed step left in a sphere kept)
+                raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
+                                 "numbered among the spheres left); nothing was removed") from None
+        for c in caught:
+            # what the spheres left make of the settings (a skin now wide for them)
+            warnings.warn(f"remove: {c.message}", c.category, stacklevel=3)
         if images.any():
             # the new system counted none (its positions are wrapped): give it these
             st = new._engine.state_arrays()
@@ -1642,7 +1687,9 @@ class ParticleSystem:
             "positions": self.positions, "images": self.images, "velocities": self.velocities,
             "omega": self.angular_velocities, "radii": self.radii, "masses": self.masses,
             "axes": axes, "kn": self._contact.kn, "gamma_n": self._contact.gamma_n,
-            "friction": self._contact.friction, "gamma_t": self._contact.tangential_damping,
+            "friction": self._contact.friction,
+            # None where there is no friction (a frictionless model holds no gamma_t)
+            "gamma_t": self._contact.tangential_damping if self._contact.has_friction else None,
             "gravity": tuple(self._gravity), "dt": self._dt, "skin": self._skin,
             **({"fixed": self._fixed.copy()} if self._fixed is not None else {}),
         }

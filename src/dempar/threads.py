@@ -90,6 +90,15 @@ def resolve_threads(threads: int | None) -> int:
 _warned_fork = False
 
 
+def _reset_fork_warning() -> None:
+    # a grandchild is a process of its own, to be told once too
+    global _warned_fork
+    _warned_fork = False
+
+
+os.register_at_fork(after_in_child=_reset_fork_warning)
+
+
 def _warn_forked(threads: int) -> None:
     """Say once per process why a forked child runs on one thread."""
     global _warned_fork
