@@ -23,6 +23,15 @@ def dense_walled():
     return dempar.random_dense(500, seed=5, periodic=(False, True, False), box_length=9.9)
 
 
+@pytest.fixture(scope="module")
+def dense_hertz():
+    """The Hertz law, frictional, walls on two axes, moved off its random start."""
+    s = dempar.random_dense(500, seed=6, friction=0.5, periodic=(False, True, False))
+    s.contact = dempar.ContactModel(8000.0, 50.0, 0.5, law="hertz")
+    s.step(20, "private", 1)
+    return s
+
+
 def max_rel_err(a, b):
     scale = max(np.abs(b).max(), 1e-300)
     return np.abs(a - b).max() / scale

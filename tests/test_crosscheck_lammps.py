@@ -15,6 +15,7 @@ contact count equal to 12 digits.
 import numpy as np
 import pytest
 
+import dempar
 from dempar import lammps
 from dempar.bench import accuracy
 
@@ -186,3 +187,21 @@ def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
     assert np.abs(d).max() < 1e-9
     np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-8)
     assert not res["velocities"][:25].any() and res["contacts"] == s.contacts() > 0
+
+
+def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tmp_path):
+    """law = "hertz" against pair gran/hertz/history and fix wall/gran hertz/history
+    with Kt = 0, frictionless.  Observed when written: 2.6e-14 in positions and
+    1.4e-13 in velocities after 3,000 steps of a settling bed, contacts equal; a kernel
+    without the sqrt(delta R_eff) on the normal dashpot (a mutant) was 0.12 off in
+    positions (and 0.42 in forces against reference.py)."""
+    s = dempar.settle(6, 4)
+    s.contact = dempar.ContactModel(8000.0, 50.0, law="hertz")
+    s.dt = 5e-4
+    res = lammps.run(s.to_scene(), 0, 3000, threads=1, workdir=tmp_path)
+    s.step(3000, threads=1)
+    d = res["positions"] - s.positions
+    d[:, :2] -= 6.6 * np.round(d[:, :2] / 6.6)
+    assert np.abs(d).max() < 1e-10
+    np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-9)
+    assert res["contacts"] == s.contacts() > 0 and s.wall_contacts() > 0

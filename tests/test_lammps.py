@@ -96,6 +96,17 @@ def test_deck_gravity_of_any_magnitude(tmp_path, g, line):
     assert [ln for ln in lines if "gravity" in ln] == [f"fix gravity all {line}"]
 
 
+def test_deck_hertz(tmp_path):
+    lines = deck_lines(tmp_path, {**settle_scene(), "law": "hertz"})
+    assert "pair_style gran/hertz/history 2000.0 0.0 50.0 NULL 0.0 0" in lines
+    assert "fix wall_z all wall/gran hertz/history 2000.0 0.0 50.0 NULL 0.0 0 zplane 0.0 NULL" \
+        in lines
+    with pytest.raises(ValueError, match="frictional Hertz scene has no LAMMPS twin"):
+        lammps.write_inputs({**settle_scene(friction=0.5), "law": "hertz"}, tmp_path, 0, 1)
+    with pytest.raises(ValueError, match="scene law must be"):
+        lammps.write_inputs({**settle_scene(), "law": "jkr"}, tmp_path, 0, 1)
+
+
 def test_deck_friction_and_serial(tmp_path):
     lines = deck_lines(tmp_path, settle_scene(friction=0.5), threads=0)
     assert "pair_style gran/hooke 2000.0 NULL 50.0 25.0 0.5 1" in lines

@@ -602,3 +602,18 @@ def test_a_file_group_naming_a_folder_says_so(tmp_path):
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
     with pytest.raises(SceneError, match="expected a .npz or .csv file, got a folder"):
         parse(text, base_dir=tmp_path)
+
+
+def test_a_hertz_scene_needs_its_dt():
+    """law = "hertz" is LAMMPS gran/hertz; its contact time depends on the impact speed,
+    so no dt follows from steps_per_contact."""
+    hertz = BASE.replace("gamma_n = 50.0\n", 'gamma_n = 50.0\nlaw = "hertz"\n')
+    sc = parse(hertz)
+    assert sc.contact == dempar.ContactModel(2000.0, 50.0, law="hertz") and sc.dt == 0.001
+    assert sc.build().contact.law == "hertz"
+    with pytest.raises(SceneError, match=r"law = \"hertz\" needs a dt .* stable limit here"):
+        parse(hertz.replace("dt = 0.001\n", ""))
+    with pytest.raises(SceneError, match="exceeds the stable limit .* Hertz law's at an overlap"):
+        parse(hertz.replace("dt = 0.001", "dt = 0.05"))
+    with pytest.raises(SceneError, match="unknown value 'jkr'; choose one of 'hooke', 'hertz'"):
+        parse(BASE.replace("gamma_n = 50.0\n", 'gamma_n = 50.0\nlaw = "jkr"\n'))

@@ -33,6 +33,15 @@ def test_friction_forces_and_torques_match_reference(dense_friction, method, thr
 
 
 @pytest.mark.parametrize("method", dempar.METHODS)
+@pytest.mark.parametrize("threads", [1, 3])
+def test_hertz_forces_and_torques_match_reference(dense_hertz, method, threads):
+    ref, tref = reference.forces(dense_hertz)
+    assert max_rel_err(dense_hertz.compute_forces(method, threads), ref) < 1e-12
+    assert max_rel_err(dense_hertz.torques, tref) < 1e-12
+    assert dense_hertz.contacts() > 300 and dense_hertz.wall_contacts() > 10
+
+
+@pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("threads", [1, 3, 16])
 def test_walled_forces_match_reference(dense_walled, method, threads):
     ref, _ = reference.forces(dense_walled)
@@ -995,3 +1004,65 @@ def test_to_scene_gives_a_model_contact_model_takes():
         sc = s.to_scene()
         assert dempar.ContactModel(sc["kn"], sc["gamma_n"], sc["friction"], sc["gamma_t"]) \
             == dataclasses.replace(s.contact, gamma_t=sc["gamma_t"])
+
+
+def _hertz_pair(v, dt, gamma_n=0.0, radius=0.5):
+    law = dempar.ContactModel(1e5, gamma_n, law="hertz")
+    return dempar.ParticleSystem([[0.0, 0.0, 0.0], [2 * radius + 1e-9, 0.0, 0.0]], radius, 1.0,
+                                 velocities=[[v, 0.0, 0.0], [-v, 0.0, 0.0]], contact=law, dt=dt)
+
+
+def test_hertz_contact_lasts_the_analytic_time_and_keeps_its_energy():
+    """The Hertz law: an undamped head-on impact lasts 2.9432 (m^2 / (k^2 R v))^(1/5)
+    with k = kn sqrt(R_eff), and kinetic + elastic energy stays constant through it."""
+    law = dempar.ContactModel(1e5, 0.0, law="hertz")
+    t_c = law.contact_time(0.5, speed=2.0, radius=0.25)
+    dt = t_c / 2000
+    s = _hertz_pair(1.0, dt)
+    e0 = s.kinetic_energy()
+    touching, worst = 0, 0.0
+    for _ in range(2600):
+        s.step(1, "multicolour", 1)
+        touching += s.contacts()
+        worst = max(worst, abs(s.kinetic_energy() + s.elastic_energy() - e0) / e0)
+    assert touching * dt == pytest.approx(t_c, rel=2e-3)
+    assert worst < 1e-5
+    assert s.velocities[0, 0] == pytest.approx(-1.0, rel=1e-6)      # elastic rebound
+    # a weak dashpot scaled as the spring (viscoelastic Hertz, Kuwabara-Kono): 1 - e
+    # grows as speed^(1/5), by 10^(1/5) from 0.1 to 1
+    loss = []
+    for v in (0.1, 1.0):
+        p = _hertz_pair(v, dt / 2, gamma_n=40.0)
+        p.step(int(8 * t_c / dt), "multicolour", 1)
+        loss.append(1.0 + p.velocities[0, 0] / v)
+    assert 0 < loss[0] < loss[1] < 0.05
+    assert loss[1] / loss[0] == pytest.approx(10 ** 0.2, rel=0.02)
+
+
+def test_hertz_model_questions_and_states():
+    law = dempar.ContactModel(8000.0, 50.0, law="hertz")
+    for call, words in ((lambda: law.contact_time(0.5), "give speed= and radius="),
+                        (lambda: law.restitution(0.5), "depends on the impact speed"),
+                        (lambda: law.max_stable_dt(1.0), "give max_radius="),
+                        (lambda: dempar.ContactModel(1.0, 1.0).contact_time(0.5, speed=1.0),
+                         "for a Hertz model"),
+                        (lambda: dempar.ContactModel(1.0, 1.0, law="Hertz"),
+                         "law must be one of 'hooke', 'hertz'")):
+        with pytest.raises(ValueError, match=re.escape(words)):
+            call()
+    # the stable limit: the linear law of the deepest accepted overlap, half a radius
+    s = dempar.settle(4, 2)
+    s.contact = law
+    stiff = dempar.ContactModel(1.5 * 8000.0 * 0.5 / math.sqrt(2), 50.0 * 0.5 / math.sqrt(2))
+    assert s.max_stable_dt() == stiff.max_stable_dt(1.0)
+    with pytest.raises(ValueError, match="Hertz: at an overlap of half a radius"):
+        s.dt = 1.01 * s.max_stable_dt()
+    # copies, states and checkpoints keep the law; a state from before it is Hooke's
+    s.step(50, "private", 1)
+    assert s.copy().contact == law and pickle.loads(pickle.dumps(s)).contact.law == "hertz"
+    twin = s.copy()
+    s.step(100, "private", 1)
+    twin.step(100, "private", 1)
+    assert np.array_equal(s.positions, twin.positions)
+    old = {**s.get_state(), "contact": s.get_state()["contact"][:4]}
+    assert dempar.ParticleSystem.from_state(old).contact == dempar.ContactModel(8000.0, 50.0)

@@ -47,7 +47,9 @@ in ``dempar.schedule`` sees the schedule the kernels execute.
   across chunk boundaries and exists to prove that the race tests can fail.
 
 Friction is a compile-time switch (fused tag types): a frictionless system has no
-angular arrays and its pair loop contains no tangential terms.
+angular arrays and its pair loop contains no tangential terms.  The Hertz law is
+a flag read per contact: it multiplies the same spring and dashpots by one factor,
+and a Hooke contact pays a predicted branch for it.
 """
 
 cimport cython
@@ -182,6 +184,7 @@ cdef struct State:
     int *img
     # contact law and integration
     double kn, gn, xmu, gt, dt
+    int hertz            # Hertz: the law's forces times sqrt(overlap R_eff) (gran/hertz)
     int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
     int uniform_inertia  # all masses and radii equal: one rotational kick factor
     double meff0
@@ -404,6 +407,7 @@ cdef struct Ctx:
     int has_fixed
     State *owner         # for error reports only
     double kn, gn, xmu, gt
+    int hertz
     int uniform_mass
     double meff0
     int uniform          # all masses and radii equal (State.uniform_inertia)
@@ -415,7 +419,7 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     c.x = st.x; c.v = st.v; c.om = st.om; c.rad = st.rad; c.mass = st.mass
     c.kmass = st.kmass; c.has_fixed = st.has_fixed
     c.owner = <State*>st
-    c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt
+    c.kn = st.kn; c.gn = st.gn; c.xmu = st.xmu; c.gt = st.gt; c.hertz = st.hertz
     c.uniform_mass = st.uniform_mass; c.meff0 = st.meff0
     c.uniform = st.uniform_inertia
     c.r0 = st.rad[0] if st.n > 0 else 0.0
@@ -425,18 +429,21 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
 
 
 cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, double delz,
-                       double rsq, double r, double radsum, double meff,
+                       double rsq, double r, double radsum, double meff, double reff,
                        double vr1, double vr2, double vr3,
                        double sw1, double sw2, double sw3, Pair* p) noexcept nogil:
-    """The contact law, LAMMPS gran/hooke, for a touching pair or a wall contact.
+    """The contact law, LAMMPS gran/hooke (or gran/hertz), for a touching pair or a
+    wall contact.
 
     del: centre-to-centre vector (wall to centre for a wall), r = |del|, radsum the
-    contact distance, vr the relative velocity, sw = r_i w_i + r_j w_j (friction only).
-    Writes the force on the first body and the torque factor into p.
+    contact distance, reff the effective radius r_i r_j / (r_i + r_j) (the radius
+    for a wall; read with Hertz only), vr the relative velocity, sw = r_i w_i + r_j
+    w_j (friction only).  Writes the force on the first body and the torque factor
+    into p.
     """
     cdef double rinv, rsqinv, vnnr, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
-    cdef double vrel2, fn, ft, fs1, fs2, fs3
+    cdef double vrel2, fn, ft, fs1, fs2, fs3, ph = 1.0
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
     # normal component
@@ -444,6 +451,11 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
     # normal force = Hookean spring + normal velocity damping
     damp = meff * c.gn * vnnr * rsqinv
     ccel = c.kn * (radsum - r) * rinv - damp
+    if c.hertz:
+        # LAMMPS gran/hertz: spring, dashpot and tangential dashpot times
+        # sqrt(overlap R_eff), the Hertzian contact radius
+        ph = sqrt((radsum - r) * reff)
+        ccel = ccel * ph
     if model_t is Frictionless:
         p.fx = delx * ccel
         p.fy = dely * ccel
@@ -470,6 +482,8 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
         # nor the division (same force to round-off), a sliding one has |vtr| > 0.
         fn = c.xmu * fabs(ccel * r)
         ft = meff * c.gt
+        if c.hertz:
+            ft = ft * ph
         if ft * ft * vrel2 > fn * fn:
             ft = fn / sqrt(vrel2)
         fs1 = -ft * vtr1
@@ -614,6 +628,7 @@ cdef struct Slab:
     # slab_gather: what the contact law reads of the two particles
     double rs[SLAB]          # contact distance r_i + r_j (unless uniform)
     double meff[SLAB]        # (unless uniform)
+    double rp[SLAB]          # r_i r_j (Hertz, unless uniform)
     double vx[SLAB]          # relative velocity v_i - v_j
     double vy[SLAB]
     double vz[SLAB]
@@ -712,6 +727,8 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             rj = c.rad[j]
             b.rs[k] = ri + rj
             b.meff[k] = c.meff0 if c.uniform_mass else pair_meff(c, i, j)
+            if c.hertz:
+                b.rp[k] = ri * rj
         vi = c.v + 3 * i
         vj = c.v + 3 * j
         b.vx[k] = vi[0] - vj[0]
@@ -733,17 +750,19 @@ cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
     them and writes no force.
     """
     cdef int k
-    cdef double r, rs, meff
+    cdef double r, rs, meff, reff = 0.0
     cdef Pair p
     for k in range(k0, k1):
         r = sqrt(b.rsq[k])
         rs = c.rs0 if uniform else b.rs[k]
         meff = c.meff0 if uniform else b.meff[k]
+        if c.hertz:
+            reff = (c.r0 * c.r0 if uniform else b.rp[k]) / rs
         if model_t is Frictional:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff,
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
                   b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
         else:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff,
+            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
                   b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
         b.fx[k] = p.fx
         b.fy[k] = p.fy
@@ -1267,12 +1286,12 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
                 e[a] = d
                 if model_t is Frictionless:
-                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
                           vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
                 else:
                     wi = st.om + 3 * i
                     ti = st.tq + 3 * i
-                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m,
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
                           vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
                     ti[0] -= r * p.tx
                     ti[1] -= r * p.ty
@@ -2618,6 +2637,14 @@ cdef inline double wall_gap(const State* s, Py_ssize_t i, int a) noexcept nogil:
     return del1 if del1 < del2 else -del2
 
 
+cdef inline double spring_energy(const State* s, double ov, double reff) noexcept nogil:
+    """A contact's normal spring energy over kn / 2, at overlap ov: ov^2, or with Hertz
+    (F = kn sqrt(R_eff) ov^(3/2), energy (2/5) kn sqrt(R_eff) ov^(5/2)) 0.8 sqrt(R_eff) ov^(5/2)."""
+    if s.hertz:
+        return 0.8 * sqrt(reff * ov) * ov * ov
+    return ov * ov
+
+
 cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
                                 double* br) noexcept nogil:
     """Half-list entry e of row i: its row j, the branch vector x_i - x_j across the
@@ -2714,7 +2741,7 @@ cdef class Engine:
     def __init__(self, double[:, ::1] x, double[:, ::1] v, double[::1] radius,
                  double[::1] mass, omega, periodic, has_lo, has_hi, lo, hi,
                  double kn, double gamma_n, double friction, double gamma_t,
-                 gravity, double dt, double skin, fixed=None):
+                 gravity, double dt, double skin, fixed=None, bint hertz=False):
         cdef State* s = &self.st
         cdef int n = x.shape[0], a, i
         cdef double edge
@@ -2756,6 +2783,7 @@ cdef class Engine:
         s.n = n
         s.friction = friction > 0.0
         s.kn = kn; s.gn = gamma_n; s.xmu = friction; s.gt = gamma_t; s.dt = dt
+        s.hertz = hertz
         s.skin = skin
         for a in range(3):
             s.periodic[a] = bool(periodic[a])
@@ -3107,7 +3135,7 @@ cdef class Engine:
         self._check_error()
 
     def set_model(self, double kn, double gamma_n, double friction, double gamma_t, gravity,
-                  double dt):
+                  double dt, bint hertz=False):
         """Change the contact law, gravity and time step (as ParticleSystem's setters
         checked them); whether there is friction cannot change (it decides the arrays)."""
         cdef State* s = &self.st
@@ -3119,6 +3147,7 @@ cdef class Engine:
                              "whether rotation is stored)")
         _check_model(kn, gamma_n, friction, gamma_t, s.skin, gravity, dt)
         s.kn = kn; s.gn = gamma_n; s.xmu = friction; s.gt = gamma_t; s.dt = dt
+        s.hertz = hertz
         for a in range(3):
             s.grav[a] = gravity[a]
 
@@ -3260,9 +3289,10 @@ cdef class Engine:
         self._check_error()
 
     def contacts(self):
-        """(pair contacts, wall contacts, sum of squared pair overlaps, sum of squared wall
-        overlaps) in the current state: contacts have overlap > 0; the sums give the
-        normal springs' energy (kn / 2 times each)."""
+        """(pair contacts, wall contacts, pair sum, wall sum) in the current state:
+        contacts have overlap > 0; kn / 2 times each sum is the normal springs'
+        energy: the squared overlaps d^2, or with Hertz (2/5) kn sqrt(R_eff) d^(5/2)
+        each, so 0.8 sqrt(R_eff) d^(5/2)."""
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e
@@ -3279,15 +3309,13 @@ cdef class Engine:
                         rs = s.rad[i] + s.rad[j]
                         if rsq < rs * rs:
                             npair += 1
-                            ov = rs - sqrt(rsq)
-                            sq_pair += ov * ov
+                            sq_pair += spring_energy(s, rs - sqrt(rsq), s.rad[i] * s.rad[j] / rs)
                     for a in range(3):
                         if s.has_lo[a] or s.has_hi[a]:
                             d = wall_gap(s, i, a)
                             if d * d <= s.rad[i] * s.rad[i]:
                                 nwall += 1
-                                ov = s.rad[i] - fabs(d)
-                                sq_wall += ov * ov
+                                sq_wall += spring_energy(s, s.rad[i] - fabs(d), s.rad[i])
         finally:
             self.busy = 0
         return int(npair), int(nwall), sq_pair, sq_wall

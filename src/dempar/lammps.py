@@ -37,6 +37,8 @@ All quantities are in reduced units (LAMMPS ``units lj``).
 ``friction``   Coulomb coefficient (LAMMPS ``xmu``); 0 means frictionless.  Optional, 0.
 ``gamma_t``    tangential damping rate; optional, None means ``gamma_n / 2``
                (what LAMMPS takes NULL to mean).  Unused when frictionless.
+``law``        ``"hooke"`` (default) or ``"hertz"``: ``gran/hertz/history`` with
+               ``Kt = 0`` (frictionless only: with friction it divides by Kt).
 ``gravity``    3-vector, acceleration; optional, zeros.
 ``dt``         time step.
 ``skin``       neighbour-list skin distance.
@@ -326,8 +328,17 @@ def _check_scene(scene: dict) -> dict:
                 # it never moves; dempar refuses it
                 raise ValueError(f"scene {key}: row {int(moving[0])} is fixed and must be "
                                  f"at rest, got {arr[moving[0]].tolist()}")
+    law = scene.get("law", "hooke")
+    if law not in ("hooke", "hertz"):
+        raise ValueError(f"scene law must be 'hooke' or 'hertz', got {law!r}")
+    if law == "hertz" and friction > 0.0:
+        # gran/hertz/history with Kt = 0 (no shear spring, as dempar's law) divides
+        # the shear displacement by Kt once a contact slides: NaN forces
+        raise ValueError("LAMMPS's gran/hertz/history needs a shear spring (Kt > 0) for "
+                         "friction, and dempar's Hertz law has none (it divides by Kt = 0 "
+                         "once a contact slides): a frictional Hertz scene has no LAMMPS twin")
     return dict(
-        images=images, fixed=fixed,
+        images=images, fixed=fixed, law=law,
         positions=pos, velocities=vel,
         omega=omega, radii=radii, masses=masses, axes=axes,
         kn=_number("kn", scene["kn"], 0.0, open_lo=True),
@@ -393,7 +404,9 @@ def _granular_args(sc: dict) -> str:
     gt = sc["gamma_t"]
     gamma_t = "NULL" if (gt is None or fric == 0.0) else _num(gt)
     damp = 1 if fric > 0.0 else 0
-    return f"{_num(sc['kn'])} NULL {_num(sc['gamma_n'])} {gamma_t} {_num(fric)} {damp}"
+    # Hertz: the shear spring off (NULL would be 2/7 kn), so that the law is dempar's
+    kt = "0.0" if sc["law"] == "hertz" else "NULL"
+    return f"{_num(sc['kn'])} {kt} {_num(sc['gamma_n'])} {gamma_t} {_num(fric)} {damp}"
 
 
 def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
@@ -443,7 +456,10 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
     L += ["comm_modify vel yes",
           f"neighbor {_num(sc['skin'])} bin",
           "neigh_modify delay 0 every 1 check yes",
-          f"pair_style gran/hooke {granular}",
+          # Hertz: gran/hertz/history with Kt = 0 (and, frictionless, no tangential
+          # dashpot) keeps a shear history that never makes a force
+          f"pair_style {'gran/hertz/history' if sc['law'] == 'hertz' else 'gran/hooke'} "
+          f"{granular}",
           "pair_coeff * *"]
     if fixed is None:
         L += ["fix integrate all nve/sphere"]
@@ -461,7 +477,8 @@ def write_inputs(scene: dict, outdir, warmup_steps: int, measured_steps: int,
             continue
         lo = "NULL" if ax.get("lo") is None else _num(ax["lo"])
         hi = "NULL" if ax.get("hi") is None else _num(ax["hi"])
-        L += [f"fix wall_{name} all wall/gran hooke {granular} {name}plane {lo} {hi}"]
+        wall = "hertz/history" if sc["law"] == "hertz" else "hooke"
+        L += [f"fix wall_{name} all wall/gran {wall} {granular} {name}plane {lo} {hi}"]
     g = np.asarray(sc["gravity"], dtype=float)
     big = float(np.max(np.abs(g)))
     if big > 0.0:

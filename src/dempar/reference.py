@@ -15,8 +15,8 @@ from .system import ParticleSystem, Periodic, _contact_law, _pair_meff
 def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
     """(forces (N, 3), torques (N, 3) or None) of the current state, caller order.
 
-    Same law as the kernels (LAMMPS gran/hooke, fix wall/gran hooke, gravity, fixed
-    spheres as fix freeze's m_eff).
+    Same law as the kernels (LAMMPS gran/hooke or gran/hertz, fix wall/gran, gravity,
+    fixed spheres as fix freeze's m_eff).
     """
     x, v, r, m = system.positions, system.velocities, system.radii, system.masses
     c = system.contact
@@ -38,7 +38,7 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         rr = np.sqrt(rsq)
         meff = _pair_meff(m, system.fixed if system.fixed.any() else None, i, j)
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
-        fp, fsv = _contact_law(c, d, radsum, v[i] - v[j], meff, wr)
+        fp, fsv = _contact_law(c, d, radsum, v[i] - v[j], meff, wr, r[i] * r[j] / radsum)
         if w is not None:
             tor = np.cross(d, fsv) / rr[:, None]
             np.add.at(tq, i, -r[i, None] * tor)
@@ -57,7 +57,7 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         e[:, a] = dd
         rr = np.abs(dd)
         wr = None if w is None else r[k, None] * w[k] / rr[:, None]
-        fw, fsv = _contact_law(c, e, r[k], v[k], m[k], wr)
+        fw, fsv = _contact_law(c, e, r[k], v[k], m[k], wr, r[k])
         if w is not None:
             tq[k] -= r[k, None] * np.cross(e, fsv) / rr[:, None]
         f[k] += fw

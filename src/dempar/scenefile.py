@@ -45,6 +45,7 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     gamma_n = 50.0
     friction = 0.0                  # Coulomb coefficient; > 0 turns rotation on
     gamma_t = 25.0                  # default gamma_n / 2
+    law = "hooke"                   # or "hertz" (gran/hertz; then [run] needs dt)
 
     [box]                           # an axis left out is open on both sides
     x = { kind = "periodic", lo = 0.0, hi = 11.0 }
@@ -68,7 +69,8 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
 ``steps_per_contact`` sets ``dt`` from the contact time of the stiffest contact
 (the smallest effective mass, half the lightest moving particle's), as
 :meth:`ParticleSystem.max_stable_dt` does; it must be at least 10.  With neither
-``dt`` nor ``steps_per_contact`` the time step is ``t_c / 50``.
+``dt`` nor ``steps_per_contact`` the time step is ``t_c / 50``.  A Hertz contact's
+duration depends on the impact speed, so ``law = "hertz"`` needs ``dt``.
 
 Use :func:`load_scene` (a path) or :func:`parse_scene` (text); ``Scene.build()``
 makes the :class:`~dempar.system.ParticleSystem`, ``Scene.settings`` holds the run
@@ -93,8 +95,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from .output import check_file_name
-from .system import (Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls, _integer,
-                     _lightest_moving, _positive, step_method)
+from .system import (LAWS, Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls,
+                     _integer, _lightest_moving, _positive, step_method)
 from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
@@ -114,7 +116,7 @@ class SceneError(ValueError):
 #: the top level's keys, and the table each key of a table belongs in: where a key
 #: given in the wrong place is pointed to
 _TOP_KEYS = ("name", "description", "gravity", "box", "contact", "particles", "run", "output")
-_HOME = {**{k: "contact" for k in ("kn", "gamma_n", "friction", "gamma_t")},
+_HOME = {**{k: "contact" for k in ("kn", "gamma_n", "friction", "gamma_t", "law")},
          **{k: "run" for k in ("dt", "steps_per_contact", "steps", "duration", "method",
                                "threads", "skin")},
          **{k: "output" for k in ("dir", "series_every", "vtk_every", "checkpoint_every",
@@ -982,9 +984,10 @@ def _contact(t: _Table) -> ContactModel:
     gt = t.number("gamma_t", None, lo=0)
     if gt is not None and mu == 0.0:
         raise t.err("gamma_t", "only used with friction > 0")
+    law = t.string("law", "hooke", choices=LAWS)
     t.finish()
     try:
-        return ContactModel(kn=kn, gamma_n=gn, friction=mu, gamma_t=gt)
+        return ContactModel(kn=kn, gamma_n=gn, friction=mu, gamma_t=gt, law=law)
     except ValueError as exc:
         # friction with no tangential dashpot: at gamma_t, or at friction when it is implied
         raise t.err("gamma_t" if gt is not None else "friction",
@@ -1054,18 +1057,23 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
 
     run = top.table("run") or _Table(ctx, ("run",), {})
     m_min = _lightest_moving(mass, held if held.any() else None)
-    t_c = contact.contact_time(0.5 * m_min)
-    limit = contact.max_stable_dt(m_min)
+    limit = contact.max_stable_dt(m_min, float(rad.max()))
     if run.has("dt") and run.has("steps_per_contact"):
         run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
+    if contact.hertz and not run.has("dt"):
+        # its contact time depends on the impact speed: no dt follows from the law alone
+        raise run.err("dt", "law = \"hertz\" needs a dt (a Hertz contact lasts a time that "
+                      f"depends on the impact speed); the stable limit here is {limit:.4g}")
+    t_c = None if contact.hertz else contact.contact_time(0.5 * m_min)
     if run.has("dt"):
         dt = run.number("dt", lo=0, lo_open=True)
         if dt > limit:
+            why = ("the Hertz law's at an overlap of half a radius" if contact.hertz
+                   else f"contact time {t_c:.4g} / 10 of the stiffest contact, 0.25 / gamma_n, "
+                   "or with friction 1 / (3.5 gamma_t)")
             raise run.err("dt", f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} "
-                          "(contact time "
-                          f"{t_c:.4g} / 10 of the stiffest contact, 0.25 / gamma_n, or with "
-                          "friction 1 / (3.5 gamma_t)); give a smaller dt, or steps_per_contact "
-                          "instead of dt")
+                          f"({why}); give a smaller dt"
+                          + ("" if contact.hertz else ", or steps_per_contact instead of dt"))
     else:
         spc = run.number("steps_per_contact", 50.0, lo=0, lo_open=True)
         dt = t_c / spc

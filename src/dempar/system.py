@@ -162,9 +162,13 @@ class Box:
         return (self.x, self.y, self.z)
 
 
+#: contact laws: LAMMPS gran/hooke and gran/hertz (ContactModel.law)
+LAWS = ("hooke", "hertz")
+
+
 @dataclass(frozen=True)
 class ContactModel:
-    """Linear spring-dashpot contact, LAMMPS ``gran/hooke`` convention.
+    """Spring-dashpot contact, LAMMPS ``gran/hooke`` convention, or ``gran/hertz``.
 
     Normal force ``kn * delta - m_eff * gamma_n * v_n`` along the normal with
     ``m_eff = m_i m_j / (m_i + m_j)``.  With ``friction > 0`` (LAMMPS ``xmu``) a
@@ -173,18 +177,30 @@ class ContactModel:
     ``gamma_n / 2``, LAMMPS's default for ``NULL``; a ``gamma_t`` given without
     friction is refused (it would act on nothing).
 
-    Mapping to LAMMPS: ``pair_style gran/hooke kn NULL gamma_n gamma_t friction 1``.
+    ``law="hertz"`` multiplies the spring and both dashpots by ``sqrt(delta R_eff)``
+    (``R_eff = r_i r_j / (r_i + r_j)``, a sphere's radius against a wall): a normal
+    spring ``kn sqrt(R_eff) delta^(3/2)`` with ``kn`` in force per area (4/3 of the
+    effective Young's modulus), as LAMMPS ``gran/hertz/history`` with ``kt = 0``.
+    Its contact time depends on the impact speed, so a Hertz model has no
+    :meth:`restitution`, and :meth:`contact_time` needs the speed and ``R_eff``.
+
+    Mapping to LAMMPS: ``pair_style gran/hooke kn NULL gamma_n gamma_t friction 1``
+    (``gran/hertz/history kn 0.0 ...`` for Hertz).
     """
 
     kn: float
     gamma_n: float
     friction: float = 0.0
     gamma_t: float | None = None
+    law: str = "hooke"
 
     def __post_init__(self):
         for name in ("kn", "gamma_n", "friction") + (("gamma_t",) if self.gamma_t is not None else ()):
             # stored as floats: numpy scalars and ints compare and hash as the same model
             object.__setattr__(self, name, _real(f"ContactModel.{name}", getattr(self, name)))
+        if self.law not in LAWS:
+            raise ValueError(f"ContactModel.law must be one of {', '.join(map(repr, LAWS))}, "
+                             f"got {self.law!r}")
         if self.kn <= 0:
             raise ValueError(f"ContactModel.kn must be > 0, got {self.kn}")
         if self.gamma_n < 0:
@@ -224,19 +240,63 @@ class ContactModel:
         q = 0.5 * self.gamma_n / w0 if w0 > 0 else math.inf
         return w0, (w0 * math.sqrt((1.0 - q) * (1.0 + q)) if q < 1.0 else 0.0)
 
-    def contact_time(self, m_eff: float) -> float:
-        """Duration of a head-on contact, pi / omega_d (pi / omega_0 when overdamped)."""
+    @property
+    def hertz(self) -> bool:
+        return self.law == "hertz"
+
+    def contact_time(self, m_eff: float, *, speed: float | None = None,
+                     radius: float | None = None) -> float:
+        """Duration of a head-on contact, pi / omega_d (pi / omega_0 when overdamped).
+
+        Hertz: the undamped duration at impact ``speed`` (the relative normal
+        speed) for effective radius ``radius`` (both needed), 2.9432 d / speed with
+        d = (5 m_eff speed^2 / (4 kn sqrt(R_eff)))^(2/5) the deepest overlap.
+        """
+        if self.hertz:
+            if speed is None or radius is None:
+                raise ValueError("contact_time: a Hertz contact lasts a time that depends on "
+                                 "the impact speed: give speed= and radius= (R_eff)")
+            m, v, r = (_real(k, x) for k, x in (("m_eff", m_eff), ("speed", speed),
+                                                ("radius", radius)))
+            if not (m > 0 and v > 0 and r > 0):
+                raise ValueError(f"contact_time: m_eff, speed and radius must be > 0, got "
+                                 f"{m_eff!r}, {speed!r}, {radius!r}")
+            deepest = (1.25 * m * v * v / (self.kn * math.sqrt(r))) ** 0.4
+            # 2 (2/5) B(2/5, 1/2): twice the time to the deepest overlap, in its units
+            return 0.8 * math.gamma(0.4) * math.sqrt(math.pi) / math.gamma(0.9) * deepest / v
+        if speed is not None or radius is not None:
+            raise ValueError("contact_time: speed and radius are for a Hertz model; a "
+                             "linear contact lasts the same at every speed")
         w0, wd = self._frequencies(m_eff)
         w = wd if wd > 0 else w0
         return math.pi / w if w > 0 else math.inf
 
-    def max_stable_dt(self, min_mass: float) -> float:
+    def _deepest_hooke(self, max_radius: float) -> "ContactModel":
+        """The linear law as stiff and as damped as this Hertz law at the deepest
+        overlap the kernels accept (half the smaller radius: R_eff delta <= r^2 / 2
+        for every pair and wall): its tangent stiffness 1.5 kn sqrt(R_eff delta)."""
+        s = max_radius / math.sqrt(2.0)
+        return ContactModel(1.5 * self.kn * s, self.gamma_n * s, self.friction,
+                            None if self.gamma_t is None else self.gamma_t * s)
+
+    def max_stable_dt(self, min_mass: float, max_radius: float | None = None) -> float:
         """Largest accepted time step for particles of at least ``min_mass``.
 
         min(t_c / 10, 0.25 / gamma_n), and with friction 1 / (3.5 gamma_t), with
         ``t_c`` the contact time of the stiffest contact (effective mass half the
-        lightest particle's); see :meth:`ParticleSystem.max_stable_dt`.
+        lightest particle's); see :meth:`ParticleSystem.max_stable_dt`.  Hertz
+        (``max_radius`` the largest radius, needed): the same for the linear law of
+        its deepest accepted overlap, half a radius, where the tangent stiffness is
+        1.5 kn r / sqrt(2) and the dashpots are r / sqrt(2) times theirs.
         """
+        if self.hertz:
+            if max_radius is None:
+                raise ValueError("max_stable_dt: a Hertz law stiffens with the overlap; "
+                                 "give max_radius=, the largest radius")
+            r = _real("max_radius", max_radius)
+            if not r > 0:
+                raise ValueError(f"max_radius must be > 0, got {max_radius!r}")
+            return self._deepest_hooke(r).max_stable_dt(min_mass)
         m = _real("min_mass", min_mass)
         if not m > 0:
             raise ValueError(f"min_mass must be > 0, got {min_mass!r}")
@@ -248,7 +308,12 @@ class ContactModel:
         return limit
 
     def restitution(self, m_eff: float) -> float:
-        """Normal coefficient of restitution exp(-pi beta / omega_d) (0 when overdamped)."""
+        """Normal coefficient of restitution exp(-pi beta / omega_d) (0 when overdamped).
+
+        A Hertz law's depends on the impact speed: a ValueError."""
+        if self.hertz:
+            raise ValueError("restitution: a Hertz contact's depends on the impact speed "
+                             "(measure it: docs/accuracy.md)")
         _, wd = self._frequencies(m_eff)
         if wd == 0:
             return 0.0
@@ -526,20 +591,24 @@ os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr: np.ndarray,
-                meff: np.ndarray, wr: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                meff: np.ndarray, wr: np.ndarray | None = None,
+                reff: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The kernels' contact law (LAMMPS gran/hooke) on M contacts, in numpy.
 
     ``d`` (M, 3) the branch vectors from the second body to the first, ``radsum``
     (M,) the distance at which they touch, ``vr`` (M, 3) the first's velocity minus
     the second's, ``meff`` (M,) the effective masses and, with friction, ``wr``
-    (M, 3) the rotational term (r_1 w_1 + r_2 w_2) / |d|.  A wall is a second body
-    at rest with radius 0 and infinite mass.  Returns the force on the first body
+    (M, 3) the rotational term (r_1 w_1 + r_2 w_2) / |d|, and for Hertz ``reff`` (M,)
+    the effective radii.  A wall is a second body at rest with radius 0 and
+    infinite mass (R_eff the sphere's radius).  Returns the force on the first body
     (M, 3) and its tangential part (M, 3), zero without ``wr``.
     """
     rsq = np.einsum("ij,ij->i", d, d)
     rr = np.sqrt(rsq)
     vnnr = np.einsum("ij,ij->i", vr, d)
     ccel = contact.kn * (radsum - rr) / rr - meff * contact.gamma_n * vnnr / rsq
+    ph = np.sqrt((radsum - rr) * reff) if contact.hertz else 1.0
+    ccel = ccel * ph
     f = d * ccel[:, None]
     ft = np.zeros_like(d)
     if wr is not None:
@@ -547,7 +616,7 @@ def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr:
         vtr = vt - np.cross(wr, d)
         vrel = np.sqrt(np.einsum("ij,ij->i", vtr, vtr))
         cap = contact.friction * np.abs(ccel * rr)
-        fs = meff * contact.tangential_damping * vrel
+        fs = meff * contact.tangential_damping * ph * vrel
         with np.errstate(invalid="ignore", divide="ignore"):
             k = np.where(vrel != 0, np.minimum(cap, fs) / vrel, 0.0)
         ft = -k[:, None] * vtr
@@ -717,7 +786,7 @@ class ParticleSystem:
         self._engine = _kernels.Engine(
             x, v, r, m, w, periodic, has_lo, has_hi, lo, hi,
             float(contact.kn), float(contact.gamma_n), float(contact.friction),
-            contact.tangential_damping, g, dt, self._skin, held)
+            contact.tangential_damping, g, dt, self._skin, held, contact.hertz)
         code, a, b, val = self._engine.pop_error()
         if code == _kernels.ERR_OVERLAP:
             # apart in the coordinates given, they may touch through a periodic face
@@ -757,7 +826,8 @@ class ParticleSystem:
         """
         if self._masses.size == 0:
             return math.inf
-        return self._contact.max_stable_dt(_lightest_moving(self._masses, self._fixed))
+        return self._contact.max_stable_dt(_lightest_moving(self._masses, self._fixed),
+                                           float(self._radii.max()))
 
     def _check_dt(self, dt, contact: "ContactModel | None" = None, fixed=False) -> float:
         """``dt`` as a float, refused beyond the stable limit (of ``contact`` and the
@@ -766,12 +836,13 @@ class ParticleSystem:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         held = self._fixed if fixed is False else fixed
         limit = (math.inf if self._masses.size == 0 else (contact or self._contact).max_stable_dt(
-            _lightest_moving(self._masses, held)))
+            _lightest_moving(self._masses, held), float(self._radii.max())))
         if dt > limit:
             raise ValueError(
                 f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} (contact time / 10 of the "
-                "stiffest contact, 0.25 / gamma_n, or with friction 1 / (3.5 gamma_t)); use a "
-                "smaller time step")
+                "stiffest contact, 0.25 / gamma_n, or with friction 1 / (3.5 gamma_t)"
+                f"{'; Hertz: at an overlap of half a radius' if (contact or self._contact).hertz else ''}"
+                "); use a smaller time step")
         return float(dt)
 
     # ---------------------------------------------------------------- state
@@ -840,7 +911,7 @@ class ParticleSystem:
 
     def _set_model(self, contact: ContactModel, gravity: np.ndarray, dt: float) -> None:
         self._engine.set_model(float(contact.kn), float(contact.gamma_n), float(contact.friction),
-                               contact.tangential_damping, gravity, dt)
+                               contact.tangential_damping, gravity, dt, contact.hertz)
 
     @property
     def skin(self) -> float:
@@ -1311,12 +1382,13 @@ class ParticleSystem:
         i, j = rows[:, 0], rows[:, 1]
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
         force, tangential = _contact_law(self._contact, d, r[i] + r[j], v[i] - v[j],
-                                         _pair_meff(m, self._fixed, i, j), wr)
+                                         _pair_meff(m, self._fixed, i, j), wr,
+                                         r[i] * r[j] / (r[i] + r[j]))
         # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
         e = np.zeros((wp.size, 3))
         e[np.arange(wp.size), wa] = gap
         ww = None if w is None else r[wp, None] * w[wp] / np.abs(gap)[:, None]
-        wall_force, _ = _contact_law(self._contact, e, r[wp], v[wp], m[wp], ww)
+        wall_force, _ = _contact_law(self._contact, e, r[wp], v[wp], m[wp], ww, r[wp])
         return {"pairs": rows, "d": d, "dist": dist, "overlap": overlap, "force": force,
                 "tangential": tangential, "wp": wp, "wa": wa, "gap": gap,
                 "wall_force": wall_force}
@@ -1524,11 +1596,13 @@ class ParticleSystem:
                           np.nan if isinstance(a, Walls) and a.hi is None else a.hi]
                          for a in self._box.axes], dtype=float)
         st.update(axes=axes, gravity=self._gravity.copy(),
-                  # gamma_t as given (NaN: None, the default), so a copy's model is equal
+                  # gamma_t as given (NaN: None, the default), so a copy's model is equal;
+                  # then the law's index in LAWS
                   contact=np.array([self._contact.kn, self._contact.gamma_n,
                                     self._contact.friction,
                                     np.nan if self._contact.gamma_t is None
-                                    else self._contact.gamma_t]),
+                                    else self._contact.gamma_t,
+                                    LAWS.index(self._contact.law)]),
                   dt=np.float64(self._dt), skin=np.float64(self._skin),
                   steps=np.int64(self._engine.steps_total), time=np.float64(self.time),
                   time0=np.float64(self._time0), steps0=np.int64(self._steps0),
@@ -1569,9 +1643,15 @@ class ParticleSystem:
                 raise ValueError(f"state {key}: expected {size} number(s), got {val.size}")
             return val if size > 1 else float(val[0])
 
-        kn, gn, mu, gt = (float(v) for v in field("contact", 4))
+        # states from before the Hertz law hold 4 numbers (hooke)
+        size = 5 if np.size(state["contact"]) == 5 else 4
+        kn, gn, mu, gt, *law = (float(v) for v in field("contact", size))
+        if law and law[0] not in range(len(LAWS)):
+            raise ValueError(f"state contact: the law's index must be in 0..{len(LAWS) - 1}, "
+                             f"got {law[0]!r}")
         # states saved before ContactModel refused gamma_t without friction may hold one
-        contact = ContactModel(kn, gn, mu, None if math.isnan(gt) or mu == 0.0 else gt)
+        contact = ContactModel(kn, gn, mu, None if math.isnan(gt) or mu == 0.0 else gt,
+                               LAWS[int(law[0])] if law else "hooke")
         for key in ("steps", "ids") + (("steps0",) if "steps0" in state else ()):
             try:
                 a = np.asarray(state[key])
@@ -1690,6 +1770,7 @@ class ParticleSystem:
             "friction": self._contact.friction,
             # None where there is no friction (a frictionless model holds no gamma_t)
             "gamma_t": self._contact.tangential_damping if self._contact.has_friction else None,
+            "law": self._contact.law,
             "gravity": tuple(self._gravity), "dt": self._dt, "skin": self._skin,
             **({"fixed": self._fixed.copy()} if self._fixed is not None else {}),
         }
