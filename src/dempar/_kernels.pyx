@@ -48,8 +48,9 @@ in ``dempar.schedule`` sees the schedule the kernels execute.
 
 Friction is a compile-time switch (fused tag types): a frictionless system has no
 angular arrays and its pair loop contains no tangential terms.  The Hertz law is
-a flag read per contact: it multiplies the same spring and dashpots by one factor,
-and a Hooke contact pays a predicted branch for it.
+a constant of the pair walk (a copy of its slab loop per law, as per uniform
+radii): it multiplies the same spring and dashpots by one factor, and a Hooke
+pair pays nothing for it (a wall contact, one predicted branch).
 """
 
 cimport cython
@@ -431,15 +432,15 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
 cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, double delz,
                        double rsq, double r, double radsum, double meff, double reff,
                        double vr1, double vr2, double vr3,
-                       double sw1, double sw2, double sw3, Pair* p) noexcept nogil:
+                       double sw1, double sw2, double sw3, bint hertz, Pair* p) noexcept nogil:
     """The contact law, LAMMPS gran/hooke (or gran/hertz), for a touching pair or a
     wall contact.
 
     del: centre-to-centre vector (wall to centre for a wall), r = |del|, radsum the
     contact distance, reff the effective radius r_i r_j / (r_i + r_j) (the radius
     for a wall; read with Hertz only), vr the relative velocity, sw = r_i w_i + r_j
-    w_j (friction only).  Writes the force on the first body and the torque factor
-    into p.
+    w_j (friction only), hertz the law (c.hertz; the pair walk passes it as a
+    constant).  Writes the force on the first body and the torque factor into p.
     """
     cdef double rinv, rsqinv, vnnr, damp, ccel
     cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
@@ -451,7 +452,7 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
     # normal force = Hookean spring + normal velocity damping
     damp = meff * c.gn * vnnr * rsqinv
     ccel = c.kn * (radsum - r) * rinv - damp
-    if c.hertz:
+    if hertz:
         # LAMMPS gran/hertz: spring, dashpot and tangential dashpot times
         # sqrt(overlap R_eff), the Hertzian contact radius
         ph = sqrt((radsum - r) * reff)
@@ -482,7 +483,7 @@ cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, dou
         # nor the division (same force to round-off), a sliding one has |vtr| > 0.
         fn = c.xmu * fabs(ccel * r)
         ft = meff * c.gt
-        if c.hertz:
+        if hertz:
             ft = ft * ph
         if ft * ft * vrel2 > fn * fn:
             ft = fn / sqrt(vrel2)
@@ -702,7 +703,7 @@ cdef inline double pair_meff(const Ctx* c, Py_ssize_t i, Py_ssize_t j) noexcept 
 
 
 cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
-                             bint uniform) noexcept nogil:
+                             bint uniform, bint hertz) noexcept nogil:
     """Copy what the contact law reads of kept pairs k0..k1 into the slab's columns.
 
     The indirect loads stay in this scalar loop, so that slab_law is plain
@@ -727,7 +728,7 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             rj = c.rad[j]
             b.rs[k] = ri + rj
             b.meff[k] = c.meff0 if c.uniform_mass else pair_meff(c, i, j)
-            if c.hertz:
+            if hertz:
                 b.rp[k] = ri * rj
         vi = c.v + 3 * i
         vj = c.v + 3 * j
@@ -743,7 +744,7 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
 
 
 cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
-                          bint uniform) noexcept nogil:
+                          bint uniform, bint hertz) noexcept nogil:
     """The contact law for kept pairs k0..k1, column by column (vectorised; no branch).
 
     Coincident centres (rsq = 0) give non-finite values here; slab_pair reports
@@ -756,14 +757,14 @@ cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
         r = sqrt(b.rsq[k])
         rs = c.rs0 if uniform else b.rs[k]
         meff = c.meff0 if uniform else b.meff[k]
-        if c.hertz:
+        if hertz:
             reff = (c.r0 * c.r0 if uniform else b.rp[k]) / rs
         if model_t is Frictional:
             hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                  b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
+                  b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], hertz, &p)
         else:
             hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                  b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
+                  b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, hertz, &p)
         b.fx[k] = p.fx
         b.fy[k] = p.fy
         b.fz[k] = p.fz
@@ -802,7 +803,8 @@ cdef inline void slab_pair(model_t* tag, const Ctx* c, const Slab* b, int k, int
 
 
 cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State* st,
-                             Slab* b, int rule, int mode, int bound, bint uniform) noexcept nogil:
+                             Slab* b, int rule, int mode, int bound, bint uniform,
+                             bint hertz) noexcept nogil:
     """Contact law and force writes for the kept entries of a slab, under `rule`."""
     cdef int k, i, j
     cdef double ri, rj
@@ -811,8 +813,8 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
     # The frictional law is long enough to pay for its columns; the frictionless
     # one runs faster evaluated entry by entry, inside the write loop.
     if sink_t is Direct and model_t is Frictional:
-        slab_gather(tag, c, b, 0, b.n, uniform)
-        slab_law(tag, c, b, 0, b.n, uniform)
+        slab_gather(tag, c, b, 0, b.n, uniform, hertz)
+        slab_law(tag, c, b, 0, b.n, uniform, hertz)
     for k in range(b.n):
         i = b.i[k]
         j = b.e[k] >> 5
@@ -820,8 +822,8 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
         rj = c.r0 if uniform else c.rad[j]
         if sink_t is Direct:
             if model_t is Frictionless:
-                slab_gather(tag, c, b, k, k + 1, uniform)
-                slab_law(tag, c, b, k, k + 1, uniform)
+                slab_gather(tag, c, b, k, k + 1, uniform, hertz)
+                slab_law(tag, c, b, k, k + 1, uniform, hertz)
             slab_pair(tag, c, b, k, i, j, ri, rj, uniform, &p)
         else:
             # the recorder keeps every entry; count the ones the kernel would keep
@@ -845,17 +847,24 @@ cdef inline void walk(model_t* tag, sink_t* s, const State* st, const int* row, 
     cdef Ctx cx
     cdef Slab b
     make_ctx(st, &cx)
-    # two copies of the slab loop, one per constant: uniform systems (every
-    # reference scene) read no radius or mass per pair
-    if cx.uniform:
-        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True)
+    # a copy of the slab loop per pair of constants: uniform systems (every
+    # reference scene) read no radius or mass per pair, and a Hooke law pays no
+    # branch for Hertz's factor (the recorder evaluates no law)
+    if sink_t is Recorder or not cx.hertz:
+        if cx.uniform:
+            walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True, False)
+        else:
+            walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False, False)
+    elif cx.uniform:
+        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True, True)
     else:
-        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False)
+        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False, True)
 
 
 cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx* cx, Slab* b,
                             const int* row, const entry_t* ent, Py_ssize_t e0, Py_ssize_t e1,
-                            int rule, int mode, int bound, bint uniform) noexcept nogil:
+                            int rule, int mode, int bound, bint uniform,
+                            bint hertz) noexcept nogil:
     """walk's slab loop, on walk's slab."""
     cdef Py_ssize_t e = e0, stop
     if sink_t is Recorder:
@@ -863,7 +872,7 @@ cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx*
     while e < e1:
         stop = e + SLAB if e + SLAB < e1 else e1
         slab_fill(s, cx, row, ent, e, stop, b, uniform)
-        slab_forces(tag, s, cx, st, b, rule, mode, bound, uniform)
+        slab_forces(tag, s, cx, st, b, rule, mode, bound, uniform, hertz)
         e = stop
 
 
@@ -1287,12 +1296,12 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 e[a] = d
                 if model_t is Frictionless:
                     hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
-                          vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
+                          vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, cx.hertz, &p)
                 else:
                     wi = st.om + 3 * i
                     ti = st.tq + 3 * i
                     hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
-                          vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
+                          vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], cx.hertz, &p)
                     ti[0] -= r * p.tx
                     ti[1] -= r * p.ty
                     ti[2] -= r * p.tz
