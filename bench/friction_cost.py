@@ -20,6 +20,8 @@ import time
 import dempar
 from dempar.bench.args import output_paths, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
+from dempar.bench.report import thread_label
+from dempar.threads import physical_cores
 
 
 def time_once(bed, method: str, threads: int, steps: int) -> float:
@@ -70,10 +72,19 @@ def main(argv=None) -> int:
              + f", {result['software']['kernels']} kernels", "",
              "| method | threads | frictionless | friction | friction / frictionless |",
              "|---|---|---|---|---|"]
+    phys = physical_cores()
     for row in rows:
         a, b = row["frictionless"], row["friction"]
-        lines.append(f"| {row['method']} | {row['threads']} | {a['median']:.1f} ({a['min']:.1f}-{a['max']:.1f}) "
+        lines.append(f"| {row['method']} | {thread_label(row['threads'], phys)} | "
+                     f"{a['median']:.1f} ({a['min']:.1f}-{a['max']:.1f}) "
                      f"| {b['median']:.1f} ({b['min']:.1f}-{b['max']:.1f}) | {row['ratio_of_medians']:.2f} |")
+    if not cpp["friction"]:
+        # a bed still in the air: friction acts on no contact, the ratio prices nothing
+        lines += ["", "Warning: the friction bed has no contacts after the warm-up, so the "
+                  "ratio measures no friction; give more warm-up steps."]
+    if any(row["threads"] > phys for row in rows):
+        lines += ["", f"Thread counts marked oversubscribed exceed the {phys} physical cores: "
+                  "not scaling."]
     md_path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

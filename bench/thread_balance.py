@@ -22,6 +22,8 @@ import time
 import dempar
 from dempar.bench.args import output_paths, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
+from dempar.bench.report import OVER
+from dempar.threads import physical_cores
 
 
 def sample(bed, method: str, threads: int, steps: int) -> dict:
@@ -42,10 +44,13 @@ def markdown(res: dict) -> str:
              f"Command: `{res['command']}`; software: {res['software']}", "",
              "| method @ threads | repeat | wall s | force s | busy s per thread | busiest / mean |",
              "|---|---|---|---|---|---|"]
+    phys = physical_cores()
     for key, runs in res["samples"].items():
+        # more threads than cores: they share one, so their balance is not scaling's
+        over = f" ({OVER})" if int(key.split("@")[1]) > phys else ""
         for k, r in enumerate(runs):
             mean = statistics.mean(r["busy"])
-            lines.append(f"| {key} | {k + 1} | {r['wall']:.3f} | {r['force']:.3f} | "
+            lines.append(f"| {key}{over} | {k + 1} | {r['wall']:.3f} | {r['force']:.3f} | "
                          + ", ".join(f"{b:.3f}" for b in r["busy"])
                          + f" | {max(r['busy']) / mean:.2f} |")
     return "\n".join(lines) + "\n"

@@ -361,6 +361,7 @@ def test_bad_arguments_are_refused(capsys):
     # the racy test variant: failed after the warm-up, or measured as "failed"
     (["--methods", "unprotected"], "races on purpose"),
     (["--memory", "private,unprotected"], "races on purpose"),
+    (["--peer-threads", "1,4"], "needs --peer lammps"),         # ignored without a word
 ])
 def test_bad_values_are_refused_before_measuring(capsys, args, words):
     with pytest.raises(SystemExit) as exc:
@@ -796,3 +797,73 @@ def test_contention_script_refuses_bad_values(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             mod.main(["--out", str(tmp_path / "c")] + args)
         assert e.value.code == 2 and words in capsys.readouterr().err
+
+
+def test_study_checks_on_one_thread_or_none_within_the_cores():
+    """With --threads 1 "is M5 faster than M3" was answered 'no' from one thread, and
+    with no count within the cores the rule read '(T=None)'."""
+    sec = {m: {1: 2.0, 3: 1.0} for m in report.STUDY_METHODS}
+    sec["multicolour"] = {1: 3.0, 3: 1.0}
+    one = {c["id"]: c for c in report.study_checks(sec, [1])}
+    assert one["multicolour_vs_boundary"]["answer"] == "n/a"
+    assert "not a parallel comparison" in one["multicolour_vs_boundary"]["detail"]
+    assert "5.04x" in one["multicolour_vs_boundary"]["study"]
+    none = report.study_checks(sec, [])
+    assert not any("None" in c["detail"] for c in none)
+
+
+def test_the_ideal_line_follows_the_baseline(tmp_path):
+    """Fig 8's ideal line reached 2 at T = 2 where the baseline was 2 threads."""
+    out = tmp_path / "b"
+    assert cli.main(BED + ["--threads", "2,3", "--methods", "private", "--memory", "none",
+                           "--model-max-threads", "0", "--no-plots", "--quiet",
+                           "--out", str(out)]) == 0
+    fig = bench_plots.fig_speedup(report.load(out))
+    ideal = [ln for ln in fig.axes[0].lines if ln.get_label().startswith("ideal")][0]
+    assert ideal.get_label() == "ideal (threads / 2)"
+    assert dict(zip(ideal.get_xdata(), ideal.get_ydata()))[2] == 1.0
+
+
+def test_determinism_on_a_bed_without_contacts_says_it_proves_nothing():
+    """--quick's bed had not landed: every method read 'bitwise' with no warning."""
+    from types import SimpleNamespace
+    from dempar.bench import accuracy
+    cfg = SimpleNamespace(det_nx=4, det_nz=2, det_warmup=10, det_steps=5, det_threads=(1, 2),
+                          det_repeats=2, methods=("full-list", "atomic"))
+    det = accuracy.run_determinism(cfg, lambda msg: None)
+    assert "no contacts" in det["warning"] and "--det-warmup" in det["warning"]
+    landed = accuracy.run_determinism(SimpleNamespace(**{**vars(cfg), "det_warmup": 2000}),
+                                      lambda msg: None)
+    assert landed["warning"] is None
+
+
+def test_contended_samples_are_marked_beside_lammps_and_in_the_csvs():
+    """The LAMMPS tables and every CSV dropped the `!` that Table 3 showed: a contended
+    time picked as the fastest method read like any other."""
+    import copy
+    from pathlib import Path
+    res = copy.deepcopy(report.load(Path(__file__).parents[1] / "docs/results/amd-epyc-2core"))
+    assert not report.contended(res) and "!" not in "\n".join(report.peer_markdown(res))
+    res["peer"]["runs"][1]["contended_samples"] = 1            # LAMMPS at 2 threads
+    row = next(r for r in res["rows"] if r["method"] == "multicolour" and r["threads"] == 1)
+    row["contended_samples"] = 2
+    text = "\n".join(report.peer_markdown(res))
+    rows = [[c.strip() for c in ln.split("|")[1:-1]] for ln in text.splitlines()
+            if ln.startswith("| 1 ") or ln.startswith("| 2 ")]
+    side, ratios = rows[:2], rows[2:]             # LAMMPS beside dempar; every method's ratio
+    assert side[1][1].endswith("!") and not side[0][1].endswith("!")         # LAMMPS's times
+    assert side[0][2].endswith("!") and not side[1][2].endswith("!")         # multicolour's
+    assert all(c.endswith("!") for c in ratios[1][1:])                       # LAMMPS at 2
+    col = res["run"]["methods"].index("multicolour") + 1
+    assert [c.endswith("!") for c in ratios[0][1:]] == [k == col for k in range(1, len(ratios[0]))]
+    assert "Cells marked `!` hold a time" in text
+    peer = read_csv_text(report.peer_csv(res))
+    assert [r["lammps_contended_samples"] for r in peer] == ["0", "1"]
+    assert [r["contended_multicolour"] for r in peer] == ["1", "0"]
+    long = read_csv_text(report.long_csv(res))
+    assert {(r["method"], r["threads"]) for r in long if r["contended_samples"] != "0"} == \
+        {("multicolour", "1")}
+
+
+def read_csv_text(text):
+    return list(csv.DictReader(text.splitlines()))

@@ -195,6 +195,8 @@ def scaling_main(argv) -> int:
     else:
         if (args.nx is None) != (args.nz is None):
             p.error("--nx and --nz go together")
+        if args.peer is None and args.peer_threads != p.get_default("peer_threads"):
+            p.error("--peer-threads sets LAMMPS's thread counts: it needs --peer lammps")
         size, nx, nz = args.size, args.nx, args.nz
         if nx is not None:
             size = None

@@ -355,12 +355,23 @@ def run_determinism(cfg, log) -> dict:
     bed.step(cfg.det_warmup, "full-list", 1)
     results = {}
     states = {}
+    touched = bed.contacts()
     for m in cfg.methods:
         for t in cfg.det_threads:
             for rep in range(cfg.det_repeats):
                 c = bed.copy()
                 c.step(cfg.det_steps, m, t)
+                touched = max(touched, c.contacts())
                 states[(m, t, rep)] = (c.positions, c.velocities)
+    warning = None
+    if touched == 0:
+        # the bed has not landed: no method sums a contact force, so every one is
+        # "bitwise" for want of anything to add in another order
+        warning = (f"no contacts at the start or the end of any run (the bed has not "
+                   f"landed after {cfg.det_warmup} warm-up steps): the methods add no "
+                   "contact forces, so 'bitwise' here says nothing; give more "
+                   "--det-warmup steps")
+        log(f"  warning: {warning}")
     x_ref, v_ref = states[("full-list", cfg.det_threads[0], 0)] if "full-list" in cfg.methods \
         else states[(cfg.methods[0], cfg.det_threads[0], 0)]
 
@@ -399,7 +410,8 @@ def run_determinism(cfg, log) -> dict:
         log(f"  {m:17s} run-to-run {'bitwise' if r['run_to_run_all'] else 'DIFFERS'}  "
             f"across threads {'bitwise' if across else 'differs'} (max |dx| {worst_t[0]:.3g})"
             f"  vs full-list T=1 max |dx| {vs_ref[0]:.3g}")
-    return {"scene": f"settle nx={cfg.det_nx} nz={cfg.det_nz} (N = {bed.n}), "
+    return {"warning": warning,
+            "scene": f"settle nx={cfg.det_nx} nz={cfg.det_nz} (N = {bed.n}), "
                      f"{cfg.det_warmup} warm-up steps (full-list, 1 thread), then "
                      f"{cfg.det_steps} steps per run",
             "n": bed.n, "warmup": cfg.det_warmup, "steps": cfg.det_steps,
@@ -584,6 +596,8 @@ def markdown(res: dict) -> str:
     if det:
         L += ["## Determinism", "", f"Scene: {det['scene']}.  Threads {det['threads']}, "
               f"{det['repeats']} runs each.", ""]
+        if det.get("warning"):
+            L += [f"**Warning:** {det['warning']}.", ""]
         L += [md_table(
             ["method", "run to run"] + [f"T={t}" for t in det["threads"]] +
             ["across threads", "largest |dx| across runs", "largest |dv| across runs",

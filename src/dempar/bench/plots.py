@@ -119,8 +119,10 @@ def fig_speedup(result) -> plt.Figure:
     tmax = max(threads)
     _shade_oversubscribed(ax, phys, threads)
     real = [t for t in threads if t <= phys]
-    ideal_t = sorted(set(real) | {1, max(real) if real else 1})
-    ax.plot(ideal_t, ideal_t, "k--", lw=1, label="ideal (speed-up = threads)")
+    base = result["run"]["baseline_threads"]
+    ideal_t = sorted(set(real) | {base, max(real) if real else base})
+    ax.plot(ideal_t, [t / base for t in ideal_t], "k--", lw=1,
+            label="ideal (speed-up = threads)" if base == 1 else f"ideal (threads / {base})")
     for m in methods:
         pts = [(t, sp[m].get(t)) for t in threads if sp[m].get(t) is not None]
         rt = [(t, s) for t, s in pts if t <= phys]

@@ -381,13 +381,19 @@ def peer_markdown(result) -> list[str]:
                       f"To get it: {peer.get('how_to_get', '')}"]
     phys = physical_cores(result)
     methods = result["run"]["methods"]
+    busy = contended(result)
+    lammps_busy = _peer_contended(peer)
     rows = []
     for c in peer["comparison"]:
+        t = c["threads"]
         best = min(c["dempar"].items(), key=lambda kv: kv[1]["ns"]) if c["dempar"] else None
-        row = [thread_label(c["threads"], phys), f"{c['lammps_ns']:.1f}"]
+        row = [thread_label(t, phys),
+               f"{c['lammps_ns']:.1f}" + (CONTENDED_MARK if t in lammps_busy else "")]
         mc = c["dempar"].get("multicolour")
-        row += [f"{mc['ns']:.1f} ({mc['ratio']:.2f})" if mc else "—"]
-        row += [f"{best[0]} {best[1]['ns']:.1f} ({best[1]['ratio']:.2f})" if best else "—"]
+        row += [f"{mc['ns']:.1f} ({mc['ratio']:.2f})"
+                + (CONTENDED_MARK if ("multicolour", t) in busy else "") if mc else "—"]
+        row += [f"{best[0]} {best[1]['ns']:.1f} ({best[1]['ratio']:.2f})"
+                + (CONTENDED_MARK if (best[0], t) in busy else "") if best else "—"]
         rows.append(row)
     out.append(md_table(["threads", "LAMMPS ns/particle-step", "dempar multicolour (ratio)",
                          "fastest dempar method (ratio)"], rows))
@@ -396,9 +402,18 @@ def peer_markdown(result) -> list[str]:
             f"{peer.get('protocol')}.", ""]
     full = []
     for c in peer["comparison"]:
-        full.append([thread_label(c["threads"], phys)]
-                    + [f"{c['dempar'][m]['ratio']:.2f}" if m in c["dempar"] else "—" for m in methods])
+        t = c["threads"]
+        # a ratio is as contended as either of its times
+        full.append([thread_label(t, phys)]
+                    + [f"{c['dempar'][m]['ratio']:.2f}"
+                       + (CONTENDED_MARK if (m, t) in busy or t in lammps_busy else "")
+                       if m in c["dempar"] else "—" for m in methods])
     out += ["dempar / LAMMPS for every method:", "", md_table(["threads"] + methods, full), ""]
+    if busy or lammps_busy:
+        lim = result["run"].get("contention", {}).get("max_foreign_load")
+        out += [f"Cells marked `!` hold a time (LAMMPS's, dempar's, or for a ratio either) "
+                f"that kept a sample taken while other processes used more than {lim} "
+                "cores: they measure a shared machine.", ""]
     sw = peer["same_work"]
     parts = []
     for key, name in (("contacts_per_particle", "contacts per particle"), ("ke", "kinetic energy"),
@@ -490,7 +505,8 @@ def study_checks(seconds: dict[str, dict[int, float]], real: list[int]) -> list[
     locking = [stops.get(m) for m in ("critical", "critical-boundary")]
     ans = None if any(s is None for s in locking) else all(locking)
     rule = (f"a method stops scaling when at the largest thread count within the cores "
-            f"(T={tmax}) it is not {100 * GAIN:.0f}% faster than at its best smaller count")
+            + (f"(T={tmax}) " if tmax else "(none measured here) ")
+            + f"it is not {100 * GAIN:.0f}% faster than at its best smaller count")
     checks.append({"id": "locking_stop_scaling",
                    "question": "Do the locking methods M1 (critical) and M3 (critical-boundary) "
                                "stop scaling?",
@@ -514,16 +530,19 @@ def study_checks(seconds: dict[str, dict[int, float]], real: list[int]) -> list[
                    "answer": ", ".join(stopped) if stopped else ("none" if tmax and len(real) > 1 else "n/a"),
                    "detail": rule})
     # 5. multicolour against critical-boundary at the largest real thread count
-    if tmax and "multicolour" in seconds and "critical-boundary" in seconds and \
-            tmax in seconds["multicolour"] and tmax in seconds["critical-boundary"]:
+    if tmax and tmax >= 2 and "multicolour" in seconds and "critical-boundary" in seconds \
+            and tmax in seconds["multicolour"] and tmax in seconds["critical-boundary"]:
         ratio = seconds["critical-boundary"][tmax] / seconds["multicolour"][tmax]
         ans, detail = ratio > 1.0, f"M3 / M5 time at T={tmax}: {ratio:.2f}x"
     else:
-        ans, detail = None, "not measured"
+        # one thread is no parallel comparison (the study's is at 16)
+        ans, detail = None, ("not measured" if not tmax or tmax >= 2
+                             else "only 1 thread within the cores: not a parallel comparison")
     checks.append({"id": "multicolour_vs_boundary",
                    "question": "Is M5 (multicolour) faster than M3 (critical-boundary) at the "
                                "largest thread count within the cores?",
-                   "study": "yes: 5.03x faster at 16 threads", "answer": yn(ans), "detail": detail})
+                   "study": f"yes: {STUDY_TABLE3[16][2] / STUDY_TABLE3[16][4]:.2f}x faster at 16 "
+                            "threads", "answer": yn(ans), "detail": detail})
     return checks
 
 
@@ -591,7 +610,7 @@ def long_csv(result) -> str:
               "seconds_median", "seconds_min", "seconds_max", "ns_per_particle_step",
               "speedup", "force_seconds_median", "neighbour_seconds_median",
               "integrate_seconds_median", "external_seconds_median", "contacts_per_particle",
-              "ke_end", "neighbour_builds", "model_speedup_bound"]
+              "ke_end", "neighbour_builds", "model_speedup_bound", "contended_samples"]
     sp = speedups(result)
     model = result.get("model")
     rows = []
@@ -606,7 +625,7 @@ def long_csv(result) -> str:
                      r.get("integrate_seconds", {}).get("median", ""),
                      r.get("external_seconds", {}).get("median", ""),
                      r["contacts_per_particle"], r["ke"],
-                     r["neighbour_builds"], bound])
+                     r["neighbour_builds"], bound, int(r.get("contended_samples", 0))])
     return _csv(rows, header)
 
 
@@ -626,18 +645,27 @@ def model_csv(result) -> str:
     return _csv(rows, ["threads", "beyond_physical_cores"] + methods)
 
 
+def _peer_contended(peer) -> set[int]:
+    """Thread counts whose LAMMPS run kept a contended sample."""
+    return {int(run["threads"]) for run in peer.get("runs", []) if run.get("contended_samples")}
+
+
 def peer_csv(result) -> str:
     peer = result["peer"]
     methods = result["run"]["methods"]
+    busy = contended(result)
     rows = []
     for c, run in zip(peer["comparison"], peer["runs"]):
         rows.append([c["threads"], int(c["oversubscribed"]), c["lammps_ns"],
                      run["ns_per_particle_step"]["min"], run["ns_per_particle_step"]["max"]]
                     + [c["dempar"][m]["ns"] if m in c["dempar"] else "" for m in methods]
-                    + [c["dempar"][m]["ratio"] if m in c["dempar"] else "" for m in methods])
+                    + [c["dempar"][m]["ratio"] if m in c["dempar"] else "" for m in methods]
+                    + [int(run.get("contended_samples", 0))]
+                    + [int((m, c["threads"]) in busy) for m in methods])
     return _csv(rows, ["threads", "oversubscribed", "lammps_ns_median", "lammps_ns_min",
                        "lammps_ns_max"] + [f"dempar_ns_{m}" for m in methods]
-                + [f"ratio_{m}" for m in methods])
+                + [f"ratio_{m}" for m in methods] + ["lammps_contended_samples"]
+                + [f"contended_{m}" for m in methods])
 
 
 def _json_default(o):
