@@ -37,10 +37,18 @@ def _held_third() -> dempar.ParticleSystem:
     return s
 
 
+def _hertz() -> dempar.ParticleSystem:
+    """A frictional bed under the Hertz law (the pair walk's Hertz copies)."""
+    s = scenes.random_dense(120, seed=5, friction=0.5)
+    s.contact = dempar.ContactModel(2000.0, 50.0, 0.5, law="hertz")
+    return s
+
+
 BEDS = {"settle 5x4": lambda: scenes.settle(5, 4),
         "random_dense 120, friction": lambda: scenes.random_dense(120, seed=1, friction=0.5),
         "random_dense 120": lambda: scenes.random_dense(120, seed=2),
-        "random_dense 120, friction, lowest third fixed": _held_third}
+        "random_dense 120, friction, lowest third fixed": _held_third,
+        "random_dense 120, friction, Hertz": _hertz}
 
 
 def exercise(threads: list[int]) -> None:
