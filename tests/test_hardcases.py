@@ -553,3 +553,13 @@ def test_long_run_small_ends_at_rest():
     """
     s, e = long_settle(25, 10, 100_000, 10_000)
     assert s.kinetic_energy() / s.n < 1e-3
+
+
+@pytest.mark.parametrize("seed", [7, 12])
+def test_random_dense_in_a_closed_box_survives_its_first_steps(seed):
+    """Centres were placed up to half a radius into a wall, the kernels' limit: with
+    velocities pointing in, seeds 7 and 12 failed ('wall overlap') at step 2."""
+    s = dempar.random_dense(300, seed=seed, periodic=(False, False, False))
+    r, x, lo, hi = s.radii, s.positions, 0.0, s.box.x.hi
+    assert (np.minimum(x - lo, hi - x) >= 0.6 * r[:, None] - 1e-12).all()
+    s.step(50, "private", 1)

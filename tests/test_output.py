@@ -407,6 +407,11 @@ def test_contacts_vtp_draws_each_pair_once_and_none_across_the_box(tmp_path, bin
         assert np.array_equal(r["cell_data"][k], c[k]) if binary else np.allclose(
             r["cell_data"][k], c[k], rtol=1e-15)
     assert r["field_data"]["TimeValue"][0] == s.time
+    # a frame before the first contact reads back as empty arrays
+    apart = dempar.ParticleSystem([[0, 0, 0], [3, 0, 0]], 0.5, 1.0,
+                                  contact=dempar.ContactModel(1e3, 0.0), dt=1e-3)
+    empty = read_vtp(write_contacts_vtp(tmp_path / "e.vtp", apart, binary=binary))
+    assert empty["lines"].shape == (0, 2) and empty["cell_data"]["force"].shape == (0, 3)
 
 
 def test_write_vtp_refuses_bad_lines(tmp_path):

@@ -1066,3 +1066,23 @@ def test_hertz_model_questions_and_states():
     assert np.array_equal(s.positions, twin.positions)
     old = {**s.get_state(), "contact": s.get_state()["contact"][:4]}
     assert dempar.ParticleSystem.from_state(old).contact == dempar.ContactModel(8000.0, 50.0)
+
+
+def test_hertz_spring_force_and_a_large_fixed_obstacle():
+    """contact_list's spring_force was kn * overlap for Hertz too (100 where the normal
+    force was 11.18), and a fixed r = 5 obstacle cut the stable dt 7x: the bound took
+    the largest radius of all spheres with the lightest moving mass."""
+    law = dempar.ContactModel(2000.0, 0.0, law="hertz")
+    two = dempar.ParticleSystem([[0, 0, 0], [0.95, 0, 0]], 0.5, 1.0, contact=law, dt=1e-3)
+    c = two.contact_list()
+    assert c["spring_force"][0] == pytest.approx(2000.0 * math.sqrt(0.25 * 0.05) * 0.05)
+    assert c["normal_force"][0] == pytest.approx(c["spring_force"][0], rel=1e-12)
+    box = dempar.Box(z=dempar.Walls(lo=0.0))
+    small = dempar.ParticleSystem([[0, 0, 0.6], [0.5, 0, 0.6]], 0.1, None, box=box,
+                                  contact=law, dt=1e-5, density=1.0)
+    with_big = dempar.ParticleSystem([[0, 0, 0.6], [0.5, 0, 0.6], [0, 0, 20.0]],
+                                     [0.1, 0.1, 5.0], None, box=box, contact=law, dt=1e-5,
+                                     density=1.0, fixed=[False, False, True])
+    assert with_big.max_stable_dt() == small.max_stable_dt()
+    m = small.masses[0]
+    assert small.max_stable_dt() == law.max_stable_dt(m, 0.1)

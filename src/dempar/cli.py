@@ -654,8 +654,8 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
 _LAMMPS_README = """\
 LAMMPS input for the dempar scene {name!r} ({n} spheres, {steps} steps of dt = {dt!r}).
 
-  {deck}     input deck: units lj, atom_style sphere, pair_style gran/hooke,
-                 fix wall/gran hooke per wall, fix gravity, fix nve/sphere
+  {deck}     input deck: units lj, atom_style sphere, pair_style {pair},
+                 fix wall/gran {wall} per wall, fix gravity, fix nve/sphere
                  (with fixed spheres: fix freeze on them, nve/sphere on the others)
   {data}    data file: one atom per sphere (id = dempar particle index + 1),
                  diameter, density, position; velocities
@@ -711,7 +711,9 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
     extra = "".join(f"  {f:<15}  {what}\n" for f, what in _atomfiles(deck))
     (out / "README.txt").write_text(_LAMMPS_README.format(
         name=name, n=system.n, steps=nsteps, dt=system.dt, deck=deck.name,
-        data=lammps.DATA_NAME, extra=extra))
+        data=lammps.DATA_NAME, extra=extra,
+        pair="gran/hertz/history (Kt = 0)" if system.contact.hertz else "gran/hooke",
+        wall="hertz/history" if system.contact.hertz else "hooke"))
     return deck
 
 

@@ -317,7 +317,8 @@ def read_vtp(path: str | Path) -> dict:
         m = int(piece.get("NumberOfLines", "0"))
     except ValueError:
         raise ValueError(f"{path}: Piece NumberOfLines {piece.get('NumberOfLines')!r}") from None
-    if m:
+    if m or piece.find("Lines") is not None:
+        # (a frame of no contacts has its Lines element, empty)
         conn = {el.get("Name"): values(el) for el in piece.findall("Lines/DataArray")}
         if "connectivity" not in conn or conn["connectivity"].shape != (2 * m,):
             raise ValueError(f"{path}: Lines connectivity does not hold {m} lines of 2 points")

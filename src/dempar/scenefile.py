@@ -1057,7 +1057,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
 
     run = top.table("run") or _Table(ctx, ("run",), {})
     m_min = _lightest_moving(mass, held if held.any() else None)
-    limit = contact.max_stable_dt(m_min, float(rad.max()))
+    limit = contact._stable_dt(mass, rad, held if held.any() else None)
     if run.has("dt") and run.has("steps_per_contact"):
         run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
     if contact.hertz and not run.has("dt"):

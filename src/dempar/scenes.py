@@ -173,7 +173,11 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     radii = rng.uniform(rmin, rmax, size=n)
     if box_length is None:
         vol = (4.0 / 3.0) * np.pi * np.sum(radii**3) / fill
-        box_length = max(vol ** (1.0 / 3.0), 3.2 * (2 * rmax + skin))
+        # the fill of what centres may reach: a walled axis loses 0.6 r at each wall
+        # (below), about 1.2 r_mean / 3 of length for each walled axis
+        walled = 3 - sum(periodic)
+        box_length = max(vol ** (1.0 / 3.0) + 0.4 * walled * float(radii.mean() if n else 0.0),
+                         3.2 * (2 * rmax + skin))
     L = float(box_length)
     frac = (4.0 / 3.0) * np.pi * np.sum(radii**3) / L / L / L     # L**3 may overflow
     # fill = 0.6 gives a box whose fraction rounds a hair above 0.6
@@ -211,7 +215,10 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
             if np.any(ov > np.minimum(radii[idx], radii[placed]) / 3.0):
                 continue
         if not periodic[0] or not periodic[1] or not periodic[2]:
-            ok = all(periodic[a] or (radii[placed] * 0.5 < c[a] < L - radii[placed] * 0.5) for a in range(3))
+            # a wall overlap of at most 0.4 radius: up to half of it (the kernels'
+            # limit), a sphere placed there and moving in failed in its first steps
+            m = radii[placed] * 0.6
+            ok = all(periodic[a] or (m < c[a] < L - m) for a in range(3))
             if not ok:
                 continue
         pos[placed] = c

@@ -166,6 +166,18 @@ class Box:
 LAWS = ("hooke", "hertz")
 
 
+def _omegas(kn, gamma_n, m_eff):
+    """(omega_0, omega_d) of a linear spring-dashpot, numbers or arrays, without
+    forming kn / m_eff (it over- or underflows for stiff or soft contacts of extreme
+    masses); omega_d is 0 where the dashpot overdamps."""
+    w0 = np.sqrt(kn) / np.sqrt(m_eff)
+    with np.errstate(divide="ignore", over="ignore"):     # inf: overdamped
+        q = np.where(w0 > 0, 0.5 * gamma_n / np.where(w0 > 0, w0, 1.0), np.inf)
+    with np.errstate(invalid="ignore"):
+        wd = np.where(q < 1.0, w0 * np.sqrt((1.0 - q) * (1.0 + q)), 0.0)
+    return w0, wd
+
+
 @dataclass(frozen=True)
 class ContactModel:
     """Spring-dashpot contact, LAMMPS ``gran/hooke`` convention, or ``gran/hertz``.
@@ -236,9 +248,36 @@ class ContactModel:
         m = _real("m_eff", m_eff)
         if not m > 0:
             raise ValueError(f"m_eff must be > 0, got {m_eff!r}")
-        w0 = math.sqrt(self.kn) / math.sqrt(m)
-        q = 0.5 * self.gamma_n / w0 if w0 > 0 else math.inf
-        return w0, (w0 * math.sqrt((1.0 - q) * (1.0 + q)) if q < 1.0 else 0.0)
+        w0, wd = _omegas(self.kn, self.gamma_n, m)
+        return float(w0), float(wd)
+
+    def _stable_dt(self, masses: np.ndarray, radii: np.ndarray,
+                   fixed: np.ndarray | None) -> float:
+        """The largest accepted dt of spheres ``masses``, ``radii`` (``fixed`` held).
+
+        Hooke: :meth:`max_stable_dt` of the lightest moving sphere.  Hertz: every
+        contact of a moving sphere i (a pair, a fixed sphere or a wall) has m_eff >=
+        m_i / 2 and R_eff delta <= r_i^2 / 2 at the deepest overlap the kernels
+        accept, so the bound is the worst over moving spheres of the linear law
+        that stiff and damped (not the lightest mass with the largest radius of
+        all, which a large fixed obstacle made 100 times too strict).
+        """
+        if masses.size == 0:
+            return math.inf
+        # the moving spheres (all of them when every one is fixed, as at rest)
+        every = fixed is None or fixed.all()
+        m, r = (masses, radii) if every else (masses[~fixed], radii[~fixed])
+        if not self.hertz:
+            return self.max_stable_dt(float(m.min()))
+        scale = r / math.sqrt(2.0)
+        w0, wd = _omegas(1.5 * self.kn * scale, self.gamma_n * scale, 0.5 * m)
+        # the damped frequency, or the undamped one where the dashpot overdamps
+        limit = math.pi / float(np.where(wd > 0, wd, w0).max()) / 10.0
+        if self.gamma_n > 0:
+            limit = min(limit, 0.25 / (self.gamma_n * float(scale.max())))
+        if self.has_friction:
+            limit = min(limit, 1.0 / 3.5 / (self.tangential_damping * float(scale.max())))
+        return limit
 
     @property
     def hertz(self) -> bool:
@@ -271,14 +310,6 @@ class ContactModel:
         w = wd if wd > 0 else w0
         return math.pi / w if w > 0 else math.inf
 
-    def _deepest_hooke(self, max_radius: float) -> "ContactModel":
-        """The linear law as stiff and as damped as this Hertz law at the deepest
-        overlap the kernels accept (half the smaller radius: R_eff delta <= r^2 / 2
-        for every pair and wall): its tangent stiffness 1.5 kn sqrt(R_eff delta)."""
-        s = max_radius / math.sqrt(2.0)
-        return ContactModel(1.5 * self.kn * s, self.gamma_n * s, self.friction,
-                            None if self.gamma_t is None else self.gamma_t * s)
-
     def max_stable_dt(self, min_mass: float, max_radius: float | None = None) -> float:
         """Largest accepted time step for particles of at least ``min_mass``.
 
@@ -293,10 +324,11 @@ class ContactModel:
             if max_radius is None:
                 raise ValueError("max_stable_dt: a Hertz law stiffens with the overlap; "
                                  "give max_radius=, the largest radius")
-            r = _real("max_radius", max_radius)
-            if not r > 0:
-                raise ValueError(f"max_radius must be > 0, got {max_radius!r}")
-            return self._deepest_hooke(r).max_stable_dt(min_mass)
+            m, r = _real("min_mass", min_mass), _real("max_radius", max_radius)
+            if not (m > 0 and r > 0):
+                raise ValueError(f"min_mass and max_radius must be > 0, got {min_mass!r}, "
+                                 f"{max_radius!r}")
+            return self._stable_dt(np.array([m]), np.array([r]), None)
         m = _real("min_mass", min_mass)
         if not m > 0:
             raise ValueError(f"min_mass must be > 0, got {min_mass!r}")
@@ -821,13 +853,14 @@ class ParticleSystem:
         two spins' r^2 / I = 2.5 / m); beyond dt = 1 / (3.5 gamma_t) the slip
         overshoots each step and, capped by friction |F_n|, flips sign every step
         without ever settling into rolling.  With the default gamma_t = gamma_n / 2
-        this bound is looser than 0.25 / gamma_n.  Accuracy wants more: see
-        docs/accuracy.md.
+        this bound is looser than 0.25 / gamma_n.  Hertz: the same bounds for each
+        moving sphere i of the linear law as stiff and as damped as the Hertz law at
+        the deepest overlap accepted (R_eff delta <= r_i^2 / 2, m_eff >= m_i / 2),
+        the worst of them.  Accuracy wants more: see docs/accuracy.md.
         """
         if self._masses.size == 0:
             return math.inf
-        return self._contact.max_stable_dt(_lightest_moving(self._masses, self._fixed),
-                                           float(self._radii.max()))
+        return self._contact._stable_dt(self._masses, self._radii, self._fixed)
 
     def _check_dt(self, dt, contact: "ContactModel | None" = None, fixed=False) -> float:
         """``dt`` as a float, refused beyond the stable limit (of ``contact`` and the
@@ -835,8 +868,7 @@ class ParticleSystem:
         if _real("dt", dt) <= 0:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         held = self._fixed if fixed is False else fixed
-        limit = (math.inf if self._masses.size == 0 else (contact or self._contact).max_stable_dt(
-            _lightest_moving(self._masses, held), float(self._radii.max())))
+        limit = (contact or self._contact)._stable_dt(self._masses, self._radii, held)
         if dt > limit:
             raise ValueError(
                 f"dt = {float(dt)!r} exceeds the stable limit {float(limit)!r} (contact time / 10 of the "
@@ -1260,9 +1292,10 @@ class ParticleSystem:
     @_serialised
     def elastic_energy(self) -> float:
         """Energy in the normal springs of the current contacts, ``kn / 2`` times the
-        squared overlap summed over touching pairs and wall contacts.
+        squared overlap summed over touching pairs and wall contacts (Hertz:
+        ``(2/5) kn sqrt(R_eff) overlap^(5/2)`` each).
 
-        gran/hooke has no tangential spring (its friction is a damper capped by
+        gran/hooke (and gran/hertz here, with Kt = 0) has no tangential spring (its friction is a damper capped by
         Coulomb), so this is all the elastic energy the model stores.
         """
         _, _, sq_pair, sq_wall = self._engine.contacts()
@@ -1323,7 +1356,8 @@ class ParticleSystem:
         caller ids, lower first; ``normal`` (M, 3) the unit vector from the
         first sphere's centre to the second's (across the periodic boundary where
         they touch through it); ``overlap`` (M,); ``spring_force`` (M,) the
-        normal spring's ``kn * overlap``; and the contact law at the current
+        normal spring's ``kn * overlap`` (Hertz: ``kn sqrt(R_eff overlap) overlap``);
+        and the contact law at the current
         positions and velocities (as :meth:`compute_forces` evaluates it; a step's
         own dashpot saw half-step velocities): ``normal_force`` (M,) spring plus
         dashpot along the normal, positive where it pushes the pair apart,
@@ -1340,7 +1374,8 @@ class ParticleSystem:
         c = self._contacts()
         normal = -c["d"] / c["dist"][:, None]
         return {"pairs": c["pairs"], "normal": normal, "overlap": c["overlap"],
-                "spring_force": self._contact.kn * c["overlap"],
+                "spring_force": self._contact.kn * c["overlap"] * (
+                    np.sqrt(c["overlap"] * c["reff"]) if self._contact.hertz else 1.0),
                 "normal_force": -np.einsum("ij,ij->i", c["force"] - c["tangential"], normal),
                 "tangential_force": c["tangential"], "force": c["force"],
                 "wall_particles": c["wp"], "wall_axes": c["wa"],
@@ -1367,7 +1402,8 @@ class ParticleSystem:
         """contact_list()'s contacts, sorted, with their branch vectors ``d`` = x_first -
         x_second (M, 3) and lengths ``dist``, and the contact law's forces at the
         current velocities: ``force`` and ``tangential`` on the first of each pair,
-        ``wall_force`` on each walled sphere (``wp``, ``wa``, signed ``gap``)."""
+        ``wall_force`` on each walled sphere (``wp``, ``wa``, signed ``gap``), and the
+        pairs' effective radii ``reff``."""
         rows, d, overlap, wp, wa, gap = self._engine.contact_list()
         worder = np.lexsort((wa, wp))
         wp, wa, gap = wp[worder], wa[worder], gap[worder]
@@ -1381,9 +1417,9 @@ class ParticleSystem:
         r, m = self._radii, self._masses
         i, j = rows[:, 0], rows[:, 1]
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
+        reff = r[i] * r[j] / (r[i] + r[j])
         force, tangential = _contact_law(self._contact, d, r[i] + r[j], v[i] - v[j],
-                                         _pair_meff(m, self._fixed, i, j), wr,
-                                         r[i] * r[j] / (r[i] + r[j]))
+                                         _pair_meff(m, self._fixed, i, j), wr, reff)
         # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
         e = np.zeros((wp.size, 3))
         e[np.arange(wp.size), wa] = gap
@@ -1391,7 +1427,7 @@ class ParticleSystem:
         wall_force, _ = _contact_law(self._contact, e, r[wp], v[wp], m[wp], ww, r[wp])
         return {"pairs": rows, "d": d, "dist": dist, "overlap": overlap, "force": force,
                 "tangential": tangential, "wp": wp, "wa": wa, "gap": gap,
-                "wall_force": wall_force}
+                "wall_force": wall_force, "reff": reff}
 
     @_serialised
     def wall_contacts(self) -> int:
