@@ -104,8 +104,8 @@ def scaling_parser() -> argparse.ArgumentParser:
                      help="comma-separated thread counts (default: 1,2,4,8,16); counts above "
                           "the physical cores are run but marked oversubscribed")
     run.add_argument("--steps", type=_positive, default=None,
-                     help="measured steps per row (default: about 6e6 particle-steps, "
-                          "1000 at small, 100 at large, 20 at huge)")
+                     help="measured steps per row (default: about 6e6 particle-steps "
+                          "within 20..1000 steps: 1000 at small, 100 at large, 20 at huge)")
     run.add_argument("--warmup", type=_nonneg, default=None,
                      help="warm-up steps that pack the bed before any timing, done once "
                           "(default: 500 per layer, at least 5000: 5000 at small as "
@@ -229,7 +229,8 @@ def scaling_main(argv) -> int:
             if made:
                 shutil.rmtree(outdir, ignore_errors=True)
             print(f"dempar.bench: interrupted; no results written"
-                  + ("" if made else f" (LAMMPS logs in {outdir} may be this run's)"),
+                  + ("" if made or not args.peer
+                     else f" (LAMMPS logs in {outdir} may be this run's)"),
                   file=sys.stderr)
             return 130
         result["command"] = "python -m dempar.bench " + " ".join(argv)

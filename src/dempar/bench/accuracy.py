@@ -781,6 +781,8 @@ def _dt_fracs(text):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        # full option names only: --quick's guard checks them (--det-thr slipped past)
+        allow_abbrev=False,
         prog="python -m dempar.bench accuracy",
         description="Error against cost for every knob that could trade accuracy for speed "
                     "(time step, neighbour skin, force method), determinism per method, and "

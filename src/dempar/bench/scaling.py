@@ -560,7 +560,9 @@ def measure_memory(warmed, methods, threads: int, steps: int) -> dict:
                         "given steps, minus its resident size after importing numpy and dempar "
                         "(the high-water mark is reset there); it includes the loaded input "
                         "arrays (input_bytes); memory the process already held and had freed "
-                        "is reused unseen, so small N reads low"),
+                        "is reused unseen, and what the interpreter and libraries "
+                        "allocate at the first steps counts: read it at large N (per "
+                        "particle it is far too high at small N)"),
         "threads": threads, "steps": steps, "runs": runs,
     }
 
