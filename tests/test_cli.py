@@ -63,7 +63,8 @@ def small_scene(tmp_path, nx=5, nz=4, steps=200, method="multicolour", threads=1
     return p
 
 
-@pytest.mark.parametrize("name", ["settle", "column_collapse", "collision", "chute"])
+@pytest.mark.parametrize("name", ["settle", "column_collapse", "collision", "chute",
+                                  "hertz_settle"])
 def test_examples_run_a_few_steps(tmp_path, name, capsys):
     out = tmp_path / name
     rc = cli.main(["run", str(EXAMPLES / f"{name}.toml"), "--steps", "20", "--out", str(out),
