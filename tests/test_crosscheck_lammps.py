@@ -174,17 +174,25 @@ def _drop_on_fixed(friction):
                                  gravity=(0, 0, -1), dt=1e-3, fixed=held)
 
 
+def _run_both(s, steps, tmp_path):
+    """Run ``s`` in LAMMPS and in dempar for ``steps`` (1 thread); LAMMPS's result and
+    the largest position difference, x and y taken modulo their periodic lengths."""
+    res = lammps.run(s.to_scene(), 0, steps, threads=1, workdir=tmp_path)
+    s.step(steps, threads=1)
+    d = res["positions"] - s.positions
+    for a, ax in enumerate(s.box.axes[:2]):
+        d[:, a] -= (ax.hi - ax.lo) * np.round(d[:, a] / (ax.hi - ax.lo))
+    return res, np.abs(d).max()
+
+
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
     """Against a fixed sphere m_eff is the other's mass (pair gran with fix freeze).
     Observed when written: 1e-11 in positions after 4,000 steps; with the pair's m_eff
     instead (a mutant of the kernel) 0.4-0.6."""
     s = _drop_on_fixed(friction)
-    res = lammps.run(s.to_scene(), 0, 4000, threads=1, workdir=tmp_path)
-    s.step(4000, threads=1)
-    d = res["positions"] - s.positions
-    d[:, :2] -= 6.0 * np.round(d[:, :2] / 6.0)
-    assert np.abs(d).max() < 1e-9
+    res, dx = _run_both(s, 4000, tmp_path)
+    assert dx < 1e-9
     np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-8)
     assert not res["velocities"][:25].any() and res["contacts"] == s.contacts() > 0
 
@@ -198,10 +206,7 @@ def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tm
     s = dempar.settle(6, 4)
     s.contact = dempar.ContactModel(8000.0, 50.0, law="hertz")
     s.dt = 5e-4
-    res = lammps.run(s.to_scene(), 0, 3000, threads=1, workdir=tmp_path)
-    s.step(3000, threads=1)
-    d = res["positions"] - s.positions
-    d[:, :2] -= 6.6 * np.round(d[:, :2] / 6.6)
-    assert np.abs(d).max() < 1e-10
+    res, dx = _run_both(s, 3000, tmp_path)
+    assert dx < 1e-10
     np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-9)
     assert res["contacts"] == s.contacts() > 0 and s.wall_contacts() > 0

@@ -3305,7 +3305,7 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int i, j, a
         cdef Py_ssize_t e
-        cdef double rs, d, rsq, ov
+        cdef double rs, d, rsq
         cdef double br[3]
         cdef double sq_pair = 0.0, sq_wall = 0.0
         cdef long long npair = 0, nwall = 0

@@ -264,9 +264,7 @@ class ContactModel:
         """
         if masses.size == 0:
             return math.inf
-        # the moving spheres (all of them when every one is fixed, as at rest)
-        every = fixed is None or fixed.all()
-        m, r = (masses, radii) if every else (masses[~fixed], radii[~fixed])
+        m, r = _moving(fixed, masses, radii)
         if not self.hertz:
             return self.max_stable_dt(float(m.min()))
         scale = r / math.sqrt(2.0)
@@ -655,11 +653,18 @@ def _contact_law(contact: "ContactModel", d: np.ndarray, radsum: np.ndarray, vr:
     return f + ft, ft
 
 
+def _moving(fixed: np.ndarray | None, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows of ``arrays`` of the spheres that move (all of them when every one is
+    fixed, as all are then at rest): what the stable time step follows."""
+    if fixed is None or fixed.all():
+        return arrays
+    return tuple(a[~fixed] for a in arrays)
+
+
 def _lightest_moving(masses: np.ndarray, fixed: np.ndarray | None) -> float:
-    """The smallest mass of a sphere that moves (of all, if every one is fixed): the
-    stiffest contact's m_eff is half of it, whatever the fixed spheres weigh."""
-    moving = masses if fixed is None or fixed.all() else masses[~fixed]
-    return float(moving.min())
+    """The smallest mass of a sphere that moves: the stiffest contact's m_eff is half
+    of it, whatever the fixed spheres weigh."""
+    return float(_moving(fixed, masses)[0].min())
 
 
 def _pair_meff(m: np.ndarray, fixed: np.ndarray | None, i: np.ndarray,
