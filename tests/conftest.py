@@ -1,9 +1,16 @@
-import json
+"""Fixtures shared by every test folder; shared functions are in tests/helpers.py."""
 
-import numpy as np
 import pytest
 
 import dempar
+from tests.helpers import REQUIRE_PEERS, peers_required
+
+
+def pytest_report_header(config):
+    """Say whether a missing LAMMPS peer skips or fails the cross-checks."""
+    if peers_required():
+        return f"LAMMPS peer required ({REQUIRE_PEERS}=1): its absence fails the cross-checks"
+    return f"LAMMPS peer optional: without it the cross-checks skip (set {REQUIRE_PEERS}=1 to require it)"
 
 
 @pytest.fixture(scope="module")
@@ -14,6 +21,7 @@ def dense():
 
 @pytest.fixture(scope="module")
 def dense_friction():
+    """Polydisperse, periodic, frictional."""
     return dempar.random_dense(500, seed=4, friction=0.5)
 
 
@@ -30,23 +38,3 @@ def dense_hertz():
     s.contact = dempar.ContactModel(8000.0, 50.0, 0.5, law="hertz")
     s.step(20, "private", 1)
     return s
-
-
-def max_rel_err(a, b):
-    scale = max(np.abs(b).max(), 1e-300)
-    return np.abs(a - b).max() / scale
-
-
-def resealed(path, dest, change):
-    """A copy of checkpoint ``path`` with ``change(meta, arrays)`` applied and the
-    checksum recomputed: what a tool that rewrites checkpoints could leave."""
-    from dempar.output import _digest
-
-    arrays = {k: v for k, v in np.load(path).items()}
-    meta = json.loads(arrays["meta"].tobytes())
-    change(meta, arrays)
-    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    arrays.pop("checksum")
-    arrays["checksum"] = np.frombuffer(_digest(arrays).encode(), dtype=np.uint8)
-    np.savez(dest, **arrays)
-    return dest

@@ -3,7 +3,8 @@
 The scenes and the comparison are ``dempar.bench.accuracy.crosscheck`` — the same
 code ``python -m dempar.bench accuracy --lammps`` runs.  Every test skips, with
 the reason shown by ``pytest -rs``, when the optional ``lammps`` + ``mpich``
-packages are not usable here; none passes without running LAMMPS.
+packages are not usable here (and fails instead with DEMPAR_REQUIRE_PEERS=1, as
+in CI); none passes without running LAMMPS.
 
 Observed when written (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
 pair, wall and oblique-friction agree to 0 (positions) and 5e-17 (velocities)
@@ -19,12 +20,14 @@ import dempar
 from dempar import lammps
 from dempar.bench import accuracy
 
+from tests import helpers
+
 
 @pytest.fixture(scope="module")
 def lammps_ok():
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable, cross-check not run: {why}")
+        helpers.peer_missing(f"cross-check not run: {why}")
     return why
 
 

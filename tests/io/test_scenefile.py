@@ -1,7 +1,6 @@
 """Scene files: parsing, generators, and errors that name file, line and key."""
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +9,9 @@ import dempar
 from dempar.scenefile import SceneError, load_scene, parse_scene
 from dempar.scenes import settle_positions
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+from tests import helpers
+
+EXAMPLES = helpers.EXAMPLES
 
 BASE = """\
 gravity = [0.0, 0.0, -1.0]

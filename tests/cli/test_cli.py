@@ -7,18 +7,19 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import dempar
-from conftest import resealed
 from dempar import cli, lammps
 from dempar.output import CheckpointError, load_checkpoint, read_pvd, read_series, read_vtp
 from dempar.scenefile import load_scene
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests import helpers
+from tests.helpers import resealed
+
+ROOT = helpers.ROOT
 EXAMPLES = ROOT / "examples"
 
 SMALL = """\
@@ -258,7 +259,7 @@ def test_export_names_the_files_a_fixed_base_needs(tmp_path, capsys):
 def test_exported_deck_matches_dempar_in_lammps(tmp_path):
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable: {why}")
+        helpers.peer_missing(why)
     scene = small_scene(tmp_path, nx=6, nz=4, steps=1000, vtk=0)
     out = tmp_path / "lmp"
     cli.export_lammps(scene, out)

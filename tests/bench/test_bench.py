@@ -15,7 +15,6 @@ import shutil
 import statistics
 import sys
 import types
-from pathlib import Path
 
 import pytest
 
@@ -27,7 +26,9 @@ from dempar.bench import plots as bench_plots
 from dempar.bench import report, scaling
 from dempar.bench.progress import Progress
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests import helpers
+
+ROOT = helpers.ROOT
 TINY = ["--nx", "6", "--nz", "4", "--warmup", "600", "--steps", "20", "--threads", "1,2",
         "--repeats", "2", "--model-max-threads", "4", "--retries", "0", "--quiet"]
 #: TINY's bed and steps alone
@@ -280,7 +281,7 @@ def test_lammps_side_by_side(tmp_path):
 
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable: {why}")
+        helpers.peer_missing(why)
     rc = cli.main(TINY + ["--methods", "multicolour", "--repeats", "1", "--memory", "none",
                           "--peer", "lammps", "--out", str(tmp_path)])
     assert rc == 0
@@ -315,7 +316,7 @@ def test_lammps_side_by_side_on_a_bed_without_contacts(tmp_path):
 
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable: {why}")
+        helpers.peer_missing(why)
     rc = cli.main(["--nx", "4", "--nz", "1", "--steps", "2", "--warmup", "0", "--threads", "1",
                    "--methods", "5", "--repeats", "1", "--memory", "none", "--no-plots",
                    "--peer", "lammps", "--peer-threads", "1", "--out", str(tmp_path), "--quiet"])
@@ -841,8 +842,7 @@ def test_contended_samples_are_marked_beside_lammps_and_in_the_csvs():
     """The LAMMPS tables and every CSV dropped the `!` that Table 3 showed: a contended
     time picked as the fastest method read like any other."""
     import copy
-    from pathlib import Path
-    res = copy.deepcopy(report.load(Path(__file__).parents[1] / "docs/results/amd-epyc-2core"))
+    res = copy.deepcopy(report.load(helpers.DATA / "bench-report"))
     assert not report.contended(res) and "!" not in "\n".join(report.peer_markdown(res))
     res["peer"]["runs"][1]["contended_samples"] = 1            # LAMMPS at 2 threads
     row = next(r for r in res["rows"] if r["method"] == "multicolour" and r["threads"] == 1)

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests import helpers
+
+ROOT = helpers.ROOT
 DOCS = ROOT / "docs"
 #: pages other issues write; a link to one that has not landed yet is reported, not failed
 OTHERS = {"docs/benchmarks.md", "docs/accuracy.md", "docs/results"}

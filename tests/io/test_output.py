@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import dempar
-from conftest import resealed
 from dempar.output import (CheckpointError, VTKSeries, atomic_write, load_checkpoint, read_pvd,
                            read_series, read_vtp, save_checkpoint, write_pvd, write_series,
                            write_vtp)
+
+from tests.helpers import resealed
 
 
 @pytest.fixture(scope="module")

@@ -1,17 +1,19 @@
 """Tests of dempar.lammps, the LAMMPS side-by-side driver.
 
 The module is loaded from its file, so these run without dempar's compiled
-kernels.  Tests that run LAMMPS skip, saying why, when it is not installed.
+kernels.  Tests that run LAMMPS skip, saying why, when it is not installed (they
+fail instead with DEMPAR_REQUIRE_PEERS=1, as in CI).
 """
 
 import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "src" / "dempar" / "lammps.py"
+from tests import helpers
+
+_PATH = helpers.ROOT / "src" / "dempar" / "lammps.py"
 _spec = importlib.util.spec_from_file_location("dempar_lammps_standalone", _PATH)
 lammps = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(lammps)
@@ -22,7 +24,7 @@ OPEN = {"kind": "walls", "lo": None, "hi": None}
 def needs_lammps():
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable: {why}")
+        helpers.peer_missing(why)
 
 
 def pair_scene(gap=0.1, dt=1e-4):

@@ -10,7 +10,8 @@ import pytest
 
 import dempar
 from dempar import reference
-from conftest import max_rel_err
+
+from tests.helpers import max_rel_err
 
 THREADS = [1, 2, 3, 4, 8, 16]   # 8 and 16 are oversubscribed on a 2-core machine
 

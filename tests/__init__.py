@@ -1,0 +1,1 @@
+"""dempar's test suite: one subfolder per feature, reference data in ``tests/data``."""

@@ -1,0 +1,1 @@
+"""The command line: python -m dempar run / plot / export-lammps."""

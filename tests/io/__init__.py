@@ -1,0 +1,1 @@
+"""Files: ParaView output, checkpoints, saved states and scene files."""

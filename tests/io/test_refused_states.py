@@ -1,0 +1,103 @@
+"""Saved states (get_state / from_state, copies, pickles) come back exactly, and a
+state that could not have come from a step is refused, naming the key."""
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+
+import dempar
+from dempar import ContactModel, ParticleSystem, SimulationError
+
+from tests.helpers import make
+
+
+def test_step_counts_beyond_2_to_the_53_survive_a_copy():
+    """from_state read the count through a float: 2**53 + 1 came back as 2**53."""
+    s = make()
+    s.engine.set_steps_total(2**60 + 12345)
+    assert pickle.loads(pickle.dumps(s)).steps_done == 2**60 + 12345
+    assert s.copy().steps_done == 2**60 + 12345
+    st = s.get_state()
+    st["steps"] = np.int64(2**62)
+    with pytest.raises(ValueError, match=r"0..2\*\*62 - 1, got 4611686018427387904"):
+        ParticleSystem.from_state(st)
+
+
+def test_the_errors_survive_pickling():
+    """SimulationError and OverlapError could not be unpickled (a process pool gave
+    BrokenProcessPool instead of the worker's error)."""
+
+    from dempar.scenefile import SceneError
+
+    for err in (SimulationError("m", 3, (1,), "too fast"), dempar.OverlapError("o", (0, 2), 0.4),
+                SceneError("s", file="a.toml", line=3, key="run.dt")):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)
+        assert vars(back) == vars(err) and vars(copy.copy(err)) == vars(err)
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("steps", -4, ["steps", "-4"]),
+    ("steps", np.inf, ["steps", "inf"]),           # OverflowError
+    ("steps", 1e300, ["steps", "1e+300"]),         # accepted
+    ("contact", [2000.0, 50.0], ["contact", "4"]),
+    ("dt", [0.001, 0.002], ["dt"]),
+    ("ids", [[0, 1]], ["ids", "shape"]),
+    # each of these was accepted: truncated, taken as true, or ignored
+    ("ids", np.array([0.4, 1.4]), ["ids", "integers"]),
+    ("steps", True, ["steps", "integers"]),
+    ("axes", np.array([[0.5, np.nan, np.nan]] * 2 + [[0, 0.0, np.nan]]), ["axes", "periodic"]),
+    ("time", "abc", ["time"]),
+    ("axes", "abc", ["axes", "cannot be read as numbers"]),
+    ("dt", "0.001", ["dt", "cannot be read as numbers"]),     # was taken as 0.001
+    ("skin", True, ["skin", "cannot be read as numbers"]),
+    ("time", 5.0, ["time", "steps - steps0) x dt"]),
+    ("time0", -1.0, ["time0", "time >= 0"]),
+    ("steps0", np.int64(10**6), ["steps0", "<= steps"]),
+    ("steps0", 0.5, ["steps0"]),
+    ("forces_valid", "no", ["forces_valid"]),
+    ("forces_valid", None, ["forces_valid"]),
+    ("forces_valid", np.array([True, False]), ["forces_valid"]),
+])
+def test_tampered_state_is_refused(key, value, words):
+    state = make().get_state()
+    state[key] = value
+    with pytest.raises(ValueError) as e:
+        ParticleSystem.from_state(state)
+    for w in words:
+        assert w in str(e.value)
+
+
+def test_state_outside_its_walls_is_refused():
+    state = make().get_state()
+    state["x"] = state["x"].copy()
+    state["x"][0, 2] = -1.0
+    with pytest.raises(ValueError, match="below the z wall"):
+        ParticleSystem.from_state(state)
+
+
+def test_a_state_whose_x_left_its_list_is_refused():
+    """x moved away from x0 was taken: the saved list missed the contacts (0 contacts
+    for an overlap of 0.2; a deep overlap got through)."""
+    s = ParticleSystem([[0, 0, 0], [5, 0, 0], [10, 0, 0]], 0.5, 1.0,
+                       contact=ContactModel(kn=1000.0, gamma_n=0.0), dt=1e-3)
+    s.step(1, threads=1)
+    st = s.get_state()
+    row = list(st["ids"]).index(1)
+    st["x"] = st["x"].copy()
+    st["x"][row] = [9.2, 0, 0]
+    with pytest.raises(ValueError, match=r"state x: particle 1 is more than half the skin"):
+        ParticleSystem.from_state(st)
+
+
+def test_a_copy_has_an_equal_contact_model():
+    """gamma_t came back resolved (None -> 25) or dropped (10 -> None)."""
+    for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.5, 10.0)):
+        s = make(contact=c)
+        assert s.copy().contact == c
+    # a state saved when a frictionless model could still hold a gamma_t loads without it
+    state = make(contact=ContactModel(2000.0, 50.0)).get_state()
+    state["contact"] = np.array([2000.0, 50.0, 0.0, 10.0])
+    assert ParticleSystem.from_state(state).contact == ContactModel(2000.0, 50.0)

@@ -1,0 +1,1 @@
+"""Physics against analytic results and against LAMMPS."""

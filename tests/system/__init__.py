@@ -1,0 +1,1 @@
+"""ParticleSystem: forces against the numpy reference, invariants, hard cases, refused input."""
