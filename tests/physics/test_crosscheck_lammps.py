@@ -213,3 +213,18 @@ def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tm
     assert dx < 1e-10
     np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-9)
     assert res["contacts"] == s.contacts() > 0 and s.wall_contacts() > 0
+
+
+def test_a_missing_peer_skips_unless_the_run_requires_it(monkeypatch):
+    """Without LAMMPS a cross-check skips with the reason; with DEMPAR_REQUIRE_PEERS=1
+    (set by .ci/run under CI) it fails, so a broken peer install cannot pass as skips."""
+    monkeypatch.delenv(helpers.REQUIRE_PEERS, raising=False)
+    with pytest.raises(pytest.skip.Exception, match="LAMMPS not usable: no lammps"):
+        helpers.peer_missing("no lammps")
+    for value in ("1", "yes"):
+        monkeypatch.setenv(helpers.REQUIRE_PEERS, value)
+        with pytest.raises(pytest.fail.Exception, match="DEMPAR_REQUIRE_PEERS=1: no lammps"):
+            helpers.peer_missing("no lammps")
+    monkeypatch.setenv(helpers.REQUIRE_PEERS, "0")
+    with pytest.raises(pytest.skip.Exception):
+        helpers.peer_missing("no lammps")
