@@ -189,11 +189,11 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
 
 
 # ------------------------------------------------------------ refused before writing
-# (each of these once wrote a file that could not be read back, or read one wrongly)
+# (each of these would write a file that cannot be read back, or read one wrongly)
 
 
 def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
-    """A (3, 4) series was silently reshaped into (2, 6) rows of mixed-up columns."""
+    """Rows of another width than the series' columns are refused, not reshaped."""
     bad = np.arange(12.0).reshape(3, 4)
     with pytest.raises(ValueError, match=r"rows of 8 values.*\(3, 4\)"):
         write_series(tmp_path / "s.csv", bad)
@@ -206,7 +206,7 @@ def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
 
 
 def test_names_with_xml_characters_round_trip(tmp_path, bed):
-    """Names went into the XML unescaped: the file did not parse again."""
+    """Array names with XML characters are escaped and read back as given."""
     path = write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], {'a"b&<c': [1.0]}, {"t&": [2.0]})
     back = read_vtp(path)
     assert list(back["point_data"]) == ['a"b&<c'] and list(back["field_data"]) == ["t&"]
@@ -320,8 +320,8 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     (lambda m, a: m.update(version="1"), ["version '1' is not supported"]),
 ])
 def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, change, words):
-    """The metadata a restart reads was trusted: tracebacks (TypeError, IndexError,
-    AttributeError) instead of a CheckpointError naming the field."""
+    """A checkpoint whose checksum matches but whose bookkeeping is wrong is refused
+    with a CheckpointError naming the field (not a TypeError or IndexError)."""
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
                            series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]])
     bad = resealed(path, tmp_path / "bad.npz", change)
@@ -340,14 +340,15 @@ def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, ch
     (dict(settings={"name": "a", "steps": -1}), "settings.steps"),
 ])
 def test_save_checkpoint_refuses_what_a_restart_would(tmp_path, bed, kw, words):
-    """These were written, and load_checkpoint or the restart refused the file later."""
+    """save_checkpoint refuses what load_checkpoint or a restart would refuse, before
+    it writes."""
     with pytest.raises(ValueError, match=words):
         save_checkpoint(tmp_path / "c.npz", bed, **kw)
     assert not (tmp_path / "c.npz").exists()
 
 
 def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
-    """json's RecursionError came out of load_checkpoint as a traceback."""
+    """Deeply nested metadata is a CheckpointError, not json's RecursionError."""
     from dempar.output import _digest
 
     path = save_checkpoint(tmp_path / "ck.npz", bed)

@@ -14,7 +14,8 @@ from tests.helpers import make
 
 
 def test_step_counts_beyond_2_to_the_53_survive_a_copy():
-    """from_state read the count through a float: 2**53 + 1 came back as 2**53."""
+    """Step counts beyond 2**53 come back exactly through pickle and copy; one beyond
+    2**62 - 1 is refused by from_state."""
     s = make()
     s.engine.set_steps_total(2**60 + 12345)
     assert pickle.loads(pickle.dumps(s)).steps_done == 2**60 + 12345
@@ -26,8 +27,8 @@ def test_step_counts_beyond_2_to_the_53_survive_a_copy():
 
 
 def test_the_errors_survive_pickling():
-    """SimulationError and OverlapError could not be unpickled (a process pool gave
-    BrokenProcessPool instead of the worker's error)."""
+    """SimulationError, OverlapError and SceneError pickle and copy with their message
+    and attributes (a process pool hands a worker's error back this way)."""
 
     from dempar.scenefile import SceneError
 
@@ -40,18 +41,18 @@ def test_the_errors_survive_pickling():
 
 @pytest.mark.parametrize("key, value, words", [
     ("steps", -4, ["steps", "-4"]),
-    ("steps", np.inf, ["steps", "inf"]),           # OverflowError
-    ("steps", 1e300, ["steps", "1e+300"]),         # accepted
+    ("steps", np.inf, ["steps", "inf"]),           # not an OverflowError
+    ("steps", 1e300, ["steps", "1e+300"]),
     ("contact", [2000.0, 50.0], ["contact", "4"]),
     ("dt", [0.001, 0.002], ["dt"]),
     ("ids", [[0, 1]], ["ids", "shape"]),
-    # each of these was accepted: truncated, taken as true, or ignored
+    # none of these is truncated, taken as true, or ignored
     ("ids", np.array([0.4, 1.4]), ["ids", "integers"]),
     ("steps", True, ["steps", "integers"]),
     ("axes", np.array([[0.5, np.nan, np.nan]] * 2 + [[0, 0.0, np.nan]]), ["axes", "periodic"]),
     ("time", "abc", ["time"]),
     ("axes", "abc", ["axes", "cannot be read as numbers"]),
-    ("dt", "0.001", ["dt", "cannot be read as numbers"]),     # was taken as 0.001
+    ("dt", "0.001", ["dt", "cannot be read as numbers"]),     # a string is not a number
     ("skin", True, ["skin", "cannot be read as numbers"]),
     ("time", 5.0, ["time", "steps - steps0) x dt"]),
     ("time0", -1.0, ["time0", "time >= 0"]),
@@ -62,6 +63,7 @@ def test_the_errors_survive_pickling():
     ("forces_valid", np.array([True, False]), ["forces_valid"]),
 ])
 def test_tampered_state_is_refused(key, value, words):
+    """from_state refuses a state with a bad value under any key, naming the key."""
     state = make().get_state()
     state[key] = value
     with pytest.raises(ValueError) as e:
@@ -71,6 +73,7 @@ def test_tampered_state_is_refused(key, value, words):
 
 
 def test_state_outside_its_walls_is_refused():
+    """from_state refuses a centre below its wall."""
     state = make().get_state()
     state["x"] = state["x"].copy()
     state["x"][0, 2] = -1.0
@@ -79,8 +82,8 @@ def test_state_outside_its_walls_is_refused():
 
 
 def test_a_state_whose_x_left_its_list_is_refused():
-    """x moved away from x0 was taken: the saved list missed the contacts (0 contacts
-    for an overlap of 0.2; a deep overlap got through)."""
+    """from_state refuses an x that has moved more than half the skin from x0 (the
+    positions its saved neighbour list was built at): that list could miss contacts."""
     s = ParticleSystem([[0, 0, 0], [5, 0, 0], [10, 0, 0]], 0.5, 1.0,
                        contact=ContactModel(kn=1000.0, gamma_n=0.0), dt=1e-3)
     s.step(1, threads=1)
@@ -93,7 +96,8 @@ def test_a_state_whose_x_left_its_list_is_refused():
 
 
 def test_a_copy_has_an_equal_contact_model():
-    """gamma_t came back resolved (None -> 25) or dropped (10 -> None)."""
+    """A copy's contact model equals the original's, gamma_t given or not; a
+    frictionless state with a stored gamma_t loads as the frictionless model."""
     for c in (ContactModel(2000.0, 50.0, 0.5), ContactModel(2000.0, 50.0, 0.5, 10.0)):
         s = make(contact=c)
         assert s.copy().contact == c

@@ -23,6 +23,8 @@ from tests.helpers import failed_pair, make, survives
 
 
 def test_frictional_set_forces_needs_torques_before_it_writes():
+    """A frictional engine's set_forces needs torques of the same shape, and refuses
+    before it writes any force."""
     s = make(contact=ContactModel(2000.0, 50.0, friction=0.5))
     s.step(5)
     f = s.forces
@@ -46,9 +48,9 @@ def test_frictional_set_forces_needs_torques_before_it_writes():
     (dict(fixed=np.array([True, False]), v=np.array([[0.0, 0, 1], [0, 0, 0]])), ["at rest"]),
 ])
 def test_raw_engine_checks_the_kernels_invariants(change, words):
-    """Engine is the expert interface: built by hand, it must refuse what would crash
-    the kernels (short axis tuples were read past their end, tiny periodic boxes
-    overran the grid)."""
+    """Engine built by hand refuses what would crash the kernels: axis tuples shorter
+    than 3, non-finite positions, bad radii or skin, a periodic axis of fewer than 3
+    cells, friction without angular velocities, and bad fixed masks."""
     from dempar.build import kernels
     args = dict(x=np.array([[0.5, 0.5, 0.5], [1.6, 0.5, 0.5]]), v=np.zeros((2, 3)),
                 radius=np.full(2, 0.5), mass=np.ones(2), omega=None,
@@ -64,6 +66,7 @@ def test_raw_engine_checks_the_kernels_invariants(change, words):
 
 
 def test_omp_num_threads_zero_is_an_error(monkeypatch):
+    """OMP_NUM_THREADS=0 is an error naming the variable, not 'all cores'."""
     monkeypatch.setenv("OMP_NUM_THREADS", "0")
     with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
         dempar.resolve_threads(None)
@@ -71,8 +74,8 @@ def test_omp_num_threads_zero_is_an_error(monkeypatch):
 
 @pytest.mark.parametrize("value", ["2_0", "\u0663", "4.5", "2,", ",2"])
 def test_omp_num_threads_is_read_as_the_runtime_reads_it(monkeypatch, value):
-    """Python's int() took '2_0' as 20 and an Arabic-Indic 3 as 3; libgomp refuses both,
-    and '2,' and ',2' too (dempar read ',2' as unset: all usable cores)."""
+    """OMP_NUM_THREADS is refused where libgomp refuses it: '2_0' and an Arabic-Indic
+    digit (which Python's int() takes), '4.5', '2,' and ',2'."""
     monkeypatch.setenv("OMP_NUM_THREADS", value)
     with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
         dempar.resolve_threads(None)
@@ -80,6 +83,7 @@ def test_omp_num_threads_is_read_as_the_runtime_reads_it(monkeypatch, value):
 
 @pytest.mark.parametrize("value, threads", [("3,1", 3), (" 3 ", 3), ("3, 1", 3)])
 def test_omp_num_threads_lists_libgomp_takes(monkeypatch, value, threads):
+    """A list of thread counts (one per nesting level) gives its first, as libgomp."""
     monkeypatch.setenv("OMP_NUM_THREADS", value)
     assert dempar.resolve_threads(None) == threads
 
@@ -87,9 +91,8 @@ def test_omp_num_threads_lists_libgomp_takes(monkeypatch, value, threads):
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 usable CPUs")
 def test_thread_binding_does_not_shrink_the_core_count():
     """With OMP_PROC_BIND set, libgomp binds the main thread to one CPU when the
-    kernels load: the default thread count and the benchmark's core count became 1
-    (bench/run_scaling.sh sets it, so a 16-core table would have been all
-    'oversubscribed')."""
+    kernels load; the usable core count and the default thread count are still those
+    of the process's affinity before the import (bench/run_scaling.sh sets it)."""
     code = ("import os; before = len(os.sched_getaffinity(0)); import dempar; "
             "print(before, dempar.threads.usable_cores(), dempar.resolve_threads(None))")
     env = dict(os.environ, OMP_PROC_BIND="close", OMP_PLACES="cores")
@@ -102,7 +105,8 @@ def test_thread_binding_does_not_shrink_the_core_count():
 @pytest.mark.parametrize("cost", [np.nan, -1.0, np.inf, "x", None])
 @pytest.mark.parametrize("name", ["lock_cost", "touch_cost"])
 def test_model_costs_are_checked(cost, name):
-    """nan acted as 0, inf gave a bound of 0, 'x' a bare TypeError."""
+    """speedup_bound's lock and touch costs must be finite non-negative numbers: nan,
+    -1, inf, a string and None are a ValueError naming the cost."""
     s = dempar.settle(4, 2)
     with pytest.raises(ValueError, match=name):
         dempar.schedule.speedup_bound(s, "critical", 2, **{name: cost})
@@ -115,12 +119,13 @@ def test_out_of_memory_anywhere_raises_and_recovers(only):
     Every failure must raise MemoryError, and the system must go on afterwards with
     forces equal to the serial reference: capacities raised before a failed growth
     must not be trusted, nor a half-built list.  With ``only`` the failed growth is
-    the only one: when every later growth failed too, a later one raised the error
-    that a list build's own chunk flag had dropped.
+    the only one, so the MemoryError must come from that growth itself, not from a
+    later one.
     """
     survives(f"""
 ONLY = {only}
 """ + """
+import numpy as np, dempar, dempar.reference
 from dempar.build import kernels as K
 METHODS = ("multicolour", "private", "hybrid", "full-list", "critical-boundary")
 
@@ -162,9 +167,10 @@ assert raised == growths, (raised, growths)
     "Box(Periodic(0, 2000.0), Periodic(0, 2000.0), Periodic(0, 2000.0))",  # 3.6e9 cells
 ])
 def test_periodic_box_far_larger_than_the_spheres_is_simulated(box):
-    """Cell counts of periodic axes overflowed an int (segfault); they are capped
-    like open axes', with wider cells."""
+    """A periodic box billions of cells wide is simulated: its cell counts are capped
+    like open axes' (with wider cells), within 8 n + 4096 cells in all."""
     survives(f"""
+import numpy as np, dempar.reference as R
 from dempar import ParticleSystem, Box, Periodic, ContactModel
 s = ParticleSystem([[1, 1, 1], [1.95, 1, 1]], [0.5, 0.5], [1, 1], box={box},
                    contact=ContactModel(2000.0, 50.0), dt=1e-3)
@@ -177,8 +183,8 @@ s.step(10)
 
 
 def test_an_engine_that_was_never_built_or_is_built_twice_is_refused():
-    """Engine.__new__(Engine) gave an engine of NULL arrays: run, rebuild and take_state
-    segfaulted; a second __init__ leaked one state and mixed it with the other."""
+    """An Engine made by __new__ alone refuses every call ('not built'), and a second
+    __init__ is refused ('already built'), leaving the first state in use."""
     s = make()
     E = type(s.engine)
     survives("""
@@ -202,7 +208,8 @@ s.step(2)
 
 
 def test_take_state_refuses_none_and_keeps_both_engines_usable():
-    """take_state(None) segfaulted (a typed argument accepts None unless told not to)."""
+    """take_state(None) is a TypeError; take_state swaps two engines' whole states and
+    both stay usable."""
     s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])
     s.step(3)
     with pytest.raises(TypeError):
@@ -218,8 +225,8 @@ def test_take_state_refuses_none_and_keeps_both_engines_usable():
 
 
 def test_new_positions_on_a_failed_system_out_of_memory_change_nothing():
-    """A MemoryError in the setter on a failed system came out as an OverlapError of
-    'state x0', with the positions half changed."""
+    """A MemoryError in the positions setter of a failed system leaves the positions
+    and the failure as they were; the set succeeds once memory is there."""
     from dempar import _kernels as K
 
     s = failed_pair()
@@ -238,8 +245,8 @@ def test_new_positions_on_a_failed_system_out_of_memory_change_nothing():
 
 
 def test_a_step_out_of_memory_is_not_stepped_on():
-    """A MemoryError inside a step left it half done (drifted, half kicked) and the
-    next step went on from there without a word."""
+    """A MemoryError inside a step leaves a failed system: the next step raises
+    'out of memory' and copy() refuses the half-done state."""
     from dempar import _kernels as K
 
     s = dempar.random_dense(300, seed=2)
@@ -265,6 +272,8 @@ def test_a_step_out_of_memory_is_not_stepped_on():
 
 
 def test_a_forced_outer_axis_is_refused_where_it_could_not_be_restored():
+    """A system with force_outer_axis set refuses to pickle (a copy could not restore
+    the setting); cleared, it pickles and steps."""
 
     s = dempar.random_dense(300, seed=1)
     s.engine.force_outer_axis(0)

@@ -201,7 +201,7 @@ def test_model_serialises_the_locked_updates():
 
 
 def test_model_weighs_touching_entries():
-    """With touch_cost 0 the model counts entries alone, as it did before 2026-12-15."""
+    """With touch_cost 0 the model counts entries alone; touching entries add touch_cost each."""
     s = dempar.settle(12, 6)
     s.step(3000)
     code = dempar.system._method_code("private")
@@ -260,8 +260,8 @@ def test_private_bands_stay_local_in_a_periodic_box():
 
 
 def test_a_shallow_bed_is_cut_across_its_width():
-    """settle small (20 x 20 x 7 cells at the start): cut by height, private's 16
-    chunks buffered 1.95 rows per particle; cut across y, 0.85."""
+    """settle small (20 x 20 x 7 cells at the start) is cut across y, not by height:
+    private's 16 chunks buffer 0.85 rows per particle (1.95 when cut by height)."""
     s = dempar.settle(size="small")
     assert np.argmax(s.engine.cell_strides()) != 2
     bands = s.engine.private_bands(16)
@@ -318,8 +318,8 @@ def test_find_conflicts_refuses_malformed_schedules():
 @pytest.mark.parametrize("method", ["full-list", "private", "atomic"])
 def test_row_chunks_are_balanced_by_the_models_weight(method):
     """The row chunks are cut so that entries plus TOUCH_COST x touching ones are even:
-    each chunk within two rows' cost of the ideal share (the full list's chunks
-    were cut by entries alone, 2% uneven at 16 on a settled bed)."""
+    each chunk within two rows' cost of the ideal share, for the half and the full
+    list (cut by entries alone, the full list is 2% uneven at 16 on a settled bed)."""
     s = dempar.settle(12, 6)
     s.step(3000)
     s.engine.rebuild(1)          # the chunks' touching counts are those of now

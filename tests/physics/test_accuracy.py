@@ -328,10 +328,10 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(direction):
 
 
 def test_a_stiff_tangential_dashpot_rolls_at_the_time_step_limit():
-    """gamma_t = 1000 (gamma_n 10) was accepted at t_c / 10 = 7e-3: the slip overshot
-    every step, the friction force flipped between -0.5 and 0.5, and the sphere never
-    rolled (0.71348 for 5/7 = 0.71429; LAMMPS gives the same numbers).  The limit
-    now includes 1 / (3.5 gamma_t)."""
+    """The stable dt includes the tangential bound 1 / (3.5 gamma_t): with gamma_t =
+    1000 (gamma_n 10) a dt of t_c / 10 = 7e-3 is refused (there the slip overshoots
+    every step, the friction force flips between -0.5 and 0.5 and the sphere rolls at
+    0.71348 for 5/7 = 0.71429, in LAMMPS too), and at the limit it rolls at 5/7."""
     c = ContactModel(2000.0, 10.0, friction=0.5, gamma_t=1000.0)
     assert c.max_stable_dt(1.0) == pytest.approx(1.0 / 3500.0, rel=1e-15)
     assert ContactModel(2000.0, 10.0, friction=0.5).max_stable_dt(1.0) == pytest.approx(
@@ -350,8 +350,8 @@ def test_a_stiff_tangential_dashpot_rolls_at_the_time_step_limit():
 @pytest.mark.parametrize("args", [(2000.0, 0.0, 0.5), (2000.0, 50.0, 0.5, 0.0)])
 def test_friction_without_a_tangential_dashpot_is_refused(args):
     """gran/hooke's tangential force is -m_eff gamma_t v_t capped at friction |F_n|: with
-    gamma_t = 0 (the default gamma_n / 2 of gamma_n = 0) a sliding sphere kept sliding
-    and never spun, while rotation was integrated."""
+    gamma_t = 0 (the default gamma_n / 2 of gamma_n = 0) a sliding sphere would slide
+    on and never spin, so friction without a tangential dashpot is refused."""
     with pytest.raises(ValueError, match="gamma_t = 0 .* no tangential force"):
         ContactModel(*args)
 
@@ -424,7 +424,7 @@ def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path)
     (["--ref-frac", "nan"], "--ref-frac"),
     (["--methods", ","], "none empty"),                      # ran with no methods
     (["--det-threads", "2000"], "up to 1024"),
-    # compared nothing and reported "bitwise" for it
+    # a comparison of nothing must not read as "bitwise"
     (["--determinism", "--det-repeats", "1"], "--det-repeats must be >= 2"),
     (["--determinism", "--det-threads", "2"], "two thread counts or more"),
     (["--plot", "{bogus}"], "accuracy JSON"),                # exited 0, drew nothing

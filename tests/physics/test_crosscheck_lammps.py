@@ -6,7 +6,7 @@ the reason shown by ``pytest -rs``, when the optional ``lammps`` + ``mpich``
 packages are not usable here (and fails instead with DEMPAR_REQUIRE_PEERS=1, as
 in CI); none passes without running LAMMPS.
 
-Observed when written (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
+Observed (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
 pair, wall and oblique-friction agree to 0 (positions) and 5e-17 (velocities)
 relative over every step of the collision; settle1000 to 1.2e-14 relative
 (1.3e-13 absolute) in positions after 2,000 steps with KE, mean height and the
@@ -99,8 +99,8 @@ def _crossing_pair():
 
 
 def test_image_flags_go_into_the_data_file(tmp_path):
-    """The data file had wrapped positions and no image flags: LAMMPS's unwrapped
-    coordinates were a box or two from dempar's."""
+    """The data file carries image flags beside wrapped positions, so LAMMPS's
+    unwrapped coordinates are dempar's."""
     scene = _crossing_pair().to_scene()
     assert scene["images"][:, 0].tolist() == [2, 0]
     lammps.write_inputs(scene, tmp_path, 0, 10)
@@ -191,8 +191,8 @@ def _run_both(s, steps, tmp_path):
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
     """Against a fixed sphere m_eff is the other's mass (pair gran with fix freeze).
-    Observed when written: 1e-11 in positions after 4,000 steps; with the pair's m_eff
-    instead (a mutant of the kernel) 0.4-0.6."""
+    Observed (LAMMPS 2025.7.22): 1e-11 in positions after 4,000 steps; a kernel that
+    used the pair's m_eff instead would be 0.4-0.6 off."""
     s = _drop_on_fixed(friction)
     res, dx = _run_both(s, 4000, tmp_path)
     assert dx < 1e-9
@@ -202,10 +202,10 @@ def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
 
 def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tmp_path):
     """law = "hertz" against pair gran/hertz/history and fix wall/gran hertz/history
-    with Kt = 0, frictionless.  Observed when written: 2.6e-14 in positions and
+    with Kt = 0, frictionless.  Observed (LAMMPS 2025.7.22): 2.6e-14 in positions and
     1.4e-13 in velocities after 3,000 steps of a settling bed, contacts equal; a kernel
-    without the sqrt(delta R_eff) on the normal dashpot (a mutant) was 0.12 off in
-    positions (and 0.42 in forces against reference.py)."""
+    without the sqrt(delta R_eff) on the normal dashpot would be 0.12 off in positions
+    (and 0.42 in forces against reference.py)."""
     s = dempar.settle(6, 4)
     s.contact = dempar.ContactModel(8000.0, 50.0, law="hertz")
     s.dt = 5e-4

@@ -88,8 +88,8 @@ def test_deck_settle(tmp_path):
 
 
 @pytest.mark.parametrize("g, line", [
-    ((1e299, 1e299, 0.0), "gravity 1.4142135623730952e+299 vector 1.0 1.0 0.0"),   # was inf
-    ((1e-170, 0.0, 0.0), "gravity 1e-170 vector 1.0 0.0 0.0"),      # the line was left out
+    ((1e299, 1e299, 0.0), "gravity 1.4142135623730952e+299 vector 1.0 1.0 0.0"),   # not inf
+    ((1e-170, 0.0, 0.0), "gravity 1e-170 vector 1.0 0.0 0.0"),      # the line is written
     ((0.0, -3e-320, 0.0), "gravity 3e-320 vector 0.0 -1.0 0.0"),
     ((0.3, 0.0, -0.9), "gravity 0.9486832980505138 vector 0.3 0.0 -0.9"),   # as given
 ])
@@ -142,7 +142,7 @@ WALLS_Z = {"kind": "walls", "lo": 0.0, "hi": None}
 
 
 @pytest.mark.parametrize("change, words", [
-    (dict(gravity=(0.0, 0.0, math.nan)), "gravity"),     # fix gravity was left out
+    (dict(gravity=(0.0, 0.0, math.nan)), "gravity"),     # not a deck without fix gravity
     (dict(axes=[WALLS_Z, WALLS_Z, {"kind": "walls", "lo": 10.0, "hi": 0.0}]), "above lo"),
     (dict(axes=[{"kind": "periodic", "lo": 0.0, "hi": 0.5}, OPEN, OPEN]), "periodic length"),
     (dict(axes=[{"kind": "walls", "lo": 0.5, "hi": None}, OPEN, OPEN]), "beyond a wall"),
@@ -165,7 +165,8 @@ def test_a_scene_dempar_would_refuse_is_refused(tmp_path, change, words):
 @pytest.mark.parametrize("kw", [dict(threads=2.5), dict(threads=True), dict(measured_steps=2.5),
                                 dict(warmup_steps=None), dict(dump=0)])
 def test_deck_counts_are_integers(tmp_path, kw):
-    """threads=True was written as 'package omp True', steps=2.5 as 'run 2.5'."""
+    """Thread and step counts must be integers: threads=True and steps=2.5 are
+    refused rather than written as 'package omp True' or 'run 2.5'."""
     args = dict(warmup_steps=0, measured_steps=1)
     args.update(kw)
     with pytest.raises(ValueError, match="expected an integer"):

@@ -4,8 +4,8 @@ Trajectories are stepped on one thread; the multi-chunk code paths are checked b
 evaluating forces on 1, 2 and 4 threads against ``dempar.reference.forces`` at
 the start and at the end of each run.  (On a shared machine with few cores an
 OpenMP team that has to wait for a descheduled thread at every barrier makes
-multi-thread stepping hundreds of times slower: 12.8 s instead of 0.012 s for
-400 steps of 420 spheres was seen on the 2-core machine these were written on.)
+multi-thread stepping hundreds of times slower: on a busy 2-core machine 400 steps
+of 420 spheres can take 12.8 s instead of 0.012 s.)
 """
 
 import math
@@ -241,9 +241,10 @@ def test_violent_impact_is_a_clear_error(speed, skin):
 
 @pytest.mark.parametrize("speed,skin", [(20.0, 0.3), (15.0, 0.3), (30.0, 2.0), (60.0, 2.0)])
 def test_overlap_beyond_half_radius_never_passes_silently(speed, skin):
-    """Before the check moved into the force loop (it ran at list rebuilds only) these
-    passed unreported: worst overlap 0.367 (20, 0.3), 0.280 (15, 0.3), 0.57 (30, 2.0);
-    at (60, 2.0) the spheres crossed (final x0 = 3.69 > x1 = -2.49)."""
+    """The overlap check runs in the force loop at every step, not only at list
+    rebuilds: a head-on pair either stays within half a radius (and on its own side)
+    or stops with an 'overlap' error, whatever the skin (these speeds and skins reach
+    overlaps of 0.28-0.57 between rebuilds)."""
     s, exc, worst = run_head_on(speed, skin)
     if exc is None:
         assert worst <= 0.25, f"overlap {worst:.3f} (> half the radius) was never reported"
@@ -557,8 +558,9 @@ def test_long_run_small_ends_at_rest():
 
 @pytest.mark.parametrize("seed", [7, 12])
 def test_random_dense_in_a_closed_box_survives_its_first_steps(seed):
-    """Centres were placed up to half a radius into a wall, the kernels' limit: with
-    velocities pointing in, seeds 7 and 12 failed ('wall overlap') at step 2."""
+    """random_dense keeps centres 0.6 r from a wall (the kernels stop at 0.5 r), so a
+    closed box with velocities pointing in survives its first steps (seeds 7 and 12
+    start spheres close to a wall)."""
     s = dempar.random_dense(300, seed=seed, periodic=(False, False, False))
     r, x, lo, hi = s.radii, s.positions, 0.0, s.box.x.hi
     assert (np.minimum(x - lo, hi - x) >= 0.6 * r[:, None] - 1e-12).all()

@@ -18,6 +18,8 @@ C = ContactModel(2000.0, 50.0)
 
 
 def test_escape_through_wall_reports_step_and_particle():
+    """A sphere through a wall stops the run with reason 'escaped', its step and its
+    particle, and finite positions."""
     # a fast particle tunnels through the floor in one step
     s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]], velocities=[[0, 0, -900.0], [0, 0, 0]],
              box=Box(z=Walls(lo=0.0)), gravity=(0, 0, 0))
@@ -29,6 +31,8 @@ def test_escape_through_wall_reports_step_and_particle():
 
 
 def test_violent_impact_reports_overlap():
+    """Two spheres driven past half a radius into each other stop the run with reason
+    'overlap' and the pair, with finite velocities."""
     s = make(positions=[[0.5, 0.5, 0.5], [1.8, 0.5, 0.5]], velocities=[[60.0, 0, 0], [-60.0, 0, 0]],
              box=Box(), gravity=(0, 0, 0))
     with pytest.raises(SimulationError) as e:
@@ -39,8 +43,9 @@ def test_violent_impact_reports_overlap():
 
 @pytest.mark.parametrize("method", ["private", "multicolour"])
 def test_escape_during_a_rebuild_is_reported_cleanly(method):
-    """A particle that crosses a wall in the step that rebuilds the lists once left the
-    sort undone on a new grid, and the list build read past the cell table."""
+    """A particle that crosses a wall in the step that rebuilds the lists is reported
+    as crossing the wall, with the sort and the list build done within their tables
+    (fresh interpreter: a memory error fails the test)."""
     survives(f"""
 import dempar, numpy as np, pytest
 s = dempar.settle(size="small")
@@ -80,7 +85,8 @@ assert np.isfinite(s.positions).all() and np.isfinite(s.velocities).all()
 
 
 def test_positions_on_a_periodic_axis_stay_below_hi():
-    """lo + (x - lo) mod L rounds up to hi for x a hair below lo."""
+    """Positions a hair below lo of a periodic axis come back in [lo, hi), where
+    lo + (x - lo) mod L would round up to hi."""
     box = Box(Periodic(0, 8.0), Periodic(0, 8.0), Periodic(0, 8.0))
     s = ParticleSystem([[1e-17, 4, 4], [4, 2, 4]], [0.5, 0.5], [1, 1], [[-1.1e-13, 0, 0], [0, 0, 0]],
                        box=box, contact=C, dt=1e-3)
@@ -90,12 +96,11 @@ def test_positions_on_a_periodic_axis_stay_below_hi():
 
 
 def test_ctrl_c_stops_a_long_step_and_the_count_matches_the_state():
-    """step() handed the kernels one batch of up to 2**30 steps without the GIL: Ctrl-C
-    was seen only after all of them, and then between the run and the step count,
-    so steps_done and time stayed behind the state."""
+    """Ctrl-C stops a long step() between two whole steps (the kernels run in batches),
+    and steps_done and time match the state it leaves; the system then goes on."""
     s = ParticleSystem([[0.0, 0.0, 0.0]], [0.5], [1.0], [[1.0, 0.0, 0.0]], contact=C, dt=0.001)
     # a process started in the background inherits SIGINT ignored, and then
-    # interrupt_main does nothing: the step ran its 10**9 steps (hours under TSan)
+    # interrupt_main does nothing: install Python's handler for the test
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, _thread.interrupt_main)
     timer.start()
@@ -114,8 +119,8 @@ def test_ctrl_c_stops_a_long_step_and_the_count_matches_the_state():
 
 
 def test_several_failures_in_one_step_give_one_report_on_any_team():
-    """The first error a thread found was kept: one step with a sphere too fast and two
-    through the floor reported 'too fast' at 1 thread and 'escaped' at 2."""
+    """One step with a sphere too fast and two through the floor gives one report,
+    the same for every method and thread count: the lowest (code, particle)."""
     base = dempar.settle(5, 4)
     x, v = base.positions, base.velocities.copy()
     low = np.flatnonzero(x[:, 2] < 0.7)
@@ -135,7 +140,7 @@ def test_several_failures_in_one_step_give_one_report_on_any_team():
 
 
 def test_forces_beyond_double_precision_are_an_error():
-    """compute_forces returned inf and NaN without a word."""
+    """compute_forces refuses forces that overflow double precision, naming the cause."""
     s = ParticleSystem([[0, 0, 0], [1.6, 0, 0]], 1.0, 1e50, [[1e-3, 0, 0], [-1e-3, 0, 0]],
                        contact=ContactModel(kn=1.0, gamma_n=1e300), dt=2.5e-301)
     with pytest.raises(ValueError, match="not finite"):
@@ -143,10 +148,10 @@ def test_forces_beyond_double_precision_are_an_error():
 
 
 def test_two_python_threads_on_one_system_take_turns():
-    """The kernels release the GIL; two threads' calls on one system ran at once on
-    one state (segfaults, spurious overlaps).  They are serialised: the result is
-    that of the same steps made in one thread."""
+    """The kernels release the GIL, and calls from two Python threads on one system
+    are serialised: the result is that of the same steps made in one thread."""
     survives("""
+import threading, numpy as np, dempar
 s = dempar.random_dense(2000, seed=5, skin=0.02)
 ref = s.copy()
 def worker():
@@ -163,8 +168,8 @@ assert np.array_equal(s.positions, ref.positions), "serialised steps differ from
 
 
 def test_a_failed_system_is_not_stepped_on():
-    """Retrying carried an escaped sphere further beyond its wall each call (z = -9.4,
-    -19.4, ...), and after an overlap the two spheres passed through each other."""
+    """A system whose last step failed is not stepped again ('not stepped', the same
+    reason and particles, nothing moved) until its state is repaired."""
     s = make(positions=[[0.5, 0.5, 0.6], [3.0, 3.0, 3.0]],
              velocities=[[0, 0, -900.0], [0, 0, 0]], gravity=(0, 0, 0))
     with pytest.raises(SimulationError):
@@ -182,8 +187,8 @@ def test_a_failed_system_is_not_stepped_on():
 
 
 def test_an_overlap_names_its_pair_the_same_way_for_every_method():
-    """The pair is named lower id first whichever side a method's loop reaches first (a
-    probe reported both orders; the cases here gave one order before the sort too)."""
+    """An overlap names its pair lower id first, whichever side a method's loop
+    reaches first, for every method."""
     g = np.stack(np.meshgrid(*[np.arange(4) * 1.5] * 3, indexing="ij"), -1).reshape(-1, 3)
     v = np.zeros_like(g)
     v[5] = (0.0, 0.0, -400.0)                      # down onto particle 4
@@ -197,7 +202,7 @@ def test_an_overlap_names_its_pair_the_same_way_for_every_method():
 @pytest.mark.parametrize("method", ["private", "multicolour", "critical"])
 def test_an_escape_names_its_particle_when_the_same_step_reorders(method):
     """The escape is found by the drift, before that step's rebuild reorders the rows;
-    the report kept the old row and named whichever sphere took it (35 of 40 here)."""
+    the report names the sphere that escaped, not the one that takes its row."""
     rng = np.random.default_rng(1)
     g = np.stack(np.meshgrid(np.arange(6) * 1.5 + 0.75, np.arange(6) * 1.5 + 0.75,
                              np.arange(4) * 1.5 + 0.6, indexing="ij"), -1).reshape(-1, 3)
@@ -214,8 +219,9 @@ def test_an_escape_names_its_particle_when_the_same_step_reorders(method):
 
 
 def test_spheres_that_would_pass_through_each_other_stop_the_run():
-    """1.2 apart at +-300 with dt 4.5e-3 they swapped sides between two contact tests
-    and flew on at full speed, with no error."""
+    """A sphere that would move more than the smallest diameter in one step (two that
+    would pass through each other between two contact tests) stops the run as
+    'too fast'; a drift just under it is stepped."""
     s = ParticleSystem([[0, 0, 0.6], [0, 0, -0.6]], 0.5, 1.0, [[0, 0, -300.0], [0, 0, 300.0]],
                        contact=ContactModel(2000.0, 1.0), dt=4.5e-3)
     with pytest.raises(SimulationError, match="moved 1.35 in one step") as e:
@@ -231,9 +237,9 @@ def test_spheres_that_would_pass_through_each_other_stop_the_run():
 
 
 def test_a_wall_overlap_deeper_than_half_a_radius_is_refused_and_stops_a_run():
-    """A centre on the wall was accepted and got no force (its normal is undefined),
-    and a sphere driven into a wall reached 92% of its radius unremarked, while a
-    pair stops at half the smaller radius."""
+    """A wall overlap deeper than half the radius (a centre on the wall included,
+    where the normal is undefined) is refused at build and by the setter, and stops a
+    run as 'wall overlap', as a pair's overlap does at half the smaller radius."""
     floor = Box(z=Walls(0.0, None))
     for z in (0.0, 0.2, 0.2499):
         with pytest.raises(ValueError, match="less than half its radius"):
@@ -252,9 +258,9 @@ def test_a_wall_overlap_deeper_than_half_a_radius_is_refused_and_stops_a_run():
 
 
 def test_a_coordinate_that_would_overflow_stops_the_run():
-    """Near the top of the double range a step made a position infinite, and stepping
-    went on with inf positions (copies and checkpoints then failed).  A drift of at
-    most a diameter (<= 2e75) cannot carry a coordinate past 1e300 any more."""
+    """Near the top of the double range a step that would move a sphere more than a
+    diameter stops as 'too fast' before a position becomes infinite; positions and
+    velocities beyond +-1e300 are refused at build."""
     with pytest.warns(RuntimeWarning, match="coordinates reach"):
         s = ParticleSystem([[9.9e299, 0, 0], [0, 0, 0]], 0.5, 1.0, [[9e299, 0, 0], [0, 0, 0]],
                            contact=C, dt=5e-3)

@@ -32,7 +32,7 @@ C = ContactModel(2000.0, 50.0)
     (lambda s: dempar.schedule.speedup_bound(s, "multicolour", -1), ["threads", "-1"]),
     (lambda s: s.engine.compute_forces(42, 1), ["method code", "42"]),
     (lambda s: s.engine.run(1, 4, 0), ["threads", "0"]),
-    # the expert interface: these read past a tuple's end or a per-thread array
+    # the expert interface: these would read past a tuple's end or a per-thread array
     (lambda s: s.engine.set_counters(()), ["counters", "6-tuple"]),
     (lambda s: s.engine.set_counters((1,)), ["counters", "6-tuple"]),
     (lambda s: s.engine.set_counters((0, 100000) + s.engine.counters()[2:]), ["threads", "100000"]),
@@ -43,12 +43,15 @@ C = ContactModel(2000.0, 50.0)
     (lambda s: s.engine.load_state_arrays(dict(s.engine.state_arrays(), v=np.zeros((3, 3)))),
      ["state v", "(2, 3)", "(3, 3)"]),
     (lambda s: s.engine.set_steps_total(2**63 - 1), ["steps"]),
-    # C int arguments took 1.5 as 1 and True as 1
+    # C int arguments take integers only, not 1.5 or True
     (lambda s: s.engine.run(1.5, 4, 1), ["nsteps", "1.5"]),
     (lambda s: s.engine.run(1, 4, True), ["threads", "True"]),
     (lambda s: s.engine.schedule(4.0, 2), ["method", "4.0"]),
 ])
 def test_bad_calls_change_nothing(call, words):
+    """A refused call (step, compute_forces, a setter, the schedule tools, the Engine's
+    expert calls) names what is wrong and leaves state, forces, counters and the
+    engine as they were."""
     s = make(velocities=[[1.0, 0, 0], [0, 0, 0]])
     s.step(10)
     eng = s.engine
@@ -65,8 +68,9 @@ def test_bad_calls_change_nothing(call, words):
 
 
 def test_a_refused_positions_set_after_a_failed_step_changes_nothing():
-    """The rollback rebuilt the old state with from_state, which refuses a failed
-    step's state: the refused (overlapping) positions stayed, under another message."""
+    """On a system whose last step failed, refused (overlapping) positions leave the
+    failed state exactly as it was, with the OverlapError of the new positions; the
+    system stays refused until valid positions and velocities are set."""
     s = make(positions=[[0.5, 0.5, 0.6], [3.0, 0.5, 0.6]], velocities=[[0, 0, -900.0], [0, 0, 0]])
     with pytest.raises(SimulationError):
         s.step(5)
@@ -84,8 +88,8 @@ def test_a_refused_positions_set_after_a_failed_step_changes_nothing():
 
 
 def test_a_refused_positions_set_keeps_the_forces_on_show():
-    """compute_forces's result was replaced by the last step's forces (which differ:
-    their dashpot saw half-step velocities)."""
+    """After refused positions, the forces on show are still compute_forces's result,
+    not the last step's (which differ: their dashpot saw half-step velocities)."""
     s = make(positions=[[0.5, 0.5, 0.5], [1.4, 0.5, 0.5]], velocities=[[1.0, 0, 0], [0, 0, 0]])
     s.step(3)
     stepped = s.forces
@@ -117,8 +121,9 @@ def test_refused_positions_leave_the_run_bit_for_bit():
 
 
 def test_compute_forces_is_a_query():
-    """It used to replace the forces the next half-kick uses (its dashpot sees the
-    full-step velocities, a step's the half-step ones), changing the trajectory."""
+    """compute_forces shows the forces of the state as it is, but the next step starts
+    from the forces the last step left (its dashpot saw half-step velocities): the
+    trajectory, and a copy's, are bit for bit those of a system never queried."""
     a = dempar.settle(6, 4)
     a.step(300, "private", 1)
     b = a.copy()
@@ -134,8 +139,8 @@ def test_compute_forces_is_a_query():
 
 
 def test_an_interrupted_positions_set_changes_nothing(monkeypatch):
-    """Ctrl-C as the setter's rebuild returned left the new positions in place with the
-    old forces marked valid (or refused positions in place)."""
+    """A KeyboardInterrupt as the positions setter's rebuild returns leaves the whole
+    state (positions, forces and their validity) as before the call."""
     s = dempar.random_dense(200, seed=3)
     s.step(20, threads=1)
     before = s.get_state()
@@ -165,6 +170,7 @@ def test_an_interrupted_positions_set_changes_nothing(monkeypatch):
 
 
 def test_masked_values_are_refused():
+    """Masked arrays are refused by the setters, naming the first masked entry."""
     s = dempar.settle(4, 2)
     with pytest.raises(ValueError, match=r"positions\[0, 0\] is masked"):
         s.positions = np.ma.masked_array(s.positions, mask=True)
@@ -173,9 +179,8 @@ def test_masked_values_are_refused():
 
 
 def test_periodic_coordinates_far_outside_the_box_are_wrapped():
-    """A coordinate several box lengths out was shifted by one length only: below
-    the box it was clamped to lo, above it stayed outside and its contacts were
-    missed.  Through the setter and through a very fast sphere."""
+    """A coordinate several box lengths outside a periodic box, given to the setter or
+    reached by a very fast sphere, is wrapped into the box, and its contacts count."""
     L = 8.0
     box = Box(Periodic(0, L), Periodic(0, L), Periodic(0, L))
     s = ParticleSystem([[1.0, 1, 1], [5, 5, 5]], [0.5, 0.5], [1, 1], box=box, contact=C, dt=1e-3)
@@ -195,9 +200,9 @@ def test_periodic_coordinates_far_outside_the_box_are_wrapped():
 
 
 def test_a_failure_after_a_model_setter_stays_refused():
-    """gravity, contact and dt setters cleared the failure: the state of an 'overlap'
-    failure was then copied, checkpointed and pickled, and a 'too fast' sphere stepped
-    on onto its neighbour.  from_state also took an overlapping x with a clean x0."""
+    """After a failed step, the gravity, contact and dt setters leave the failure in
+    place: copy, get_state and pickle refuse the state and step does not step on;
+    from_state refuses the failed state's overlapping x."""
 
     s = ParticleSystem([[0, 0, 5], [1.2, 0, 5]], 0.5, 1.0, [[60, 0, 0], [-60, 0, 0]],
                        box=Box(z=Walls(lo=0.0)), contact=ContactModel(20.0, 0.0), dt=1e-3)
@@ -218,8 +223,8 @@ def test_a_failure_after_a_model_setter_stays_refused():
 
 
 def test_new_velocities_do_not_clear_a_failure_of_the_positions():
-    """After an overlap, setting velocities cleared the failure: pickle and
-    save_checkpoint then wrote states that could never be loaded."""
+    """New velocities do not clear an overlap failure (pickle, copy and get_state
+    still refuse, step does not step on); new positions that remove it do."""
 
     s = failed_pair()
     s.velocities = [[0, 0, 0], [0, 0, 0]]

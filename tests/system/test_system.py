@@ -199,7 +199,7 @@ def test_state_round_trip_continues_bitwise(friction):
 
 
 def test_unknown_attribute_is_refused_not_stored():
-    # `s.threads = 4` or a misspelt `s.dT = ...` used to be stored and silently ignored
+    # `s.threads = 4` or a misspelt `s.dT = ...` would otherwise be stored and ignored
     s = dempar.settle(5, 4)
     before = s.positions
     for name in ("threads", "method", "dT"):
@@ -241,7 +241,7 @@ def test_copy_deepcopy_and_pickle_continue_bitwise():
 
 
 def test_one_radius_or_mass_for_every_sphere():
-    """radii=0.5 was refused with 'expected shape (N,), got ()'."""
+    """A scalar radius or mass applies to every sphere."""
     x = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]]
     c = dempar.ContactModel(2000.0, 50.0)
     a = dempar.ParticleSystem(x, 0.5, 2.0, contact=c, dt=1e-3)
@@ -341,9 +341,8 @@ def test_observables_are_each_method_s_value_in_one_call(friction):
 
 
 def test_gravity_contact_and_dt_can_change_between_steps(tmp_path):
-    """The advice was to edit get_state()'s dict for from_state: its forces_valid kept the
-    old forces for the first half kick (gravity -2 gave a kick of -1.5), and a changed
-    dt was refused, or left time wrong."""
+    """gravity, contact and dt set between steps act from the next step on: the first
+    half kick uses forces of the new model, and time goes on from where it was."""
     C = dempar.ContactModel(2000.0, 50.0)
     s = dempar.ParticleSystem([[0, 0, 10.0]], 0.5, 1.0, contact=C, gravity=(0, 0, -1), dt=1e-3)
     s.step(10)
@@ -400,8 +399,8 @@ def test_refused_model_changes_change_nothing(name, value, words):
 
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_the_contact_list_forces_add_up_to_compute_forces(friction):
-    """Force networks want each contact's whole force (the list gave only the spring's
-    kn x overlap): the pairs', the walls' and gravity make up compute_forces()."""
+    """contact_list gives each contact's whole force (spring and dashpots, as force
+    networks want it): the pairs', the walls' and gravity make up compute_forces()."""
     s = dempar.random_dense(400, seed=7, periodic=(True, False, False), friction=friction)
     s.step(300, threads=1)
     cl = s.contact_list()
@@ -429,8 +428,8 @@ def test_the_contact_list_forces_add_up_to_compute_forces(friction):
 
 
 def test_the_contact_list_is_every_touching_pair_and_wall():
-    """Coordination numbers and force networks needed the pairs themselves; a probe
-    rebuilt them with a k-d tree to match contacts()."""
+    """contact_list holds every touching pair and wall contact, as an all-pairs search
+    finds them, and as many as contacts() counts."""
     s = dempar.random_dense(400, seed=7, periodic=(True, True, False))
     s.step(200, threads=1)
     cl = s.contact_list()
@@ -797,9 +796,8 @@ def test_settle_then_hold_the_bottom_layer():
 
 
 def test_releasing_a_light_sphere_is_refused_at_too_large_a_dt():
-    """The limit follows the lightest moving sphere: letting a light one go at a dt
-    set for the heavy ones left an unstable run that no copy or checkpoint could
-    load (a damped collision gained 5x in energy)."""
+    """The dt limit follows the lightest moving sphere: releasing a light fixed sphere
+    at a dt set for the heavy ones is refused (the run would be unstable)."""
     s = dempar.ParticleSystem([[0, 0, 0], [1.05, 0, 0]], 0.5, [0.01, 1.0],
                               fixed=np.array([True, False]), dt=4e-3,
                               contact=dempar.ContactModel(kn=2000.0, gamma_n=5.0))
@@ -825,8 +823,9 @@ def _forked_child_steps(_):
 
 @pytest.mark.skipif(not dempar.openmp_enabled(), reason="needs OpenMP")
 def test_a_child_forked_after_threads_runs_on_one_instead_of_hanging():
-    """libgomp's team does not survive fork(): a multiprocessing pool (fork, Linux's
-    default before Python 3.14) stepping on 2 threads after its parent did hung."""
+    """libgomp's team does not survive fork(): a child forked after its parent stepped
+    on 2 threads (a multiprocessing pool with fork, Linux's default before Python
+    3.14) runs on one thread instead of hanging."""
     import multiprocessing
     parent = dempar.settle(6, 3)
     parent.step(20, "multicolour", 2)
@@ -849,7 +848,7 @@ def _same(a, b):
 
 @pytest.mark.parametrize("friction", [False, True])
 def test_remove_keeps_the_others_as_they_were(friction):
-    """Spheres that left the region of interest could not be taken out of a system."""
+    """remove() takes spheres out and leaves the others' state as it was."""
     s = dempar.settle(6, 4, friction=friction)
     s.fixed = s.positions[:, 2] < 0.6
     s.step(300, "multicolour", 1)
@@ -908,8 +907,8 @@ def test_remove_takes_out_a_sphere_that_escaped_and_refuses_bad_masks():
 
 
 def test_wall_forces_balance_the_forces_on_the_spheres():
-    """The load on each wall (a silo's base, a chute's basal friction) had to be summed
-    by hand from contact_list."""
+    """wall_forces() gives the load on each wall (a silo's base, a chute's basal
+    friction), balancing the wall terms of the forces on the spheres."""
     s = dempar.random_dense(400, seed=2, friction=0.5, periodic=(False, True, False))
     s.step(100, "private", 1)
     w = s.wall_forces()
@@ -960,8 +959,8 @@ def test_a_child_forked_while_a_thread_is_in_a_call_says_so_instead_of_hanging()
 
 
 def test_a_checkpoint_s_bookkeeping_is_its_state_s_while_a_thread_steps(tmp_path):
-    """n, steps and time were read after the state, outside the lock: 45 of 200
-    checkpoints said another step than their state."""
+    """A checkpoint taken while another thread steps has the bookkeeping (n, steps,
+    time) of the very state it holds: all are read under the system's lock."""
     import threading
     from dempar.output import load_checkpoint, save_checkpoint
     s = dempar.settle(5, 3)
@@ -999,8 +998,7 @@ def test_remove_nothing_changes_nothing_and_names_the_sphere_beyond_a_wall():
 
 
 def test_to_scene_gives_a_model_contact_model_takes():
-    """A frictionless system's to_scene() gave gamma_t = gamma_n / 2, which
-    ContactModel(..., friction=0, gamma_t=25) refuses."""
+    """to_scene() gives a contact model ContactModel takes: no gamma_t without friction."""
     for s in (dempar.settle(4, 2), dempar.settle(4, 2, friction=True)):
         sc = s.to_scene()
         assert dempar.ContactModel(sc["kn"], sc["gamma_n"], sc["friction"], sc["gamma_t"]) \
@@ -1070,9 +1068,9 @@ def test_hertz_model_questions_and_states():
 
 
 def test_hertz_spring_force_and_a_large_fixed_obstacle():
-    """contact_list's spring_force was kn * overlap for Hertz too (100 where the normal
-    force was 11.18), and a fixed r = 5 obstacle cut the stable dt 7x: the bound took
-    the largest radius of all spheres with the lightest moving mass."""
+    """Under the Hertz law contact_list's spring_force is the Hertz spring (not
+    kn * overlap), and a large fixed obstacle (r = 5) leaves the stable dt to the
+    moving spheres' own bounds."""
     law = dempar.ContactModel(2000.0, 0.0, law="hertz")
     two = dempar.ParticleSystem([[0, 0, 0], [0.95, 0, 0]], 0.5, 1.0, contact=law, dt=1e-3)
     c = two.contact_list()
