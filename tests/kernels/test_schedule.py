@@ -84,28 +84,39 @@ def test_checker_flags_naive_half_stencil_colouring():
     assert not schedule.check(s, "multicolour", 64)
 
 
-def test_unprotected_variant_loses_updates():
-    """The unprotected kernel really races: some evaluation differs from the reference.
+#: evaluations of the racy kernel at most; on a 2-core machine 2-20% of them lose
+#: an update, so missing every one has a probability below 1e-17
+RACY_EVALUATIONS = 2000
 
-    Chunk boundaries are where two threads write one particle, so many chunks
-    (and oversubscription, which preempts threads mid-update) make lost updates
-    likely; evaluations repeat until one is seen or a time budget runs out.
+
+def test_unprotected_variant_loses_updates():
+    """The unprotected kernel really races: with two CPUs, some of its evaluations lose
+    a pair's update, and then differ from the serial sum by more than round-off and
+    break action-reaction (their net force is not the reference's).
+
+    On one thread the same kernel gives the reference exactly, so the difference is
+    the race.  Chunk boundaries are where two threads write one particle, so many
+    chunks (and oversubscription, which preempts threads mid-update) make lost
+    updates frequent.  The number of evaluations is fixed, not a time budget.
     Skipped on a single-CPU machine, where two threads never run at once.
     """
-    import time
-
     if dempar.threads.usable_cores() < 2:
-        pytest.skip("needs two CPUs to run two threads at once")
+        pytest.skip("needs two usable CPUs: one never runs two threads at once")
     s = dempar.random_dense(3000, seed=7, skin=0.05)
     ref = s.compute_forces("private", 1)
-    start, tries = time.perf_counter(), 0
-    while time.perf_counter() - start < 30.0:
+    scale = np.abs(ref).max()
+    assert np.abs(s.compute_forces("unprotected", 1) - ref).max() <= 1e-12 * scale
+    lost, tries = [], 0
+    while tries < RACY_EVALUATIONS and len(lost) < 3:
         for t in (4, 16, 3, 8):
             tries += 1
             f = s.compute_forces("unprotected", t)
-            if np.abs(f - ref).max() > 1e-9 * np.abs(ref).max():
-                return
-    pytest.fail(f"{tries} racy evaluations in 30 s all matched the reference")
+            if np.abs(f - ref).max() > 1e-9 * scale:
+                lost.append(f)
+    assert lost, f"{tries} racy evaluations on 2+ CPUs all matched the serial sum"
+    for f in lost:
+        # a lost update drops one side of a pair's force: the net force changes by it
+        assert np.abs(f.sum(axis=0) - ref.sum(axis=0)).max() > 1e-9 * scale
 
 
 def test_literal_method3_would_race(scene):
