@@ -12,6 +12,7 @@ first touch falls at evenly spaced fractions of a step and reports the mean over
 phases (what a bed of random impacts sees) and the worst phase.
 """
 
+import json
 import math
 
 import numpy as np
@@ -19,6 +20,8 @@ import pytest
 
 import dempar
 from dempar import Box, ContactModel, ParticleSystem, Walls
+
+from tests import helpers
 
 KN, GN = 2000.0, 50.0
 DAMPED = ContactModel(KN, GN)
@@ -143,21 +146,12 @@ def place_spheres(radii, L, seed=0, max_overlap=0.2):
 
 # --------------------------------------------------------------- damped head-on collisions
 
-# Tolerances at dt = t_c/50 on the phase mean of e and t_c, and on the worst
-# phase, with the values observed (settle law; e = 0.259 pair, 0.120 wall, 0.854 poly):
-#                mean e     worst e    mean t_c   worst t_c
-#   pair         2.19%      5.29%      1.14%      1.15%
-#   wall         6.33%      11.5%      1.20%      1.22%
-#   poly         0.04%      0.56%      0.17%      0.17%
-# The issue's "within 3% at t_c/50" holds for t_c everywhere and for e of the
-# pair and the polydisperse pair; the wall contact is more strongly damped
-# (beta / omega_d = 0.67 against 0.43) and its restitution needs t_c/100 (3.4%)
-# for 3%.  The error is first order in dt: halving dt halves it.
-TOL50 = {  # case: (mean e, worst e, mean t_c, worst t_c)
-    "pair": (0.03, 0.06, 0.03, 0.03),
-    "wall": (0.07, 0.13, 0.03, 0.03),
-    "poly": (0.03, 0.01, 0.03, 0.03),
-}
+# Limits at dt = t_c/50 on the phase mean of e and t_c and on the worst phase, with
+# the values observed, are data: tests/data/accuracy-collisions.json.  "Within 3% at
+# t_c/50" holds for t_c everywhere and for e of the pair and the polydisperse pair;
+# the more strongly damped wall contact needs t_c/100 for 3% in e.
+COLLISIONS = json.loads((helpers.DATA / "accuracy-collisions.json").read_text())
+TOL50 = COLLISIONS["limits_tc50"]  # case: (mean e, worst e, mean t_c, worst t_c)
 
 
 @pytest.mark.parametrize("case", list(CASES))

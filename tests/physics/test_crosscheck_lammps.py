@@ -6,12 +6,15 @@ the reason shown by ``pytest -rs``, when the optional ``lammps`` + ``mpich``
 packages are not usable here (and fails instead with DEMPAR_REQUIRE_PEERS=1, as
 in CI); none passes without running LAMMPS.
 
-Observed (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
-pair, wall and oblique-friction agree to 0 (positions) and 5e-17 (velocities)
-relative over every step of the collision; settle1000 to 1.2e-14 relative
-(1.3e-13 absolute) in positions after 2,000 steps with KE, mean height and the
-contact count equal to 12 digits.
+The limit of each compared quantity, per scene, is data:
+tests/data/crosscheck-lammps.json, beside the values observed (LAMMPS 2025.7.22,
+dempar multicolour, 1 thread): pair, wall and oblique-friction agree to 0
+(positions) and 5e-17 (velocities) relative over every step of the collision;
+settle1000 to 1.2e-14 relative (1.3e-13 absolute) in positions after 2,000 steps
+with KE, mean height and the contact count equal to 12 digits.
 """
+
+import json
 
 import numpy as np
 import pytest
@@ -21,6 +24,16 @@ from dempar import lammps
 from dempar.bench import accuracy
 
 from tests import helpers
+
+#: scene -> {quantity: largest difference allowed}
+LIMITS = {name: scene["limits"] for name, scene in
+          json.loads((helpers.DATA / "crosscheck-lammps.json").read_text())["scenes"].items()}
+
+
+def within_limits(r, name):
+    """Assert each of the scene's quantities of result ``r`` is below its limit."""
+    for key, limit in LIMITS[name].items():
+        assert r[key] < limit, (key, r)
 
 
 @pytest.fixture(scope="module")
@@ -48,13 +61,9 @@ def results(lammps_ok, tmp_path_factory):
 def test_collision_trajectories_match_lammps(results, name):
     r = results(name)
     assert r["frames"] == r["steps"] + 1            # every step of the collision
-    assert r["max_rel_dx"] < 1e-8, r
-    assert r["max_rel_dv"] < 1e-8, r
+    within_limits(r, name)                          # positions, velocities, KE (spins)
     # the collision happened and dissipated energy in both codes
     assert r["ke_dempar"] < 0.9 * r["ke_initial"] or name == "wall"
-    assert r["ke_rel_diff"] < 1e-8
-    if name == "oblique-friction":
-        assert r["final_max_abs_domega"] < 1e-8
 
 
 @pytest.mark.parametrize("name", ["settle1000", "settle1000-friction"])
@@ -63,26 +72,22 @@ def test_settle_bed_matches_lammps_particle_by_particle(results, name):
     r = results(name)
     assert r["n"] == 1000 and r["steps"] == 2000 and r["warmup_then_pre_no"] == 1000
     assert r["frames"] == 5                         # steps 0, 500, ..., 2000
-    assert r["max_abs_dx"] < 1e-6, r                # each particle, each frame
-    assert r["max_rel_dv"] < 1e-6, r
-    assert r["ke_rel_diff"] < 1e-8
-    assert r["mean_z_diff"] < 1e-8
+    within_limits(r, name)                          # each particle, each frame
     assert r["contacts_dempar"] == r["contacts_lammps"] > 100
-    if name.endswith("friction"):
-        assert r["final_max_abs_domega"] < 1e-6
 
 
 def test_other_methods_and_threads_match_lammps_too(results):
     """The comparison is not special to one method: full-list, and atomic on 2 threads."""
     for method, threads in (("full-list", 1), ("atomic", 2)):
         r = results("settle1000", method=method, threads=threads)
-        assert r["max_abs_dx"] < 1e-6 and r["contacts_dempar"] == r["contacts_lammps"]
+        assert r["max_abs_dx"] < LIMITS["settle1000"]["max_abs_dx"]
+        assert r["contacts_dempar"] == r["contacts_lammps"]
 
 
 def test_crosscheck_scenes_are_the_documented_ones():
     scenes = accuracy.crosscheck_scenes()
     assert set(scenes) == {"pair", "wall", "oblique-friction", "settle1000",
-                           "settle1000-friction"}
+                           "settle1000-friction"} == set(LIMITS)
     s = scenes["settle1000"][0]()
     assert s.n == 1000 and s.dt == 0.001
     assert s.contact.kn == 2000.0 and s.contact.gamma_n == 50.0
