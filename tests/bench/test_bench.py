@@ -208,7 +208,7 @@ def test_from_json_rewrites_without_measuring(tiny, tmp_path, capsys):
     assert rc == 0
     assert "Table 3" in cap.out and "The study beside this measurement" in cap.out
     assert report.load(tmp_path)["rows"] == res["rows"]
-    # measurement options beside it were taken and silently ignored
+    # measurement options beside it are refused, not ignored
     with pytest.raises(SystemExit) as e:
         cli.main(["--from-json", str(out / "scaling.json"), "--threads", "1,4", "--steps", "9"])
     assert e.value.code == 2
@@ -292,7 +292,7 @@ def test_lammps_side_by_side(tmp_path):
         mc = c["dempar"]["multicolour"]
         assert mc["ratio"] == pytest.approx(mc["ns"] / c["lammps_ns"], rel=1e-12)
     assert peer["same_work"]["ok"], peer["same_work"]
-    # both codes start from the same state (dempar's copy went on with the warm-up's
+    # both codes start from the same state (not dempar's copy with the warm-up's
     # forces, whose dashpot saw half-step velocities: 1e-5 apart in kinetic energy)
     assert peer["same_work"]["ke"]["max_rel_diff"] < 1e-9, peer["same_work"]
     assert res["rows"][0]["contacts_per_particle"] > 0.1
@@ -302,8 +302,8 @@ def test_lammps_side_by_side(tmp_path):
 
 
 def test_a_bed_without_contacts_is_said_so(tmp_path):
-    """A warm-up too short to pack the bed ranked the methods with no word that the pair
-    loop had nothing to do."""
+    """A bed that ends its runs without contacts is said so in the report: the
+    ranking of the methods then measures a pair loop with nothing to do."""
     rc = cli.main(["--nx", "4", "--nz", "1", "--steps", "2", "--warmup", "0", "--threads", "1",
                    "--methods", "5", "--repeats", "1", "--memory", "none", "--no-plots",
                    "--out", str(tmp_path), "--quiet"])
@@ -311,7 +311,8 @@ def test_a_bed_without_contacts_is_said_so(tmp_path):
 
 
 def test_lammps_side_by_side_on_a_bed_without_contacts(tmp_path):
-    """A bed that ends with no contact divided by dempar's 0 and lost the run."""
+    """The LAMMPS comparison of a bed without contacts completes, with 0 contacts per
+    particle on both sides and the same-work check passed."""
     from dempar import lammps
 
     ok, why = lammps.find_lammps()
@@ -371,7 +372,7 @@ def test_bad_values_are_refused_before_measuring(capsys, args, words):
 
 
 def test_an_unwritable_out_is_refused_before_measuring(tmp_path, capsys, monkeypatch):
-    """--out naming a file measured everything, then lost it to a FileExistsError."""
+    """--out naming a file is refused before anything is measured."""
     monkeypatch.setattr(scaling, "run_scaling", lambda cfg: pytest.fail("measured"))
     (tmp_path / "f").write_text("")
     with pytest.raises(SystemExit):
@@ -563,7 +564,7 @@ def test_side_by_side_out_keeps_a_dotted_prefix(tmp_path):
 
 
 def test_model_threads_beyond_the_kernels_are_refused(capsys):
-    """Accepted, then the finished run was lost to 'threads must be ... got 1025'."""
+    """--model-max-threads beyond what the kernels run is refused up front, naming it."""
     with pytest.raises(SystemExit):
         cli.main(["--n", "200", "--steps", "2", "--model-max-threads", "2000"])
     assert "--model-max-threads" in capsys.readouterr().err
@@ -581,8 +582,8 @@ def test_scaling_config_is_checked_before_the_warm_up(change):
 
 
 def test_edited_results_leave_the_folder_as_it_was(tiny, tmp_path, capsys):
-    """A row of an unknown method, a NaN median or no rows wrote some files and then
-    raised KeyError/ValueError/TypeError tracebacks (and plot left some figures)."""
+    """from-json and plot of edited results (a row of an unknown method, a NaN median,
+    no rows) refuse in one line and write no file."""
     out, res = tiny
     for edit in ("extra-row", "nan", "no-rows"):
         r = json.loads(json.dumps(res))
@@ -624,8 +625,8 @@ def test_history_refuses_before_building(tmp_path, capsys, argv, words):
 
 
 def test_memory_worker_arguments(tmp_path, capsys):
-    """A missing, folder or foreign --state gave FileNotFoundError, IsADirectoryError or
-    KeyError tracebacks; --method was checked only after the system was built."""
+    """The memory worker refuses a missing, folder or foreign --state and an unknown
+    --method in one line (no traceback), the method before any system is built."""
     import pickle
 
     (tmp_path / "foreign.pkl").write_bytes(pickle.dumps({"x": 1}))
@@ -665,8 +666,8 @@ def test_lock_cost_script_counts_the_locked_updates(tmp_path):
 
 
 def test_foreign_load_allows_for_the_clock_tick(monkeypatch):
-    """/proc/stat counts 10 ms ticks: one tick in a 0.1 ms sample read as 100 foreign cores
-    on a 2-CPU machine (and the sample was retaken)."""
+    """/proc/stat counts 10 ms ticks: the foreign load of a sample allows a tick of
+    margin, so one tick in a 0.1 ms sample is not 100 foreign cores."""
     from dempar.bench.scaling import foreign_load
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     tick = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -677,8 +678,8 @@ def test_foreign_load_allows_for_the_clock_tick(monkeypatch):
 
 
 def test_a_sample_too_short_for_the_clock_tick_is_not_called_clean(monkeypatch):
-    """Under ~27 ms one busy core of others could never be seen through the tick's
-    margin, and such samples were recorded as 0.0 foreign cores: clean."""
+    """A sample shorter than the tick's margin can resolve (~27 ms) has no foreign
+    load (None), not 0.0 foreign cores; from that length on a busy core is seen."""
     from dempar.bench.scaling import foreign_load, resolvable_seconds
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     tick = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -711,8 +712,8 @@ def test_from_json_of_a_folder_writes_into_that_folder(tiny, tmp_path, capsys):
 
 
 def test_a_new_run_removes_what_an_earlier_run_left(tiny, tmp_path, capsys):
-    """A rerun without the model and the study left their tables and figure beside the
-    new tables, with the earlier run's numbers."""
+    """A rerun into a folder removes the tables and figures of the earlier run that it
+    does not write itself (the model and the study here)."""
     out, _ = tiny
     again = tmp_path / "again"
     shutil.copytree(out, again)
@@ -728,7 +729,7 @@ def test_a_new_run_removes_what_an_earlier_run_left(tiny, tmp_path, capsys):
 
 def test_the_model_is_read_against_the_measured_baseline(tmp_path, capsys):
     """Without a 1-thread row the measured speed-ups are against 2 threads, and the
-    model's bound was printed against 1 beside them ('2 | 1.00 / 1.92')."""
+    model's bound is read against the same baseline."""
     rc, _ = run_cli(BED + ["--threads", "2,3", "--repeats", "1", "--methods", "multicolour",
                            "--model-max-threads", "3", "--memory", "none", "--quiet",
                            "--out", str(tmp_path)], capsys)
@@ -801,8 +802,8 @@ def test_contention_script_refuses_bad_values(tmp_path, capsys):
 
 
 def test_study_checks_on_one_thread_or_none_within_the_cores():
-    """With --threads 1 "is M5 faster than M3" was answered 'no' from one thread, and
-    with no count within the cores the rule read '(T=None)'."""
+    """With one thread the study's parallel checks answer 'n/a' (not a parallel
+    comparison), and with no thread count within the cores no rule reads 'None'."""
     sec = {m: {1: 2.0, 3: 1.0} for m in report.STUDY_METHODS}
     sec["multicolour"] = {1: 3.0, 3: 1.0}
     one = {c["id"]: c for c in report.study_checks(sec, [1])}
@@ -814,7 +815,7 @@ def test_study_checks_on_one_thread_or_none_within_the_cores():
 
 
 def test_the_ideal_line_follows_the_baseline(tmp_path):
-    """Fig 8's ideal line reached 2 at T = 2 where the baseline was 2 threads."""
+    """Fig 8's ideal line is threads / baseline: 1 at T = 2 when the baseline is 2."""
     out = tmp_path / "b"
     assert cli.main(BED + ["--threads", "2,3", "--methods", "private", "--memory", "none",
                            "--model-max-threads", "0", "--no-plots", "--quiet",
@@ -826,7 +827,8 @@ def test_the_ideal_line_follows_the_baseline(tmp_path):
 
 
 def test_determinism_on_a_bed_without_contacts_says_it_proves_nothing():
-    """--quick's bed had not landed: every method read 'bitwise' with no warning."""
+    """The determinism check on a bed without contacts warns that it proves nothing
+    (and names --det-warmup); a bed that has landed gives no warning."""
     from types import SimpleNamespace
     from dempar.bench import accuracy
     cfg = SimpleNamespace(det_nx=4, det_nz=2, det_warmup=10, det_steps=5, det_threads=(1, 2),
@@ -839,8 +841,8 @@ def test_determinism_on_a_bed_without_contacts_says_it_proves_nothing():
 
 
 def test_contended_samples_are_marked_beside_lammps_and_in_the_csvs():
-    """The LAMMPS tables and every CSV dropped the `!` that Table 3 showed: a contended
-    time picked as the fastest method read like any other."""
+    """A contended time is marked `!` in the LAMMPS tables and in every CSV, as in
+    Table 3, so that one picked as the fastest method does not read like any other."""
     import copy
     res = copy.deepcopy(report.load(helpers.DATA / "bench-report"))
     assert not report.contended(res) and "!" not in "\n".join(report.peer_markdown(res))

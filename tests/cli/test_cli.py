@@ -175,7 +175,8 @@ def test_restart_errors(tmp_path, capsys):
 
 
 def test_bad_threads_are_refused_before_the_run(tmp_path, capsys):
-    """With steps = 0 nothing steps, and -5 threads used to be saved in the checkpoint."""
+    """--threads -5 is refused before the run, even with steps = 0: no checkpoint is
+    written with it."""
     scene = small_scene(tmp_path, steps=0, vtk=0)
     assert cli.main(["run", str(scene), "--threads", "-5", "--out", str(tmp_path / "o")]) == 2
     assert "--threads" in capsys.readouterr().err
@@ -192,8 +193,8 @@ def test_bad_scene_is_one_clear_line(tmp_path, capsys):
 
 
 def test_ctrl_c_writes_a_checkpoint(tmp_path):
-    """The interrupted run's last step also gets its frame (it had only the last
-    multiple of vtk_every)."""
+    """Ctrl-C writes a checkpoint, and the interrupted run's last step gets its frame
+    as well as the last multiple of vtk_every."""
     scene = small_scene(tmp_path, nx=8, nz=6, steps=10**7, vtk=10**6)
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
@@ -310,9 +311,9 @@ def test_help_and_usage(capsys):
 
 
 def test_restart_of_a_checkpoint_without_or_with_bad_settings(tmp_path, capsys):
-    """A checkpoint from save_checkpoint() without settings= raised a bare TypeError on
-    restart; stored settings were never checked (series_every 0 divided by zero after
-    writing series.csv, a name of '../x' wrote outside the folder)."""
+    """A restart of a checkpoint saved without settings= is refused in one line, and
+    stored settings are checked before anything is written (series_every 0, a name
+    of '../x' that would write outside the folder)."""
     from dempar.output import save_checkpoint
 
     s = dempar.settle(4, 2)
@@ -348,12 +349,12 @@ def test_restart_into_another_folder_indexes_only_its_frames(tmp_path):
 
 def test_odd_arguments_of_the_python_api(tmp_path):
     scene = small_scene(tmp_path, steps=10, vtk=0)
-    res = cli.run_scene(scene, steps=np.int64(5), out_dir=tmp_path / "o")  # was refused
+    res = cli.run_scene(scene, steps=np.int64(5), out_dir=tmp_path / "o")  # numpy ints are ints
     assert res.system.steps_done == 5
-    # ran to the end, then could not write the checkpoint (numpy int in its JSON)
+    # a numpy int goes into the checkpoint's JSON as an int
     res = cli.run_scene(scene, threads=np.int64(2), out_dir=tmp_path / "t")
     assert load_checkpoint(tmp_path / "t" / "checkpoint.npz").meta["settings"]["threads"] == 2
-    # was taken as true, and the checkpoint it wrote could not be restarted
+    # plot is a flag: 'no' and 0 are refused, not taken as true
     for plot in ("no", 0):
         with pytest.raises(cli.CLIError, match="plot"):
             cli.run_scene(scene, plot=plot, out_dir=tmp_path / "p")
@@ -396,7 +397,7 @@ def test_a_run_of_no_steps_prints_no_rate(tmp_path):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--out", "{scene}"], "exists and is not a folder"),          # was [Errno 17]
+    (["--out", "{scene}"], "exists and is not a folder"),          # not [Errno 17]
     (["--restart", "{scene}"], "is a scene file, not a checkpoint"),
 ])
 def test_run_options_pointing_at_the_wrong_file(tmp_path, capsys, args, words):
@@ -409,7 +410,8 @@ def test_run_options_pointing_at_the_wrong_file(tmp_path, capsys, args, words):
 
 
 def test_a_file_that_is_not_a_checkpoint(tmp_path):
-    """np.load answered a text file with its allow_pickle advice."""
+    """A text file given as a checkpoint is 'not a readable checkpoint', without
+    np.load's allow_pickle advice."""
     f = tmp_path / "notes.npz"
     f.write_text("not a checkpoint\n")
     with pytest.raises(CheckpointError, match="not a readable checkpoint") as e:
@@ -418,7 +420,7 @@ def test_a_file_that_is_not_a_checkpoint(tmp_path):
 
 
 def test_threads_auto_on_the_command_line(tmp_path, capsys):
-    """Scene files take threads = "auto"; --threads auto was refused by argparse."""
+    """--threads auto is taken on the command line, as threads = "auto" in scene files."""
     scene = small_scene(tmp_path, steps=5, vtk=0, threads=1)
     out = tmp_path / "o"
     assert cli.main(["run", str(scene), "--threads", "auto", "--out", str(out), "-q"]) == 0
@@ -430,8 +432,8 @@ def test_threads_auto_on_the_command_line(tmp_path, capsys):
 
 def test_a_bad_omp_num_threads_stops_before_an_earlier_run_is_overwritten(tmp_path, capsys,
                                                                          monkeypatch):
-    """With --threads auto, OMP_NUM_THREADS=0 was read at the first step: the series of
-    the finished run in that folder had already been cut to its first row."""
+    """With --threads auto, a bad OMP_NUM_THREADS stops the run before it writes: the
+    series of the finished run in that folder is left whole."""
     scene = small_scene(tmp_path, steps=5, vtk=0, threads=1)
     out = tmp_path / "o"
     assert cli.main(["run", str(scene), "--out", str(out), "-q"]) == 0
@@ -443,8 +445,8 @@ def test_a_bad_omp_num_threads_stops_before_an_earlier_run_is_overwritten(tmp_pa
 
 
 def test_top_level_help_names_the_commands(capsys):
-    """python -m dempar --help showed the demo's options only, and 'runn' was answered
-    with the demo's 'unrecognized arguments'."""
+    """python -m dempar --help names the commands, and a misspelt command ('runn') is
+    answered as an unknown command."""
     from dempar.__main__ import main
 
     with pytest.raises(SystemExit) as e:
@@ -466,8 +468,8 @@ def test_cli_errors_are_value_errors(tmp_path):
 
 
 def test_the_first_frame_carries_the_first_forces(tmp_path):
-    """The step-0 frame's force column was all zeros: the frame was written before any
-    force evaluation.  Evaluating them leaves the run bit for bit as it was."""
+    """The step-0 frame carries the forces of the initial state (the reference's), and
+    evaluating them leaves the run bit for bit as it is without frames."""
     from dempar.reference import forces
 
     scene = small_scene(tmp_path, steps=20, vtk=10)
@@ -493,9 +495,9 @@ def refused_for_another_scene(tmp_path, out, capsys):
 
 
 def test_an_output_folder_of_another_scene_is_refused_and_stale_frames_go(tmp_path, capsys):
-    """Another scene run into a folder replaced that run's series and checkpoint and
-    left its frames beside the new ones; a shorter rerun of the same scene left the
-    longer run's later frames in the sequence."""
+    """A run of another scene into a folder is refused, leaving that run's series,
+    checkpoint and frames; a shorter rerun of the same scene leaves only its own
+    frames in the sequence."""
     out = tmp_path / "o"
     first = small_scene(tmp_path, steps=100, vtk=25)
     assert cli.main(["run", str(first), "--out", str(out), "-q"]) == 0
@@ -543,8 +545,8 @@ def test_a_restart_adds_no_row_or_frame_at_its_checkpoint_step(tmp_path, monkeyp
 
 
 def test_a_failed_runs_folder_is_kept_from_another_scene(tmp_path, capsys):
-    """Without a checkpoint (a run that failed or was killed before its first one) the
-    folder was taken for free: another scene replaced its series and mixed frames."""
+    """A folder without a checkpoint (a run that failed or was killed before its first
+    one) is still kept from another scene."""
     out = tmp_path / "o"
     first = small_scene(tmp_path, steps=30, vtk=10)
     cli.run_scene(first, out_dir=out)
@@ -583,8 +585,8 @@ def test_the_demo_of_no_steps_prints_no_rate(capsys):
 
 
 def test_a_restart_that_cannot_continue_bit_for_bit_says_so(tmp_path, capsys):
-    """hybrid and private restarted on another thread count lost the bitwise
-    continuation without a word."""
+    """A restart of hybrid or private on another thread count says that the
+    continuation is not bit for bit."""
     scene = small_scene(tmp_path, steps=20, vtk=0, method="private", threads=1)
     cli.run_scene(scene, out_dir=tmp_path / "p", quiet=True)
     ck = tmp_path / "p" / "checkpoint.npz"
@@ -628,8 +630,8 @@ def test_the_series_carries_the_energies(tmp_path):
 
 
 def test_a_run_continued_from_its_end_step_matches_one_run(tmp_path):
-    """A run ended (or stopped) off the intervals had a row and a frame there, which the
-    restart kept: neither is in the uninterrupted run's output."""
+    """A run ended off the output intervals, then restarted to its end, gives the
+    series and frames of one uninterrupted run (no row or frame at the stop)."""
     scene = small_scene(tmp_path, steps=200, vtk=50)
     cli.run_scene(scene, out_dir=tmp_path / "a", steps=123)
     assert read_series(tmp_path / "a" / "series.csv")[-1, 0] == 123
@@ -642,8 +644,8 @@ def test_a_run_continued_from_its_end_step_matches_one_run(tmp_path):
 
 
 def test_a_rerun_leaves_nothing_of_the_run_it_replaces(tmp_path):
-    """A rerun without frames left a .pvd of deleted frames; one that failed left the
-    earlier run's checkpoint (which a restart then continued) and snapshot."""
+    """A rerun removes what it does not write of the run it replaces: without frames,
+    the .pvd and snapshot; when it fails, the earlier run's checkpoint."""
     scene = small_scene(tmp_path, steps=50, vtk=10)
     out = tmp_path / "o"
     cli.run_scene(scene, out_dir=out, plot=True)
@@ -687,7 +689,8 @@ def test_an_unwritable_output_folder_names_the_setting(tmp_path, capsys):
 
 
 def test_a_checkpoint_exports_its_state_to_lammps(tmp_path):
-    """A settled bed could not be exported: export-lammps took scene files only."""
+    """export-lammps takes a checkpoint (a settled bed) as well as a scene file, and
+    asks for --steps when the checkpoint is at its run's end step."""
     from dempar import lammps
 
     cli.run_scene(small_scene(tmp_path, steps=300, vtk=0), out_dir=tmp_path / "o", steps=200)
@@ -722,8 +725,8 @@ def test_plot_draws_fixed_spheres_apart(tmp_path):
 
 
 def test_messages_say_what_was_missing_or_where(tmp_path, monkeypatch):
-    """run_scene() with neither scene nor restart said 'not both'; an unwritable plot
-    output raised a bare OSError; OMP_NUM_THREADS beyond the limit was 'threads'."""
+    """Messages name what is missing or where: run_scene() with neither scene nor
+    restart, an unwritable plot output, OMP_NUM_THREADS beyond the limit."""
     with pytest.raises(cli.CLIError, match=r"^give a scene file, or --restart CHECKPOINT"):
         cli.run_scene(steps=10)
     (tmp_path / "afile").write_text("")
@@ -749,7 +752,8 @@ def test_export_names_the_scene_lammps_cannot_run(tmp_path):
                                           ({"series_every": 0}, "series_every (--series-every)"),
                                           ({"threads": 0}, "threads (--threads)")])
 def test_run_scene_names_its_keyword_and_the_flag(tmp_path, kwargs, name):
-    """run_scene(steps=-1) answered '--steps: ...', a flag a Python caller never gave."""
+    """run_scene's errors name its keyword and the flag ('steps (--steps)'), for a
+    Python caller and a command-line one alike, before any output folder is made."""
     with pytest.raises(cli.CLIError, match=re.escape(name)):
         cli.run_scene(small_scene(tmp_path), out_dir=tmp_path / "o", **kwargs)
     assert not (tmp_path / "o").exists()

@@ -290,8 +290,8 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     for s, words in ((escaped, "crossed the z wall"), (overlap, "particles 4 and 5 overlap")):
         with pytest.raises(dempar.SimulationError):
             s.step(10)
-        # get_state, to_scene and pickle were ways around copy's refusal: from_state
-        # took the state and stepped it into the same failure
+        # every way to take the state refuses it, not copy alone: from_state would
+        # step it into the same failure
         for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy, s.get_state,
                      s.to_scene, lambda: pickle.dumps(s), lambda: copy.deepcopy(s)):
             with pytest.raises(ValueError, match=f"last step failed.*{words}"):

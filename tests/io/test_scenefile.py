@@ -150,8 +150,8 @@ steps = 5
      ["column 'z' appears twice"]),
 ])
 def test_unreadable_particle_files_name_the_array(tmp_path, write, words):
-    """Strings gave numpy's message without file or key, complex values were cut to
-    their real part with a warning, and a repeated CSV column silently won."""
+    """Particle files with strings, complex values or a repeated CSV column are
+    refused with the file and the array named."""
     write(tmp_path)
     kind = "npz" if (tmp_path / "bed.npz").exists() else "csv"
     text = (f'[particles]\nkind = "file"\npath = "bed.{kind}"\nmass = 1.0\n'
@@ -208,22 +208,22 @@ def test_unknown_key_names_file_line_and_key():
     ("dt = 0.001", "dt = 0.001\nsteps_per_contact = 40", 22, "run.steps_per_contact", "not both"),
     ("steps = 20", "steps = 20.5", 22, "run.steps", "integer"),
     ("[run]", "[output]\nvtk_every = -1\n[run]", 21, "output.vtk_every", ">= 0"),
-    # these gave tracebacks (OverflowError) or failed only when the run started
+    # each refused at parse time, naming the key (no OverflowError traceback)
     ("jitter = 0.01", "jitter = 1e308", 7, "particles.jitter", "lattice would be lost"),
     ("dt = 0.001\nsteps = 20", "dt = 5e-324\nduration = 1.0", 22, "run.duration", "2**62 steps"),
     ("steps = 20", "steps = 20\nthreads = 1025", 23, "run.threads", "1..1024"),
-    # an empty folder name passed parse and build and failed only at the run, unplaced
+    # an empty folder name is refused at parse time, with its line
     ("[run]", '[output]\ndir = ""\n[run]', 21, "output.dir", "folder name"),
     ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
-    # a misspelt required key was 'missing', at the table's header, with no hint
+    # a misspelt required key is named as a misspelling, at its own line
     ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of 'counts'"),
     ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of 'kn'"),
-    # one of two keys: 'give exactly one of mass or density', at the table's header
+    # one of two keys (mass or density): named as a misspelling, not 'give exactly one'
     ("mass = 1.0", "mas = 1.0", 9, "particles.mas", "misspelling of 'mass'"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
-    # accepted, while a duration and a checkpoint cap the count at 2**62
+    # the same 2**62 cap as a duration and a checkpoint have
     ("steps = 20", "steps = 9223372036854775807", 22, "run.steps", "2**62 steps or more"),
-    # a plain ValueError without file, line or key
+    # with file, line and key (not a plain ValueError)
     ("gamma_n = 50.0", "gamma_n = 50.0\nfriction = 0.5\ngamma_t = 0.0", 15, "contact.gamma_t",
      "no tangential force"),
     ("gamma_n = 50.0", "gamma_n = 0.0\nfriction = 0.5", 14, "contact.friction",
@@ -249,8 +249,9 @@ def _min_surface_gap(sc, period=None):
 
 @pytest.mark.parametrize("periodic", [False, True])
 def test_random_groups_keep_clear_of_the_groups_above(periodic):
-    """Each random group was placed alone: two of 40 spheres in one 10^3 region (4%
-    full) overlapped for every seed tried, and a bidisperse mix could not be made."""
+    """Each random group is placed clear of the groups above it: two groups of 40
+    spheres in one 10^3 region do not overlap, and a bidisperse mix can be made; the
+    first group is placed as it would be alone."""
     axis = ('{ kind = "periodic", lo = 0.0, hi = 10.0 }' if periodic
             else '{ kind = "walls", lo = 0.0, hi = 10.0 }')
     group = ('[[particles]]\nkind = "random"\ncount = {n}\nradius = {r}\nmass = 1.0\n'
@@ -289,7 +290,8 @@ def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radiu
 
 
 def test_particle_values_that_are_not_numbers_are_refused(tmp_path):
-    """List positions given as strings and .npz radii given as booleans were taken."""
+    """List positions given as strings and .npz radii given as booleans are refused,
+    naming the key or the array."""
     head = BASE.split("[particles]")[0]
     tail = "\n[contact]" + BASE.split("[contact]")[1]
     listed = '[particles]\nkind = "list"\npositions = [["1", "1", "1"]]\nradius = 0.5\nmass = 1.0\n'
@@ -301,8 +303,8 @@ def test_particle_values_that_are_not_numbers_are_refused(tmp_path):
 
 
 def test_groups_that_overlap_name_each_sphere_by_its_group():
-    """Groups are placed independently; an overlap between them once named only the
-    concatenation's rows and the key 'particles'."""
+    """Groups are placed independently; an overlap between them names each sphere by
+    its group (particles[0], particles[1]) and the line of the group."""
     second = BASE.replace("[particles]", "[[particles]]").replace(
         "[contact]", '[[particles]]\nkind = "list"\npositions = [[0.55, 0.55, 0.6]]\n'
         "radius = 0.5\nmass = 1.0\n\n[contact]")
@@ -330,9 +332,8 @@ def test_load_scene_missing_file(tmp_path):
 
 
 def test_an_impossible_random_fill_is_refused_at_once():
-    """2,000 spheres of radius 0.5 in a 10^3 region (a volume fraction of 1.05) took
-    15 s of placement attempts before the error, 200,000 about 25 minutes (1.22 of the
-    room left by its walls)."""
+    """A random group that cannot fit its region (2,000 spheres of radius 0.5 in 10^3:
+    1.22 of the room its walls leave) is refused before any placement attempt."""
     text = ('[particles]\nkind = "random"\ncount = 2000\nlo = [0.0, 0.0, 0.0]\n'
             'hi = [10.0, 10.0, 10.0]\nradius = 0.5\nmass = 1.0\n'
             '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 1\n')
@@ -355,8 +356,8 @@ def test_files_that_are_not_utf8_are_named(tmp_path):
 
 
 def test_method_by_the_studys_number():
-    """The docs say run.method takes the study's 1-5, as step() does; the number 5 was
-    refused ('expected a string')."""
+    """run.method takes the study's numbers 1-5, as step() does, as an integer or a
+    string."""
     sc = parse(BASE.replace("steps = 20", "steps = 20\nmethod = 5"))
     assert sc.settings.method == "multicolour"
     assert parse(BASE.replace("steps = 20", 'steps = 20\nmethod = "3"')).settings.method \
@@ -364,7 +365,7 @@ def test_method_by_the_studys_number():
 
 
 def test_run_settings_refuse_unknown_keys():
-    """RunSettings.from_dict (a checkpoint's settings) dropped a misspelt key silently."""
+    """RunSettings.from_dict (a checkpoint's settings) refuses unknown keys, naming them."""
     from dempar.scenefile import RunSettings
     good = parse(BASE).settings.to_dict()
     assert RunSettings.from_dict(good) == parse(BASE).settings
@@ -373,9 +374,9 @@ def test_run_settings_refuse_unknown_keys():
 
 
 def test_random_fill_counts_the_room_walls_leave():
-    """630 spheres of radius 0.5 in a walled 10^3 region (0.33 of its volume) passed the
-    up-front check and were refused after ~10 s of search: centres keep a radius from
-    each wall, and the search jams at ~0.32 of such a region."""
+    """The up-front fill check counts the room walls leave (centres keep a radius from
+    each wall): 630 spheres of radius 0.5 in a walled 10^3 region are refused at
+    once, where the search would jam at ~0.32 of such a region."""
     def scene(count, box):
         return ('[particles]\nkind = "random"\ncount = %d\nlo = [0.0, 0.0, 0.0]\n'
                 'hi = [%s, %s, %s]\nradius = 0.5\nmass = 1.0\n'
@@ -399,8 +400,8 @@ def test_radii_whose_volume_overflows_are_refused():
 
 
 def test_a_default_dt_above_the_tangential_bound_names_dt():
-    """It blamed run.steps_per_contact, a key not in the file, and advised 10 steps
-    per contact where the bound 1 / (3.5 gamma_t) was the one that bit."""
+    """A default dt above the tangential bound 1 / (3.5 gamma_t) names run.dt and that
+    bound, not run.steps_per_contact (a key not in the file)."""
     text = BASE.replace("gamma_n = 50.0", "gamma_n = 10.0\nfriction = 0.5\ngamma_t = 1000.0")
     err = where(text.replace("dt = 0.001\n", ""))
     assert err.key == "run.dt" and "1 / (3.5 gamma_t)" in str(err), str(err)
@@ -408,7 +409,8 @@ def test_a_default_dt_above_the_tangential_bound_names_dt():
 
 
 def test_a_misspelling_is_matched_to_the_closest_key():
-    """'radius_rnage' was called a misspelling of 'radius' (the first of the two)."""
+    """A misspelt key is matched to the closest known key ('radius_rnage' to
+    'radius_range', not 'radius')."""
     group = ('[particles]\nkind = "random"\ncount = 5\nradius_rnage = [0.4, 0.5]\nmass = 1.0\n'
              "lo = [0.0, 0.0, 0.0]\nhi = [4.4, 4.4, 4.0]\n")
     err = where(BASE.split("[particles]")[0] + group + "\n[contact]" + BASE.split("[contact]")[1])
@@ -416,7 +418,8 @@ def test_a_misspelling_is_matched_to_the_closest_key():
 
 
 def test_too_few_steps_per_contact_names_the_fewest_that_work():
-    """It advised 'at least 10' for 10.5, which is refused too: 0.25 / gamma_n binds."""
+    """Too few steps per contact names the fewest that work (above 10.5 here, where
+    0.25 / gamma_n binds), and that number is taken."""
     text = BASE.replace("dt = 0.001\n", "steps_per_contact = 10.5\n")
     err = where(text)
     assert err.key == "run.steps_per_contact"
@@ -448,9 +451,8 @@ def test_a_dt_just_over_the_limit_shows_both_numbers_apart():
      "is 'low' a misspelling of 'lo'?"),
 ])
 def test_a_key_in_the_wrong_place_is_pointed_to(old, new, words):
-    """A misspelt [run] read as an empty one ('give exactly one of steps or duration');
-    a top-level friction was 'did you mean description?'; a misspelt spacing or lo got
-    no hint."""
+    """A misspelt table ([runn]), a key at the wrong level (a top-level friction) and a
+    misspelt spacing or lo are each pointed to where they belong."""
     assert BASE.count(old) == 1
     assert words in str(where(BASE.replace(old, new))), str(where(BASE.replace(old, new)))
 
@@ -515,7 +517,7 @@ def test_fixed_groups():
 
 def test_particle_files_can_fix_rows(tmp_path):
     """A .npz 'fixed' array or a .csv 'fixed' column holds those rows; an array of
-    another name is refused (a 'fixed' array, or a misspelt 'velocity', was dropped)."""
+    another name (a misspelt 'velocity') is refused, not dropped."""
     pos = np.array([[1.0, 1.0, 0.5], [1.0, 1.0, 1.6], [3.0, 3.0, 1.0]])
     np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.5],
              fixed=np.array([True, False, False]))
@@ -582,8 +584,9 @@ def test_csv_particle_files_name_the_line(tmp_path, body, words):
 
 
 def test_fixed_flags_in_one_place(tmp_path):
-    """A file's fixed flags and the group's fixed key were OR-ed (fixed = false was
-    ignored); a list of flags on a list group is pointed to the ways that work."""
+    """Fixed flags come from one place: a file's flags with the group's fixed key is
+    refused (not OR-ed), and a list of flags on a list group is pointed to the ways
+    that work."""
     (tmp_path / "bed.csv").write_text("x,y,z,radius,fixed\n1,1,1,0.5,1\n3,3,3,0.5,0\n")
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"\nfixed = false').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
@@ -598,7 +601,7 @@ def test_fixed_flags_in_one_place(tmp_path):
 
 
 def test_a_file_group_naming_a_folder_says_so(tmp_path):
-    """path = "." said "expected a .npz or .csv file, got " (an empty name)."""
+    """path = "." is refused as a folder where a .npz or .csv file is expected."""
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "."').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
     with pytest.raises(SceneError, match="expected a .npz or .csv file, got a folder"):

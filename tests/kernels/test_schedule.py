@@ -300,12 +300,13 @@ def test_a_forced_outer_axis_changes_the_cut_not_the_forces():
 
 
 def test_find_conflicts_refuses_malformed_schedules():
-    # a negative loc or phase folded two locations into one key (a race reported
-    # where there is none, or hidden); float columns were truncated
+    """find_conflicts refuses negative locations or phases (which would fold two
+    locations into one key: a race reported where there is none, or hidden) and
+    float columns (which would be truncated)."""
     ok = {"loc": np.array([3, 3]), "chunk": np.array([0, 1]), "phase": np.array([0, 0]),
           "mode": np.array([0, 0], dtype=np.uint8)}
     assert len(schedule.find_conflicts(ok)) == 1
-    # loc 1 in phase 0 and loc -1 in phase 1 shared a key: a race reported
+    # loc 1 in phase 0 and loc -1 in phase 1 would share a key: a race reported
     folded = {"loc": np.array([1, -1]), "chunk": np.array([0, 1]), "phase": np.array([0, 1]),
               "mode": np.array([0, 0])}
     bad = [

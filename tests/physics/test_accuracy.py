@@ -1,7 +1,7 @@
 """Verification against analytic results (docs/accuracy.md).
 
-Every tolerance is stated beside its check with the value observed when it was
-written.  The contact law is the settle scene's (kn = 2000, gamma_n = 50, unit
+Every tolerance is stated beside its check (or in tests/data) with the value this
+build gives.  The contact law is the settle scene's (kn = 2000, gamma_n = 50, unit
 spheres) unless a test says otherwise.
 
 Impact phase.  Where a contact begins and ends inside a time step changes the

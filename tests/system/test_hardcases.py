@@ -128,9 +128,9 @@ def fcc_crystal(contact, dt_fraction, cells=4, squeeze=0.999, seed=0, speed=0.05
     v = np.random.default_rng(seed).normal(scale=speed, size=(n, 3))
     v -= v.mean(axis=0)
     box = Box(Periodic(0, L), Periodic(0, L), Periodic(0, L))
-    probe = ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact, dt=1e-7)
+    at_rest = ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact, dt=1e-7)
     return ParticleSystem(x, np.full(n, 0.5), np.ones(n), v, box=box, contact=contact,
-                          dt=dt_fraction * probe.max_stable_dt())
+                          dt=dt_fraction * at_rest.max_stable_dt())
 
 
 # --------------------------------------------------------------- the stability limit
