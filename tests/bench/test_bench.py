@@ -60,6 +60,7 @@ def read_csv(path):
 
 
 def test_files_exist(tiny):
+    """A bench run writes its JSON, Markdown report, CSV tables and study comparison."""
     out, _ = tiny
     for name in ("scaling.json", "scaling.md", "scaling.csv", "table3_seconds.csv",
                  "table4_speedup.csv", "ns_per_particle_step.csv", "model_speedup_bound.csv",
@@ -72,6 +73,7 @@ def test_files_exist(tiny):
 
 
 def test_json_records_the_machine_build_and_scene(tiny):
+    """The JSON records the machine (cores), the build and the scene it measured."""
     _, res = tiny
     m = res["machine"]
     assert m["physical_cores"] == dempar.threads.physical_cores()
@@ -96,6 +98,8 @@ def test_json_records_the_machine_build_and_scene(tiny):
 
 
 def test_git_dirty_means_code_changed_not_docs(tmp_path):
+    """The recorded commit is marked dirty when code differs from it, not when only docs
+    do."""
     import shutil
     import subprocess
 
@@ -120,6 +124,7 @@ def test_git_dirty_means_code_changed_not_docs(tmp_path):
 
 
 def test_every_method_and_thread_count_is_a_row(tiny):
+    """Every method at every thread count measured is one row."""
     _, res = tiny
     keys = {(r["method"], r["threads"]) for r in res["rows"]}
     assert keys == {(m, t) for m in dempar.METHODS for t in (1, 2)}
@@ -135,6 +140,7 @@ def test_every_method_and_thread_count_is_a_row(tiny):
 
 
 def test_speedup_table_is_derived_from_the_time_table(tiny):
+    """Table 4's speed-ups are Table 3's times over the 1-thread time."""
     out, res = tiny
     t3 = {int(r["threads"]): r for r in read_csv(out / "table3_seconds.csv")}
     t4 = {int(r["threads"]): r for r in read_csv(out / "table4_speedup.csv")}
@@ -155,6 +161,7 @@ def test_speedup_table_is_derived_from_the_time_table(tiny):
 
 
 def test_markdown_holds_tables_and_same_work(tiny):
+    """The Markdown report holds every table, the phase balance and the same-work check."""
     out, res = tiny
     md = (out / "scaling.md").read_text()
     for head in ("Table 3", "Table 4", "ns per particle-step", "Force phase", "Neighbour phase",
@@ -167,6 +174,7 @@ def test_markdown_holds_tables_and_same_work(tiny):
 
 
 def test_model_bound_for_every_method(tiny):
+    """The model's speed-up bound is given for every method at each modelled thread count."""
     out, res = tiny
     model = res["model"]
     assert model["threads"] == [1, 2, 3, 4]
@@ -179,6 +187,7 @@ def test_model_bound_for_every_method(tiny):
 
 
 def test_paper_comparison(tiny):
+    """The study comparison quotes the study's own tables beside the measured ones."""
     out, res = tiny
     text = (out / "paper_comparison.md").read_text()
     assert "81.46" in text and "2.25" in text  # the study's own tables
@@ -192,6 +201,7 @@ def test_paper_comparison(tiny):
 
 
 def test_plots_read_only_the_json(tiny, tmp_path):
+    """The figures are made from scaling.json alone."""
     out, _ = tiny
     lone = tmp_path / "only-json"
     lone.mkdir()
@@ -202,6 +212,8 @@ def test_plots_read_only_the_json(tiny, tmp_path):
 
 
 def test_from_json_rewrites_without_measuring(tiny, tmp_path, capsys):
+    """--from-json rewrites the report from a JSON without measuring, and refuses
+    measurement options beside it."""
     out, res = tiny
     rc, cap = run_cli(["--from-json", str(out / "scaling.json"), "--out", str(tmp_path),
                        "--paper", "--no-plots", "--quiet"], capsys)
@@ -240,6 +252,8 @@ def test_oversubscription_marks_match_the_core_count(tmp_path, monkeypatch):
 
 
 def test_same_work_on_the_deterministic_methods(tmp_path):
+    """The deterministic methods end their runs in the same state: the same-work check
+    passes."""
     rc = cli.main(TINY + ["--methods", DETERMINISTIC, "--memory", "none", "--no-plots",
                           "--model-max-threads", "0", "--out", str(tmp_path)])
     assert rc == 0
@@ -249,6 +263,7 @@ def test_same_work_on_the_deterministic_methods(tmp_path):
 
 
 def test_same_work_names_a_deviating_run():
+    """The same-work check names a run whose end state deviates."""
     def row(method, t, ke):
         return {"method": method, "threads": t,
                 "end_states": [{"contacts": 10, "ke": ke, "mean_z": 1.0, "neighbour_builds": 1}]}
@@ -263,6 +278,7 @@ def test_same_work_names_a_deviating_run():
 
 
 def test_without_lammps_the_bench_says_how_and_goes_on(tmp_path, monkeypatch):
+    """Without LAMMPS, --peer lammps says how to install it and the bench goes on."""
     from dempar import lammps
 
     monkeypatch.setattr(lammps, "find_lammps", lambda: (False, "the PyPI package 'lammps' is "
@@ -277,6 +293,8 @@ def test_without_lammps_the_bench_says_how_and_goes_on(tmp_path, monkeypatch):
 
 
 def test_lammps_side_by_side(tmp_path):
+    """--peer lammps runs LAMMPS on the same bed at each thread count and reports the
+    ratios, from the same state."""
     from dempar import lammps
 
     ok, why = lammps.find_lammps()
@@ -330,6 +348,7 @@ def test_lammps_side_by_side_on_a_bed_without_contacts(tmp_path):
 
 
 def test_help_explains_every_option(capsys):
+    """Every option of the bench has a help text."""
     parser = cli.scaling_parser()
     for action in parser._actions:
         if action.dest != "help":
@@ -344,6 +363,7 @@ def test_help_explains_every_option(capsys):
 
 
 def test_bad_arguments_are_refused(capsys):
+    """Bad thread counts, methods, repeats and sizes are refused by the parser."""
     for bad in (["--threads", "0"], ["--methods", "bogus"], ["--repeats", "0"],
                 ["--size", "tiny"], ["--size", "small", "--n", "100"]):
         with pytest.raises(SystemExit) as exc:
@@ -366,6 +386,7 @@ def test_bad_arguments_are_refused(capsys):
     (["--peer-threads", "1,4"], "needs --peer lammps"),         # ignored without a word
 ])
 def test_bad_values_are_refused_before_measuring(capsys, args, words):
+    """Bad values are refused (exit 2) before anything is measured."""
     with pytest.raises(SystemExit) as exc:
         cli.main(["--n", "200", "--steps", "2", "--warmup", "0", "--no-plots"] + args)
     assert exc.value.code == 2 and words in capsys.readouterr().err
@@ -382,6 +403,7 @@ def test_an_unwritable_out_is_refused_before_measuring(tmp_path, capsys, monkeyp
 
 @pytest.mark.parametrize("text", [None, "not json", "{}"])
 def test_from_json_and_plot_of_a_bad_file_are_one_line(tmp_path, capsys, text):
+    """--from-json and plot of a missing, non-JSON or foreign file are refused in one line."""
     src = tmp_path / "scaling.json"
     if text is not None:
         src.write_text(text)
@@ -393,6 +415,7 @@ def test_from_json_and_plot_of_a_bad_file_are_one_line(tmp_path, capsys, text):
 
 
 def test_accuracy_dispatch(monkeypatch, capsys):
+    """python -m dempar.bench accuracy hands its arguments to dempar.bench.accuracy."""
     seen = []
     fake = types.ModuleType("dempar.bench.accuracy")
     fake.__spec__ = importlib.machinery.ModuleSpec("dempar.bench.accuracy", None)
@@ -404,12 +427,14 @@ def test_accuracy_dispatch(monkeypatch, capsys):
 
 
 def test_accuracy_missing_is_a_clear_error(monkeypatch, capsys):
+    """Without the accuracy module the accuracy command is refused, naming it."""
     monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name: None)
     assert cli.main(["accuracy"]) == 2
     assert "accuracy" in capsys.readouterr().err
 
 
 def test_progress_bar_only_on_a_terminal():
+    """The progress bar is drawn only on a terminal."""
     class Tty(io.StringIO):
         def isatty(self):
             return True
@@ -427,6 +452,7 @@ def test_progress_bar_only_on_a_terminal():
 
 
 def test_quiet_run_writes_no_progress(tmp_path, capfd):
+    """--quiet writes no progress on stderr."""
     rc = cli.main(TINY + ["--methods", "multicolour", "--repeats", "1", "--memory", "none",
                           "--no-plots", "--model-max-threads", "0", "--out", str(tmp_path)])
     assert rc == 0
@@ -455,12 +481,14 @@ def _md_rows(text, title):
 
 
 def test_study_tables_match_paper_md():
+    """The study's tables in the report module are those of paper.md."""
     text = _paper_md()
     assert _md_rows(text, "(its Table 3):") == report.STUDY_TABLE3
     assert _md_rows(text, "(its Table 4):") == report.STUDY_TABLE4
 
 
 def test_study_checks_on_the_study_data():
+    """On the study's own data the study checks answer as the study does."""
     checks = {c["id"]: c["answer"] for c in report.study_checks(report.study_seconds(),
                                                                 [1, 2, 4, 8, 16])}
     assert checks == {"fastest_1_thread": "yes", "fastest_from_2_threads": "yes",
@@ -470,6 +498,7 @@ def test_study_checks_on_the_study_data():
 
 
 def test_default_steps_and_grid():
+    """Default step counts fall with N, and grid_for gives a bed of about N spheres."""
     assert scaling.default_steps(6250) == 1000
     assert scaling.default_steps(64000) == 100
     assert scaling.default_steps(512000) == 20
@@ -479,6 +508,7 @@ def test_default_steps_and_grid():
 
 
 def test_contended_rows_are_marked(tiny):
+    """Rows with contended samples are marked in the report."""
     _, res = tiny
     res = json.loads(json.dumps(res))
     for r in res["rows"]:
@@ -493,8 +523,12 @@ def test_contended_rows_are_marked(tiny):
 
 
 def _bench_script(name: str) -> types.ModuleType:
-    """bench/<name>.py loaded as a module (the scripts are not part of the package)."""
-    loader = importlib.machinery.SourceFileLoader(name, str(ROOT / "bench" / f"{name}.py"))
+    """bench/<name>.py, or tools/<name>.py for the developer tools (history), loaded as
+    a module (the scripts are not part of the package)."""
+    path = ROOT / "bench" / f"{name}.py"
+    if not path.exists():
+        path = ROOT / "tools" / f"{name}.py"
+    loader = importlib.machinery.SourceFileLoader(name, str(path))
     mod = types.ModuleType(loader.name)
     mod.__file__ = loader.path
     loader.exec_module(mod)
@@ -547,6 +581,7 @@ def test_default_warmup_scales_with_the_bed_height():
     (["--out", "."], "give a file prefix"),          # ValueError after measuring
 ])
 def test_side_by_side_scripts_refuse_before_measuring(tmp_path, capsys, argv, words):
+    """The side-by-side scripts refuse bad arguments before measuring."""
     mod = _bench_script("cell_order")
     args = ["--out", str(tmp_path / "co"), "--steps", "5", "--warmup", "0"] + argv
     with pytest.raises(SystemExit):
@@ -576,6 +611,7 @@ def test_model_threads_beyond_the_kernels_are_refused(capsys):
     dict(model_max_threads=2000),
 ])
 def test_scaling_config_is_checked_before_the_warm_up(change):
+    """ScalingConfig.validate refuses bad settings before the warm-up."""
     cfg = scaling.ScalingConfig(size="small", **change)
     with pytest.raises(ValueError):
         cfg.validate()
@@ -618,6 +654,7 @@ def test_edited_results_leave_the_folder_as_it_was(tiny, tmp_path, capsys):
     (["--methods", "bogus"], "unknown method"),      # after every build
 ])
 def test_history_refuses_before_building(tmp_path, capsys, argv, words):
+    """The history script refuses bad arguments before building anything."""
     mod = _bench_script("history")
     with pytest.raises(SystemExit):
         mod.main(["--out", str(tmp_path / "h")] + argv)
@@ -744,6 +781,7 @@ def test_the_model_is_read_against_the_measured_baseline(tmp_path, capsys):
 
 
 def test_a_run_that_could_not_wait_for_quiet_says_so(tmp_path, capsys, monkeypatch):
+    """A run that could not wait for a quiet machine says so in its report."""
     monkeypatch.setattr(scaling, "wait_for_quiet", lambda limit, timeout, say=None: {
         "waited_seconds": 4.0, "foreign_cores": 0.9, "quiet": False})
     rc, _ = run_cli(BED + ["--threads", "1", "--repeats", "1", "--methods", "private",
@@ -754,6 +792,7 @@ def test_a_run_that_could_not_wait_for_quiet_says_so(tmp_path, capsys, monkeypat
 
 
 def test_an_interrupted_bench_writes_nothing_and_says_so(tmp_path, capsys, monkeypatch):
+    """An interrupted bench writes no report, removes what it started, and says so."""
     def stop(cfg):
         (tmp_path / "new" / "lammps-T1").mkdir()
         raise KeyboardInterrupt
@@ -764,6 +803,7 @@ def test_an_interrupted_bench_writes_nothing_and_says_so(tmp_path, capsys, monke
 
 
 def test_bench_output_errors_are_one_line(tiny, tmp_path, capsys):
+    """Output paths that cannot be written are refused in one line."""
     out, _ = tiny
     (tmp_path / "f").write_text("")
     for argv in (["--from-json", str(out), "--out", str(tmp_path / "f"), "--quiet"],
@@ -777,6 +817,7 @@ def test_bench_output_errors_are_one_line(tiny, tmp_path, capsys):
 
 
 def test_accuracy_with_nothing_to_run_is_refused(tmp_path, capsys):
+    """The accuracy command with every part turned off is refused."""
     from dempar.bench import accuracy
 
     with pytest.raises(SystemExit) as e:
@@ -786,6 +827,7 @@ def test_accuracy_with_nothing_to_run_is_refused(tmp_path, capsys):
 
 
 def test_accuracy_tables_escape_bars():
+    """Markdown tables of the accuracy command escape '|' in cells."""
     from dempar.bench.accuracy import md_table
 
     text = md_table(["method", "max |dx|"], [["a", 1.0]])
@@ -794,6 +836,7 @@ def test_accuracy_tables_escape_bars():
 
 
 def test_contention_script_refuses_bad_values(tmp_path, capsys):
+    """The contention script refuses a negative timeout and thread counts beyond the limit."""
     mod = _bench_script("contention")
     for args, words in ((["--timeout", "-1"], "--timeout"), (["--threads", "5000"], "thread counts go up to")):
         with pytest.raises(SystemExit) as e:

@@ -67,6 +67,7 @@ def small_scene(tmp_path, nx=5, nz=4, steps=200, method="multicolour", threads=1
 @pytest.mark.parametrize("name", ["settle", "column_collapse", "collision", "chute",
                                   "hertz_settle"])
 def test_examples_run_a_few_steps(tmp_path, name, capsys):
+    """Every example scene runs a few steps from the command line and writes its outputs."""
     out = tmp_path / name
     rc = cli.main(["run", str(EXAMPLES / f"{name}.toml"), "--steps", "20", "--out", str(out),
                    "--quiet", "--vtk-every", "10"] + (["--threads", "1"] if name != "settle" else []))
@@ -86,6 +87,7 @@ def test_examples_run_a_few_steps(tmp_path, name, capsys):
 
 
 def test_summary_and_progress_messages(tmp_path, capsys):
+    """A run prints its summary line and progress on stdout/stderr as documented."""
     scene = small_scene(tmp_path, steps=30)
     rc = cli.main(["run", str(scene), "--out", str(tmp_path / "o")])
     assert rc == 0
@@ -100,6 +102,7 @@ def test_summary_and_progress_messages(tmp_path, capsys):
 
 
 def test_progress_fallback_meter(monkeypatch, capsys):
+    """Without tqdm the progress falls back to dempar's own meter."""
     import builtins
 
     real = builtins.__import__
@@ -129,6 +132,8 @@ def state_equal(a, b):
 
 @pytest.mark.parametrize("method", ["multicolour", "full-list"])
 def test_restart_is_bitwise(tmp_path, method):
+    """A run stopped half way and restarted from its checkpoint ends bit for bit as the
+    whole run, series included."""
     scene = small_scene(tmp_path, steps=200, method=method, threads=2)
     whole = cli.run_scene(scene, out_dir=tmp_path / "whole")
     half = cli.run_scene(scene, steps=100, out_dir=tmp_path / "split")
@@ -152,12 +157,14 @@ def test_restart_is_bitwise(tmp_path, method):
 
 
 def test_restart_errors(tmp_path, capsys):
+    """A restart to a step before its own, of a finished run without --steps, of a
+    damaged checkpoint, or with a scene as well, is refused in one line."""
     scene = small_scene(tmp_path, steps=10, vtk=0)
     cli.run_scene(scene, out_dir=tmp_path / "o")
     ck = tmp_path / "o" / "checkpoint.npz"
     assert cli.main(["run", "--restart", str(ck), "--steps", "5"]) == 2
     assert "past the end step 5" in capsys.readouterr().err
-    # a finished run restarted without --steps ran 0 steps and printed "nan ns"
+    # a finished run restarted without --steps has nothing to run: refused, with advice
     assert cli.main(["run", "--restart", str(ck)]) == 2
     err = capsys.readouterr().err
     assert "at the end step 10 of the run that wrote it: nothing to run; give --steps" in err
@@ -184,6 +191,7 @@ def test_bad_threads_are_refused_before_the_run(tmp_path, capsys):
 
 
 def test_bad_scene_is_one_clear_line(tmp_path, capsys):
+    """A bad scene file is one error line with file, line, key and the closest known key."""
     bad = tmp_path / "bad.toml"
     bad.write_text(small_scene(tmp_path).read_text().replace("jitter", "jiter"))
     assert cli.main(["run", str(bad)]) == 2
@@ -221,6 +229,7 @@ def test_ctrl_c_writes_a_checkpoint(tmp_path):
 
 
 def test_plot_writes_a_picture(tmp_path, capsys):
+    """plot writes a PNG snapshot of a run's folder."""
     scene = small_scene(tmp_path, steps=40, vtk=0)
     cli.run_scene(scene, out_dir=tmp_path / "o")
     assert cli.main(["plot", str(tmp_path / "o")]) == 0
@@ -231,6 +240,8 @@ def test_plot_writes_a_picture(tmp_path, capsys):
 
 
 def test_export_lammps_deck(tmp_path, capsys):
+    """export-lammps writes the LAMMPS deck and data files of a scene, with the gran/hooke
+    styles."""
     scene = small_scene(tmp_path, steps=300)
     out = tmp_path / "lmp"
     assert cli.main(["export-lammps", str(scene), str(out)]) == 0
@@ -258,6 +269,7 @@ def test_export_names_the_files_a_fixed_base_needs(tmp_path, capsys):
 
 
 def test_exported_deck_matches_dempar_in_lammps(tmp_path):
+    """The exported files, run in LAMMPS as they are, match dempar's run of the scene."""
     ok, why = lammps.find_lammps()
     if not ok:
         helpers.peer_missing(why)
@@ -291,6 +303,8 @@ def test_python_api_matches_a_plain_system(tmp_path):
 
 
 def test_unphysical_run_stops_with_a_message(tmp_path, capsys):
+    """A run that stops with a SimulationError exits 1 with its message, keeping what it
+    wrote."""
     text = (EXAMPLES / "collision.toml").read_text()
     text = text.replace("[[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]]", "[[40.0, 0.0, 0.0], [-40.0, 0.0, 0.0]]")
     scene = tmp_path / "fast.toml"
@@ -302,6 +316,7 @@ def test_unphysical_run_stops_with_a_message(tmp_path, capsys):
 
 
 def test_help_and_usage(capsys):
+    """Each command has --help, and run's names --restart."""
     for cmd in ("run", "plot", "export-lammps"):
         with pytest.raises(SystemExit) as e:
             cli.main([cmd, "--help"])
@@ -348,6 +363,7 @@ def test_restart_into_another_folder_indexes_only_its_frames(tmp_path):
 
 
 def test_odd_arguments_of_the_python_api(tmp_path):
+    """run_scene takes numpy integers for counts and refuses flags that are not booleans."""
     scene = small_scene(tmp_path, steps=10, vtk=0)
     res = cli.run_scene(scene, steps=np.int64(5), out_dir=tmp_path / "o")  # numpy ints are ints
     assert res.system.steps_done == 5
@@ -371,6 +387,7 @@ def test_odd_arguments_of_the_python_api(tmp_path):
 
 
 def test_demo_refuses_negative_steps(capsys):
+    """The demo (python -m dempar with options) refuses negative --steps."""
     from dempar.__main__ import main
 
     with pytest.raises(SystemExit):
@@ -391,6 +408,7 @@ def test_restart_goes_on_to_the_end_step_of_its_run(tmp_path, capsys):
 
 
 def test_a_run_of_no_steps_prints_no_rate(tmp_path):
+    """A run of no steps reports '0 steps in', with no rate of nan."""
     res = cli.run_scene(small_scene(tmp_path, steps=0, vtk=0), out_dir=tmp_path / "o")
     assert res.steps_run == 0
     assert "nan" not in res.summary() and "0 steps in" in res.summary()
@@ -401,6 +419,8 @@ def test_a_run_of_no_steps_prints_no_rate(tmp_path):
     (["--restart", "{scene}"], "is a scene file, not a checkpoint"),
 ])
 def test_run_options_pointing_at_the_wrong_file(tmp_path, capsys, args, words):
+    """Options naming the wrong kind of file or folder are refused in one line, saying what
+    is wrong."""
     scene = small_scene(tmp_path, steps=5, vtk=0)
     argv = ["run"] + ([str(scene)] if args[0] != "--restart" else [])
     argv += [a.format(scene=scene) for a in args]
@@ -559,6 +579,7 @@ def test_a_failed_runs_folder_is_kept_from_another_scene(tmp_path, capsys):
 
 
 def test_a_tilde_folder_is_the_home_folder(tmp_path, monkeypatch):
+    """An output folder starting with ~ is under the home folder, not a folder named ~."""
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     monkeypatch.chdir(tmp_path)
     res = cli.run_scene(small_scene(tmp_path, steps=10, vtk=0), out_dir="~/runs/a")
@@ -567,6 +588,8 @@ def test_a_tilde_folder_is_the_home_folder(tmp_path, monkeypatch):
 
 
 def test_a_run_of_no_steps_says_so_plainly(tmp_path, capsys):
+    """A run of no steps with threads auto prints its line without a time rate or '0
+    threads'."""
     assert cli.main(["run", str(small_scene(tmp_path, threads="\"auto\"")), "--steps", "0",
                      "--out", str(tmp_path / "o")]) == 0
     line = capsys.readouterr().out.strip()
@@ -682,6 +705,8 @@ def test_the_summary_times_the_steps_apart_from_the_set_up(tmp_path, monkeypatch
 
 
 def test_an_unwritable_output_folder_names_the_setting(tmp_path, capsys):
+    """An output folder that cannot be written names both settings that give it
+    (output.dir, --out)."""
     (tmp_path / "f").write_text("")
     assert cli.main(["run", str(small_scene(tmp_path, steps=5, vtk=0)), "--out",
                      str(tmp_path / "f" / "sub"), "-q"]) == 2
@@ -741,6 +766,8 @@ def test_messages_say_what_was_missing_or_where(tmp_path, monkeypatch):
 
 
 def test_export_names_the_scene_lammps_cannot_run(tmp_path):
+    """export-lammps refuses a scene LAMMPS cannot run (gamma_n = 0 with walls), naming the
+    scene file."""
     scene = small_scene(tmp_path, steps=5)
     scene.write_text(scene.read_text().replace("gamma_n = 50.0", "gamma_n = 0.0"))
     with pytest.raises(cli.CLIError, match=rf"^{re.escape(str(scene))}: LAMMPS's fix wall/gran "

@@ -25,6 +25,7 @@ def _load(path: Path, name: str):
 
 
 def test_api_page_is_current():
+    """docs/api.md is what docs/gen_api.py renders from the docstrings."""
     gen = _load(DOCS / "gen_api.py", "dempar_gen_api")
     current = (DOCS / "api.md").read_text()
     assert current == gen.render(), ("docs/api.md is out of date with the docstrings: "
@@ -32,6 +33,8 @@ def test_api_page_is_current():
 
 
 def test_block_sweep_facts_and_figure():
+    """The block-sweep facts docs/methods.md states hold by brute force, and its figure
+    exists."""
     bs = _load(DOCS / "figures" / "block_sweep.py", "dempar_block_sweep")
     # every neighbour cell pair exactly once, disjoint same-colour write sets
     assert bs.check_block_rule((5, 4, 3)) == (True, 0)               # walled, odd sizes
@@ -59,6 +62,7 @@ def _links(md: Path):
 @pytest.mark.parametrize("md", ["README.md", "docs/index.md", "docs/getting-started.md",
                                 "docs/methods.md"])
 def test_links_resolve(md):
+    """Every relative link of the README and the docs resolves to a file."""
     page = ROOT / md
     missing, pending = [], []
     for target in _links(page):

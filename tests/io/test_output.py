@@ -26,6 +26,8 @@ def bed():
 
 @pytest.mark.parametrize("binary", [True, False])
 def test_vtp_round_trip(tmp_path, binary):
+    """A .vtp written (ASCII or binary) reads back with the same points, arrays of each
+    dtype, and field data."""
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(50, 3))
     data = {"id": np.arange(50, dtype=np.int64), "radius": rng.uniform(0.3, 0.6, 50),
@@ -45,6 +47,7 @@ def test_vtp_round_trip(tmp_path, binary):
 
 
 def test_vtp_rejects_truncated_file(tmp_path):
+    """A truncated .vtp is a ValueError, not a short read."""
     path = write_vtp(tmp_path / "f.vtp", np.zeros((20, 3)), {"r": np.ones(20)})
     raw = path.read_bytes()
     path.write_bytes(raw[: len(raw) - 200])
@@ -53,6 +56,7 @@ def test_vtp_rejects_truncated_file(tmp_path):
 
 
 def test_frames_and_pvd_of_a_system(tmp_path, bed):
+    """A system's frames and their .pvd index read back with each frame's time and arrays."""
     series = VTKSeries(tmp_path, "bed")
     series.add(0, 0.0, bed)
     series.add(30, 0.015, bed)
@@ -74,6 +78,7 @@ def test_frames_and_pvd_of_a_system(tmp_path, bed):
 
 
 def test_vtk_library_reads_the_files(tmp_path, bed):
+    """The VTK library itself reads the frames (skipped without the vtk package)."""
     vtk = pytest.importorskip("vtk", reason="the vtk package is not installed; the files are "
                               "checked with dempar's own reader above")
     series = VTKSeries(tmp_path, "bed")
@@ -94,6 +99,7 @@ def test_vtk_library_reads_the_files(tmp_path, bed):
 
 
 def test_pvd_and_series_files(tmp_path):
+    """The .pvd index and the CSV series read back as written, NaN included."""
     write_pvd(tmp_path / "a.pvd", [(0.0, "frames/a_0.vtp"), (0.5, "frames/a_1.vtp")])
     assert [(t, p.name) for t, p in read_pvd(tmp_path / "a.pvd")] == [(0.0, "a_0.vtp"),
                                                                       (0.5, "a_1.vtp")]
@@ -110,6 +116,8 @@ def test_pvd_and_series_files(tmp_path):
 
 
 def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
+    """A checkpoint holds the state, settings, series, frames and scene text, and its
+    system continues bit for bit."""
     ref = dempar.ParticleSystem.from_state(bed.get_state())
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
                            series=[[30, bed.time, 1.0, 2.0, 3, 4, 5.0, 6.0]], frames=[[0, 0.0, "x.vtp"]],
@@ -130,6 +138,9 @@ def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
 
 
 def test_damaged_checkpoints_are_refused(tmp_path, bed):
+    """Truncated or corrupt checkpoints, arrays that do not match their checksum, files
+    that are not checkpoints, missing files and newer format versions are each refused
+    with a CheckpointError."""
     path = save_checkpoint(tmp_path / "ck.npz", bed)
     raw = path.read_bytes()
     bad = tmp_path / "bad.npz"
@@ -175,6 +186,8 @@ def test_damaged_checkpoints_are_refused(tmp_path, bed):
 
 
 def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    """A write that fails half way leaves the old file in place and no temporary file
+    behind."""
     target = tmp_path / "x.txt"
     target.write_text("old")
 
@@ -215,6 +228,7 @@ def test_names_with_xml_characters_round_trip(tmp_path, bed):
 
 
 def test_series_names_cannot_leave_their_folder(tmp_path):
+    """A VTKSeries name that would write outside its folder is refused."""
     with pytest.raises(ValueError, match="VTKSeries name"):
         VTKSeries(tmp_path / "d", "../../escape")
 
@@ -226,6 +240,7 @@ def test_series_names_cannot_leave_their_folder(tmp_path):
     ({"v": np.zeros((1, 2, 2))}, None, ["'v'", "1 rows"]),
 ])
 def test_arrays_vtk_cannot_store_are_refused(tmp_path, point_data, field_data, words):
+    """Arrays VTK cannot store are refused, naming them, and no file is written."""
     with pytest.raises(ValueError) as e:
         write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], point_data, field_data)
     assert all(w in str(e.value) for w in words), str(e.value)
@@ -361,6 +376,7 @@ def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
 
 
 def test_frames_carry_image_counts_in_a_periodic_box(tmp_path):
+    """Frames of a periodic system carry each sphere's image counts."""
     from dempar.output import frame_arrays
 
     gas = dempar.random_dense(200, seed=2)
@@ -417,6 +433,8 @@ def test_contacts_vtp_draws_each_pair_once_and_none_across_the_box(tmp_path, bin
 
 
 def test_write_vtp_refuses_bad_lines(tmp_path):
+    """write_vtp refuses lines that are not (M, 2) point indices in range, and cell data
+    without lines or of another length."""
     pts = np.zeros((3, 3))
     for kw, words in ((dict(lines=[[0, 1, 2]]), "(M, 2) point indices"),
                       (dict(lines=[[0, 3]]), "in 0..2"),

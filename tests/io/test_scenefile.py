@@ -44,6 +44,8 @@ def parse(text, **kw):
 
 
 def test_lattice_is_the_settle_bed_bit_for_bit():
+    """A lattice group builds the settle bed: the same positions, and the same trajectory
+    bit for bit."""
     sc = parse(BASE)
     assert sc.n == 48
     assert np.array_equal(sc.positions, settle_positions(4, 3))
@@ -58,12 +60,15 @@ def test_lattice_is_the_settle_bed_bit_for_bit():
 
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)
 def test_examples_parse(path):
+    """Every example scene parses and builds."""
     sc = load_scene(path)
     assert sc.n >= 2 and sc.settings.steps > 0
     sc.build()
 
 
 def test_dt_rule_and_duration():
+    """steps_per_contact sets dt = t_c / N, and duration the step count ceil(duration /
+    dt)."""
     text = BASE.replace("dt = 0.001\nsteps = 20", "steps_per_contact = 50\nduration = 0.3")
     sc = parse(text)
     t_c = dempar.ContactModel(2000.0, 50.0).contact_time(0.5)
@@ -72,6 +77,7 @@ def test_dt_rule_and_duration():
 
 
 def test_random_generator_no_overlap_and_periodic():
+    """A random group places spheres without deep overlaps, across periodic faces too."""
     text = """\
 [[particles]]
 kind = "random"
@@ -118,6 +124,8 @@ steps = 1
 
 
 def test_file_particles_npz_and_csv(tmp_path):
+    """Particle files (.npz and .csv) give positions, radii, velocities and masses as
+    stored."""
     pos = np.array([[0.0, 0.0, 0.5], [1.5, 0.0, 0.5], [0.0, 1.5, 0.6]])
     np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.6],
              velocities=[[1.0, 0, 0], [0, 0, 0], [0, 0, 0]])
@@ -183,6 +191,7 @@ def where(text, **kw):
 
 
 def test_unknown_key_names_file_line_and_key():
+    """An unknown key is named with its file, line and key, and the closest known key."""
     err = where(BASE.replace("jitter = 0.01", "jiter = 0.01"))
     assert str(err).startswith("scene.toml:7: particles.jiter: unknown key 'jiter'")
     assert "did you mean 'jitter'" in str(err)
@@ -230,6 +239,7 @@ def test_unknown_key_names_file_line_and_key():
      "no tangential force"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
+    """Each bad value is refused with the file, line and key named."""
     assert old in BASE
     err = where(BASE.replace(old, new, 1))
     msg = str(err)
@@ -282,6 +292,8 @@ def test_random_groups_keep_clear_of_the_groups_above(periodic):
     (5, "radius = 0.5\nmin_gap = 1e300", "0.0, 4.0", "particles.min_gap", "leaves no room"),
 ])
 def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radius, z, key, words):
+    """Random groups the generator cannot place (too many, too large for the region) are
+    refused, naming the key."""
     zlo, zhi = z.split(", ")
     group = (f'[particles]\nkind = "random"\ncount = {count}\n{radius}\nmass = 1.0\n'
              f"lo = [0.0, 0.0, {zlo}]\nhi = [4.4, 4.4, {zhi}]\n")
@@ -316,6 +328,8 @@ def test_groups_that_overlap_name_each_sphere_by_its_group():
 
 
 def test_missing_tables_and_bad_toml():
+    """A misspelt or missing table, and TOML that does not parse, are named with their
+    line."""
     assert "unknown key 'contactx' (did you mean 'contact'?)" in str(
         where(BASE.replace("[contact]", "[contactx]")))
     no_contact = BASE.replace("[contact]\nkn = 2000.0\ngamma_n = 50.0\n", "")
@@ -327,6 +341,7 @@ def test_missing_tables_and_bad_toml():
 
 
 def test_load_scene_missing_file(tmp_path):
+    """A scene file that cannot be read is a SceneError that says so."""
     with pytest.raises(SceneError, match="cannot read the scene file"):
         load_scene(tmp_path / "nope.toml")
 
@@ -344,6 +359,7 @@ def test_an_impossible_random_fill_is_refused_at_once():
 
 
 def test_files_that_are_not_utf8_are_named(tmp_path):
+    """A particle file or scene file that is not UTF-8 is named."""
     (tmp_path / "bed.csv").write_bytes(b"x,y,z,radius\n0,0,0.5,\xff\n")
     text = ('[particles]\nkind = "file"\npath = "bed.csv"\nmass = 1.0\n'
             '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 5\n')
@@ -458,6 +474,8 @@ def test_a_key_in_the_wrong_place_is_pointed_to(old, new, words):
 
 
 def test_a_name_from_the_file_name_says_so(tmp_path):
+    """A run name taken from an unusable file name says where it came from and how to give
+    one."""
     p = tmp_path / "my bed.toml"
     p.write_text(BASE)
     with pytest.raises(SceneError, match=r"defaults to the file's, 'my bed'; give one with name ="):
@@ -465,6 +483,7 @@ def test_a_name_from_the_file_name_says_so(tmp_path):
 
 
 def test_a_checkpoint_given_as_a_scene_says_use_restart(tmp_path):
+    """A checkpoint given as a scene file points to --restart."""
     from dempar.output import save_checkpoint
 
     ck = save_checkpoint(tmp_path / "c.npz", parse(BASE).build())
@@ -573,6 +592,7 @@ def test_a_light_fixed_base_does_not_shrink_dt():
     ("x,y,z,radius\n1,1,1,-0.5\n", "bed.csv:2: radius must be > 0, got -0.5"),
 ])
 def test_csv_particle_files_name_the_line(tmp_path, body, words):
+    """Bad rows of a CSV particle file are named by their line."""
     (tmp_path / "bed.csv").write_text(body, encoding="utf-8")
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")

@@ -57,6 +57,8 @@ needs_avx2 = pytest.mark.skipif(not avx2_available(),
 
 @needs_avx2
 def test_avx2_and_portable_builds_give_the_same_bits():
+    """The AVX2 and the portable builds give the same trajectories bit for bit, every
+    method."""
     portable, avx2 = run_with("portable"), run_with("avx2")
     assert portable[0] == "build portable" and avx2[0] == "build avx2"
     assert len(portable) == len(avx2) == 1 + 3 * (len(dempar.METHODS) + 4)
@@ -65,11 +67,13 @@ def test_avx2_and_portable_builds_give_the_same_bits():
 
 @needs_avx2
 def test_auto_picks_avx2_where_the_cpu_has_it():
+    """DEMPAR_KERNELS=auto picks the AVX2 build where the CPU has AVX2."""
     assert build.select("auto")[0] == "avx2"
     assert build.select("auto")[1].built_for_avx2()
 
 
 def test_portable_choice_is_the_base_module():
+    """The portable choice is the base module, built without AVX2 (or native)."""
     name, mod = build.select("portable")
     assert mod is build._portable and name in ("portable", "native")
     # a portable build runs on any x86-64: it must not itself need AVX2
@@ -77,6 +81,7 @@ def test_portable_choice_is_the_base_module():
 
 
 def test_unknown_choice_is_refused_with_the_variable_named():
+    """An unknown DEMPAR_KERNELS is refused, naming the variable, in Python and at import."""
     with pytest.raises(ValueError, match="DEMPAR_KERNELS.*'sse9'"):
         build.select("sse9")
     env = dict(os.environ, DEMPAR_KERNELS="sse9")
@@ -86,11 +91,13 @@ def test_unknown_choice_is_refused_with_the_variable_named():
 
 
 def test_system_runs_on_the_selected_build():
+    """A system's engine comes from the selected build."""
     s = dempar.settle(4, 2)
     assert type(s.engine).__module__ == build.kernels.__name__
 
 
 def test_build_info_names_the_running_build():
+    """build_info() names the running build and its compiler flags."""
     info = dempar.build_info()
     assert info["kernels"] == build.name
     assert info["openmp_enabled"] == dempar.openmp_enabled()

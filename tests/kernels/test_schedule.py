@@ -67,6 +67,8 @@ def scene(request):
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("chunks", CHUNKS)
 def test_methods_are_race_free(scene, method, chunks):
+    """Every method's recorded schedule has no two chunks writing one location unprotected
+    in one phase, at every chunk count."""
     events = schedule.record(scene, method, chunks)
     assert events["loc"].size > 0
     assert not schedule.find_conflicts(events)
@@ -74,10 +76,13 @@ def test_methods_are_race_free(scene, method, chunks):
 
 @pytest.mark.parametrize("chunks", CHUNKS)
 def test_checker_flags_the_unprotected_variant(scene, chunks):
+    """The checker finds the unprotected variant's races at every chunk count."""
     assert schedule.check(scene, "unprotected", chunks)
 
 
 def test_checker_flags_naive_half_stencil_colouring():
+    """The checker flags a naive half-stencil colouring; the block scheme on the same grid
+    is clean."""
     s = _grid_scene((6, 6, 6), (True, True, True), per_cell=4)
     assert schedule.find_conflicts(schedule.naive_colouring(s))
     # the block scheme on the same grid is clean
@@ -143,6 +148,7 @@ def test_literal_method3_would_race(scene):
 
 @pytest.mark.parametrize("method", dempar.METHODS)
 def test_model_bound_is_sane(method):
+    """The model's speed-up bound is 1 at one thread and between 0 and T at T threads."""
     s = dempar.settle(12, 6)
     assert schedule.speedup_bound(s, method, 1) == pytest.approx(1.0)
     b16 = schedule.speedup_bound(s, method, 16)
@@ -165,6 +171,7 @@ def test_clump_degrades_multicolour_bound():
 
 
 def test_multicolour_sweep_visits_every_list_entry_once(scene):
+    """multicolour's sweep visits each half-list entry once at any thread count."""
     total = scene.engine.half_list()[0].size
     for t in (1, 5, 64):
         code = dempar.system._method_code("multicolour")
@@ -347,6 +354,8 @@ def test_row_chunks_are_balanced_by_the_models_weight(method):
 
 
 def test_bounds_for_many_thread_counts_are_the_single_bounds():
+    """speedup_bounds over a list of thread counts gives each speedup_bound, and refuses
+    what is not a list of counts."""
     s = dempar.settle(12, 6)
     s.step(3000)
     for method in ("critical-boundary", "hybrid", "multicolour"):

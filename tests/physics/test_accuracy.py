@@ -156,6 +156,9 @@ TOL50 = COLLISIONS["limits_tc50"]  # case: (mean e, worst e, mean t_c, worst t_c
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_damped_collision_restitution_and_duration(case):
+    """Damped head-on collisions at t_c/50 give the analytic restitution and contact time
+    within the limits of tests/data/accuracy-collisions.json, and the errors fall at
+    first order in dt."""
     _, _, meff = CASES[case]
     t_c, e = DAMPED.contact_time(meff), DAMPED.restitution(meff)
     # analytic damped oscillator, independently of ContactModel
@@ -237,6 +240,8 @@ def test_polydisperse_cells_sized_by_largest_radius():
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_elastic_collision_conserves_energy(case):
+    """Elastic collisions keep their energy (to dt^3 after, dt^2 during the contact), with
+    e = 1 and t_c = pi sqrt(m_eff / kn)."""
     _, _, meff = CASES[case]
     t_c = ELASTIC.contact_time(meff)
     assert t_c == pytest.approx(math.pi * math.sqrt(meff / KN), rel=1e-14)
@@ -425,6 +430,7 @@ def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path)
     (["--plot", "{empty}"], "no error-against-cost sweep"),
 ])
 def test_accuracy_bad_values_are_one_line(tmp_path, capsys, args, words):
+    """The accuracy command's bad arguments and files are refused in one line."""
     from dempar.bench import accuracy
 
     (tmp_path / "bogus.json").write_text("not json")

@@ -59,6 +59,8 @@ def results(lammps_ok, tmp_path_factory):
 
 @pytest.mark.parametrize("name", ["pair", "wall", "oblique-friction"])
 def test_collision_trajectories_match_lammps(results, name):
+    """Pair, wall and oblique-friction collisions match LAMMPS at every step within
+    tests/data/crosscheck-lammps.json's limits, and dissipate energy in both codes."""
     r = results(name)
     assert r["frames"] == r["steps"] + 1            # every step of the collision
     within_limits(r, name)                          # positions, velocities, KE (spins)
@@ -85,6 +87,8 @@ def test_other_methods_and_threads_match_lammps_too(results):
 
 
 def test_crosscheck_scenes_are_the_documented_ones():
+    """The cross-check scenes are the documented five, each with limits in tests/data, and
+    settle1000 has the documented law."""
     scenes = accuracy.crosscheck_scenes()
     assert set(scenes) == {"pair", "wall", "oblique-friction", "settle1000",
                            "settle1000-friction"} == set(LIMITS)
@@ -117,6 +121,7 @@ def test_image_flags_go_into_the_data_file(tmp_path):
 
 
 def test_lammps_unwraps_as_dempar_does(lammps_ok, tmp_path):
+    """LAMMPS's image counts of a pair crossing a periodic face are dempar's."""
     s = _crossing_pair()
     scene = s.to_scene()
     s.step(2000, threads=1)

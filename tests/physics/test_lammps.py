@@ -54,6 +54,8 @@ def settle_scene(nx=3, nz=3, friction=0.0, seed=0):
 
 
 def test_find_lammps_answers_without_importing_lammps():
+    """find_lammps says whether LAMMPS is usable, and why not, without importing lammps
+    here."""
     import sys
 
     ok, why = lammps.find_lammps()
@@ -69,6 +71,8 @@ def deck_lines(tmp_path, scene, **kw):
 
 
 def test_deck_settle(tmp_path):
+    """The settle scene's deck has the atom style, boundaries, communication and neighbour
+    settings dempar's model needs."""
     lines = deck_lines(tmp_path, settle_scene(), threads=2)
     assert "atom_style sphere" in lines
     assert "boundary p p mm" in lines
@@ -94,11 +98,14 @@ def test_deck_settle(tmp_path):
     ((0.3, 0.0, -0.9), "gravity 0.9486832980505138 vector 0.3 0.0 -0.9"),   # as given
 ])
 def test_deck_gravity_of_any_magnitude(tmp_path, g, line):
+    """Gravity of any magnitude is written as its magnitude and unit direction."""
     lines = deck_lines(tmp_path, {**settle_scene(), "gravity": g})
     assert [ln for ln in lines if "gravity" in ln] == [f"fix gravity all {line}"]
 
 
 def test_deck_hertz(tmp_path):
+    """The Hertz law is written as gran/hertz/history with Kt = 0; a frictional Hertz scene
+    is refused."""
     lines = deck_lines(tmp_path, {**settle_scene(), "law": "hertz"})
     assert "pair_style gran/hertz/history 2000.0 0.0 50.0 NULL 0.0 0" in lines
     assert "fix wall_z all wall/gran hertz/history 2000.0 0.0 50.0 NULL 0.0 0 zplane 0.0 NULL" \
@@ -110,6 +117,8 @@ def test_deck_hertz(tmp_path):
 
 
 def test_deck_friction_and_serial(tmp_path):
+    """Friction gives gran/hooke's tangential terms, and threads = 0 writes no OPENMP
+    package."""
     lines = deck_lines(tmp_path, settle_scene(friction=0.5), threads=0)
     assert "pair_style gran/hooke 2000.0 NULL 50.0 25.0 0.5 1" in lines
     assert any(ln.startswith("fix wall_z all wall/gran hooke 2000.0 NULL 50.0 25.0 0.5 1 zplane")
@@ -119,6 +128,8 @@ def test_deck_friction_and_serial(tmp_path):
 
 
 def test_data_file_rows_are_atom_ids(tmp_path):
+    """Data-file rows are atom ids in the scene's order, with radii, densities and
+    positions."""
     scene = settle_scene()
     lammps.write_inputs(scene, tmp_path, 0, 1)
     text = (tmp_path / "scene.data").read_text()
@@ -130,6 +141,7 @@ def test_data_file_rows_are_atom_ids(tmp_path):
 
 
 def test_bad_scene_is_refused(tmp_path):
+    """write_inputs refuses a negative radius and a step count of 0."""
     scene = pair_scene()
     scene["radii"] = [0.5, -0.5]
     with pytest.raises(ValueError):
@@ -174,6 +186,8 @@ def test_deck_counts_are_integers(tmp_path, kw):
 
 
 def test_head_on_restitution(tmp_path):
+    """LAMMPS's head-on collision of the pair scene has the analytic restitution of the
+    law."""
     needs_lammps()
     res = lammps.run(pair_scene(), 0, 2000, threads=1, workdir=tmp_path,
                      trajectory_every=1)
@@ -195,6 +209,7 @@ def test_head_on_restitution(tmp_path):
 
 
 def test_warmup_then_pre_no_matches_one_run(tmp_path):
+    """A warm-up then 'run N pre no' gives the positions of one run of the same length."""
     needs_lammps()
     scene = settle_scene()
     split = lammps.run(scene, 150, 150, workdir=tmp_path / "split")
@@ -235,6 +250,7 @@ def test_walls_and_no_normal_damping_are_refused_for_lammps(tmp_path):
 
 
 def test_fixed_spheres_become_a_frozen_group(tmp_path):
+    """Fixed spheres are written as a group that fix freeze holds."""
     import dempar
 
     held = np.array([True, False])

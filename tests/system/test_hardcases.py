@@ -147,6 +147,8 @@ def documented_limit(contact, masses):
                                      ContactModel(2000.0, 1000.0)],
                          ids=["settle", "elastic", "overdamped"])
 def test_dt_above_the_limit_is_refused(contact):
+    """max_stable_dt is the documented limit; a dt above it is refused and the limit
+    itself is taken."""
     x = [[0, 0, 0], [1.0, 0, 0], [3, 0, 0]]
     masses = [1.0, 0.3, 2.0]
     limit = documented_limit(contact, masses)
@@ -229,6 +231,8 @@ def run_head_on(speed, skin, steps=200):
 
 @pytest.mark.parametrize("speed,skin", [(60.0, 0.15), (30.0, 0.15), (60.0, 0.3)])
 def test_violent_impact_is_a_clear_error(speed, skin):
+    """A head-on impact too fast for the time step stops with an 'overlap' error naming the
+    step and the pair, in a finite state."""
     s, exc, worst = run_head_on(speed, skin)
     assert exc is not None and exc.reason == "overlap"
     assert set(exc.particles) == {0, 1}
@@ -257,6 +261,8 @@ def test_overlap_beyond_half_radius_never_passes_silently(speed, skin):
 # --------------------------------------------------------------- coincident centres
 
 def test_construction_refuses_coincident_and_deep_overlaps():
+    """Coincident centres and overlaps beyond half the smaller radius are refused at build,
+    naming the pair; 49% is taken."""
     c = SETTLE_CONTACT
     for gap in (0.0, 1e-300, 0.2):   # centre distance; radii 0.5 and 0.5
         with pytest.raises(ValueError, match="overlap") as e:
@@ -305,6 +311,8 @@ def test_pair_law_gives_zero_force_at_zero_distance():
 
 
 def test_coincident_centres_between_rebuilds_are_an_overlap_error():
+    """Centres that coincide between two list rebuilds stop the run as an overlap at that
+    step."""
     s = coincident_pair()
     with pytest.raises(SimulationError) as e:
         s.step(4, "full-list", 1)
@@ -384,6 +392,7 @@ def test_many_periodic_crossings_keep_positions_wrapped_and_momentum():
 # --------------------------------------------------------------- degenerate sizes and boxes
 
 def test_no_particles():
+    """A system of no spheres builds, steps and evaluates (shape (0, 3)) on every method."""
     s = ParticleSystem(np.zeros((0, 3)), [], [], box=Box(z=Walls(lo=0.0)),
                        contact=SETTLE_CONTACT, gravity=(0, 0, -1), dt=1e-3)
     assert s.n == 0 and s.max_stable_dt() == math.inf
@@ -454,6 +463,7 @@ def test_periodic_axis_of_three_to_five_cells(cells):
 
 
 def test_periodic_axis_shorter_than_three_cells_is_refused():
+    """A periodic axis shorter than three cells is refused."""
     edge = 1.0 + 0.3
     kw = dict(contact=SETTLE_CONTACT, dt=1e-3, skin=0.3)
     for L in (3 * edge * (1 - 1e-9), 2 * edge, 1.0):
@@ -486,6 +496,8 @@ def polydisperse_bed(seed=0, periodic_z=False, friction=0.0):
 
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_extremely_polydisperse_bed(friction):
+    """A bed of radius ratio 10 (mass ratio 1000): cells sized by the largest sphere, the
+    stable dt by the lightest, forces the reference's."""
     s = polydisperse_bed(friction=friction)
     m = s.masses
     assert m.max() / m.min() == pytest.approx(1000.0)
@@ -501,6 +513,7 @@ def test_extremely_polydisperse_bed(friction):
 
 
 def test_extremely_polydisperse_momentum_in_closed_periodic_box():
+    """A periodic polydisperse bed keeps its momentum over 2,000 steps, to 1e-12."""
     s = polydisperse_bed(seed=3, periodic_z=True)
     m = s.masses[:, None]
     p0 = (m * s.velocities).sum(axis=0)

@@ -19,6 +19,8 @@ THREADS = [1, 2, 3, 4, 8, 16]   # 8 and 16 are oversubscribed on a 2-core machin
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("threads", THREADS)
 def test_forces_match_reference(dense, method, threads):
+    """Every method at every thread count gives the numpy reference's forces, to 1e-12
+    relative, on a dense polydisperse periodic bed."""
     ref, _ = reference.forces(dense)
     f = dense.compute_forces(method, threads)
     assert max_rel_err(f, ref) < 1e-12
@@ -27,6 +29,7 @@ def test_forces_match_reference(dense, method, threads):
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("threads", [1, 2, 5, 16])
 def test_friction_forces_and_torques_match_reference(dense_friction, method, threads):
+    """With friction, every method's forces and torques are the reference's to 1e-12."""
     ref, tref = reference.forces(dense_friction)
     f = dense_friction.compute_forces(method, threads)
     assert max_rel_err(f, ref) < 1e-12
@@ -36,6 +39,8 @@ def test_friction_forces_and_torques_match_reference(dense_friction, method, thr
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("threads", [1, 3])
 def test_hertz_forces_and_torques_match_reference(dense_hertz, method, threads):
+    """Under the Hertz law with friction and walls, every method's forces and torques are
+    the reference's to 1e-12."""
     ref, tref = reference.forces(dense_hertz)
     assert max_rel_err(dense_hertz.compute_forces(method, threads), ref) < 1e-12
     assert max_rel_err(dense_hertz.torques, tref) < 1e-12
@@ -45,16 +50,21 @@ def test_hertz_forces_and_torques_match_reference(dense_hertz, method, threads):
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("threads", [1, 3, 16])
 def test_walled_forces_match_reference(dense_walled, method, threads):
+    """With walls on two axes (odd and even cell counts), every method's forces are the
+    reference's to 1e-12."""
     ref, _ = reference.forces(dense_walled)
     assert max_rel_err(dense_walled.compute_forces(method, threads), ref) < 1e-12
 
 
 def test_reference_sees_contacts(dense):
+    """The comparison scene is dense: more contacts than spheres, so the force checks are
+    not vacuous."""
     # guard against a vacuous comparison: the scene must be dense
     assert dense.contacts() > dense.n
 
 
 def test_pair_forces_sum_to_zero():
+    """Pair forces cancel: the total force is gravity's alone, to round-off."""
     s = dempar.random_dense(400, seed=9)
     f = s.compute_forces("multicolour", 2)
     external = s.masses[:, None] * s.gravity[None, :]
@@ -62,6 +72,7 @@ def test_pair_forces_sum_to_zero():
 
 
 def test_momentum_conserved_in_periodic_box_without_gravity():
+    """Without gravity or walls, 500 steps keep the total momentum to round-off."""
     s0 = dempar.random_dense(300, seed=2)
     s = dempar.ParticleSystem(s0.positions, s0.radii, s0.masses, s0.velocities,
                               box=s0.box, contact=s0.contact, dt=0.0005, skin=0.2)
@@ -73,6 +84,8 @@ def test_momentum_conserved_in_periodic_box_without_gravity():
 
 @pytest.mark.parametrize("method", ["full-list", "multicolour"])
 def test_bitwise_identical_across_thread_counts(method):
+    """The deterministic methods give the same bits at 1, 2, 3 and 8 threads over 200
+    steps."""
     runs = []
     for t in (1, 2, 3, 8):
         s = dempar.random_dense(400, seed=11, skin=0.1)
@@ -105,6 +118,7 @@ def test_rebuild_is_the_same_on_any_team(scene, request):
 
 @pytest.mark.parametrize("method", ["full-list", "hybrid", "multicolour", "private"])
 def test_lock_free_methods_reproducible_at_fixed_threads(method):
+    """The lock-free methods give the same bits on a rerun at a fixed thread count."""
     out = []
     for _ in range(2):
         s = dempar.random_dense(400, seed=12, skin=0.1)
@@ -127,6 +141,8 @@ def test_methods_agree_over_a_run():
 
 
 def test_frictionless_system_allocates_no_rotation_state():
+    """A frictionless system stores no angular velocities or torques; a frictional one
+    stores both, (N, 3) each."""
     s = dempar.settle(5, 2)
     assert s.rotation_state_bytes == 0
     assert s.angular_velocities is None and s.torques is None
@@ -136,6 +152,7 @@ def test_frictionless_system_allocates_no_rotation_state():
 
 
 def test_threads_used_is_reported():
+    """threads_used is the team size of the last evaluation."""
     s = dempar.settle(6, 3)
     s.compute_forces("private", 2)
     assert s.threads_used == 2
@@ -160,6 +177,8 @@ def test_thread_timings_cover_every_thread_within_the_phase(method, threads):
 
 
 def test_neighbour_list_is_reused_and_rebuilt():
+    """Over 1,000 steps of a settling bed the neighbour list is rebuilt at least once and
+    not every step."""
     s = dempar.settle(8, 4)
     b0 = s.neighbour_builds
     s.step(1000)
@@ -168,6 +187,7 @@ def test_neighbour_list_is_reused_and_rebuilt():
 
 
 def test_user_order_is_kept_through_reordering():
+    """Arrays come back in the user's order however the kernels reorder spheres internally."""
     s = dempar.settle(6, 3)
     r = np.linspace(0.45, 0.5, s.n)
     x = s.positions
@@ -180,6 +200,8 @@ def test_user_order_is_kept_through_reordering():
 
 
 def test_method_aliases():
+    """Methods are named by the study's numbers 1-5 as ints or strings; METHODS lists the
+    seven in order."""
     assert dempar.method_name(5) == "multicolour"
     assert dempar.method_name("3") == "critical-boundary"
     assert dempar.METHODS == ("critical", "full-list", "critical-boundary", "hybrid",
@@ -188,6 +210,8 @@ def test_method_aliases():
 
 @pytest.mark.parametrize("friction", [False, True])
 def test_state_round_trip_continues_bitwise(friction):
+    """A system rebuilt from get_state() continues bit for bit, also on another thread
+    count (multicolour), with and without friction."""
     a = dempar.settle(8, 4, friction=friction)
     a.step(700, "multicolour", 2)
     b = dempar.ParticleSystem.from_state(a.get_state())
@@ -199,6 +223,8 @@ def test_state_round_trip_continues_bitwise(friction):
 
 
 def test_unknown_attribute_is_refused_not_stored():
+    """Setting an attribute a system does not have is an AttributeError that points to
+    step()'s arguments; read-only ones have no setter."""
     # `s.threads = 4` or a misspelt `s.dT = ...` would otherwise be stored and ignored
     s = dempar.settle(5, 4)
     before = s.positions
@@ -301,6 +327,8 @@ def test_energy_is_conserved_without_damping_to_second_order():
 
 
 def test_elastic_energy_of_two_overlapping_spheres_and_a_wall():
+    """elastic_energy is the springs' energy of pair and wall overlaps; potential_energy
+    adds gravity's."""
     c = dempar.ContactModel(2000.0, 50.0)
     s = dempar.ParticleSystem([[0.0, 0.0, 0.45], [0.95, 0.0, 0.45]], 0.5, 1.0,
                               box=dempar.Box(z=dempar.Walls(lo=0.0)), contact=c,
@@ -387,6 +415,7 @@ def test_gravity_contact_and_dt_can_change_between_steps(tmp_path):
     ("contact", dempar.ContactModel(2e6, 50.0), "stable limit"),
 ])
 def test_refused_model_changes_change_nothing(name, value, words):
+    """A refused gravity, contact or dt leaves the whole state as it was."""
     s = dempar.settle(4, 2)
     s.step(3)
     before = s.get_state()
@@ -487,6 +516,8 @@ def _lanes(n_per_level=6, levels=4, L=12.0, speed=7.0, seed=5):
 
 @pytest.mark.parametrize("method", dempar.METHODS)
 def test_unwrapped_positions_follow_free_spheres_round_a_periodic_box(method):
+    """Free spheres crossing a periodic box many times: unwrapped positions are x0 + v t,
+    and positions plus images times L."""
     s = _lanes()
     x0, v = s.positions, s.velocities
     L = 12.0
@@ -506,6 +537,8 @@ def test_unwrapped_positions_follow_free_spheres_round_a_periodic_box(method):
 
 
 def test_unwrapped_positions_are_continuous_in_a_colliding_gas():
+    """In a colliding gas the unwrapped positions move continuously: no wrap is counted
+    wrongly."""
     s = dempar.random_dense(300, seed=4)
     s.velocities = np.random.default_rng(1).normal(0.0, 2.0, (s.n, 3))
     assert all(isinstance(a, dempar.Periodic) for a in s.box.axes)
@@ -525,6 +558,7 @@ def test_unwrapped_positions_are_continuous_in_a_colliding_gas():
 
 
 def test_images_do_not_depend_on_method_or_threads():
+    """Image counts and unwrapped positions are the same for every method and thread count."""
     ref = None
     for method in ("multicolour", "private", "hybrid"):
         for threads in (1, 2):
@@ -540,6 +574,8 @@ def test_images_do_not_depend_on_method_or_threads():
 
 
 def test_positions_setter_sets_the_unwrapped_positions():
+    """Positions set outside a periodic box are the unwrapped positions, with image counts
+    to match."""
     s = _lanes()
     s.step(500, threads=1)
     x = s.positions
@@ -554,6 +590,7 @@ def test_positions_setter_sets_the_unwrapped_positions():
 
 
 def test_images_survive_copy_state_and_checkpoint(tmp_path):
+    """Image counts come back through copy, get_state / from_state and checkpoints."""
     from dempar.output import load_checkpoint, save_checkpoint
 
     s = _lanes()
@@ -574,6 +611,7 @@ def test_images_survive_copy_state_and_checkpoint(tmp_path):
 
 
 def test_walled_box_has_no_images():
+    """A walled axis has no images: unwrapped positions are the positions."""
     s = dempar.settle(4, 3)
     s.step(300, threads=1)
     assert not s.images.any()
@@ -581,6 +619,8 @@ def test_walled_box_has_no_images():
 
 
 def test_bad_images_refused():
+    """Positions more than 2**30 box lengths out, and bad image arrays in a state, are
+    refused, naming the entry."""
     s = _lanes()
     x = s.positions
     x[3, 1] = 13.0 * 12.0 * 2.0**30
@@ -597,6 +637,8 @@ def test_bad_images_refused():
 
 
 def test_the_pressure_tensor_of_a_squeezed_pair_and_a_gas():
+    """pressure_tensor is the virial of the contacts (force times distance over the volume)
+    plus the kinetic part of a gas."""
     box = dempar.Box(*(dempar.Periodic(0.0, 6.0) for _ in range(3)))
     law = dempar.ContactModel(kn=2000.0, gamma_n=0.0)
     pair = dempar.ParticleSystem([[1.0, 3.0, 3.0], [1.9, 3.0, 3.0]], 0.5, 1.0, box=box,
@@ -703,6 +745,8 @@ def test_a_fixed_sphere_is_a_body_of_infinite_mass():
 
 
 def test_fixed_spheres_survive_copies_setters_and_checkpoints(tmp_path):
+    """Fixed spheres stay fixed through copies, pickles and checkpoints, and the runs
+    continue alike."""
     from dempar.output import load_checkpoint, save_checkpoint
 
     s = _on_a_base(0.5)
@@ -732,6 +776,7 @@ def test_fixed_spheres_survive_copies_setters_and_checkpoints(tmp_path):
 
 
 def test_fixed_spheres_refuse_to_move():
+    """A fixed sphere refuses a velocity or angular velocity, with nothing changed."""
     s = _on_a_base(0.5)
     s.step(10, threads=1)
     before = s.get_state()
@@ -882,6 +927,8 @@ def test_remove_keeps_the_others_as_they_were(friction):
 
 
 def test_remove_takes_out_a_sphere_that_escaped_and_refuses_bad_masks():
+    """remove() takes out a sphere that escaped through a wall, so the run can go on, and
+    refuses masks of another shape or type."""
     s = dempar.ParticleSystem([[0.0, 0.0, 0.6], [3.0, 0.0, 0.6]], 0.5, 1.0,
                               velocities=[[0.0, 0.0, -2000.0], [0.0, 0.0, 0.0]],
                               box=dempar.Box(z=dempar.Walls(lo=0.0)),
@@ -978,6 +1025,8 @@ def test_a_checkpoint_s_bookkeeping_is_its_state_s_while_a_thread_steps(tmp_path
 
 
 def test_remove_nothing_changes_nothing_and_names_the_sphere_beyond_a_wall():
+    """remove() of no sphere leaves the run bit for bit; removing one beyond a wall names
+    it."""
     s = dempar.settle(6, 4)
     s.step(300, "multicolour", 1)
     twin = s.copy()
@@ -1039,6 +1088,8 @@ def test_hertz_contact_lasts_the_analytic_time_and_keeps_its_energy():
 
 
 def test_hertz_model_questions_and_states():
+    """The Hertz model's contact time, restitution and stable dt ask for the speed and
+    radius they depend on, and the law's name is checked."""
     law = dempar.ContactModel(8000.0, 50.0, law="hertz")
     for call, words in ((lambda: law.contact_time(0.5), "give speed= and radius="),
                         (lambda: law.restitution(0.5), "depends on the impact speed"),
