@@ -1,7 +1,6 @@
 """Scene files: parsing, generators, and errors that name file, line and key."""
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +9,9 @@ import dempar
 from dempar.scenefile import SceneError, load_scene, parse_scene
 from dempar.scenes import settle_positions
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+from tests import helpers
+
+EXAMPLES = helpers.EXAMPLES
 
 BASE = """\
 gravity = [0.0, 0.0, -1.0]
@@ -43,6 +44,8 @@ def parse(text, **kw):
 
 
 def test_lattice_is_the_settle_bed_bit_for_bit():
+    """A lattice group builds the settle bed: the same positions, and the same trajectory
+    bit for bit."""
     sc = parse(BASE)
     assert sc.n == 48
     assert np.array_equal(sc.positions, settle_positions(4, 3))
@@ -57,12 +60,15 @@ def test_lattice_is_the_settle_bed_bit_for_bit():
 
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)
 def test_examples_parse(path):
+    """Every example scene parses and builds."""
     sc = load_scene(path)
     assert sc.n >= 2 and sc.settings.steps > 0
     sc.build()
 
 
 def test_dt_rule_and_duration():
+    """steps_per_contact sets dt = t_c / N, and duration the step count ceil(duration /
+    dt)."""
     text = BASE.replace("dt = 0.001\nsteps = 20", "steps_per_contact = 50\nduration = 0.3")
     sc = parse(text)
     t_c = dempar.ContactModel(2000.0, 50.0).contact_time(0.5)
@@ -71,6 +77,7 @@ def test_dt_rule_and_duration():
 
 
 def test_random_generator_no_overlap_and_periodic():
+    """A random group places spheres without deep overlaps, across periodic faces too."""
     text = """\
 [[particles]]
 kind = "random"
@@ -117,6 +124,8 @@ steps = 1
 
 
 def test_file_particles_npz_and_csv(tmp_path):
+    """Particle files (.npz and .csv) give positions, radii, velocities and masses as
+    stored."""
     pos = np.array([[0.0, 0.0, 0.5], [1.5, 0.0, 0.5], [0.0, 1.5, 0.6]])
     np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.6],
              velocities=[[1.0, 0, 0], [0, 0, 0], [0, 0, 0]])
@@ -149,8 +158,8 @@ steps = 5
      ["column 'z' appears twice"]),
 ])
 def test_unreadable_particle_files_name_the_array(tmp_path, write, words):
-    """Strings gave numpy's message without file or key, complex values were cut to
-    their real part with a warning, and a repeated CSV column silently won."""
+    """Particle files with strings, complex values or a repeated CSV column are
+    refused with the file and the array named."""
     write(tmp_path)
     kind = "npz" if (tmp_path / "bed.npz").exists() else "csv"
     text = (f'[particles]\nkind = "file"\npath = "bed.{kind}"\nmass = 1.0\n'
@@ -182,6 +191,7 @@ def where(text, **kw):
 
 
 def test_unknown_key_names_file_line_and_key():
+    """An unknown key is named with its file, line and key, and the closest known key."""
     err = where(BASE.replace("jitter = 0.01", "jiter = 0.01"))
     assert str(err).startswith("scene.toml:7: particles.jiter: unknown key 'jiter'")
     assert "did you mean 'jitter'" in str(err)
@@ -207,28 +217,29 @@ def test_unknown_key_names_file_line_and_key():
     ("dt = 0.001", "dt = 0.001\nsteps_per_contact = 40", 22, "run.steps_per_contact", "not both"),
     ("steps = 20", "steps = 20.5", 22, "run.steps", "integer"),
     ("[run]", "[output]\nvtk_every = -1\n[run]", 21, "output.vtk_every", ">= 0"),
-    # these gave tracebacks (OverflowError) or failed only when the run started
+    # each refused at parse time, naming the key (no OverflowError traceback)
     ("jitter = 0.01", "jitter = 1e308", 7, "particles.jitter", "lattice would be lost"),
     ("dt = 0.001\nsteps = 20", "dt = 5e-324\nduration = 1.0", 22, "run.duration", "2**62 steps"),
     ("steps = 20", "steps = 20\nthreads = 1025", 23, "run.threads", "1..1024"),
-    # an empty folder name passed parse and build and failed only at the run, unplaced
+    # an empty folder name is refused at parse time, with its line
     ("[run]", '[output]\ndir = ""\n[run]', 21, "output.dir", "folder name"),
     ("steps = 20", "steps = 20\nmethod = 6", 23, "run.method", "1-5"),
-    # a misspelt required key was 'missing', at the table's header, with no hint
+    # a misspelt required key is named as a misspelling, at its own line
     ("counts = [4, 4, 3]", "count = [4, 4, 3]", 5, "particles.count", "misspelling of 'counts'"),
     ("kn = 2000.0", "kN = 2000.0", 12, "contact.kN", "misspelling of 'kn'"),
-    # one of two keys: 'give exactly one of mass or density', at the table's header
+    # one of two keys (mass or density): named as a misspelling, not 'give exactly one'
     ("mass = 1.0", "mas = 1.0", 9, "particles.mas", "misspelling of 'mass'"),
     ("steps = 20", "steps = 20\nmethod = true", 23, "run.method", "1-5"),
-    # accepted, while a duration and a checkpoint cap the count at 2**62
+    # the same 2**62 cap as a duration and a checkpoint have
     ("steps = 20", "steps = 9223372036854775807", 22, "run.steps", "2**62 steps or more"),
-    # a plain ValueError without file, line or key
+    # with file, line and key (not a plain ValueError)
     ("gamma_n = 50.0", "gamma_n = 50.0\nfriction = 0.5\ngamma_t = 0.0", 15, "contact.gamma_t",
      "no tangential force"),
     ("gamma_n = 50.0", "gamma_n = 0.0\nfriction = 0.5", 14, "contact.friction",
      "no tangential force"),
 ])
 def test_bad_values_name_line_and_key(old, new, line, key, words):
+    """Each bad value is refused with the file, line and key named."""
     assert old in BASE
     err = where(BASE.replace(old, new, 1))
     msg = str(err)
@@ -248,8 +259,9 @@ def _min_surface_gap(sc, period=None):
 
 @pytest.mark.parametrize("periodic", [False, True])
 def test_random_groups_keep_clear_of_the_groups_above(periodic):
-    """Each random group was placed alone: two of 40 spheres in one 10^3 region (4%
-    full) overlapped for every seed tried, and a bidisperse mix could not be made."""
+    """Each random group is placed clear of the groups above it: two groups of 40
+    spheres in one 10^3 region do not overlap, and a bidisperse mix can be made; the
+    first group is placed as it would be alone."""
     axis = ('{ kind = "periodic", lo = 0.0, hi = 10.0 }' if periodic
             else '{ kind = "walls", lo = 0.0, hi = 10.0 }')
     group = ('[[particles]]\nkind = "random"\ncount = {n}\nradius = {r}\nmass = 1.0\n'
@@ -280,6 +292,8 @@ def test_random_groups_keep_clear_of_the_groups_above(periodic):
     (5, "radius = 0.5\nmin_gap = 1e300", "0.0, 4.0", "particles.min_gap", "leaves no room"),
 ])
 def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radius, z, key, words):
+    """Random groups the generator cannot place (too many, too large for the region) are
+    refused, naming the key."""
     zlo, zhi = z.split(", ")
     group = (f'[particles]\nkind = "random"\ncount = {count}\n{radius}\nmass = 1.0\n'
              f"lo = [0.0, 0.0, {zlo}]\nhi = [4.4, 4.4, {zhi}]\n")
@@ -288,7 +302,8 @@ def test_random_groups_beyond_what_the_generator_can_do_are_refused(count, radiu
 
 
 def test_particle_values_that_are_not_numbers_are_refused(tmp_path):
-    """List positions given as strings and .npz radii given as booleans were taken."""
+    """List positions given as strings and .npz radii given as booleans are refused,
+    naming the key or the array."""
     head = BASE.split("[particles]")[0]
     tail = "\n[contact]" + BASE.split("[contact]")[1]
     listed = '[particles]\nkind = "list"\npositions = [["1", "1", "1"]]\nradius = 0.5\nmass = 1.0\n'
@@ -300,8 +315,8 @@ def test_particle_values_that_are_not_numbers_are_refused(tmp_path):
 
 
 def test_groups_that_overlap_name_each_sphere_by_its_group():
-    """Groups are placed independently; an overlap between them once named only the
-    concatenation's rows and the key 'particles'."""
+    """Groups are placed independently; an overlap between them names each sphere by
+    its group (particles[0], particles[1]) and the line of the group."""
     second = BASE.replace("[particles]", "[[particles]]").replace(
         "[contact]", '[[particles]]\nkind = "list"\npositions = [[0.55, 0.55, 0.6]]\n'
         "radius = 0.5\nmass = 1.0\n\n[contact]")
@@ -313,6 +328,8 @@ def test_groups_that_overlap_name_each_sphere_by_its_group():
 
 
 def test_missing_tables_and_bad_toml():
+    """A misspelt or missing table, and TOML that does not parse, are named with their
+    line."""
     assert "unknown key 'contactx' (did you mean 'contact'?)" in str(
         where(BASE.replace("[contact]", "[contactx]")))
     no_contact = BASE.replace("[contact]\nkn = 2000.0\ngamma_n = 50.0\n", "")
@@ -324,14 +341,14 @@ def test_missing_tables_and_bad_toml():
 
 
 def test_load_scene_missing_file(tmp_path):
+    """A scene file that cannot be read is a SceneError that says so."""
     with pytest.raises(SceneError, match="cannot read the scene file"):
         load_scene(tmp_path / "nope.toml")
 
 
 def test_an_impossible_random_fill_is_refused_at_once():
-    """2,000 spheres of radius 0.5 in a 10^3 region (a volume fraction of 1.05) took
-    15 s of placement attempts before the error, 200,000 about 25 minutes (1.22 of the
-    room left by its walls)."""
+    """A random group that cannot fit its region (2,000 spheres of radius 0.5 in 10^3:
+    1.22 of the room its walls leave) is refused before any placement attempt."""
     text = ('[particles]\nkind = "random"\ncount = 2000\nlo = [0.0, 0.0, 0.0]\n'
             'hi = [10.0, 10.0, 10.0]\nradius = 0.5\nmass = 1.0\n'
             '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 1\n')
@@ -342,6 +359,7 @@ def test_an_impossible_random_fill_is_refused_at_once():
 
 
 def test_files_that_are_not_utf8_are_named(tmp_path):
+    """A particle file or scene file that is not UTF-8 is named."""
     (tmp_path / "bed.csv").write_bytes(b"x,y,z,radius\n0,0,0.5,\xff\n")
     text = ('[particles]\nkind = "file"\npath = "bed.csv"\nmass = 1.0\n'
             '[contact]\nkn = 2000.0\ngamma_n = 50.0\n[run]\nsteps = 5\n')
@@ -354,8 +372,8 @@ def test_files_that_are_not_utf8_are_named(tmp_path):
 
 
 def test_method_by_the_studys_number():
-    """The docs say run.method takes the study's 1-5, as step() does; the number 5 was
-    refused ('expected a string')."""
+    """run.method takes the study's numbers 1-5, as step() does, as an integer or a
+    string."""
     sc = parse(BASE.replace("steps = 20", "steps = 20\nmethod = 5"))
     assert sc.settings.method == "multicolour"
     assert parse(BASE.replace("steps = 20", 'steps = 20\nmethod = "3"')).settings.method \
@@ -363,7 +381,7 @@ def test_method_by_the_studys_number():
 
 
 def test_run_settings_refuse_unknown_keys():
-    """RunSettings.from_dict (a checkpoint's settings) dropped a misspelt key silently."""
+    """RunSettings.from_dict (a checkpoint's settings) refuses unknown keys, naming them."""
     from dempar.scenefile import RunSettings
     good = parse(BASE).settings.to_dict()
     assert RunSettings.from_dict(good) == parse(BASE).settings
@@ -372,9 +390,9 @@ def test_run_settings_refuse_unknown_keys():
 
 
 def test_random_fill_counts_the_room_walls_leave():
-    """630 spheres of radius 0.5 in a walled 10^3 region (0.33 of its volume) passed the
-    up-front check and were refused after ~10 s of search: centres keep a radius from
-    each wall, and the search jams at ~0.32 of such a region."""
+    """The up-front fill check counts the room walls leave (centres keep a radius from
+    each wall): 630 spheres of radius 0.5 in a walled 10^3 region are refused at
+    once, where the search would jam at ~0.32 of such a region."""
     def scene(count, box):
         return ('[particles]\nkind = "random"\ncount = %d\nlo = [0.0, 0.0, 0.0]\n'
                 'hi = [%s, %s, %s]\nradius = 0.5\nmass = 1.0\n'
@@ -398,8 +416,8 @@ def test_radii_whose_volume_overflows_are_refused():
 
 
 def test_a_default_dt_above_the_tangential_bound_names_dt():
-    """It blamed run.steps_per_contact, a key not in the file, and advised 10 steps
-    per contact where the bound 1 / (3.5 gamma_t) was the one that bit."""
+    """A default dt above the tangential bound 1 / (3.5 gamma_t) names run.dt and that
+    bound, not run.steps_per_contact (a key not in the file)."""
     text = BASE.replace("gamma_n = 50.0", "gamma_n = 10.0\nfriction = 0.5\ngamma_t = 1000.0")
     err = where(text.replace("dt = 0.001\n", ""))
     assert err.key == "run.dt" and "1 / (3.5 gamma_t)" in str(err), str(err)
@@ -407,7 +425,8 @@ def test_a_default_dt_above_the_tangential_bound_names_dt():
 
 
 def test_a_misspelling_is_matched_to_the_closest_key():
-    """'radius_rnage' was called a misspelling of 'radius' (the first of the two)."""
+    """A misspelt key is matched to the closest known key ('radius_rnage' to
+    'radius_range', not 'radius')."""
     group = ('[particles]\nkind = "random"\ncount = 5\nradius_rnage = [0.4, 0.5]\nmass = 1.0\n'
              "lo = [0.0, 0.0, 0.0]\nhi = [4.4, 4.4, 4.0]\n")
     err = where(BASE.split("[particles]")[0] + group + "\n[contact]" + BASE.split("[contact]")[1])
@@ -415,7 +434,8 @@ def test_a_misspelling_is_matched_to_the_closest_key():
 
 
 def test_too_few_steps_per_contact_names_the_fewest_that_work():
-    """It advised 'at least 10' for 10.5, which is refused too: 0.25 / gamma_n binds."""
+    """Too few steps per contact names the fewest that work (above 10.5 here, where
+    0.25 / gamma_n binds), and that number is taken."""
     text = BASE.replace("dt = 0.001\n", "steps_per_contact = 10.5\n")
     err = where(text)
     assert err.key == "run.steps_per_contact"
@@ -447,14 +467,15 @@ def test_a_dt_just_over_the_limit_shows_both_numbers_apart():
      "is 'low' a misspelling of 'lo'?"),
 ])
 def test_a_key_in_the_wrong_place_is_pointed_to(old, new, words):
-    """A misspelt [run] read as an empty one ('give exactly one of steps or duration');
-    a top-level friction was 'did you mean description?'; a misspelt spacing or lo got
-    no hint."""
+    """A misspelt table ([runn]), a key at the wrong level (a top-level friction) and a
+    misspelt spacing or lo are each pointed to where they belong."""
     assert BASE.count(old) == 1
     assert words in str(where(BASE.replace(old, new))), str(where(BASE.replace(old, new)))
 
 
 def test_a_name_from_the_file_name_says_so(tmp_path):
+    """A run name taken from an unusable file name says where it came from and how to give
+    one."""
     p = tmp_path / "my bed.toml"
     p.write_text(BASE)
     with pytest.raises(SceneError, match=r"defaults to the file's, 'my bed'; give one with name ="):
@@ -462,6 +483,7 @@ def test_a_name_from_the_file_name_says_so(tmp_path):
 
 
 def test_a_checkpoint_given_as_a_scene_says_use_restart(tmp_path):
+    """A checkpoint given as a scene file points to --restart."""
     from dempar.output import save_checkpoint
 
     ck = save_checkpoint(tmp_path / "c.npz", parse(BASE).build())
@@ -514,7 +536,7 @@ def test_fixed_groups():
 
 def test_particle_files_can_fix_rows(tmp_path):
     """A .npz 'fixed' array or a .csv 'fixed' column holds those rows; an array of
-    another name is refused (a 'fixed' array, or a misspelt 'velocity', was dropped)."""
+    another name (a misspelt 'velocity') is refused, not dropped."""
     pos = np.array([[1.0, 1.0, 0.5], [1.0, 1.0, 1.6], [3.0, 3.0, 1.0]])
     np.savez(tmp_path / "bed.npz", positions=pos, radii=[0.5, 0.5, 0.5],
              fixed=np.array([True, False, False]))
@@ -570,6 +592,7 @@ def test_a_light_fixed_base_does_not_shrink_dt():
     ("x,y,z,radius\n1,1,1,-0.5\n", "bed.csv:2: radius must be > 0, got -0.5"),
 ])
 def test_csv_particle_files_name_the_line(tmp_path, body, words):
+    """Bad rows of a CSV particle file are named by their line."""
     (tmp_path / "bed.csv").write_text(body, encoding="utf-8")
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
@@ -581,8 +604,9 @@ def test_csv_particle_files_name_the_line(tmp_path, body, words):
 
 
 def test_fixed_flags_in_one_place(tmp_path):
-    """A file's fixed flags and the group's fixed key were OR-ed (fixed = false was
-    ignored); a list of flags on a list group is pointed to the ways that work."""
+    """Fixed flags come from one place: a file's flags with the group's fixed key is
+    refused (not OR-ed), and a list of flags on a list group is pointed to the ways
+    that work."""
     (tmp_path / "bed.csv").write_text("x,y,z,radius,fixed\n1,1,1,0.5,1\n3,3,3,0.5,0\n")
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "bed.csv"\nfixed = false').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
@@ -597,7 +621,7 @@ def test_fixed_flags_in_one_place(tmp_path):
 
 
 def test_a_file_group_naming_a_folder_says_so(tmp_path):
-    """path = "." said "expected a .npz or .csv file, got " (an empty name)."""
+    """path = "." is refused as a folder where a .npz or .csv file is expected."""
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "."').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
     with pytest.raises(SceneError, match="expected a .npz or .csv file, got a folder"):

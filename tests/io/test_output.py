@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import dempar
-from conftest import resealed
 from dempar.output import (CheckpointError, VTKSeries, atomic_write, load_checkpoint, read_pvd,
                            read_series, read_vtp, save_checkpoint, write_pvd, write_series,
                            write_vtp)
+
+from tests.helpers import resealed
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +26,8 @@ def bed():
 
 @pytest.mark.parametrize("binary", [True, False])
 def test_vtp_round_trip(tmp_path, binary):
+    """A .vtp written (ASCII or binary) reads back with the same points, arrays of each
+    dtype, and field data."""
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(50, 3))
     data = {"id": np.arange(50, dtype=np.int64), "radius": rng.uniform(0.3, 0.6, 50),
@@ -44,6 +47,7 @@ def test_vtp_round_trip(tmp_path, binary):
 
 
 def test_vtp_rejects_truncated_file(tmp_path):
+    """A truncated .vtp is a ValueError, not a short read."""
     path = write_vtp(tmp_path / "f.vtp", np.zeros((20, 3)), {"r": np.ones(20)})
     raw = path.read_bytes()
     path.write_bytes(raw[: len(raw) - 200])
@@ -52,6 +56,7 @@ def test_vtp_rejects_truncated_file(tmp_path):
 
 
 def test_frames_and_pvd_of_a_system(tmp_path, bed):
+    """A system's frames and their .pvd index read back with each frame's time and arrays."""
     series = VTKSeries(tmp_path, "bed")
     series.add(0, 0.0, bed)
     series.add(30, 0.015, bed)
@@ -73,6 +78,7 @@ def test_frames_and_pvd_of_a_system(tmp_path, bed):
 
 
 def test_vtk_library_reads_the_files(tmp_path, bed):
+    """The VTK library itself reads the frames (skipped without the vtk package)."""
     vtk = pytest.importorskip("vtk", reason="the vtk package is not installed; the files are "
                               "checked with dempar's own reader above")
     series = VTKSeries(tmp_path, "bed")
@@ -93,6 +99,7 @@ def test_vtk_library_reads_the_files(tmp_path, bed):
 
 
 def test_pvd_and_series_files(tmp_path):
+    """The .pvd index and the CSV series read back as written, NaN included."""
     write_pvd(tmp_path / "a.pvd", [(0.0, "frames/a_0.vtp"), (0.5, "frames/a_1.vtp")])
     assert [(t, p.name) for t, p in read_pvd(tmp_path / "a.pvd")] == [(0.0, "a_0.vtp"),
                                                                       (0.5, "a_1.vtp")]
@@ -109,6 +116,8 @@ def test_pvd_and_series_files(tmp_path):
 
 
 def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
+    """A checkpoint holds the state, settings, series, frames and scene text, and its
+    system continues bit for bit."""
     ref = dempar.ParticleSystem.from_state(bed.get_state())
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
                            series=[[30, bed.time, 1.0, 2.0, 3, 4, 5.0, 6.0]], frames=[[0, 0.0, "x.vtp"]],
@@ -129,6 +138,9 @@ def test_checkpoint_continues_bit_for_bit(tmp_path, bed):
 
 
 def test_damaged_checkpoints_are_refused(tmp_path, bed):
+    """Truncated or corrupt checkpoints, arrays that do not match their checksum, files
+    that are not checkpoints, missing files and newer format versions are each refused
+    with a CheckpointError."""
     path = save_checkpoint(tmp_path / "ck.npz", bed)
     raw = path.read_bytes()
     bad = tmp_path / "bad.npz"
@@ -174,6 +186,8 @@ def test_damaged_checkpoints_are_refused(tmp_path, bed):
 
 
 def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    """A write that fails half way leaves the old file in place and no temporary file
+    behind."""
     target = tmp_path / "x.txt"
     target.write_text("old")
 
@@ -188,11 +202,11 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
 
 
 # ------------------------------------------------------------ refused before writing
-# (each of these once wrote a file that could not be read back, or read one wrongly)
+# (each of these would write a file that cannot be read back, or read one wrongly)
 
 
 def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
-    """A (3, 4) series was silently reshaped into (2, 6) rows of mixed-up columns."""
+    """Rows of another width than the series' columns are refused, not reshaped."""
     bad = np.arange(12.0).reshape(3, 4)
     with pytest.raises(ValueError, match=r"rows of 8 values.*\(3, 4\)"):
         write_series(tmp_path / "s.csv", bad)
@@ -205,7 +219,7 @@ def test_series_of_the_wrong_width_is_refused(tmp_path, bed):
 
 
 def test_names_with_xml_characters_round_trip(tmp_path, bed):
-    """Names went into the XML unescaped: the file did not parse again."""
+    """Array names with XML characters are escaped and read back as given."""
     path = write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], {'a"b&<c': [1.0]}, {"t&": [2.0]})
     back = read_vtp(path)
     assert list(back["point_data"]) == ['a"b&<c'] and list(back["field_data"]) == ["t&"]
@@ -214,6 +228,7 @@ def test_names_with_xml_characters_round_trip(tmp_path, bed):
 
 
 def test_series_names_cannot_leave_their_folder(tmp_path):
+    """A VTKSeries name that would write outside its folder is refused."""
     with pytest.raises(ValueError, match="VTKSeries name"):
         VTKSeries(tmp_path / "d", "../../escape")
 
@@ -225,6 +240,7 @@ def test_series_names_cannot_leave_their_folder(tmp_path):
     ({"v": np.zeros((1, 2, 2))}, None, ["'v'", "1 rows"]),
 ])
 def test_arrays_vtk_cannot_store_are_refused(tmp_path, point_data, field_data, words):
+    """Arrays VTK cannot store are refused, naming them, and no file is written."""
     with pytest.raises(ValueError) as e:
         write_vtp(tmp_path / "x.vtp", [[1.0, 2.0, 3.0]], point_data, field_data)
     assert all(w in str(e.value) for w in words), str(e.value)
@@ -289,8 +305,8 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     for s, words in ((escaped, "crossed the z wall"), (overlap, "particles 4 and 5 overlap")):
         with pytest.raises(dempar.SimulationError):
             s.step(10)
-        # get_state, to_scene and pickle were ways around copy's refusal: from_state
-        # took the state and stepped it into the same failure
+        # every way to take the state refuses it, not copy alone: from_state would
+        # step it into the same failure
         for call in (lambda: save_checkpoint(tmp_path / "e.npz", s), s.copy, s.get_state,
                      s.to_scene, lambda: pickle.dumps(s), lambda: copy.deepcopy(s)):
             with pytest.raises(ValueError, match=f"last step failed.*{words}"):
@@ -319,8 +335,8 @@ def test_a_failed_state_is_refused_with_its_reason(tmp_path):
     (lambda m, a: m.update(version="1"), ["version '1' is not supported"]),
 ])
 def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, change, words):
-    """The metadata a restart reads was trusted: tracebacks (TypeError, IndexError,
-    AttributeError) instead of a CheckpointError naming the field."""
+    """A checkpoint whose checksum matches but whose bookkeeping is wrong is refused
+    with a CheckpointError naming the field (not a TypeError or IndexError)."""
     path = save_checkpoint(tmp_path / "ck.npz", bed, settings={"name": "bed", "steps": 60},
                            series=[[30, bed.time, 1.0, 2.0, 3, 4]], frames=[[0, 0.0, "x.vtp"]])
     bad = resealed(path, tmp_path / "bad.npz", change)
@@ -339,14 +355,15 @@ def test_resealed_checkpoints_with_bad_bookkeeping_are_refused(tmp_path, bed, ch
     (dict(settings={"name": "a", "steps": -1}), "settings.steps"),
 ])
 def test_save_checkpoint_refuses_what_a_restart_would(tmp_path, bed, kw, words):
-    """These were written, and load_checkpoint or the restart refused the file later."""
+    """save_checkpoint refuses what load_checkpoint or a restart would refuse, before
+    it writes."""
     with pytest.raises(ValueError, match=words):
         save_checkpoint(tmp_path / "c.npz", bed, **kw)
     assert not (tmp_path / "c.npz").exists()
 
 
 def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
-    """json's RecursionError came out of load_checkpoint as a traceback."""
+    """Deeply nested metadata is a CheckpointError, not json's RecursionError."""
     from dempar.output import _digest
 
     path = save_checkpoint(tmp_path / "ck.npz", bed)
@@ -359,6 +376,7 @@ def test_deeply_nested_metadata_is_refused_without_a_traceback(tmp_path, bed):
 
 
 def test_frames_carry_image_counts_in_a_periodic_box(tmp_path):
+    """Frames of a periodic system carry each sphere's image counts."""
     from dempar.output import frame_arrays
 
     gas = dempar.random_dense(200, seed=2)
@@ -415,6 +433,8 @@ def test_contacts_vtp_draws_each_pair_once_and_none_across_the_box(tmp_path, bin
 
 
 def test_write_vtp_refuses_bad_lines(tmp_path):
+    """write_vtp refuses lines that are not (M, 2) point indices in range, and cell data
+    without lines or of another length."""
     pts = np.zeros((3, 3))
     for kw, words in ((dict(lines=[[0, 1, 2]]), "(M, 2) point indices"),
                       (dict(lines=[[0, 3]]), "in 0..2"),

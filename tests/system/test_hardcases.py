@@ -4,8 +4,8 @@ Trajectories are stepped on one thread; the multi-chunk code paths are checked b
 evaluating forces on 1, 2 and 4 threads against ``dempar.reference.forces`` at
 the start and at the end of each run.  (On a shared machine with few cores an
 OpenMP team that has to wait for a descheduled thread at every barrier makes
-multi-thread stepping hundreds of times slower: 12.8 s instead of 0.012 s for
-400 steps of 420 spheres was seen on the 2-core machine these were written on.)
+multi-thread stepping hundreds of times slower: on a busy 2-core machine 400 steps
+of 420 spheres can take 12.8 s instead of 0.012 s.)
 """
 
 import math
@@ -128,9 +128,9 @@ def fcc_crystal(contact, dt_fraction, cells=4, squeeze=0.999, seed=0, speed=0.05
     v = np.random.default_rng(seed).normal(scale=speed, size=(n, 3))
     v -= v.mean(axis=0)
     box = Box(Periodic(0, L), Periodic(0, L), Periodic(0, L))
-    probe = ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact, dt=1e-7)
+    at_rest = ParticleSystem(x, np.full(n, 0.5), np.ones(n), box=box, contact=contact, dt=1e-7)
     return ParticleSystem(x, np.full(n, 0.5), np.ones(n), v, box=box, contact=contact,
-                          dt=dt_fraction * probe.max_stable_dt())
+                          dt=dt_fraction * at_rest.max_stable_dt())
 
 
 # --------------------------------------------------------------- the stability limit
@@ -147,6 +147,8 @@ def documented_limit(contact, masses):
                                      ContactModel(2000.0, 1000.0)],
                          ids=["settle", "elastic", "overdamped"])
 def test_dt_above_the_limit_is_refused(contact):
+    """max_stable_dt is the documented limit; a dt above it is refused and the limit
+    itself is taken."""
     x = [[0, 0, 0], [1.0, 0, 0], [3, 0, 0]]
     masses = [1.0, 0.3, 2.0]
     limit = documented_limit(contact, masses)
@@ -229,6 +231,8 @@ def run_head_on(speed, skin, steps=200):
 
 @pytest.mark.parametrize("speed,skin", [(60.0, 0.15), (30.0, 0.15), (60.0, 0.3)])
 def test_violent_impact_is_a_clear_error(speed, skin):
+    """A head-on impact too fast for the time step stops with an 'overlap' error naming the
+    step and the pair, in a finite state."""
     s, exc, worst = run_head_on(speed, skin)
     assert exc is not None and exc.reason == "overlap"
     assert set(exc.particles) == {0, 1}
@@ -241,9 +245,10 @@ def test_violent_impact_is_a_clear_error(speed, skin):
 
 @pytest.mark.parametrize("speed,skin", [(20.0, 0.3), (15.0, 0.3), (30.0, 2.0), (60.0, 2.0)])
 def test_overlap_beyond_half_radius_never_passes_silently(speed, skin):
-    """Before the check moved into the force loop (it ran at list rebuilds only) these
-    passed unreported: worst overlap 0.367 (20, 0.3), 0.280 (15, 0.3), 0.57 (30, 2.0);
-    at (60, 2.0) the spheres crossed (final x0 = 3.69 > x1 = -2.49)."""
+    """The overlap check runs in the force loop at every step, not only at list
+    rebuilds: a head-on pair either stays within half a radius (and on its own side)
+    or stops with an 'overlap' error, whatever the skin (these speeds and skins reach
+    overlaps of 0.28-0.57 between rebuilds)."""
     s, exc, worst = run_head_on(speed, skin)
     if exc is None:
         assert worst <= 0.25, f"overlap {worst:.3f} (> half the radius) was never reported"
@@ -256,6 +261,8 @@ def test_overlap_beyond_half_radius_never_passes_silently(speed, skin):
 # --------------------------------------------------------------- coincident centres
 
 def test_construction_refuses_coincident_and_deep_overlaps():
+    """Coincident centres and overlaps beyond half the smaller radius are refused at build,
+    naming the pair; 49% is taken."""
     c = SETTLE_CONTACT
     for gap in (0.0, 1e-300, 0.2):   # centre distance; radii 0.5 and 0.5
         with pytest.raises(ValueError, match="overlap") as e:
@@ -304,6 +311,8 @@ def test_pair_law_gives_zero_force_at_zero_distance():
 
 
 def test_coincident_centres_between_rebuilds_are_an_overlap_error():
+    """Centres that coincide between two list rebuilds stop the run as an overlap at that
+    step."""
     s = coincident_pair()
     with pytest.raises(SimulationError) as e:
         s.step(4, "full-list", 1)
@@ -383,6 +392,7 @@ def test_many_periodic_crossings_keep_positions_wrapped_and_momentum():
 # --------------------------------------------------------------- degenerate sizes and boxes
 
 def test_no_particles():
+    """A system of no spheres builds, steps and evaluates (shape (0, 3)) on every method."""
     s = ParticleSystem(np.zeros((0, 3)), [], [], box=Box(z=Walls(lo=0.0)),
                        contact=SETTLE_CONTACT, gravity=(0, 0, -1), dt=1e-3)
     assert s.n == 0 and s.max_stable_dt() == math.inf
@@ -453,6 +463,7 @@ def test_periodic_axis_of_three_to_five_cells(cells):
 
 
 def test_periodic_axis_shorter_than_three_cells_is_refused():
+    """A periodic axis shorter than three cells is refused."""
     edge = 1.0 + 0.3
     kw = dict(contact=SETTLE_CONTACT, dt=1e-3, skin=0.3)
     for L in (3 * edge * (1 - 1e-9), 2 * edge, 1.0):
@@ -485,6 +496,8 @@ def polydisperse_bed(seed=0, periodic_z=False, friction=0.0):
 
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_extremely_polydisperse_bed(friction):
+    """A bed of radius ratio 10 (mass ratio 1000): cells sized by the largest sphere, the
+    stable dt by the lightest, forces the reference's."""
     s = polydisperse_bed(friction=friction)
     m = s.masses
     assert m.max() / m.min() == pytest.approx(1000.0)
@@ -500,6 +513,7 @@ def test_extremely_polydisperse_bed(friction):
 
 
 def test_extremely_polydisperse_momentum_in_closed_periodic_box():
+    """A periodic polydisperse bed keeps its momentum over 2,000 steps, to 1e-12."""
     s = polydisperse_bed(seed=3, periodic_z=True)
     m = s.masses[:, None]
     p0 = (m * s.velocities).sum(axis=0)
@@ -557,8 +571,9 @@ def test_long_run_small_ends_at_rest():
 
 @pytest.mark.parametrize("seed", [7, 12])
 def test_random_dense_in_a_closed_box_survives_its_first_steps(seed):
-    """Centres were placed up to half a radius into a wall, the kernels' limit: with
-    velocities pointing in, seeds 7 and 12 failed ('wall overlap') at step 2."""
+    """random_dense keeps centres 0.6 r from a wall (the kernels stop at 0.5 r), so a
+    closed box with velocities pointing in survives its first steps (seeds 7 and 12
+    start spheres close to a wall)."""
     s = dempar.random_dense(300, seed=seed, periodic=(False, False, False))
     r, x, lo, hi = s.radii, s.positions, 0.0, s.box.x.hi
     assert (np.minimum(x - lo, hi - x) >= 0.6 * r[:, None] - 1e-12).all()

@@ -1,7 +1,7 @@
 """Verification against analytic results (docs/accuracy.md).
 
-Every tolerance is stated beside its check with the value observed when it was
-written.  The contact law is the settle scene's (kn = 2000, gamma_n = 50, unit
+Every tolerance is stated beside its check (or in tests/data) with the value this
+build gives.  The contact law is the settle scene's (kn = 2000, gamma_n = 50, unit
 spheres) unless a test says otherwise.
 
 Impact phase.  Where a contact begins and ends inside a time step changes the
@@ -12,6 +12,7 @@ first touch falls at evenly spaced fractions of a step and reports the mean over
 phases (what a bed of random impacts sees) and the worst phase.
 """
 
+import json
 import math
 
 import numpy as np
@@ -19,6 +20,8 @@ import pytest
 
 import dempar
 from dempar import Box, ContactModel, ParticleSystem, Walls
+
+from tests import helpers
 
 KN, GN = 2000.0, 50.0
 DAMPED = ContactModel(KN, GN)
@@ -143,25 +146,19 @@ def place_spheres(radii, L, seed=0, max_overlap=0.2):
 
 # --------------------------------------------------------------- damped head-on collisions
 
-# Tolerances at dt = t_c/50 on the phase mean of e and t_c, and on the worst
-# phase, with the values observed (settle law; e = 0.259 pair, 0.120 wall, 0.854 poly):
-#                mean e     worst e    mean t_c   worst t_c
-#   pair         2.19%      5.29%      1.14%      1.15%
-#   wall         6.33%      11.5%      1.20%      1.22%
-#   poly         0.04%      0.56%      0.17%      0.17%
-# The issue's "within 3% at t_c/50" holds for t_c everywhere and for e of the
-# pair and the polydisperse pair; the wall contact is more strongly damped
-# (beta / omega_d = 0.67 against 0.43) and its restitution needs t_c/100 (3.4%)
-# for 3%.  The error is first order in dt: halving dt halves it.
-TOL50 = {  # case: (mean e, worst e, mean t_c, worst t_c)
-    "pair": (0.03, 0.06, 0.03, 0.03),
-    "wall": (0.07, 0.13, 0.03, 0.03),
-    "poly": (0.03, 0.01, 0.03, 0.03),
-}
+# Limits at dt = t_c/50 on the phase mean of e and t_c and on the worst phase, with
+# the values observed, are data: tests/data/accuracy-collisions.json.  "Within 3% at
+# t_c/50" holds for t_c everywhere and for e of the pair and the polydisperse pair;
+# the more strongly damped wall contact needs t_c/100 for 3% in e.
+COLLISIONS = json.loads((helpers.DATA / "accuracy-collisions.json").read_text())
+TOL50 = COLLISIONS["limits_tc50"]  # case: (mean e, worst e, mean t_c, worst t_c)
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_damped_collision_restitution_and_duration(case):
+    """Damped head-on collisions at t_c/50 give the analytic restitution and contact time
+    within the limits of tests/data/accuracy-collisions.json, and the errors fall at
+    first order in dt."""
     _, _, meff = CASES[case]
     t_c, e = DAMPED.contact_time(meff), DAMPED.restitution(meff)
     # analytic damped oscillator, independently of ContactModel
@@ -243,6 +240,8 @@ def test_polydisperse_cells_sized_by_largest_radius():
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_elastic_collision_conserves_energy(case):
+    """Elastic collisions keep their energy (to dt^3 after, dt^2 during the contact), with
+    e = 1 and t_c = pi sqrt(m_eff / kn)."""
     _, _, meff = CASES[case]
     t_c = ELASTIC.contact_time(meff)
     assert t_c == pytest.approx(math.pi * math.sqrt(meff / KN), rel=1e-14)
@@ -328,10 +327,10 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths(direction):
 
 
 def test_a_stiff_tangential_dashpot_rolls_at_the_time_step_limit():
-    """gamma_t = 1000 (gamma_n 10) was accepted at t_c / 10 = 7e-3: the slip overshot
-    every step, the friction force flipped between -0.5 and 0.5, and the sphere never
-    rolled (0.71348 for 5/7 = 0.71429; LAMMPS gives the same numbers).  The limit
-    now includes 1 / (3.5 gamma_t)."""
+    """The stable dt includes the tangential bound 1 / (3.5 gamma_t): with gamma_t =
+    1000 (gamma_n 10) a dt of t_c / 10 = 7e-3 is refused (there the slip overshoots
+    every step, the friction force flips between -0.5 and 0.5 and the sphere rolls at
+    0.71348 for 5/7 = 0.71429, in LAMMPS too), and at the limit it rolls at 5/7."""
     c = ContactModel(2000.0, 10.0, friction=0.5, gamma_t=1000.0)
     assert c.max_stable_dt(1.0) == pytest.approx(1.0 / 3500.0, rel=1e-15)
     assert ContactModel(2000.0, 10.0, friction=0.5).max_stable_dt(1.0) == pytest.approx(
@@ -350,8 +349,8 @@ def test_a_stiff_tangential_dashpot_rolls_at_the_time_step_limit():
 @pytest.mark.parametrize("args", [(2000.0, 0.0, 0.5), (2000.0, 50.0, 0.5, 0.0)])
 def test_friction_without_a_tangential_dashpot_is_refused(args):
     """gran/hooke's tangential force is -m_eff gamma_t v_t capped at friction |F_n|: with
-    gamma_t = 0 (the default gamma_n / 2 of gamma_n = 0) a sliding sphere kept sliding
-    and never spun, while rotation was integrated."""
+    gamma_t = 0 (the default gamma_n / 2 of gamma_n = 0) a sliding sphere would slide
+    on and never spin, so friction without a tangential dashpot is refused."""
     with pytest.raises(ValueError, match="gamma_t = 0 .* no tangential force"):
         ContactModel(*args)
 
@@ -424,13 +423,14 @@ def test_accuracy_quick_keeps_what_the_command_line_gives(monkeypatch, tmp_path)
     (["--ref-frac", "nan"], "--ref-frac"),
     (["--methods", ","], "none empty"),                      # ran with no methods
     (["--det-threads", "2000"], "up to 1024"),
-    # compared nothing and reported "bitwise" for it
+    # a comparison of nothing must not read as "bitwise"
     (["--determinism", "--det-repeats", "1"], "--det-repeats must be >= 2"),
     (["--determinism", "--det-threads", "2"], "two thread counts or more"),
     (["--plot", "{bogus}"], "accuracy JSON"),                # exited 0, drew nothing
     (["--plot", "{empty}"], "no error-against-cost sweep"),
 ])
 def test_accuracy_bad_values_are_one_line(tmp_path, capsys, args, words):
+    """The accuracy command's bad arguments and files are refused in one line."""
     from dempar.bench import accuracy
 
     (tmp_path / "bogus.json").write_text("not json")

@@ -67,6 +67,8 @@ def scene(request):
 @pytest.mark.parametrize("method", dempar.METHODS)
 @pytest.mark.parametrize("chunks", CHUNKS)
 def test_methods_are_race_free(scene, method, chunks):
+    """Every method's recorded schedule has no two chunks writing one location unprotected
+    in one phase, at every chunk count."""
     events = schedule.record(scene, method, chunks)
     assert events["loc"].size > 0
     assert not schedule.find_conflicts(events)
@@ -74,38 +76,52 @@ def test_methods_are_race_free(scene, method, chunks):
 
 @pytest.mark.parametrize("chunks", CHUNKS)
 def test_checker_flags_the_unprotected_variant(scene, chunks):
+    """The checker finds the unprotected variant's races at every chunk count."""
     assert schedule.check(scene, "unprotected", chunks)
 
 
 def test_checker_flags_naive_half_stencil_colouring():
+    """The checker flags a naive half-stencil colouring; the block scheme on the same grid
+    is clean."""
     s = _grid_scene((6, 6, 6), (True, True, True), per_cell=4)
     assert schedule.find_conflicts(schedule.naive_colouring(s))
     # the block scheme on the same grid is clean
     assert not schedule.check(s, "multicolour", 64)
 
 
-def test_unprotected_variant_loses_updates():
-    """The unprotected kernel really races: some evaluation differs from the reference.
+#: evaluations of the racy kernel at most; on a 2-core machine 2-20% of them lose
+#: an update, so missing every one has a probability below 1e-17
+RACY_EVALUATIONS = 2000
 
-    Chunk boundaries are where two threads write one particle, so many chunks
-    (and oversubscription, which preempts threads mid-update) make lost updates
-    likely; evaluations repeat until one is seen or a time budget runs out.
+
+def test_unprotected_variant_loses_updates():
+    """The unprotected kernel really races: with two CPUs, some of its evaluations lose
+    a pair's update, and then differ from the serial sum by more than round-off and
+    break action-reaction (their net force is not the reference's).
+
+    On one thread the same kernel gives the reference exactly, so the difference is
+    the race.  Chunk boundaries are where two threads write one particle, so many
+    chunks (and oversubscription, which preempts threads mid-update) make lost
+    updates frequent.  The number of evaluations is fixed, not a time budget.
     Skipped on a single-CPU machine, where two threads never run at once.
     """
-    import time
-
     if dempar.threads.usable_cores() < 2:
-        pytest.skip("needs two CPUs to run two threads at once")
+        pytest.skip("needs two usable CPUs: one never runs two threads at once")
     s = dempar.random_dense(3000, seed=7, skin=0.05)
     ref = s.compute_forces("private", 1)
-    start, tries = time.perf_counter(), 0
-    while time.perf_counter() - start < 30.0:
+    scale = np.abs(ref).max()
+    assert np.abs(s.compute_forces("unprotected", 1) - ref).max() <= 1e-12 * scale
+    lost, tries = [], 0
+    while tries < RACY_EVALUATIONS and len(lost) < 3:
         for t in (4, 16, 3, 8):
             tries += 1
             f = s.compute_forces("unprotected", t)
-            if np.abs(f - ref).max() > 1e-9 * np.abs(ref).max():
-                return
-    pytest.fail(f"{tries} racy evaluations in 30 s all matched the reference")
+            if np.abs(f - ref).max() > 1e-9 * scale:
+                lost.append(f)
+    assert lost, f"{tries} racy evaluations on 2+ CPUs all matched the serial sum"
+    for f in lost:
+        # a lost update drops one side of a pair's force: the net force changes by it
+        assert np.abs(f.sum(axis=0) - ref.sum(axis=0)).max() > 1e-9 * scale
 
 
 def test_literal_method3_would_race(scene):
@@ -132,6 +148,7 @@ def test_literal_method3_would_race(scene):
 
 @pytest.mark.parametrize("method", dempar.METHODS)
 def test_model_bound_is_sane(method):
+    """The model's speed-up bound is 1 at one thread and between 0 and T at T threads."""
     s = dempar.settle(12, 6)
     assert schedule.speedup_bound(s, method, 1) == pytest.approx(1.0)
     b16 = schedule.speedup_bound(s, method, 16)
@@ -154,6 +171,7 @@ def test_clump_degrades_multicolour_bound():
 
 
 def test_multicolour_sweep_visits_every_list_entry_once(scene):
+    """multicolour's sweep visits each half-list entry once at any thread count."""
     total = scene.engine.half_list()[0].size
     for t in (1, 5, 64):
         code = dempar.system._method_code("multicolour")
@@ -201,7 +219,7 @@ def test_model_serialises_the_locked_updates():
 
 
 def test_model_weighs_touching_entries():
-    """With touch_cost 0 the model counts entries alone, as it did before 2026-12-15."""
+    """With touch_cost 0 the model counts entries alone; touching entries add touch_cost each."""
     s = dempar.settle(12, 6)
     s.step(3000)
     code = dempar.system._method_code("private")
@@ -260,8 +278,8 @@ def test_private_bands_stay_local_in_a_periodic_box():
 
 
 def test_a_shallow_bed_is_cut_across_its_width():
-    """settle small (20 x 20 x 7 cells at the start): cut by height, private's 16
-    chunks buffered 1.95 rows per particle; cut across y, 0.85."""
+    """settle small (20 x 20 x 7 cells at the start) is cut across y, not by height:
+    private's 16 chunks buffer 0.85 rows per particle (1.95 when cut by height)."""
     s = dempar.settle(size="small")
     assert np.argmax(s.engine.cell_strides()) != 2
     bands = s.engine.private_bands(16)
@@ -289,12 +307,13 @@ def test_a_forced_outer_axis_changes_the_cut_not_the_forces():
 
 
 def test_find_conflicts_refuses_malformed_schedules():
-    # a negative loc or phase folded two locations into one key (a race reported
-    # where there is none, or hidden); float columns were truncated
+    """find_conflicts refuses negative locations or phases (which would fold two
+    locations into one key: a race reported where there is none, or hidden) and
+    float columns (which would be truncated)."""
     ok = {"loc": np.array([3, 3]), "chunk": np.array([0, 1]), "phase": np.array([0, 0]),
           "mode": np.array([0, 0], dtype=np.uint8)}
     assert len(schedule.find_conflicts(ok)) == 1
-    # loc 1 in phase 0 and loc -1 in phase 1 shared a key: a race reported
+    # loc 1 in phase 0 and loc -1 in phase 1 would share a key: a race reported
     folded = {"loc": np.array([1, -1]), "chunk": np.array([0, 1]), "phase": np.array([0, 1]),
               "mode": np.array([0, 0])}
     bad = [
@@ -318,8 +337,8 @@ def test_find_conflicts_refuses_malformed_schedules():
 @pytest.mark.parametrize("method", ["full-list", "private", "atomic"])
 def test_row_chunks_are_balanced_by_the_models_weight(method):
     """The row chunks are cut so that entries plus TOUCH_COST x touching ones are even:
-    each chunk within two rows' cost of the ideal share (the full list's chunks
-    were cut by entries alone, 2% uneven at 16 on a settled bed)."""
+    each chunk within two rows' cost of the ideal share, for the half and the full
+    list (cut by entries alone, the full list is 2% uneven at 16 on a settled bed)."""
     s = dempar.settle(12, 6)
     s.step(3000)
     s.engine.rebuild(1)          # the chunks' touching counts are those of now
@@ -335,6 +354,8 @@ def test_row_chunks_are_balanced_by_the_models_weight(method):
 
 
 def test_bounds_for_many_thread_counts_are_the_single_bounds():
+    """speedup_bounds over a list of thread counts gives each speedup_bound, and refuses
+    what is not a list of counts."""
     s = dempar.settle(12, 6)
     s.step(3000)
     for method in ("critical-boundary", "hybrid", "multicolour"):

@@ -1,17 +1,19 @@
 """Tests of dempar.lammps, the LAMMPS side-by-side driver.
 
 The module is loaded from its file, so these run without dempar's compiled
-kernels.  Tests that run LAMMPS skip, saying why, when it is not installed.
+kernels.  Tests that run LAMMPS skip, saying why, when it is not installed (they
+fail instead with DEMPAR_REQUIRE_PEERS=1, as in CI).
 """
 
 import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "src" / "dempar" / "lammps.py"
+from tests import helpers
+
+_PATH = helpers.ROOT / "src" / "dempar" / "lammps.py"
 _spec = importlib.util.spec_from_file_location("dempar_lammps_standalone", _PATH)
 lammps = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(lammps)
@@ -22,7 +24,7 @@ OPEN = {"kind": "walls", "lo": None, "hi": None}
 def needs_lammps():
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable: {why}")
+        helpers.peer_missing(why)
 
 
 def pair_scene(gap=0.1, dt=1e-4):
@@ -52,6 +54,8 @@ def settle_scene(nx=3, nz=3, friction=0.0, seed=0):
 
 
 def test_find_lammps_answers_without_importing_lammps():
+    """find_lammps says whether LAMMPS is usable, and why not, without importing lammps
+    here."""
     import sys
 
     ok, why = lammps.find_lammps()
@@ -67,6 +71,8 @@ def deck_lines(tmp_path, scene, **kw):
 
 
 def test_deck_settle(tmp_path):
+    """The settle scene's deck has the atom style, boundaries, communication and neighbour
+    settings dempar's model needs."""
     lines = deck_lines(tmp_path, settle_scene(), threads=2)
     assert "atom_style sphere" in lines
     assert "boundary p p mm" in lines
@@ -86,17 +92,20 @@ def test_deck_settle(tmp_path):
 
 
 @pytest.mark.parametrize("g, line", [
-    ((1e299, 1e299, 0.0), "gravity 1.4142135623730952e+299 vector 1.0 1.0 0.0"),   # was inf
-    ((1e-170, 0.0, 0.0), "gravity 1e-170 vector 1.0 0.0 0.0"),      # the line was left out
+    ((1e299, 1e299, 0.0), "gravity 1.4142135623730952e+299 vector 1.0 1.0 0.0"),   # not inf
+    ((1e-170, 0.0, 0.0), "gravity 1e-170 vector 1.0 0.0 0.0"),      # the line is written
     ((0.0, -3e-320, 0.0), "gravity 3e-320 vector 0.0 -1.0 0.0"),
     ((0.3, 0.0, -0.9), "gravity 0.9486832980505138 vector 0.3 0.0 -0.9"),   # as given
 ])
 def test_deck_gravity_of_any_magnitude(tmp_path, g, line):
+    """Gravity of any magnitude is written as its magnitude and unit direction."""
     lines = deck_lines(tmp_path, {**settle_scene(), "gravity": g})
     assert [ln for ln in lines if "gravity" in ln] == [f"fix gravity all {line}"]
 
 
 def test_deck_hertz(tmp_path):
+    """The Hertz law is written as gran/hertz/history with Kt = 0; a frictional Hertz scene
+    is refused."""
     lines = deck_lines(tmp_path, {**settle_scene(), "law": "hertz"})
     assert "pair_style gran/hertz/history 2000.0 0.0 50.0 NULL 0.0 0" in lines
     assert "fix wall_z all wall/gran hertz/history 2000.0 0.0 50.0 NULL 0.0 0 zplane 0.0 NULL" \
@@ -108,6 +117,8 @@ def test_deck_hertz(tmp_path):
 
 
 def test_deck_friction_and_serial(tmp_path):
+    """Friction gives gran/hooke's tangential terms, and threads = 0 writes no OPENMP
+    package."""
     lines = deck_lines(tmp_path, settle_scene(friction=0.5), threads=0)
     assert "pair_style gran/hooke 2000.0 NULL 50.0 25.0 0.5 1" in lines
     assert any(ln.startswith("fix wall_z all wall/gran hooke 2000.0 NULL 50.0 25.0 0.5 1 zplane")
@@ -117,6 +128,8 @@ def test_deck_friction_and_serial(tmp_path):
 
 
 def test_data_file_rows_are_atom_ids(tmp_path):
+    """Data-file rows are atom ids in the scene's order, with radii, densities and
+    positions."""
     scene = settle_scene()
     lammps.write_inputs(scene, tmp_path, 0, 1)
     text = (tmp_path / "scene.data").read_text()
@@ -128,6 +141,7 @@ def test_data_file_rows_are_atom_ids(tmp_path):
 
 
 def test_bad_scene_is_refused(tmp_path):
+    """write_inputs refuses a negative radius and a step count of 0."""
     scene = pair_scene()
     scene["radii"] = [0.5, -0.5]
     with pytest.raises(ValueError):
@@ -140,7 +154,7 @@ WALLS_Z = {"kind": "walls", "lo": 0.0, "hi": None}
 
 
 @pytest.mark.parametrize("change, words", [
-    (dict(gravity=(0.0, 0.0, math.nan)), "gravity"),     # fix gravity was left out
+    (dict(gravity=(0.0, 0.0, math.nan)), "gravity"),     # not a deck without fix gravity
     (dict(axes=[WALLS_Z, WALLS_Z, {"kind": "walls", "lo": 10.0, "hi": 0.0}]), "above lo"),
     (dict(axes=[{"kind": "periodic", "lo": 0.0, "hi": 0.5}, OPEN, OPEN]), "periodic length"),
     (dict(axes=[{"kind": "walls", "lo": 0.5, "hi": None}, OPEN, OPEN]), "beyond a wall"),
@@ -163,7 +177,8 @@ def test_a_scene_dempar_would_refuse_is_refused(tmp_path, change, words):
 @pytest.mark.parametrize("kw", [dict(threads=2.5), dict(threads=True), dict(measured_steps=2.5),
                                 dict(warmup_steps=None), dict(dump=0)])
 def test_deck_counts_are_integers(tmp_path, kw):
-    """threads=True was written as 'package omp True', steps=2.5 as 'run 2.5'."""
+    """Thread and step counts must be integers: threads=True and steps=2.5 are
+    refused rather than written as 'package omp True' or 'run 2.5'."""
     args = dict(warmup_steps=0, measured_steps=1)
     args.update(kw)
     with pytest.raises(ValueError, match="expected an integer"):
@@ -171,6 +186,8 @@ def test_deck_counts_are_integers(tmp_path, kw):
 
 
 def test_head_on_restitution(tmp_path):
+    """LAMMPS's head-on collision of the pair scene has the analytic restitution of the
+    law."""
     needs_lammps()
     res = lammps.run(pair_scene(), 0, 2000, threads=1, workdir=tmp_path,
                      trajectory_every=1)
@@ -192,6 +209,7 @@ def test_head_on_restitution(tmp_path):
 
 
 def test_warmup_then_pre_no_matches_one_run(tmp_path):
+    """A warm-up then 'run N pre no' gives the positions of one run of the same length."""
     needs_lammps()
     scene = settle_scene()
     split = lammps.run(scene, 150, 150, workdir=tmp_path / "split")
@@ -232,6 +250,7 @@ def test_walls_and_no_normal_damping_are_refused_for_lammps(tmp_path):
 
 
 def test_fixed_spheres_become_a_frozen_group(tmp_path):
+    """Fixed spheres are written as a group that fix freeze holds."""
     import dempar
 
     held = np.array([True, False])

@@ -3,14 +3,18 @@
 The scenes and the comparison are ``dempar.bench.accuracy.crosscheck`` — the same
 code ``python -m dempar.bench accuracy --lammps`` runs.  Every test skips, with
 the reason shown by ``pytest -rs``, when the optional ``lammps`` + ``mpich``
-packages are not usable here; none passes without running LAMMPS.
+packages are not usable here (and fails instead with DEMPAR_REQUIRE_PEERS=1, as
+in CI); none passes without running LAMMPS.
 
-Observed when written (LAMMPS 2025.7.22, dempar multicolour, 1 thread):
-pair, wall and oblique-friction agree to 0 (positions) and 5e-17 (velocities)
-relative over every step of the collision; settle1000 to 1.2e-14 relative
-(1.3e-13 absolute) in positions after 2,000 steps with KE, mean height and the
-contact count equal to 12 digits.
+The limit of each compared quantity, per scene, is data:
+tests/data/crosscheck-lammps.json, beside the values observed (LAMMPS 2025.7.22,
+dempar multicolour, 1 thread): pair, wall and oblique-friction agree to 0
+(positions) and 5e-17 (velocities) relative over every step of the collision;
+settle1000 to 1.2e-14 relative (1.3e-13 absolute) in positions after 2,000 steps
+with KE, mean height and the contact count equal to 12 digits.
 """
+
+import json
 
 import numpy as np
 import pytest
@@ -19,12 +23,24 @@ import dempar
 from dempar import lammps
 from dempar.bench import accuracy
 
+from tests import helpers
+
+#: scene -> {quantity: largest difference allowed}
+LIMITS = {name: scene["limits"] for name, scene in
+          json.loads((helpers.DATA / "crosscheck-lammps.json").read_text())["scenes"].items()}
+
+
+def within_limits(r, name):
+    """Assert each of the scene's quantities of result ``r`` is below its limit."""
+    for key, limit in LIMITS[name].items():
+        assert r[key] < limit, (key, r)
+
 
 @pytest.fixture(scope="module")
 def lammps_ok():
     ok, why = lammps.find_lammps()
     if not ok:
-        pytest.skip(f"LAMMPS not usable, cross-check not run: {why}")
+        helpers.peer_missing(f"cross-check not run: {why}")
     return why
 
 
@@ -43,15 +59,13 @@ def results(lammps_ok, tmp_path_factory):
 
 @pytest.mark.parametrize("name", ["pair", "wall", "oblique-friction"])
 def test_collision_trajectories_match_lammps(results, name):
+    """Pair, wall and oblique-friction collisions match LAMMPS at every step within
+    tests/data/crosscheck-lammps.json's limits, and dissipate energy in both codes."""
     r = results(name)
     assert r["frames"] == r["steps"] + 1            # every step of the collision
-    assert r["max_rel_dx"] < 1e-8, r
-    assert r["max_rel_dv"] < 1e-8, r
+    within_limits(r, name)                          # positions, velocities, KE (spins)
     # the collision happened and dissipated energy in both codes
     assert r["ke_dempar"] < 0.9 * r["ke_initial"] or name == "wall"
-    assert r["ke_rel_diff"] < 1e-8
-    if name == "oblique-friction":
-        assert r["final_max_abs_domega"] < 1e-8
 
 
 @pytest.mark.parametrize("name", ["settle1000", "settle1000-friction"])
@@ -60,26 +74,24 @@ def test_settle_bed_matches_lammps_particle_by_particle(results, name):
     r = results(name)
     assert r["n"] == 1000 and r["steps"] == 2000 and r["warmup_then_pre_no"] == 1000
     assert r["frames"] == 5                         # steps 0, 500, ..., 2000
-    assert r["max_abs_dx"] < 1e-6, r                # each particle, each frame
-    assert r["max_rel_dv"] < 1e-6, r
-    assert r["ke_rel_diff"] < 1e-8
-    assert r["mean_z_diff"] < 1e-8
+    within_limits(r, name)                          # each particle, each frame
     assert r["contacts_dempar"] == r["contacts_lammps"] > 100
-    if name.endswith("friction"):
-        assert r["final_max_abs_domega"] < 1e-6
 
 
 def test_other_methods_and_threads_match_lammps_too(results):
     """The comparison is not special to one method: full-list, and atomic on 2 threads."""
     for method, threads in (("full-list", 1), ("atomic", 2)):
         r = results("settle1000", method=method, threads=threads)
-        assert r["max_abs_dx"] < 1e-6 and r["contacts_dempar"] == r["contacts_lammps"]
+        assert r["max_abs_dx"] < LIMITS["settle1000"]["max_abs_dx"]
+        assert r["contacts_dempar"] == r["contacts_lammps"]
 
 
 def test_crosscheck_scenes_are_the_documented_ones():
+    """The cross-check scenes are the documented five, each with limits in tests/data, and
+    settle1000 has the documented law."""
     scenes = accuracy.crosscheck_scenes()
     assert set(scenes) == {"pair", "wall", "oblique-friction", "settle1000",
-                           "settle1000-friction"}
+                           "settle1000-friction"} == set(LIMITS)
     s = scenes["settle1000"][0]()
     assert s.n == 1000 and s.dt == 0.001
     assert s.contact.kn == 2000.0 and s.contact.gamma_n == 50.0
@@ -96,8 +108,8 @@ def _crossing_pair():
 
 
 def test_image_flags_go_into_the_data_file(tmp_path):
-    """The data file had wrapped positions and no image flags: LAMMPS's unwrapped
-    coordinates were a box or two from dempar's."""
+    """The data file carries image flags beside wrapped positions, so LAMMPS's
+    unwrapped coordinates are dempar's."""
     scene = _crossing_pair().to_scene()
     assert scene["images"][:, 0].tolist() == [2, 0]
     lammps.write_inputs(scene, tmp_path, 0, 10)
@@ -109,6 +121,7 @@ def test_image_flags_go_into_the_data_file(tmp_path):
 
 
 def test_lammps_unwraps_as_dempar_does(lammps_ok, tmp_path):
+    """LAMMPS's image counts of a pair crossing a periodic face are dempar's."""
     s = _crossing_pair()
     scene = s.to_scene()
     s.step(2000, threads=1)
@@ -188,8 +201,8 @@ def _run_both(s, steps, tmp_path):
 @pytest.mark.parametrize("friction", [0.0, 0.5])
 def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
     """Against a fixed sphere m_eff is the other's mass (pair gran with fix freeze).
-    Observed when written: 1e-11 in positions after 4,000 steps; with the pair's m_eff
-    instead (a mutant of the kernel) 0.4-0.6."""
+    Observed (LAMMPS 2025.7.22): 1e-11 in positions after 4,000 steps; a kernel that
+    used the pair's m_eff instead would be 0.4-0.6 off."""
     s = _drop_on_fixed(friction)
     res, dx = _run_both(s, 4000, tmp_path)
     assert dx < 1e-9
@@ -199,10 +212,10 @@ def test_fixed_spheres_are_lammps_fix_freeze(lammps_ok, tmp_path, friction):
 
 def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tmp_path):
     """law = "hertz" against pair gran/hertz/history and fix wall/gran hertz/history
-    with Kt = 0, frictionless.  Observed when written: 2.6e-14 in positions and
+    with Kt = 0, frictionless.  Observed (LAMMPS 2025.7.22): 2.6e-14 in positions and
     1.4e-13 in velocities after 3,000 steps of a settling bed, contacts equal; a kernel
-    without the sqrt(delta R_eff) on the normal dashpot (a mutant) was 0.12 off in
-    positions (and 0.42 in forces against reference.py)."""
+    without the sqrt(delta R_eff) on the normal dashpot would be 0.12 off in positions
+    (and 0.42 in forces against reference.py)."""
     s = dempar.settle(6, 4)
     s.contact = dempar.ContactModel(8000.0, 50.0, law="hertz")
     s.dt = 5e-4
@@ -210,3 +223,18 @@ def test_hertz_is_lammps_gran_hertz_history_without_a_shear_spring(lammps_ok, tm
     assert dx < 1e-10
     np.testing.assert_allclose(res["velocities"], s.velocities, rtol=0, atol=1e-9)
     assert res["contacts"] == s.contacts() > 0 and s.wall_contacts() > 0
+
+
+def test_a_missing_peer_skips_unless_the_run_requires_it(monkeypatch):
+    """Without LAMMPS a cross-check skips with the reason; with DEMPAR_REQUIRE_PEERS=1
+    (set by .ci/run under CI) it fails, so a broken peer install cannot pass as skips."""
+    monkeypatch.delenv(helpers.REQUIRE_PEERS, raising=False)
+    with pytest.raises(pytest.skip.Exception, match="LAMMPS not usable: no lammps"):
+        helpers.peer_missing("no lammps")
+    for value in ("1", "yes"):
+        monkeypatch.setenv(helpers.REQUIRE_PEERS, value)
+        with pytest.raises(pytest.fail.Exception, match="DEMPAR_REQUIRE_PEERS=1: no lammps"):
+            helpers.peer_missing("no lammps")
+    monkeypatch.setenv(helpers.REQUIRE_PEERS, "0")
+    with pytest.raises(pytest.skip.Exception):
+        helpers.peer_missing("no lammps")
