@@ -26,7 +26,7 @@ from dempar import schedule
 from dempar.bench.args import nonneg_int, output_paths, positive_int, warmup_steps
 from dempar.bench.machine import software_info
 from dempar.scenes import SIZES
-from dempar.system import _method_code
+from dempar.methods import method_code
 
 
 def force_seconds(bed, method: str, evals: int) -> float:
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     warmup = warmup_steps(args)
     bed = dempar.settle(size=args.size)
     bed.step(warmup, "multicolour", 2)
-    w = bed.engine.work_counts(_method_code("critical"), 1)
+    w = bed.engine.work_counts(method_code("critical"), 1)
     entries, touching, locked = (int(w[k].sum()) for k in range(3))
     if locked == 0:
         p.error(f"after {warmup} warm-up steps no spheres touch, so no update takes the lock; "

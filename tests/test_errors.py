@@ -549,7 +549,7 @@ def test_overlaps_raise_one_public_error_that_names_the_pair():
     with pytest.raises(dempar.OverlapError) as e:
         make(positions=[[0.5, 0.5, 0.5], [0.52, 0.5, 0.5]])
     assert e.value.particles == (0, 1) and e.value.depth == pytest.approx(0.98)
-    assert type(e.value).__module__ == "dempar.system" and isinstance(e.value, ValueError)
+    assert type(e.value).__module__ == "dempar.errors" and isinstance(e.value, ValueError)
     s = make()
     before = s.get_state()
     with pytest.raises(dempar.OverlapError, match="not changed") as e:

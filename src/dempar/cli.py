@@ -35,7 +35,10 @@ import numpy as np
 from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, VTKSeries, _series_line,
                      load_checkpoint, save_checkpoint, write_pvd, write_series)
 from .scenefile import RunSettings, Scene, SceneError, load_scene
-from .system import ParticleSystem, SimulationError, _is_int, step_method
+from ._checks import is_int
+from .errors import SimulationError
+from .methods import step_method
+from .system import ParticleSystem
 from .threads import resolve_threads
 
 __all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]
@@ -281,7 +284,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     for key, val in (("steps", steps), ("vtk_every", vtk_every),
                      ("checkpoint_every", checkpoint_every), ("series_every", series_every)):
         if val is not None:
-            if not _is_int(val) or val < (1 if key == "series_every" else 0):
+            if not is_int(val) or val < (1 if key == "series_every" else 0):
                 # run_scene's keyword, and the command line's flag
                 raise CLIError(f"{key} (--{key.replace('_', '-')}): expected an integer >= "
                                f"{1 if key == 'series_every' else 0}, got {val!r}")
@@ -565,7 +568,7 @@ def plot_run(source: str | Path, output: str | Path | None = None, *, max_points
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if not _is_int(max_points) or max_points < 1:
+    if not is_int(max_points) or max_points < 1:
         raise CLIError(f"max_points: expected an integer >= 1, got {max_points!r}")
     title, x, r, speed, held, series = _snapshot_data(source)
     if len(x) == 0:
@@ -698,7 +701,7 @@ def export_lammps(scene: Scene | str | Path, out_dir: str | Path, *, steps: int 
         system, name = scene.build(), scene.name
         nsteps = scene.settings.steps if steps is None else steps
     for key, val, lo in (("steps", nsteps, 1), ("threads", threads, 0)):
-        if not _is_int(val) or val < lo:
+        if not is_int(val) or val < lo:
             raise CLIError(f"export-lammps --{key}: expected an integer >= {lo}, got {val!r}")
     nsteps, threads = int(nsteps), int(threads)
     out = Path(out_dir)

@@ -26,12 +26,19 @@ import os
 import re
 import xml.etree.ElementTree as ET
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Callable, Iterable
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+
+from ._checks import integer
+from .methods import step_method
+from .model import Periodic
+from .state import refuse_escaped
+from .system import ParticleSystem
+from .threads import MAX_THREADS
 
 __all__ = [
     "SERIES_COLUMNS", "CheckpointError", "Checkpoint", "VTKSeries", "atomic_write",
@@ -65,6 +72,62 @@ def check_file_name(field: str, name) -> str:
                          f"got {name!r}")
     return name
 
+
+def is_folder_name(value) -> bool:
+    """What output.dir and a checkpoint's settings.out_dir may hold: a non-blank string."""
+    return isinstance(value, str) and bool(value.strip())
+
+
+@dataclass
+
+
+class RunSettings:
+    """How to run a scene and what to write; plain data, stored in checkpoints."""
+
+    name: str
+    steps: int
+    method: str = "multicolour"
+    threads: int | None = None
+    out_dir: str = "out"
+    series_every: int = 1
+    vtk_every: int = 0
+    checkpoint_every: int = 0
+    plot: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunSettings":
+        """Settings from :meth:`to_dict` (a checkpoint's), checked as a scene's are:
+        a ValueError names the first bad ``settings.<key>``."""
+        if not isinstance(d, dict):
+            raise ValueError(f"settings: expected a table, got {type(d).__name__}")
+        missing = [k for k in ("name", "steps") if k not in d]
+        if missing:
+            raise ValueError(f"settings: missing {', '.join(missing)}")
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(map(str, set(d) - known))
+        if unknown:
+            raise ValueError(f"settings: unknown key{'s' * (len(unknown) > 1)} "
+                             f"{', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        new = cls(**d)
+        check_file_name("settings.name", new.name)
+        for key, lo in (("steps", 0), ("series_every", 1), ("vtk_every", 0),
+                        ("checkpoint_every", 0)) + ((("threads", 1),) if new.threads is not None else ()):
+            # plain ints: the settings go into a checkpoint's JSON
+            setattr(new, key, integer(f"settings.{key}", getattr(new, key), lo))
+        if new.threads is not None and new.threads > MAX_THREADS:
+            raise ValueError(f"settings.threads must be <= {MAX_THREADS}, got {new.threads}")
+        try:
+            new.method = step_method(new.method)
+        except ValueError as exc:
+            raise ValueError(f"settings.{exc}") from None
+        if not is_folder_name(new.out_dir):
+            raise ValueError(f"settings.out_dir: expected a folder name, got {new.out_dir!r}")
+        if not isinstance(new.plot, bool):
+            raise ValueError(f"settings.plot: expected true or false, got {new.plot!r}")
+        return new
 
 
 def atomic_write(path: str | Path, write: Callable, mode: str = "wb") -> Path:
@@ -373,8 +436,6 @@ def frame_arrays(system, radii=None, masses=None) -> tuple[np.ndarray, dict]:
     w = system.angular_velocities
     if w is not None:
         data["angular_velocity"] = w
-    from .system import Periodic
-
     if any(isinstance(a, Periodic) for a in system.box.axes):
         # net crossings of the periodic faces: points + image x box length unwrap them
         data["image"] = system.images
@@ -486,6 +547,8 @@ class CheckpointError(ValueError):
 
 
 @dataclass
+
+
 class Checkpoint:
     """A loaded checkpoint: ``state`` for :meth:`ParticleSystem.from_state`, ``meta``
     (settings, scene text, frames...), ``series`` (k, 8)."""
@@ -513,7 +576,6 @@ class Checkpoint:
 
     def system(self):
         """The restored :class:`~dempar.system.ParticleSystem` (bitwise continuation)."""
-        from .system import ParticleSystem
 
         try:
             return ParticleSystem.from_state(self.state)
@@ -536,8 +598,6 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     """Write ``system``'s exact state and the run's bookkeeping to ``path`` atomically."""
     from . import __version__
 
-    from .system import ParticleSystem, _refuse_escaped
-
     if not isinstance(system, ParticleSystem):
         swapped = " (the arguments are (path, system))" if isinstance(path, ParticleSystem) else ""
         raise TypeError(f"save_checkpoint: system must be a ParticleSystem, got "
@@ -551,7 +611,7 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
         system._check_restorable("save_checkpoint")
         state = system.get_state()
         n, steps, sim_time = int(system.n), int(system.steps_done), float(system.time)
-    _refuse_escaped(state, system.box, n)
+    refuse_escaped(state, system.box, n)
     clash = sorted(set(extra or {}) & set(_META_KEYS))
     if clash:
         raise ValueError(f"extra: the keys {', '.join(clash)} are the checkpoint's own")
@@ -570,7 +630,6 @@ def save_checkpoint(path: str | Path, system, *, settings: dict | None = None,
     # the bookkeeping as a restart will read it back (settings, frames, scene)
     _check_bookkeeping(Path(path), json.loads(text), ValueError)
     if settings:
-        from .scenefile import RunSettings
         try:
             RunSettings.from_dict(settings)
         except ValueError as exc:

@@ -1,4 +1,6 @@
-"""Plain numpy reference forces: all pairs, minimum image, no cells, no threads.
+"""Plain numpy reference forces: all pairs, minimum image, no cells, no threads; and
+the contact law they use, :func:`contact_law`, the oracle the kernels' law is tested
+against.
 
 Independent of the kernels' neighbour lists and orderings, so every method can be
 checked against it.  O(N^2) memory and time: for tests on a few thousand
@@ -7,9 +9,47 @@ particles at most.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .system import ParticleSystem, Periodic, _contact_law, _pair_meff
+from .model import ContactModel, Periodic, pair_meff
+
+if TYPE_CHECKING:
+    from .system import ParticleSystem
+
+
+def contact_law(contact: ContactModel, d: np.ndarray, radsum: np.ndarray, vr: np.ndarray,
+                meff: np.ndarray, wr: np.ndarray | None = None,
+                reff: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' contact law (LAMMPS gran/hooke) on M contacts, in numpy.
+
+    ``d`` (M, 3) the branch vectors from the second body to the first, ``radsum``
+    (M,) the distance at which they touch, ``vr`` (M, 3) the first's velocity minus
+    the second's, ``meff`` (M,) the effective masses and, with friction, ``wr``
+    (M, 3) the rotational term (r_1 w_1 + r_2 w_2) / |d|, and for Hertz ``reff`` (M,)
+    the effective radii.  A wall is a second body at rest with radius 0 and
+    infinite mass (R_eff the sphere's radius).  Returns the force on the first body
+    (M, 3) and its tangential part (M, 3), zero without ``wr``.
+    """
+    rsq = np.einsum("ij,ij->i", d, d)
+    rr = np.sqrt(rsq)
+    vnnr = np.einsum("ij,ij->i", vr, d)
+    ccel = contact.kn * (radsum - rr) / rr - meff * contact.gamma_n * vnnr / rsq
+    ph = np.sqrt((radsum - rr) * reff) if contact.hertz else 1.0
+    ccel = ccel * ph
+    f = d * ccel[:, None]
+    ft = np.zeros_like(d)
+    if wr is not None:
+        vt = vr - d * (vnnr / rsq)[:, None]
+        vtr = vt - np.cross(wr, d)
+        vrel = np.sqrt(np.einsum("ij,ij->i", vtr, vtr))
+        cap = contact.friction * np.abs(ccel * rr)
+        fs = meff * contact.tangential_damping * ph * vrel
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k = np.where(vrel != 0, np.minimum(cap, fs) / vrel, 0.0)
+        ft = -k[:, None] * vtr
+    return f + ft, ft
 
 
 def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
@@ -36,9 +76,9 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         touch = (rsq < radsum**2) & (rsq > 0)
         i, j, d, rsq, radsum = i[touch], j[touch], d[touch], rsq[touch], radsum[touch]
         rr = np.sqrt(rsq)
-        meff = _pair_meff(m, system.fixed if system.fixed.any() else None, i, j)
+        meff = pair_meff(m, system.fixed if system.fixed.any() else None, i, j)
         wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
-        fp, fsv = _contact_law(c, d, radsum, v[i] - v[j], meff, wr, r[i] * r[j] / radsum)
+        fp, fsv = contact_law(c, d, radsum, v[i] - v[j], meff, wr, r[i] * r[j] / radsum)
         if w is not None:
             tor = np.cross(d, fsv) / rr[:, None]
             np.add.at(tq, i, -r[i, None] * tor)
@@ -57,7 +97,7 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         e[:, a] = dd
         rr = np.abs(dd)
         wr = None if w is None else r[k, None] * w[k] / rr[:, None]
-        fw, fsv = _contact_law(c, e, r[k], v[k], m[k], wr, r[k])
+        fw, fsv = contact_law(c, e, r[k], v[k], m[k], wr, r[k])
         if w is not None:
             tq[k] -= r[k, None] * np.cross(e, fsv) / rr[:, None]
         f[k] += fw

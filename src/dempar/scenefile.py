@@ -83,7 +83,7 @@ import csv
 import difflib
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -94,9 +94,12 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from .output import check_file_name
-from .system import (LAWS, Box, ContactModel, OverlapError, ParticleSystem, Periodic, Walls,
-                     _integer, _lightest_moving, _positive, step_method)
+from ._checks import positive
+from .errors import OverlapError
+from .methods import step_method
+from .model import LAWS, Box, ContactModel, Periodic, Walls, lightest_moving, stable_dt
+from .output import RunSettings, check_file_name, is_folder_name
+from .system import ParticleSystem
 from .threads import MAX_THREADS
 
 __all__ = ["Scene", "RunSettings", "SceneError", "load_scene", "parse_scene"]
@@ -143,62 +146,9 @@ def _fewest(t_c: float, limit: float) -> str:
     return f"{up:.4g}"
 
 
-def _is_folder_name(value) -> bool:
-    """What output.dir and a checkpoint's settings.out_dir may hold: a non-blank string."""
-    return isinstance(value, str) and bool(value.strip())
-
-
 @dataclass
-class RunSettings:
-    """How to run a scene and what to write; plain data, stored in checkpoints."""
-
-    name: str
-    steps: int
-    method: str = "multicolour"
-    threads: int | None = None
-    out_dir: str = "out"
-    series_every: int = 1
-    vtk_every: int = 0
-    checkpoint_every: int = 0
-    plot: bool = False
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RunSettings":
-        """Settings from :meth:`to_dict` (a checkpoint's), checked as a scene's are:
-        a ValueError names the first bad ``settings.<key>``."""
-        if not isinstance(d, dict):
-            raise ValueError(f"settings: expected a table, got {type(d).__name__}")
-        missing = [k for k in ("name", "steps") if k not in d]
-        if missing:
-            raise ValueError(f"settings: missing {', '.join(missing)}")
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(map(str, set(d) - known))
-        if unknown:
-            raise ValueError(f"settings: unknown key{'s' * (len(unknown) > 1)} "
-                             f"{', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        new = cls(**d)
-        check_file_name("settings.name", new.name)
-        for key, lo in (("steps", 0), ("series_every", 1), ("vtk_every", 0),
-                        ("checkpoint_every", 0)) + ((("threads", 1),) if new.threads is not None else ()):
-            # plain ints: the settings go into a checkpoint's JSON
-            setattr(new, key, _integer(f"settings.{key}", getattr(new, key), lo))
-        if new.threads is not None and new.threads > MAX_THREADS:
-            raise ValueError(f"settings.threads must be <= {MAX_THREADS}, got {new.threads}")
-        try:
-            new.method = step_method(new.method)
-        except ValueError as exc:
-            raise ValueError(f"settings.{exc}") from None
-        if not _is_folder_name(new.out_dir):
-            raise ValueError(f"settings.out_dir: expected a folder name, got {new.out_dir!r}")
-        if not isinstance(new.plot, bool):
-            raise ValueError(f"settings.plot: expected true or false, got {new.plot!r}")
-        return new
 
 
-@dataclass
 class Scene:
     """A parsed scene: particle arrays, physics, and :class:`RunSettings`."""
 
@@ -563,7 +513,7 @@ def _masses_for(t: _Table, radii: np.ndarray, given: np.ndarray | None) -> np.nd
         m = t.number("density", lo=0, lo_open=True) * (4.0 / 3.0) * math.pi * radii**3
     try:
         # the system's own bounds (m_i m_j must stay finite and nonzero), named here
-        _positive("masses", m, 1e150)
+        positive("masses", m, 1e150)
     except ValueError as exc:
         raise t.err(key, str(exc)) from None
     return m
@@ -1056,8 +1006,8 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
     held = np.concatenate([p[4] for p in parts])
 
     run = top.table("run") or _Table(ctx, ("run",), {})
-    m_min = _lightest_moving(mass, held if held.any() else None)
-    limit = contact._stable_dt(mass, rad, held if held.any() else None)
+    m_min = lightest_moving(mass, held if held.any() else None)
+    limit = stable_dt(contact, mass, rad, held if held.any() else None)
     if run.has("dt") and run.has("steps_per_contact"):
         run.exactly_one("dt", "steps_per_contact")  # raises, naming the later key
     if contact.hertz and not run.has("dt"):
@@ -1116,7 +1066,7 @@ def parse_scene(text: str, path: str = "<string>", base_dir: str | Path | None =
 
     out = top.table("output") or _Table(ctx, ("output",), {})
     out_dir = out.string("dir", f"out/{name}")
-    if not _is_folder_name(out_dir):
+    if not is_folder_name(out_dir):
         raise out.err("dir", f"expected a folder name, got {out_dir!r}")
     settings = RunSettings(
         name=name, steps=steps, method=method, threads=threads,

@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 
-from .system import (LOST, MAX_PARTICLES, Box, ContactModel, ParticleSystem, Periodic, Walls,
-                     _integer, _is_int, _real)
+from ._checks import LOST, integer, is_int, real
+from .model import Box, ContactModel, Periodic, Walls
+from .system import MAX_PARTICLES, ParticleSystem
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
 SIZES: dict[str, tuple[int, int]] = {"small": (25, 10), "large": (40, 40), "huge": (80, 80)}
@@ -26,14 +27,14 @@ def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
     uniform jitter in ``[-jitter, jitter)`` per coordinate from
     ``numpy.random.default_rng(seed)``.
     """
-    nx, nz = _integer("settle: nx", nx, 1), _integer("settle: nz", nz, 1)
-    _integer("settle: seed", seed, 0)
+    nx, nz = integer("settle: nx", nx, 1), integer("settle: nz", nz, 1)
+    integer("settle: seed", seed, 0)
     if nx * nx * nz > MAX_PARTICLES:
         raise ValueError(f"settle: nx * nx * nz = {nx * nx * nz} particles, above the "
                          f"{MAX_PARTICLES} a system holds")
-    if not _real("settle: spacing", spacing) > 0:
+    if not real("settle: spacing", spacing) > 0:
         raise ValueError(f"settle: spacing must be a finite number > 0, got {spacing!r}")
-    if not _real("settle: jitter", jitter) >= 0:
+    if not real("settle: jitter", jitter) >= 0:
         raise ValueError(f"settle: jitter must be a finite number >= 0, got {jitter!r}")
     if jitter > 0.5 * spacing * 1e6:
         # as scene files' lattices; also keeps the uniform draw's width 2 jitter finite
@@ -59,10 +60,10 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
         raise ValueError(f"settle: friction is a flag (True: the friction variant, Coulomb "
                          f"0.5), got {friction!r}")
     # the x-y periodic box of 1.1 nx must hold 3 cells of a diameter plus the skin
-    if skin is None and _is_int(nx) and nx < 4:
+    if skin is None and is_int(nx) and nx < 4:
         raise ValueError(f"settle: nx must be >= 4 (the periodic box needs 3 neighbour "
                          f"cells across), got {nx}")
-    _integer("settle: nx", nx, 1)
+    integer("settle: nx", nx, 1)
     x = settle_positions(nx, nz, seed)
     n = x.shape[0]
     length = 1.1 * nx
@@ -129,8 +130,8 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     :meth:`~dempar.ParticleSystem.potential_energy` is refused; set
     ``system.gravity`` to change it.
     """
-    n = _integer("random_dense: n", n, 0)
-    _integer("random_dense: seed", seed, 0)
+    n = integer("random_dense: n", n, 0)
+    integer("random_dense: seed", seed, 0)
     if n > MAX_PARTICLES:
         raise ValueError(f"random_dense: n = {n} is above the {MAX_PARTICLES} particles a "
                          "system holds")

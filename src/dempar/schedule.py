@@ -16,7 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .system import ParticleSystem, _is_int, _method_code, _real
+from ._checks import is_int, real
+from .methods import method_code
+from .system import ParticleSystem
 
 PLAIN, ATOMIC, LOCKED = 0, 1, 2
 
@@ -37,14 +39,14 @@ class Conflicts:
 
 
 def _count(name: str, value) -> int:
-    if not _is_int(value) or not 1 <= value <= 1024:
+    if not is_int(value) or not 1 <= value <= 1024:
         raise ValueError(f"{name} must be an integer in 1..1024, got {value!r}")
     return int(value)
 
 
 def record(system: ParticleSystem, method: str, chunks: int) -> dict[str, np.ndarray]:
     """Every force write of ``method`` on ``chunks`` chunks for the current neighbour list."""
-    code, chunks = _method_code(method, racy_ok=True), _count("chunks", chunks)
+    code, chunks = method_code(method, racy_ok=True), _count("chunks", chunks)
     with system._lock:
         return system.engine.schedule(code, chunks)
 
@@ -176,12 +178,12 @@ def speedup_bound(system: ParticleSystem, method: str, threads: int,
 def speedup_bounds(system: ParticleSystem, method: str, threads, lock_cost: float = LOCK_COST,
                    touch_cost: float = TOUCH_COST) -> list[float]:
     """:func:`speedup_bound` for each thread count of ``threads``, with one 1-thread replay."""
-    code = _method_code(method, racy_ok=True)
+    code = method_code(method, racy_ok=True)
     if isinstance(threads, (str, bytes)) or not hasattr(threads, "__iter__"):
         raise ValueError(f"threads: expected a list of thread counts, got {threads!r}")
     ts = [_count("threads", t) for t in threads]
     for name, value in (("lock_cost", lock_cost), ("touch_cost", touch_cost)):
-        if not _real(name, value) >= 0:
+        if not real(name, value) >= 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
 
     def cost(w):

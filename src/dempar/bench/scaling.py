@@ -45,7 +45,7 @@ from typing import Callable
 
 import dempar
 from dempar import schedule, threads as _threads
-from dempar.system import _is_int, _real
+from dempar._checks import is_int, real
 from dempar.threads import MAX_THREADS
 from dempar.scenes import SIZES
 
@@ -140,18 +140,18 @@ class ScalingConfig:
         for name in ("threads", "peer_threads"):
             counts = getattr(self, name)
             if not isinstance(counts, (tuple, list)) or not counts or not all(
-                    _is_int(t) and 1 <= t <= MAX_THREADS for t in counts):
+                    is_int(t) and 1 <= t <= MAX_THREADS for t in counts):
                 raise ValueError(f"{name}: give thread counts 1..{MAX_THREADS}, got {counts!r}")
         for name, lo in (("steps", 1), ("warmup", 0), ("repeats", 1), ("retries", 0),
                          ("model_max_threads", 0)):
             val = getattr(self, name)
-            if not (val is None and name in ("steps", "warmup")) and not (_is_int(val) and val >= lo):
+            if not (val is None and name in ("steps", "warmup")) and not (is_int(val) and val >= lo):
                 raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
         if self.model_max_threads > MAX_THREADS:
             raise ValueError(f"model_max_threads must be at most {MAX_THREADS}, got "
                              f"{self.model_max_threads}")
         for name in ("max_foreign_load", "retry_wait", "wait_quiet"):
-            if not _real(name, getattr(self, name)) >= 0:
+            if not real(name, getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         if self.peer not in (None, "lammps"):
             raise ValueError(f"peer: only 'lammps' is known, got {self.peer!r}")

@@ -1,0 +1,350 @@
+"""The model a system runs: its box (:class:`Box` of :class:`Periodic` or :class:`Walls`
+axes), its contact law (:class:`ContactModel`, ``LAWS``) and the rules the stable time
+step and effective masses follow."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Union
+
+import numpy as np
+
+from ._checks import LOST, real
+
+
+@dataclass(frozen=True)
+
+
+class Periodic:
+    """A periodic axis spanning ``[lo, hi)``."""
+
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
+
+
+class Walls:
+    """A non-periodic axis with an optional planar wall at ``lo`` and/or ``hi``.
+
+    A side given as ``None`` is open.  Walls follow the pair law with the wall as a
+    body of infinite mass (``m_eff = m_i``), as LAMMPS ``fix wall/gran hooke``,
+    and like it a sphere feels only the nearer wall of an axis: in a slit
+    narrower than its diameter it is pushed from one side at a time, not
+    squeezed by both.
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+
+
+Axis = Union[Periodic, Walls]
+
+
+@dataclass(frozen=True)
+
+
+class Box:
+    """Boundaries per axis: :class:`Periodic` or :class:`Walls` (open by default)."""
+
+    x: Axis = Walls()
+    y: Axis = Walls()
+    z: Axis = Walls()
+
+    @property
+    def axes(self) -> tuple[Axis, Axis, Axis]:
+        """(x, y, z), for loops over the axes."""
+        return (self.x, self.y, self.z)
+
+
+#: contact laws: LAMMPS gran/hooke and gran/hertz (ContactModel.law)
+LAWS = ("hooke", "hertz")
+
+
+def omegas(kn, gamma_n, m_eff):
+    """(omega_0, omega_d) of a linear spring-dashpot, numbers or arrays, without
+    forming kn / m_eff (it over- or underflows for stiff or soft contacts of extreme
+    masses); omega_d is 0 where the dashpot overdamps."""
+    w0 = np.sqrt(kn) / np.sqrt(m_eff)
+    with np.errstate(divide="ignore", over="ignore"):     # inf: overdamped
+        q = np.where(w0 > 0, 0.5 * gamma_n / np.where(w0 > 0, w0, 1.0), np.inf)
+    with np.errstate(invalid="ignore"):
+        wd = np.where(q < 1.0, w0 * np.sqrt((1.0 - q) * (1.0 + q)), 0.0)
+    return w0, wd
+
+
+@dataclass(frozen=True)
+
+
+class ContactModel:
+    """Spring-dashpot contact, LAMMPS ``gran/hooke`` convention, or ``gran/hertz``.
+
+    Normal force ``kn * delta - m_eff * gamma_n * v_n`` along the normal with
+    ``m_eff = m_i m_j / (m_i + m_j)``.  With ``friction > 0`` (LAMMPS ``xmu``) a
+    tangential force ``-m_eff * gamma_t * v_t`` capped at ``friction * |F_n|`` acts at
+    the contact point and rotation is integrated.  ``gamma_t=None`` means
+    ``gamma_n / 2``, LAMMPS's default for ``NULL``; a ``gamma_t`` given without
+    friction is refused (it would act on nothing).
+
+    ``law="hertz"`` multiplies the spring and both dashpots by ``sqrt(delta R_eff)``
+    (``R_eff = r_i r_j / (r_i + r_j)``, a sphere's radius against a wall): a normal
+    spring ``kn sqrt(R_eff) delta^(3/2)`` with ``kn`` in force per area (4/3 of the
+    effective Young's modulus), as LAMMPS ``gran/hertz/history`` with ``kt = 0``.
+    Its contact time depends on the impact speed, so a Hertz model has no
+    :meth:`restitution`, and :meth:`contact_time` needs the speed and ``R_eff``.
+
+    Mapping to LAMMPS: ``pair_style gran/hooke kn NULL gamma_n gamma_t friction 1``
+    (``gran/hertz/history kn 0.0 ...`` for Hertz).
+    """
+
+    kn: float
+    gamma_n: float
+    friction: float = 0.0
+    gamma_t: float | None = None
+    law: str = "hooke"
+
+    def __post_init__(self):
+        for name in ("kn", "gamma_n", "friction") + (("gamma_t",) if self.gamma_t is not None else ()):
+            # stored as floats: numpy scalars and ints compare and hash as the same model
+            object.__setattr__(self, name, real(f"ContactModel.{name}", getattr(self, name)))
+        if self.law not in LAWS:
+            raise ValueError(f"ContactModel.law must be one of {', '.join(map(repr, LAWS))}, "
+                             f"got {self.law!r}")
+        if self.kn <= 0:
+            raise ValueError(f"ContactModel.kn must be > 0, got {self.kn}")
+        if self.gamma_n < 0:
+            raise ValueError(f"ContactModel.gamma_n must be >= 0, got {self.gamma_n}")
+        if self.friction < 0:
+            raise ValueError(f"ContactModel.friction must be >= 0, got {self.friction}")
+        if self.gamma_t is not None and (not math.isfinite(self.gamma_t) or self.gamma_t < 0):
+            raise ValueError(f"ContactModel.gamma_t must be finite and >= 0, got {self.gamma_t}")
+        if self.gamma_t is not None and self.friction == 0:
+            # gran/hooke's tangential force is capped at friction |F_n|: without friction
+            # there is none, and a gamma_t given is a friction forgotten (as scene files say)
+            raise ValueError(f"ContactModel.gamma_t = {self.gamma_t:g} is only used with "
+                             "friction > 0: give friction > 0, or leave gamma_t out")
+        if self.friction > 0 and self.tangential_damping == 0:
+            # gran/hooke's tangential force is the dashpot capped at friction |F_n|: none
+            # at all, while rotation would still be integrated and paid for
+            raise ValueError(f"ContactModel.friction = {self.friction:g} with gamma_t = 0"
+                             f"{' (gamma_n / 2, as gamma_t is not given)' if self.gamma_t is None else ''}"
+                             " gives no tangential force: give gamma_t > 0, or friction = 0")
+
+    @property
+    def has_friction(self) -> bool:
+        """Whether a tangential force acts (friction > 0); it decides whether rotation is integrated."""
+        return self.friction > 0.0
+
+    @property
+    def tangential_damping(self) -> float:
+        """gamma_t actually used (gamma_n / 2 when not given)."""
+        return 0.5 * self.gamma_n if self.gamma_t is None else float(self.gamma_t)
+
+    def _frequencies(self, m_eff) -> tuple[float, float]:
+        """(omega_0, omega_d) for effective mass m_eff, without forming kn / m_eff (it
+        over- or underflows for stiff or soft contacts of extreme masses)."""
+        m = real("m_eff", m_eff)
+        if not m > 0:
+            raise ValueError(f"m_eff must be > 0, got {m_eff!r}")
+        w0, wd = omegas(self.kn, self.gamma_n, m)
+        return float(w0), float(wd)
+
+    @property
+    def hertz(self) -> bool:
+        """Whether the law is Hertz (``law == "hertz"``)."""
+        return self.law == "hertz"
+
+    def contact_time(self, m_eff: float, *, speed: float | None = None,
+                     radius: float | None = None) -> float:
+        """Duration of a head-on contact, pi / omega_d (pi / omega_0 when overdamped).
+
+        Hertz: the undamped duration at impact ``speed`` (the relative normal
+        speed) for effective radius ``radius`` (both needed), 2.9432 d / speed with
+        d = (5 m_eff speed^2 / (4 kn sqrt(R_eff)))^(2/5) the deepest overlap.
+        """
+        if self.hertz:
+            if speed is None or radius is None:
+                raise ValueError("contact_time: a Hertz contact lasts a time that depends on "
+                                 "the impact speed: give speed= and radius= (R_eff)")
+            m, v, r = (real(k, x) for k, x in (("m_eff", m_eff), ("speed", speed),
+                                                ("radius", radius)))
+            if not (m > 0 and v > 0 and r > 0):
+                raise ValueError(f"contact_time: m_eff, speed and radius must be > 0, got "
+                                 f"{m_eff!r}, {speed!r}, {radius!r}")
+            deepest = (1.25 * m * v * v / (self.kn * math.sqrt(r))) ** 0.4
+            # 2 (2/5) B(2/5, 1/2): twice the time to the deepest overlap, in its units
+            return 0.8 * math.gamma(0.4) * math.sqrt(math.pi) / math.gamma(0.9) * deepest / v
+        if speed is not None or radius is not None:
+            raise ValueError("contact_time: speed and radius are for a Hertz model; a "
+                             "linear contact lasts the same at every speed")
+        w0, wd = self._frequencies(m_eff)
+        w = wd if wd > 0 else w0
+        return math.pi / w if w > 0 else math.inf
+
+    def max_stable_dt(self, min_mass: float, max_radius: float | None = None) -> float:
+        """Largest accepted time step for particles of at least ``min_mass``.
+
+        min(t_c / 10, 0.25 / gamma_n), and with friction 1 / (3.5 gamma_t), with
+        ``t_c`` the contact time of the stiffest contact (effective mass half the
+        lightest particle's); see :meth:`ParticleSystem.max_stable_dt`.  Hertz
+        (``max_radius`` the largest radius, needed): the same for the linear law of
+        its deepest accepted overlap, half a radius, where the tangent stiffness is
+        1.5 kn r / sqrt(2) and the dashpots are r / sqrt(2) times theirs.
+        """
+        if self.hertz:
+            if max_radius is None:
+                raise ValueError("max_stable_dt: a Hertz law stiffens with the overlap; "
+                                 "give max_radius=, the largest radius")
+            m, r = real("min_mass", min_mass), real("max_radius", max_radius)
+            if not (m > 0 and r > 0):
+                raise ValueError(f"min_mass and max_radius must be > 0, got {min_mass!r}, "
+                                 f"{max_radius!r}")
+            return stable_dt(self, np.array([m]), np.array([r]), None)
+        m = real("min_mass", min_mass)
+        if not m > 0:
+            raise ValueError(f"min_mass must be > 0, got {min_mass!r}")
+        limit = self.contact_time(0.5 * m) / 10.0
+        if self.gamma_n > 0:
+            limit = min(limit, 0.25 / self.gamma_n)
+        if self.has_friction:
+            limit = min(limit, 1.0 / 3.5 / self.tangential_damping)     # 3.5 gamma_t may overflow
+        return limit
+
+    def restitution(self, m_eff: float) -> float:
+        """Normal coefficient of restitution exp(-pi beta / omega_d) (0 when overdamped).
+
+        A Hertz law's depends on the impact speed: a ValueError."""
+        if self.hertz:
+            raise ValueError("restitution: a Hertz contact's depends on the impact speed "
+                             "(measure it: docs/accuracy.md)")
+        _, wd = self._frequencies(m_eff)
+        if wd == 0:
+            return 0.0
+        return math.exp(-math.pi * 0.5 * self.gamma_n / wd)
+
+
+def stable_dt(contact: ContactModel, masses: np.ndarray, radii: np.ndarray,
+              fixed: np.ndarray | None) -> float:
+    """The largest accepted dt of spheres ``masses``, ``radii`` (``fixed`` held).
+
+    Hooke: :meth:`ContactModel.max_stable_dt` of the lightest moving sphere.  Hertz: every
+    contact of a moving sphere i (a pair, a fixed sphere or a wall) has m_eff >=
+    m_i / 2 and R_eff delta <= r_i^2 / 2 at the deepest overlap the kernels
+    accept, so the bound is the worst over moving spheres of the linear law
+    that stiff and damped (not the lightest mass with the largest radius of
+    all, which a large fixed obstacle made 100 times too strict).
+    """
+    if masses.size == 0:
+        return math.inf
+    m, r = moving(fixed, masses, radii)
+    if not contact.hertz:
+        return contact.max_stable_dt(float(m.min()))
+    scale = r / math.sqrt(2.0)
+    w0, wd = omegas(1.5 * contact.kn * scale, contact.gamma_n * scale, 0.5 * m)
+    # the damped frequency, or the undamped one where the dashpot overdamps
+    limit = math.pi / float(np.where(wd > 0, wd, w0).max()) / 10.0
+    if contact.gamma_n > 0:
+        limit = min(limit, 0.25 / (contact.gamma_n * float(scale.max())))
+    if contact.has_friction:
+        limit = min(limit, 1.0 / 3.5 / (contact.tangential_damping * float(scale.max())))
+    return limit
+
+
+def check_inside(name: str, box: "Box", x: np.ndarray, r: np.ndarray,
+                  ids: np.ndarray | None = None) -> None:
+    """Refuse a particle centre beyond a wall, or nearer to it than half its radius,
+    or more than 2**30 box lengths from a periodic axis's box (``ids``: the numbers
+    to name rows by, default their index).
+
+    The second is an overlap deeper than a pair may have (the kernels stop a run
+    there too); a centre on the wall would have no normal to be pushed back along.
+    The third would overflow the box-crossing count (:attr:`ParticleSystem.images`).
+    """
+    for col, (axis, ax) in enumerate(zip("xyz", box.axes)):
+        if isinstance(ax, Periodic) and x.shape[0]:
+            far = np.flatnonzero(np.abs(x[:, col] - ax.lo) > 2.0**30 * (ax.hi - ax.lo))
+            if far.size:
+                k = int(far[0])
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is more than 2**30 box "
+                                 f"lengths from the periodic {axis} axis [{ax.lo}, {ax.hi}): its "
+                                 "box crossings would not fit the image count; give a "
+                                 "position nearer the box")
+        if not isinstance(ax, Walls) or x.shape[0] == 0:
+            continue
+        for side, wall, sign in (("below", ax.lo, 1.0), ("above", ax.hi, -1.0)):
+            if wall is None:
+                continue
+            d = sign * (x[:, col] - wall)
+            k = int(np.argmin(d))
+            if d[k] < 0:
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is {side} the {axis} wall "
+                                 f"at {wall}")
+            # the kernels' test, d^2 < r^2 / 4, so that both sides agree to the last bit
+            with np.errstate(over="ignore"):      # a far wall's d^2 is inf: not deep
+                deep = np.flatnonzero(d * d < 0.25 * r * r)
+            if deep.size:
+                k = int(deep[0])
+                raise ValueError(f"{name}[{k if ids is None else int(ids[k])}, {col}] = {x[k, col]} is {d[k]:.4g} from the {axis} "
+                                 f"wall at {wall}, less than half its radius {r[k]:g}: a sphere "
+                                 "may overlap a wall by at most half its radius, as a pair may")
+
+
+def moving(fixed: np.ndarray | None, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows of ``arrays`` of the spheres that move (all of them when every one is
+    fixed, as all are then at rest): what the stable time step follows."""
+    if fixed is None or fixed.all():
+        return arrays
+    return tuple(a[~fixed] for a in arrays)
+
+
+def lightest_moving(masses: np.ndarray, fixed: np.ndarray | None) -> float:
+    """The smallest mass of a sphere that moves: the stiffest contact's m_eff is half
+    of it, whatever the fixed spheres weigh."""
+    return float(moving(fixed, masses)[0].min())
+
+
+def pair_meff(m: np.ndarray, fixed: np.ndarray | None, i: np.ndarray,
+               j: np.ndarray) -> np.ndarray:
+    """Effective masses of pairs (i, j): m_i m_j / (m_i + m_j), or against a fixed
+    sphere the other's mass (the kernels' rule; two fixed spheres are at rest)."""
+    meff = m[i] * m[j] / (m[i] + m[j])
+    if fixed is not None:
+        meff = np.where(fixed[i] & ~fixed[j], m[j], np.where(fixed[j] & ~fixed[i], m[i], meff))
+    return meff
+
+
+def box_arrays(box: Box, edge: float) -> tuple[list, list, list, list, list]:
+    """The kernels' description of ``box``: per axis whether it is periodic, has a lo
+    wall, has a hi wall, and its lo and hi (0.0 for an open side), refused where a
+    periodic length is below 3 cells of ``edge`` (largest diameter + skin) or a bound
+    is not a usable number."""
+    periodic, has_lo, has_hi, lo, hi = [], [], [], [], []
+    for name, ax, col in zip("xyz", box.axes, range(3)):
+        if isinstance(ax, Periodic):
+            a_lo, a_hi = (real(f"box.{name}.{k}", getattr(ax, k)) for k in ("lo", "hi"))
+            # the length too: -1e308..1e308 overflows it, and contacts were then missed
+            if not (a_hi > a_lo and math.isfinite(a_hi - a_lo)):
+                raise ValueError(f"box.{name}: periodic bounds need hi > lo and a finite "
+                                 f"length hi - lo, got {ax}")
+            if a_hi - a_lo < 3.0 * edge:
+                raise ValueError(
+                    f"box.{name}: periodic length {a_hi - a_lo:g} is shorter than 3 cells of "
+                    f"{edge:g} (largest diameter + skin); enlarge the box or reduce the skin")
+            periodic.append(True); has_lo.append(False); has_hi.append(False)
+            lo.append(a_lo); hi.append(a_hi)
+        elif isinstance(ax, Walls):
+            for side, val in (("lo", ax.lo), ("hi", ax.hi)):
+                if val is not None and abs(real(f"box.{name}.{side} (or None)", val)) >= LOST:
+                    raise ValueError(f"box.{name}.{side} = {val!r} is beyond +-1e300; "
+                                     "rescale the units")
+            if ax.lo is not None and ax.hi is not None and ax.hi <= ax.lo:
+                raise ValueError(f"box.{name}: wall hi={ax.hi} must be above lo={ax.lo}")
+            periodic.append(False); has_lo.append(ax.lo is not None)
+            has_hi.append(ax.hi is not None)
+            lo.append(float(ax.lo) if ax.lo is not None else 0.0)
+            hi.append(float(ax.hi) if ax.hi is not None else 0.0)
+        else:
+            raise ValueError(f"box.{name} must be Periodic or Walls, got {ax!r}")
+    return periodic, has_lo, has_hi, lo, hi

@@ -1,0 +1,235 @@
+"""The state format of a :class:`~dempar.ParticleSystem`: the dict that
+:meth:`~dempar.ParticleSystem.get_state` writes and
+:meth:`~dempar.ParticleSystem.from_state` reads (checkpoints and copies are made of
+it), the plain scene dict of :meth:`~dempar.ParticleSystem.to_scene`, and the
+refusal of a state that no system can hold.
+
+The format is the system's own: these functions read and set its fields, and only
+``ParticleSystem`` calls them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ._checks import array, fixed_mask
+from .errors import OverlapError
+from .model import LAWS, Box, ContactModel, Periodic, Walls, check_inside
+
+if TYPE_CHECKING:
+    from .system import ParticleSystem
+
+#: what an OverlapError from a state says: no system can hold it
+FAILED_STATE = ("what a failed step (a SimulationError 'overlap') leaves, and it cannot be "
+                 "restored; use a state from before the failure")
+
+
+def refuse_escaped(state: dict, box: Box, n: int) -> None:
+    """Refuse a state whose particles (now or at the last list build) lie beyond a wall:
+    what a step that raised SimulationError 'escaped' leaves, and no system can hold."""
+    ids = np.asarray(state.get("ids", ()))
+    caller = ids.shape == (n,) and np.array_equal(np.sort(ids), np.arange(n))
+    r = array("state radius", state["radius"], (), n)
+    if caller:
+        r = r[np.argsort(ids)]
+    for key in ("x", "x0"):
+        x = array(f"state {key}", state[key], (3,), n)
+        if caller:
+            # rows in the caller's order, so that a message names the caller's particle
+            x = x[np.argsort(ids)]
+        try:
+            check_inside(f"state {key}", box, x, r)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; that is what a failed step (a SimulationError 'escaped' "
+                             "or 'wall overlap') leaves, and it cannot be restored, "
+                             "copied or checkpointed: use a state from before the failure") from None
+
+
+def state_of(system: ParticleSystem) -> dict:
+    """:meth:`ParticleSystem.get_state`'s dict of ``system``, whatever its last step did."""
+    st = system._engine.state_arrays()
+    if system._kept is not None:
+        # a checkpoint continues from the forces the next step would use
+        st["f"] = system._kept[0][st["ids"]]
+        if system._kept[1] is not None:
+            st["torque"] = system._kept[1][st["ids"]]
+    axes = np.array([[1 if isinstance(a, Periodic) else 0,
+                      np.nan if isinstance(a, Walls) and a.lo is None else a.lo,
+                      np.nan if isinstance(a, Walls) and a.hi is None else a.hi]
+                     for a in system._box.axes], dtype=float)
+    st.update(axes=axes, gravity=system._gravity.copy(),
+              # gamma_t as given (NaN: None, the default), so a copy's model is equal;
+              # then the law's index in LAWS
+              contact=np.array([system._contact.kn, system._contact.gamma_n,
+                                system._contact.friction,
+                                np.nan if system._contact.gamma_t is None
+                                else system._contact.gamma_t,
+                                LAWS.index(system._contact.law)]),
+              dt=np.float64(system._dt), skin=np.float64(system._skin),
+              steps=np.int64(system._engine.steps_total), time=np.float64(system.time),
+              time0=np.float64(system._time0), steps0=np.int64(system._steps0),
+              forces_valid=np.bool_(system._forces_valid))
+    return st
+
+
+def from_state(cls: type, state: dict) -> ParticleSystem:
+    """The ``cls`` system (a :class:`ParticleSystem`) that :meth:`ParticleSystem.get_state`'s
+    ``state`` describes, every field checked first; its continuation is bitwise identical."""
+    required = ["x", "v", "f", "x0", "radius", "mass", "ids", "axes", "gravity", "contact",
+                "dt", "skin", "steps", "time", "forces_valid"]
+    missing = [k for k in required if k not in state]
+    if missing:
+        raise ValueError(f"state: missing fields {', '.join(missing)}")
+    try:
+        ax = np.asarray(state["axes"], dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"state axes: cannot be read as numbers, got {state['axes']!r}") from None
+    if ax.shape != (3, 3):
+        raise ValueError(f"state axes: expected shape (3, 3), got {ax.shape}")
+    if not np.isin(ax[:, 0], (0.0, 1.0)).all():
+        raise ValueError(f"state axes: the first column flags periodic axes (1) or not (0), got {ax[:, 0]}")
+    axes = []
+    for p_, lo, hi in ax:
+        if p_:
+            axes.append(Periodic(float(lo), float(hi)))
+        else:
+            axes.append(Walls(None if np.isnan(lo) else float(lo),
+                              None if np.isnan(hi) else float(hi)))
+    def field(key, size):
+        try:
+            if np.asarray(state[key]).dtype.kind not in "iuf":
+                raise ValueError       # "0.001" and True are not numbers here
+            val = np.asarray(state[key], dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"state {key}: cannot be read as numbers") from None
+        if val.size != size:
+            raise ValueError(f"state {key}: expected {size} number(s), got {val.size}")
+        return val if size > 1 else float(val[0])
+
+    # states from before the Hertz law hold 4 numbers (hooke)
+    size = 5 if np.size(state["contact"]) == 5 else 4
+    kn, gn, mu, gt, *law = (float(v) for v in field("contact", size))
+    if law and law[0] not in range(len(LAWS)):
+        raise ValueError(f"state contact: the law's index must be in 0..{len(LAWS) - 1}, "
+                         f"got {law[0]!r}")
+    # states saved before ContactModel refused gamma_t without friction may hold one
+    contact = ContactModel(kn, gn, mu, None if math.isnan(gt) or mu == 0.0 else gt,
+                           LAWS[int(law[0])] if law else "hooke")
+    for key in ("steps", "ids") + (("steps0",) if "steps0" in state else ()):
+        try:
+            a = np.asarray(state[key])
+        except (TypeError, ValueError):
+            raise ValueError(f"state {key}: cannot be read as integers") from None
+        if a.dtype.kind not in "iu":
+            raise ValueError(f"state {key}: expected integers, got {a.dtype}"
+                             + (f" {state[key]!r}" if a.ndim == 0 else ""))
+    def whole(key):
+        # read as an integer: through a float, counts above 2**53 were rounded
+        field(key, 1)
+        return int(np.asarray(state[key]).reshape(-1)[0])
+
+    steps = whole("steps")
+    if not 0 <= steps < 2**62:
+        raise ValueError(f"state steps: expected an integer in 0..2**62 - 1, got {steps}")
+    dt, t = field("dt", 1), field("time", 1)
+    # steps x dt, or after a change of dt the time then and the steps since x dt
+    # (states written before the dt setter existed have neither key)
+    t0, s0 = 0.0, 0
+    if "time0" in state or "steps0" in state:
+        if not ("time0" in state and "steps0" in state):
+            raise ValueError("state: time0 and steps0 go together (one is missing)")
+        t0, s0 = field("time0", 1), whole("steps0")
+        if not (math.isfinite(t0) and t0 >= 0 and 0 <= s0 <= steps):
+            raise ValueError(f"state time0, steps0: expected a time >= 0 and a step count "
+                             f"<= steps ({steps}), got {t0!r}, {s0!r}")
+    if not math.isclose(t, t0 + (steps - s0) * dt, rel_tol=1e-12, abs_tol=0.0):
+        raise ValueError(f"state time: {t!r} is not time0 + (steps - steps0) x dt "
+                         f"({t0!r} + {steps - s0} x {dt!r})")
+    fv = np.asarray(state["forces_valid"])
+    if fv.dtype.kind != "b" or fv.ndim != 0:
+        raise ValueError(f"state forces_valid: expected True or False, got {state['forces_valid']!r}")
+    ids = np.asarray(state["ids"], dtype=np.int64)
+    if ids.ndim != 1:
+        raise ValueError(f"state ids: expected shape (N,), got {ids.shape}")
+    n = ids.shape[0]
+    if contact.has_friction and ("omega" not in state or "torque" not in state):
+        raise ValueError("state: a frictional state needs omega and torque")
+    refuse_escaped(state, Box(*axes), n)
+    for name in ("radius", "mass"):
+        # one value per row, as get_state wrote it (the constructor would spread one number)
+        array(f"state {name}", state[name], (), n)
+    skin = field("skin", 1)
+    # optional: states from before fixed spheres have none
+    fixed = fixed_mask(state.get("fixed"), n)
+    # build from the saved list positions in the saved order: the stable counting
+    # sort then keeps that order and reproduces the saved neighbour list
+    try:
+        new = cls(state["x0"], state["radius"], state["mass"],
+                  angular_velocities=state.get("omega") if contact.has_friction else None,
+                  box=Box(*axes), contact=contact, gravity=state["gravity"],
+                  dt=dt, skin=skin, fixed=fixed)
+    except OverlapError as exc:
+        a, b = (int(ids[k]) if 0 <= k < n else k for k in exc.particles)
+        raise OverlapError.of("state x0", a, b, exc.depth, FAILED_STATE) from None
+    if new._engine.state_arrays()["ids"].tolist() != list(range(n)):
+        raise ValueError("state: x0 is not in cell order; the state is corrupt")
+    for name in ("x", "v", "f") + (("omega", "torque") if contact.has_friction else ()):
+        array(f"state {name}", state[name], (3,), n)
+    # every step ends within half a skin of its list's build (a step that moves a
+    # sphere further rebuilds): beyond it the saved list misses contacts
+    d = np.asarray(state["x"], dtype=float) - np.asarray(state["x0"], dtype=float)
+    far = np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+                         > 0.25 * skin * skin)
+    if far.size:
+        raise ValueError(f"state x: particle {int(ids[far[0]])} is more than half the skin "
+                         f"({0.5 * skin:g}) from its x0, which no step leaves: x and x0 "
+                         "do not belong together; the state is corrupt")
+    new._engine.load_state_arrays(state)
+    # the Python-side copies are kept in caller order
+    new._radii = np.empty(n)
+    new._radii[ids] = np.asarray(state["radius"], dtype=float)
+    new._masses = np.empty(n)
+    new._masses[ids] = np.asarray(state["mass"], dtype=float)
+    if fixed is not None:
+        new._fixed = np.empty(n, dtype=bool)
+        new._fixed[ids] = fixed
+    # the current positions too: a failed step's 'overlap' leaves them deeper than
+    # x0 (the kernels' test, on the list the state carries)
+    pairs, branch = new._engine.contact_list()[:2]
+    ra, rb = new._radii[pairs[:, 0]], new._radii[pairs[:, 1]]
+    deep = ra + rb - 0.5 * np.minimum(ra, rb)
+    bad = np.flatnonzero(np.einsum("ij,ij->i", branch, branch) < deep * deep)
+    if bad.size:
+        k = bad[0]
+        raise OverlapError.of("state x", int(pairs[k, 0]), int(pairs[k, 1]),
+                              float(ra[k] + rb[k] - np.linalg.norm(branch[k])), FAILED_STATE)
+    new._engine.set_steps_total(int(steps))
+    new._time0, new._steps0 = t0, s0
+    new._forces_valid = bool(state["forces_valid"])
+    return new
+
+
+def scene_of(system: ParticleSystem) -> dict:
+    """:meth:`ParticleSystem.to_scene`'s plain dict of ``system``'s current state."""
+    fixed = system.fixed
+    axes = []
+    for ax in system.box.axes:
+        if isinstance(ax, Periodic):
+            axes.append({"kind": "periodic", "lo": float(ax.lo), "hi": float(ax.hi)})
+        else:
+            axes.append({"kind": "walls", "lo": ax.lo, "hi": ax.hi})
+    return {
+        "positions": system.positions, "images": system.images, "velocities": system.velocities,
+        "omega": system.angular_velocities, "radii": system.radii, "masses": system.masses,
+        "axes": axes, "kn": system.contact.kn, "gamma_n": system.contact.gamma_n,
+        "friction": system.contact.friction,
+        # None where there is no friction (a frictionless model holds no gamma_t)
+        "gamma_t": system.contact.tangential_damping if system.contact.has_friction else None,
+        "law": system.contact.law,
+        "gravity": tuple(system.gravity), "dt": system.dt, "skin": system.skin,
+        # only where a sphere is held, as the scene files write it
+        **({"fixed": fixed} if fixed.any() else {}),
+    }
