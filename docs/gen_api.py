@@ -28,8 +28,10 @@ SECTIONS = [
         "settle", "settle_positions", "random_dense", "SIZES"]),
     ("dempar.scenefile", "Scene files", [
         "load_scene", "parse_scene", "Scene", "RunSettings", "SceneError"]),
-    ("dempar.cli", "Running, plotting, exporting", [
-        "run_scene", "RunResult", "plot_run", "export_lammps", "main"]),
+    ("dempar.run", "Running, plotting, exporting", [
+        "run_scene", "RunResult", "plot_run", "export_lammps", "SeriesWriter", "FrameWriter",
+        "CheckpointWriter"]),
+    ("dempar.cli", "The command line", ["main"]),
     ("dempar.output", "Output and checkpoints", [
         "save_checkpoint", "load_checkpoint", "Checkpoint", "CheckpointError", "VTKSeries",
         "write_vtp", "read_vtp", "write_pvd", "read_pvd", "frame_arrays", "write_series",

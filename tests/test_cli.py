@@ -517,7 +517,7 @@ def test_a_restart_adds_no_row_or_frame_at_its_checkpoint_step(tmp_path, monkeyp
                      .replace("checkpoint_every = 0", "checkpoint_every = 50"))
     cli.run_scene(scene, out_dir=tmp_path / "direct")
     # keep the checkpoint of step 50, as a run killed after it would have left it
-    save = cli.save_checkpoint
+    save = dempar.run.save_checkpoint
 
     def keep(path, system, **kw):
         written = save(path, system, **kw)
@@ -525,7 +525,7 @@ def test_a_restart_adds_no_row_or_frame_at_its_checkpoint_step(tmp_path, monkeyp
             shutil.copy(written, tmp_path / "at50.npz")
         return written
 
-    monkeypatch.setattr(cli, "save_checkpoint", keep)
+    monkeypatch.setattr(dempar.run, "save_checkpoint", keep)
     cli.run_scene(scene, out_dir=tmp_path / "cut")
     monkeypatch.undo()
     # the folder a run killed after step 60 leaves: its series and frames go on past

@@ -33,7 +33,7 @@ from .system import (
 from .threads import resolve_threads
 
 #: the submodules ``dempar.<name>`` gives without an import of its own (loaded on first use)
-_SUBMODULES = ("bench", "cli", "lammps", "output", "reference", "scenefile", "schedule")
+_SUBMODULES = ("bench", "cli", "lammps", "output", "reference", "run", "scenefile", "schedule")
 
 
 def __getattr__(name: str):

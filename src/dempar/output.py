@@ -522,12 +522,12 @@ def write_series(path: str | Path, rows) -> Path:
     def write(fh):
         fh.write(",".join(SERIES_COLUMNS) + "\n")
         for r in rows:
-            fh.write(_series_line(r))
+            fh.write(series_line(r))
 
     return atomic_write(path, write, mode="w")
 
 
-def _series_line(r) -> str:
+def series_line(r) -> str:
     return (f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r},"
             f"{int(r[4])},{int(r[5])},{float(r[6])!r},{float(r[7])!r}\n")
 
