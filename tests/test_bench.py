@@ -490,9 +490,9 @@ def test_contended_rows_are_marked(tiny):
     assert report.contended(res) == {(m, t)}
 
 
-def _bench_script(name: str) -> types.ModuleType:
-    """bench/<name>.py loaded as a module (the scripts are not part of the package)."""
-    loader = importlib.machinery.SourceFileLoader(name, str(ROOT / "bench" / f"{name}.py"))
+def _bench_script(name: str, folder: str = "bench") -> types.ModuleType:
+    """<folder>/<name>.py loaded as a module (the scripts are not part of the package)."""
+    loader = importlib.machinery.SourceFileLoader(name, str(ROOT / folder / f"{name}.py"))
     mod = types.ModuleType(loader.name)
     mod.__file__ = loader.path
     loader.exec_module(mod)
@@ -616,7 +616,7 @@ def test_edited_results_leave_the_folder_as_it_was(tiny, tmp_path, capsys):
     (["--methods", "bogus"], "unknown method"),      # after every build
 ])
 def test_history_refuses_before_building(tmp_path, capsys, argv, words):
-    mod = _bench_script("history")
+    mod = _bench_script("history", "tools")
     with pytest.raises(SystemExit):
         mod.main(["--out", str(tmp_path / "h")] + argv)
     assert words in capsys.readouterr().err
