@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-import time
 
 import numpy as np
 
@@ -26,6 +25,7 @@ import dempar
 import dempar.schedule
 from dempar.bench.args import output_paths, side_by_side_parser, thread_list, warmup_steps
 from dempar.bench.machine import software_info
+from dempar.bench.timing import ns_per_particle_step, step_seconds
 
 ORDERS = {"most cells": -1, "z (before 7087c8d)": 2}
 
@@ -70,10 +70,8 @@ def main(argv=None) -> int:
             for t in threads:
                 for name, s in systems.items():
                     s.step(20, m, t)
-                    t0 = time.perf_counter()
-                    s.step(args.steps, m, t)
-                    samples[name][f"{m}@{t}"].append(
-                        1e9 * (time.perf_counter() - t0) / (args.steps * s.n))
+                    samples[name][f"{m}@{t}"].append(ns_per_particle_step(
+                        step_seconds(s, args.steps, m, t), args.steps, s.n))
         print(f"repeat {r + 1}/{args.repeats} done", file=sys.stderr)
     res = {"command": "python " + " ".join([sys.argv[0]] + (argv or sys.argv[1:])),
            "software": software_info(), "size": args.size, "n": bed.n, "warmup": warmup,

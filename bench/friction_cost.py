@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-import time
 
 import dempar
 from dempar.bench.args import output_paths, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
 from dempar.bench.report import thread_label
+from dempar.bench.timing import ns_per_particle_step, step_seconds, summary
 from dempar.threads import physical_cores
 
 
@@ -28,9 +28,7 @@ def time_once(bed, method: str, threads: int, steps: int) -> float:
     """ns per particle-step of ``steps`` steps on a copy of ``bed``."""
     c = bed.copy()
     c.step(1, method, threads)
-    t0 = time.perf_counter()
-    c.step(steps, method, threads)
-    return 1e9 * (time.perf_counter() - t0) / (steps * c.n)
+    return ns_per_particle_step(step_seconds(c, steps, method, threads), steps, c.n)
 
 
 def main(argv=None) -> int:
@@ -55,8 +53,7 @@ def main(argv=None) -> int:
     for key in samples["frictionless"]:
         a, b = samples["frictionless"][key], samples["friction"][key]
         rows.append({"method": key.split("@")[0], "threads": int(key.split("@")[1]),
-                     "frictionless": {"median": statistics.median(a), "min": min(a), "max": max(a)},
-                     "friction": {"median": statistics.median(b), "min": min(b), "max": max(b)},
+                     "frictionless": summary(a), "friction": summary(b),
                      "ratio_of_medians": statistics.median(b) / statistics.median(a)})
     result = {"size": args.size, "n": beds["friction"].n, "steps": args.steps, "warmup": warmup,
               "repeats": args.repeats, "software": software_info(),

@@ -16,22 +16,18 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 
 import numpy as np
 
 import dempar
 from dempar import Box, ContactModel, ParticleSystem, Periodic, Walls
 from dempar.bench.args import positive_int
+from dempar.bench.timing import seconds
 
 
 def build_ms(system: ParticleSystem, repeats: int) -> float:
     """Median milliseconds of one list build (binning, sort and list) on one thread."""
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        system.engine.rebuild(1)
-        times.append(time.perf_counter() - t)
+    times = [seconds(lambda: system.engine.rebuild(1)) for _ in range(repeats)]
     return 1e3 * statistics.median(times)
 
 

@@ -17,12 +17,12 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-import time
 
 import dempar
 from dempar.bench.args import output_paths, side_by_side_parser, warmup_steps
 from dempar.bench.machine import software_info
 from dempar.bench.report import OVER
+from dempar.bench.timing import step_seconds
 from dempar.threads import physical_cores
 
 
@@ -31,9 +31,7 @@ def sample(bed, method: str, threads: int, steps: int) -> dict:
     s = bed.copy()
     s.step(20, method, threads)
     s.reset_timings()
-    t0 = time.perf_counter()
-    s.step(steps, method, threads)
-    wall = time.perf_counter() - t0
+    wall = step_seconds(s, steps, method, threads)
     busy = s.thread_timings["force"]
     return {"wall": wall, "force": s.timings["force"], "busy": [float(b) for b in busy]}
 

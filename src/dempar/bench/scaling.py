@@ -34,7 +34,6 @@ import math
 import os
 import pickle
 import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -51,6 +50,7 @@ from dempar.scenes import SIZES
 
 from . import machine
 from .progress import Progress
+from .timing import step_seconds, summary
 
 SCHEMA = "dempar-bench-scaling/1"
 
@@ -163,8 +163,7 @@ def _say(cfg: ScalingConfig, text: str) -> None:
 
 
 def _stats(values: list[float]) -> dict:
-    return {"median": statistics.median(values), "min": min(values), "max": max(values),
-            "all": list(values)}
+    return {**summary(values), "all": list(values)}
 
 
 def _end_state(system) -> dict:
@@ -282,9 +281,7 @@ def _time_one(warmed, method: str, t: int, steps: int) -> dict:
     c.reset_timings()
     builds0 = c.neighbour_builds
     snap = cpu_snapshot()
-    t0 = time.perf_counter()
-    c.step(steps, method=method, threads=t)
-    wall = time.perf_counter() - t0
+    wall = step_seconds(c, steps, method, t)
     load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
     s = {"seconds": wall, "threads_used": int(c.threads_used),
          "neighbour_builds": c.neighbour_builds - builds0, "foreign_cores": load,
