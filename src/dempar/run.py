@@ -10,7 +10,6 @@ due, so that a restart cuts them where the original did.
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import threading
@@ -25,6 +24,7 @@ from .errors import SimulationError
 from .methods import step_method
 from .output import (SERIES_COLUMNS, Checkpoint, CheckpointError, RunSettings, VTKSeries,
                      load_checkpoint, save_checkpoint, series_line, write_pvd, write_series)
+from .progress import Progress
 from .scenefile import Scene, load_scene
 from .system import ParticleSystem
 from .threads import resolve_threads
@@ -93,70 +93,10 @@ class RunResult:
 # progress
 
 
-class Progress:
-    """tqdm when installed, else a one-line meter; nothing when quiet."""
-
-    def __init__(self, total: int, initial: int, quiet: bool, label: str):
-        self.total, self.done, self.quiet = total, initial, quiet
-        self.start_done = initial
-        self.t0 = time.perf_counter()
-        self.last = self.t0
-        self.shown = False
-        self.bar = None
-        self.tty = sys.stderr.isatty()
-        if quiet:
-            return
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            tqdm = None
-        if tqdm is not None:
-            self.bar = tqdm(total=total, initial=initial, unit="step", desc=label,
-                            dynamic_ncols=True, mininterval=0.5, file=sys.stderr, leave=False)
-
-    def update(self, done: int, postfix: str = "") -> None:
-        step = done - self.done
-        self.done = done
-        if self.quiet:
-            return
-        if self.bar is not None:
-            self.bar.update(step)
-            if postfix:
-                self.bar.set_postfix_str(postfix, refresh=False)
-            return
-        now = time.perf_counter()
-        interval = 0.5 if self.tty else 10.0
-        if now - self.last < interval and not (done >= self.total and self.shown):
-            return
-        self.last = now
-        self.shown = True
-        el = now - self.t0
-        rate = (done - self.start_done) / el if el > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("nan")
-        pct = 100.0 * done / self.total if self.total else 100.0
-        line = (f"{pct:5.1f}% {done}/{self.total} steps  {rate:,.0f} steps/s  "
-                f"ETA {_hms(eta)}  {postfix}")
-        if self.tty:
-            sys.stderr.write("\r" + line[:120].ljust(120))
-        else:
-            sys.stderr.write(line + "\n")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-        elif not self.quiet and self.tty:
-            sys.stderr.write("\r" + " " * 120 + "\r")
-            sys.stderr.flush()
-
-
-def _hms(sec: float) -> str:
-    if not math.isfinite(sec):
-        return "--:--"
-    sec = int(round(sec))
-    h, rem = divmod(sec, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+def run_progress(total: int, initial: int, quiet: bool, label: str) -> Progress:
+    """The run's meter from step ``initial`` to ``total``: tqdm when installed, else a
+    line (every 10 s off a terminal); nothing when ``quiet``."""
+    return Progress(total, label, not quiet, initial=initial, log_every=10.0, tqdm=True)
 
 
 def _chunk(n: int) -> int:
@@ -357,7 +297,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
             note = _continuation_note(*before, settings.method, resolve_threads(settings.threads))
             if note:
                 print(f"dempar run {name}: note: {note}", file=sys.stderr)
-        progress = Progress(target, start, quiet, name)
+        progress = run_progress(target, start, quiet, name)
         step_seconds = 0.0
         interrupted = False
         try:

@@ -320,7 +320,7 @@ def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int,
     samples = {(m, t): [] for m in cfg.methods for t in cfg.threads}
     discarded = []
     total = cfg.repeats * len(samples)
-    with Progress(total, "timing", cfg.progress) as bar:
+    with Progress(total, "timing", cfg.progress, unit="sample") as bar:
         for rep in range(cfg.repeats):
             for method in cfg.methods:
                 for t in cfg.threads:
@@ -420,7 +420,7 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
     ts = list(range(1, cfg.model_max_threads + 1))
     probe = warmed.copy()
     bound = {}
-    with Progress(len(cfg.methods) * len(ts), "model", cfg.progress) as bar:
+    with Progress(len(cfg.methods) * len(ts), "model", cfg.progress, unit="estimate") as bar:
         for method in cfg.methods:
             bound[method] = schedule.speedup_bounds(probe, method, ts)
             bar.advance(len(ts), method)
