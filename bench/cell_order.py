@@ -2,9 +2,9 @@
 
     python bench/cell_order.py --out docs/results/<machine>/cell-order [--size small]
 
-The row methods' chunks are runs of layers of the cell index's outermost axis.
-Since 7087c8d that is the axis with the most cells; before, it was always z, the
-height of a ``settle`` bed.  This script warms one bed, then builds two systems of
+The row methods' chunks are runs of layers of the cell index's outermost axis,
+the axis with the most cells; the alternative is z, the height of a ``settle``
+bed.  This script warms one bed, then builds two systems of
 that same state, one per order (``Engine.force_outer_axis``), and reports for each:
 the outer axis and grid; private's buffered rows per particle at T chunks (rows its
 buffers zero and reduce every step: the interface between chunks); the schedule
@@ -27,7 +27,7 @@ from dempar.bench.args import output_paths, side_by_side_parser, thread_list, wa
 from dempar.bench.machine import software_info
 from dempar.bench.timing import ns_per_particle_step, step_seconds
 
-ORDERS = {"most cells": -1, "z (before 7087c8d)": 2}
+ORDERS = {"most cells": -1, "z": 2}
 
 
 def rebuilt(bed: dempar.ParticleSystem, axis: int) -> dempar.ParticleSystem:

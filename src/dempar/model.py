@@ -233,8 +233,8 @@ def stable_dt(contact: ContactModel, masses: np.ndarray, radii: np.ndarray,
     contact of a moving sphere i (a pair, a fixed sphere or a wall) has m_eff >=
     m_i / 2 and R_eff delta <= r_i^2 / 2 at the deepest overlap the kernels
     accept, so the bound is the worst over moving spheres of the linear law
-    that stiff and damped (not the lightest mass with the largest radius of
-    all, which a large fixed obstacle made 100 times too strict).
+    that stiff and damped (rather than the lightest mass with the largest radius
+    of all, which beside a large fixed obstacle is 100 times too strict).
     """
     if masses.size == 0:
         return math.inf
@@ -324,7 +324,7 @@ def box_arrays(box: Box, edge: float) -> tuple[list, list, list, list, list]:
     for name, ax, col in zip("xyz", box.axes, range(3)):
         if isinstance(ax, Periodic):
             a_lo, a_hi = (real(f"box.{name}.{k}", getattr(ax, k)) for k in ("lo", "hi"))
-            # the length too: -1e308..1e308 overflows it, and contacts were then missed
+            # the length too: -1e308..1e308 overflows it, and contacts would be missed
             if not (a_hi > a_lo and math.isfinite(a_hi - a_lo)):
                 raise ValueError(f"box.{name}: periodic bounds need hi > lo and a finite "
                                  f"length hi - lo, got {ax}")

@@ -352,7 +352,7 @@ class SeriesWriter:
     ``rows`` are the rows so far (a restart's, from its checkpoint), written afresh
     when the writer opens; each new row is on disk as soon as it is recorded,
     whatever stops the run after it.  A context manager: one handle for the run
-    (reopening the file for each row cost as much as a step of a thousand spheres).
+    (reopening the file for each row costs as much as a step of a thousand spheres).
     """
 
     def __init__(self, path: Path, rows: list, every: int):
@@ -453,7 +453,7 @@ def _continuation_note(method0: str, threads0, method: str, threads: int) -> str
     or None (docs/determinism.md: full-list and multicolour sum in an order no thread
     count changes, hybrid and private in one fixed by it, the rest in arrival order)."""
     if not isinstance(threads0, int) or isinstance(threads0, bool) or threads0 < 1:
-        return None          # a checkpoint from before the count was kept
+        return None          # a checkpoint that does not hold the count
     if method != method0:
         return (f"the run before used {method0}, this one {method}: they add the same "
                 "forces in another order, so the state will differ from an uninterrupted "

@@ -109,13 +109,13 @@ def from_state(cls: type, state: dict) -> ParticleSystem:
             raise ValueError(f"state {key}: expected {size} number(s), got {val.size}")
         return val if size > 1 else float(val[0])
 
-    # states from before the Hertz law hold 4 numbers (hooke)
+    # 4 numbers (no law's index): the Hooke law
     size = 5 if np.size(state["contact"]) == 5 else 4
     kn, gn, mu, gt, *law = (float(v) for v in field("contact", size))
     if law and law[0] not in range(len(LAWS)):
         raise ValueError(f"state contact: the law's index must be in 0..{len(LAWS) - 1}, "
                          f"got {law[0]!r}")
-    # states saved before ContactModel refused gamma_t without friction may hold one
+    # a frictionless state may hold a gamma_t, which acts on nothing: dropped
     contact = ContactModel(kn, gn, mu, None if math.isnan(gt) or mu == 0.0 else gt,
                            LAWS[int(law[0])] if law else "hooke")
     for key in ("steps", "ids") + (("steps0",) if "steps0" in state else ()):
@@ -127,7 +127,7 @@ def from_state(cls: type, state: dict) -> ParticleSystem:
             raise ValueError(f"state {key}: expected integers, got {a.dtype}"
                              + (f" {state[key]!r}" if a.ndim == 0 else ""))
     def whole(key):
-        # read as an integer: through a float, counts above 2**53 were rounded
+        # read as an integer: through a float, counts above 2**53 would be rounded
         field(key, 1)
         return int(np.asarray(state[key]).reshape(-1)[0])
 
@@ -136,7 +136,7 @@ def from_state(cls: type, state: dict) -> ParticleSystem:
         raise ValueError(f"state steps: expected an integer in 0..2**62 - 1, got {steps}")
     dt, t = field("dt", 1), field("time", 1)
     # steps x dt, or after a change of dt the time then and the steps since x dt
-    # (states written before the dt setter existed have neither key)
+    # (a state with neither key has time = steps x dt)
     t0, s0 = 0.0, 0
     if "time0" in state or "steps0" in state:
         if not ("time0" in state and "steps0" in state):
@@ -162,7 +162,7 @@ def from_state(cls: type, state: dict) -> ParticleSystem:
         # one value per row, as get_state wrote it (the constructor would spread one number)
         array(f"state {name}", state[name], (), n)
     skin = field("skin", 1)
-    # optional: states from before fixed spheres have none
+    # optional: a state without it holds no fixed sphere
     fixed = fixed_mask(state.get("fixed"), n)
     # build from the saved list positions in the saved order: the stable counting
     # sort then keeps that order and reproduces the saved neighbour list

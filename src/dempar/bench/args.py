@@ -129,8 +129,8 @@ def side_by_side_parser(doc: str, *, methods_default: str, repeats_default: int)
 
 
 def writable_folder(p: argparse.ArgumentParser, folder: Path, extra=()) -> None:
-    """Make ``folder`` and write to it once before anything is measured (a bad --out
-    used to cost the whole run); ``extra`` paths in it must not be folders."""
+    """Make ``folder`` and write to it once before anything is measured (so that a bad
+    --out fails at once, not after the run); ``extra`` paths in it must not be folders."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
         for path in extra:
