@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     if args.size not in SIZES:
         p.error(f"--size: choose one of {', '.join(SIZES)}, got {args.size!r}")
     try:
-        dempar.system.step_method(args.method)
+        dempar.methods.step_method(args.method)
     except ValueError as exc:
         p.error(f"--method: {exc}")
     for name in ("steps", "rebuild", "warmup"):

@@ -39,7 +39,7 @@ def demo(argv: list[str] | None = None) -> int:
         p.error(f"--steps: expected an integer >= 0, got {args.steps}")
     try:
         threads = dempar.resolve_threads(args.threads)
-        method = dempar.system.step_method(args.method)
+        method = dempar.methods.step_method(args.method)
         bed = dempar.settle(args.nx, args.nz)
     except ValueError as e:
         p.error(str(e))

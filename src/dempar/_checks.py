@@ -38,6 +38,17 @@ def not_a_number(value) -> bool:
             or not isinstance(value, numbers.Real))
 
 
+def finite_number(value) -> bool:
+    """Whether ``value`` is a number (see :func:`not_a_number`) with a finite double value
+    (an integer too large for a double is not)."""
+    if not_a_number(value):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def real(name: str, value) -> float:
     """``value`` as a finite float: an int, float or numpy number (not a bool or a string)."""
     if not_a_number(value):

@@ -94,7 +94,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from ._checks import positive
+from ._checks import finite_number, positive
 from .errors import OverlapError
 from .methods import step_method
 from .model import LAWS, Box, ContactModel, Periodic, Walls, lightest_moving, stable_dt
@@ -321,18 +321,6 @@ def _dotted(key: tuple) -> str:
     return out
 
 
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _finite(v) -> bool:
-    """A finite number (an integer too large for a double is not)."""
-    try:
-        return math.isfinite(v)
-    except OverflowError:
-        return False
-
-
 class _Table:
     """A TOML table whose keys are checked as they are read; leftovers are errors."""
 
@@ -390,7 +378,7 @@ class _Table:
         if not self._present(name, required):
             return default
         v = self.data[name]
-        if not _is_num(v) or not _finite(v):
+        if not finite_number(v):
             raise self.err(name, f"expected a finite number, got {_show(v)}")
         if lo is not None and (v <= lo if lo_open else v < lo):
             raise self.err(name, f"must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
@@ -434,7 +422,7 @@ class _Table:
         bound = "" if lo is None else f" {'>' if lo_open else '>='} {lo:g}"
         ok = isinstance(v, list) and len(v) == length and all(
             (isinstance(c, int) and not isinstance(c, bool)) if integer else
-            (_is_num(c) and _finite(c)) for c in v)
+            finite_number(c) for c in v)
         if ok and lo is not None:
             ok = all((c > lo) if lo_open else (c >= lo) for c in v)
         if not ok:

@@ -24,7 +24,7 @@ def methods(text: str) -> tuple[str, ...]:
     if text.strip().lower() == "all":
         return tuple(dempar.METHODS)
     try:
-        names = tuple(dict.fromkeys(dempar.system.step_method(m) for m in _items(text)))
+        names = tuple(dict.fromkeys(dempar.methods.step_method(m) for m in _items(text)))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     if not names:

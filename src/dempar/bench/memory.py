@@ -77,7 +77,7 @@ def parser() -> argparse.ArgumentParser:
 
 def _method(text: str) -> str:
     try:
-        return dempar.system.step_method(text)
+        return dempar.methods.step_method(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 

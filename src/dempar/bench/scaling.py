@@ -135,7 +135,7 @@ class ScalingConfig:
             raise ValueError("methods: give at least one method")
         for m in tuple(self.methods) + tuple(self.memory):
             # the racy test variant too: steps refuse it, after the warm-up
-            dempar.system.step_method(m)
+            dempar.methods.step_method(m)
         # everything a run would trip on after its warm-up is checked before it
         for name in ("threads", "peer_threads"):
             counts = getattr(self, name)
