@@ -18,6 +18,7 @@ _SUBCOMMANDS = {"run": "dempar.cli", "plot": "dempar.cli", "export-lammps": "dem
 
 
 def demo(argv: list[str] | None = None) -> int:
+    """``python -m dempar``: settle a small bed and report what happened; returns the exit status."""
     p = argparse.ArgumentParser(
         prog="python -m dempar",
         description="Settle a small bed of spheres onto a floor and report what happened.",

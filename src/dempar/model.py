@@ -14,8 +14,6 @@ from ._checks import LOST, real
 
 
 @dataclass(frozen=True)
-
-
 class Periodic:
     """A periodic axis spanning ``[lo, hi)``."""
 
@@ -24,8 +22,6 @@ class Periodic:
 
 
 @dataclass(frozen=True)
-
-
 class Walls:
     """A non-periodic axis with an optional planar wall at ``lo`` and/or ``hi``.
 
@@ -44,8 +40,6 @@ Axis = Union[Periodic, Walls]
 
 
 @dataclass(frozen=True)
-
-
 class Box:
     """Boundaries per axis: :class:`Periodic` or :class:`Walls` (open by default)."""
 
@@ -76,8 +70,6 @@ def omegas(kn, gamma_n, m_eff):
 
 
 @dataclass(frozen=True)
-
-
 class ContactModel:
     """Spring-dashpot contact, LAMMPS ``gran/hooke`` convention, or ``gran/hertz``.
 

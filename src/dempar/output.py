@@ -79,8 +79,6 @@ def is_folder_name(value) -> bool:
 
 
 @dataclass
-
-
 class RunSettings:
     """How to run a scene and what to write; plain data, stored in checkpoints."""
 
@@ -95,6 +93,7 @@ class RunSettings:
     plot: bool = False
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict (what a checkpoint's JSON holds)."""
         return asdict(self)
 
     @classmethod
@@ -485,9 +484,11 @@ class VTKSeries:
 
     @property
     def pvd(self) -> Path:
+        """The ``.pvd`` index file of the frames."""
         return self.dir / f"{self.name}.pvd"
 
     def add(self, step: int, time: float, system, radii=None, masses=None) -> Path:
+        """Write the frame of ``system`` at ``step``, ``time`` (replacing one of that step) and rewrite the index; returns the frame's path."""
         rel = f"frames/{self.name}_{step:09d}.vtp"
         pts, data = frame_arrays(system, radii, masses)
         write_vtp(self.dir / rel, pts, data,
@@ -528,6 +529,7 @@ def write_series(path: str | Path, rows) -> Path:
 
 
 def series_line(r) -> str:
+    """One row of ``series.csv``, as :func:`write_series` writes it (floats exactly, counts as integers)."""
     return (f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r},"
             f"{int(r[4])},{int(r[5])},{float(r[6])!r},{float(r[7])!r}\n")
 
@@ -547,8 +549,6 @@ class CheckpointError(ValueError):
 
 
 @dataclass
-
-
 class Checkpoint:
     """A loaded checkpoint: ``state`` for :meth:`ParticleSystem.from_state`, ``meta``
     (settings, scene text, frames...), ``series`` (k, 8)."""
@@ -560,6 +560,7 @@ class Checkpoint:
 
     @property
     def steps(self) -> int:
+        """The step count of the state."""
         return int(self.state["steps"])
 
     def caller_order(self, key: str) -> np.ndarray:

@@ -66,10 +66,12 @@ class RunResult:
 
     @property
     def steps_run(self) -> int:
+        """Steps this call ran (from ``start_step`` to ``steps``)."""
         return self.steps - self.start_step
 
     @property
     def ns_per_particle_step(self) -> float:
+        """Nanoseconds of stepping per particle-step (NaN when no step ran)."""
         work = self.steps_run * self.system.n
         return 1e9 * self.step_seconds / work if work else float("nan")
 

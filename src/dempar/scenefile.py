@@ -147,8 +147,6 @@ def _fewest(t_c: float, limit: float) -> str:
 
 
 @dataclass
-
-
 class Scene:
     """A parsed scene: particle arrays, physics, and :class:`RunSettings`."""
 
@@ -173,6 +171,7 @@ class Scene:
 
     @property
     def n(self) -> int:
+        """Number of spheres the scene makes."""
         return int(self.positions.shape[0])
 
     def build(self) -> ParticleSystem:
