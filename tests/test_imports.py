@@ -4,7 +4,10 @@ inside functions included, is a layering (a module never needs one that needs it
 import ast
 from pathlib import Path
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "dempar"
+import dempar
+
+#: the package's source folder, wherever this test file lives
+SRC = Path(dempar.__file__).resolve().parent
 
 
 def _module_name(path: Path) -> str:
