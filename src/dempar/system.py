@@ -198,6 +198,49 @@ def _run_batches(engine, steps: int, code: int, threads: int) -> tuple:
     return err
 
 
+def _spheres_left(system: "ParticleSystem", kept: np.ndarray) -> "ParticleSystem":
+    """A new system of ``system``'s spheres ``kept`` (indices, some sphere left out) with
+    their state and its settings, for :meth:`ParticleSystem.remove`; a rest that no
+    system can hold is refused naming the spheres by their numbers before."""
+    x_all = system._engine.positions()
+    if kept.size:
+        # a sphere left beyond a wall (a failed step's), named by its number now
+        try:
+            check_inside("positions", system._box, x_all[kept], system._radii[kept], kept)
+        except ValueError as exc:
+            raise ValueError(f"remove: the spheres left cannot make a system ({exc}); "
+                             "nothing was removed") from None
+    v = system._engine.velocities()[kept]
+    w = system._engine.angular_velocities()
+    with np.errstate(invalid="ignore"):    # a non-finite sphere's count, dropped here
+        images = system._engine.images()[kept]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            new = ParticleSystem(x_all[kept], system._radii[kept], system._masses[kept], v,
+                                 None if w is None else w[kept], box=system._box,
+                                 contact=system._contact, gravity=system._gravity, dt=system._dt,
+                                 skin=system._skin,
+                                 fixed=None if system._fixed is None else system._fixed[kept])
+        except OverlapError as exc:
+            a, b = (int(kept[k]) for k in exc.particles)
+            raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
+                                  "nothing was removed") from None
+        except ValueError as exc:
+            # (a non-finite velocity a failed step left in a sphere kept)
+            raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
+                             "numbered among the spheres left); nothing was removed") from None
+    for c in caught:
+        # what the spheres left make of the settings (a skin now wide for them)
+        warnings.warn(f"remove: {c.message}", c.category, stacklevel=4)
+    if images.any():
+        # the new system counted none (its positions are wrapped): give it these
+        st = new._engine.state_arrays()
+        st["image"] = images[st["ids"]].astype(np.int32)
+        new._engine.load_state_arrays(st)
+    return new
+
+
 class ParticleSystem:
     """Spheres in a box under a contact law, advanced by velocity-Verlet.
 
@@ -478,42 +521,7 @@ class ParticleSystem:
         kept = np.flatnonzero(~gone)
         if kept.size == n:
             return kept        # nothing to remove: the run goes on as it was
-        x_all = self._engine.positions()
-        if kept.size:
-            # a sphere left beyond a wall (a failed step's), named by its number now
-            try:
-                check_inside("positions", self._box, x_all[kept], self._radii[kept], kept)
-            except ValueError as exc:
-                raise ValueError(f"remove: the spheres left cannot make a system ({exc}); "
-                                 "nothing was removed") from None
-        v = self._engine.velocities()[kept]
-        w = self._engine.angular_velocities()
-        with np.errstate(invalid="ignore"):    # a non-finite sphere's count, dropped here
-            images = self._engine.images()[kept]
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            try:
-                new = ParticleSystem(x_all[kept], self._radii[kept], self._masses[kept], v,
-                                     None if w is None else w[kept], box=self._box,
-                                     contact=self._contact, gravity=self._gravity, dt=self._dt,
-                                     skin=self._skin,
-                                     fixed=None if self._fixed is None else self._fixed[kept])
-            except OverlapError as exc:
-                a, b = (int(kept[k]) for k in exc.particles)
-                raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
-                                      "nothing was removed") from None
-            except ValueError as exc:
-                # (a non-finite velocity a failed step left in a sphere kept)
-                raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
-                                 "numbered among the spheres left); nothing was removed") from None
-        for c in caught:
-            # what the spheres left make of the settings (a skin now wide for them)
-            warnings.warn(f"remove: {c.message}", c.category, stacklevel=3)
-        if images.any():
-            # the new system counted none (its positions are wrapped): give it these
-            st = new._engine.state_arrays()
-            st["image"] = images[st["ids"]].astype(np.int32)
-            new._engine.load_state_arrays(st)
+        new = _spheres_left(self, kept)
         self._take(new)
         self._radii, self._masses, self._fixed = new._radii, new._masses, new._fixed
         self._forces_valid, self._kept, self._failure = False, None, None
