@@ -18,6 +18,7 @@ _SUBCOMMANDS = {"run": "dempar.cli", "plot": "dempar.cli", "export-lammps": "dem
 
 
 def demo(argv: list[str] | None = None) -> int:
+    """``python -m dempar``: settle a small bed and report what happened; returns the exit status."""
     p = argparse.ArgumentParser(
         prog="python -m dempar",
         description="Settle a small bed of spheres onto a floor and report what happened.",
@@ -39,7 +40,7 @@ def demo(argv: list[str] | None = None) -> int:
         p.error(f"--steps: expected an integer >= 0, got {args.steps}")
     try:
         threads = dempar.resolve_threads(args.threads)
-        method = dempar.system.step_method(args.method)
+        method = dempar.methods.step_method(args.method)
         bed = dempar.settle(args.nx, args.nz)
     except ValueError as e:
         p.error(str(e))

@@ -34,7 +34,6 @@ import math
 import os
 import pickle
 import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,12 +44,13 @@ from typing import Callable
 
 import dempar
 from dempar import schedule, threads as _threads
-from dempar.system import _is_int, _real
+from dempar._checks import is_int, real
 from dempar.threads import MAX_THREADS
 from dempar.scenes import SIZES
 
 from . import machine
 from .progress import Progress
+from .timing import step_seconds, summary
 
 SCHEMA = "dempar-bench-scaling/1"
 
@@ -135,23 +135,23 @@ class ScalingConfig:
             raise ValueError("methods: give at least one method")
         for m in tuple(self.methods) + tuple(self.memory):
             # the racy test variant too: steps refuse it, after the warm-up
-            dempar.system.step_method(m)
+            dempar.methods.step_method(m)
         # everything a run would trip on after its warm-up is checked before it
         for name in ("threads", "peer_threads"):
             counts = getattr(self, name)
             if not isinstance(counts, (tuple, list)) or not counts or not all(
-                    _is_int(t) and 1 <= t <= MAX_THREADS for t in counts):
+                    is_int(t) and 1 <= t <= MAX_THREADS for t in counts):
                 raise ValueError(f"{name}: give thread counts 1..{MAX_THREADS}, got {counts!r}")
         for name, lo in (("steps", 1), ("warmup", 0), ("repeats", 1), ("retries", 0),
                          ("model_max_threads", 0)):
             val = getattr(self, name)
-            if not (val is None and name in ("steps", "warmup")) and not (_is_int(val) and val >= lo):
+            if not (val is None and name in ("steps", "warmup")) and not (is_int(val) and val >= lo):
                 raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
         if self.model_max_threads > MAX_THREADS:
             raise ValueError(f"model_max_threads must be at most {MAX_THREADS}, got "
                              f"{self.model_max_threads}")
         for name in ("max_foreign_load", "retry_wait", "wait_quiet"):
-            if not _real(name, getattr(self, name)) >= 0:
+            if not real(name, getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         if self.peer not in (None, "lammps"):
             raise ValueError(f"peer: only 'lammps' is known, got {self.peer!r}")
@@ -163,8 +163,7 @@ def _say(cfg: ScalingConfig, text: str) -> None:
 
 
 def _stats(values: list[float]) -> dict:
-    return {"median": statistics.median(values), "min": min(values), "max": max(values),
-            "all": list(values)}
+    return {**summary(values), "all": list(values)}
 
 
 def _end_state(system) -> dict:
@@ -282,9 +281,7 @@ def _time_one(warmed, method: str, t: int, steps: int) -> dict:
     c.reset_timings()
     builds0 = c.neighbour_builds
     snap = cpu_snapshot()
-    t0 = time.perf_counter()
-    c.step(steps, method=method, threads=t)
-    wall = time.perf_counter() - t0
+    wall = step_seconds(c, steps, method, t)
     load = foreign_load(snap, cpu_snapshot())["foreign_cores"]
     s = {"seconds": wall, "threads_used": int(c.threads_used),
          "neighbour_builds": c.neighbour_builds - builds0, "foreign_cores": load,
@@ -323,7 +320,7 @@ def time_rows(warmed, cfg: ScalingConfig, steps: int, physical: int,
     samples = {(m, t): [] for m in cfg.methods for t in cfg.threads}
     discarded = []
     total = cfg.repeats * len(samples)
-    with Progress(total, "timing", cfg.progress) as bar:
+    with Progress(total, "timing", cfg.progress, unit="sample") as bar:
         for rep in range(cfg.repeats):
             for method in cfg.methods:
                 for t in cfg.threads:
@@ -423,7 +420,7 @@ def schedule_model(warmed, cfg: ScalingConfig) -> dict | None:
     ts = list(range(1, cfg.model_max_threads + 1))
     probe = warmed.copy()
     bound = {}
-    with Progress(len(cfg.methods) * len(ts), "model", cfg.progress) as bar:
+    with Progress(len(cfg.methods) * len(ts), "model", cfg.progress, unit="estimate") as bar:
         for method in cfg.methods:
             bound[method] = schedule.speedup_bounds(probe, method, ts)
             bar.advance(len(ts), method)
