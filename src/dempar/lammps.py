@@ -64,6 +64,7 @@ Functions
                    -> Path of the input deck
 ``run(scene, warmup_steps, measured_steps, threads=1, workdir=None,
       trajectory_every=None)`` -> dict of results (see ``run``)
+``read_data(path)`` -> dict of the spheres in a LAMMPS data file
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["find_lammps", "write_inputs", "run", "INSTALL_HINT"]
+__all__ = ["find_lammps", "write_inputs", "run", "read_data", "INSTALL_HINT"]
 
 INSTALL_HINT = "pip install 'dempar[peers]'  (that is: pip install lammps mpich)"
 
@@ -638,3 +639,181 @@ def run(scene: dict, warmup_steps: int, measured_steps: int, threads: int = 1,
         out["trajectory_positions"] = frames[:, :, 1:4].copy()
         out["trajectory_velocities"] = frames[:, :, 4:7].copy()
     return out
+
+
+# --------------------------------------------------------------------------
+# reading LAMMPS data files
+
+#: header lines of a data file that hold other kinds of particles or topology
+_TOPOLOGY = ("bonds", "angles", "dihedrals", "impropers", "ellipsoids", "lines",
+             "triangles", "bodies")
+
+
+def read_data(path) -> dict:
+    """Spheres read from a LAMMPS data file of ``atom_style sphere`` (LAMMPS ``read_data``).
+
+    ``path`` may name a gzip-compressed file (``.gz``).  Rows are sorted by atom id.
+    Returns a dict:
+
+    ``ids``        (N,) int, the atom ids.
+    ``types``      (N,) int, the atom types (1-based, as in the file).
+    ``positions``  (N, 3) float.
+    ``radii``      (N,) float, half the diameters.
+    ``masses``     (N,) float: density times the sphere's volume (the density itself
+                   for a diameter of 0, as LAMMPS reads it).
+    ``images``     (N, 3) int, the image flags (zeros where the file gives none).
+    ``velocities`` (N, 3) and ``omega`` (N, 3) float, from the ``Velocities``
+                   section (zeros without one).
+    ``bounds``     ``((xlo, xhi), (ylo, yhi), (zlo, zhi))``.
+    ``ntypes``     the header's ``atom types``.
+
+    A file of other particles (a triclinic box, another atom style, bonds or any
+    section besides Atoms, Velocities and Masses) is refused with the line that
+    holds it; ``Masses`` is read past (spheres take their mass from the density).
+    Shear history is not part of a data file: contacts start fresh.
+    """
+    path = Path(path)
+    opener = _gzip_open if path.name.endswith(".gz") else open
+    try:
+        with opener(path, "rt", encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise ValueError(f"read_data: cannot read {str(path)!r}: {exc}") from None
+    name = path.name
+
+    def fail(k: int, why: str) -> ValueError:
+        return ValueError(f"read_data: {name} line {k + 1}: {why}")
+
+    counts: dict[str, int] = {}
+    bounds: dict[str, tuple[float, float]] = {}
+    k = 1                                    # line 1 is the title
+    while k < len(lines):
+        words = lines[k].split("#", 1)[0].split()
+        if not words:
+            k += 1
+            continue
+        if words[0][0].isalpha():
+            break                            # the first section's title
+        key = " ".join(w for w in words if w[0].isalpha())
+        nums = [w for w in words if not w[0].isalpha()]
+        if key in ("xlo xhi", "ylo yhi", "zlo zhi") and len(nums) == 2:
+            try:
+                lo, hi = float(nums[0]), float(nums[1])
+            except ValueError:
+                raise fail(k, f"{key}: expected two numbers, got {' '.join(nums)!r}") from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise fail(k, f"{key}: expected finite lo < hi, got {lo!r} {hi!r}")
+            bounds[key] = (lo, hi)
+        elif key == "xy xz yz":
+            raise fail(k, "a triclinic box (xy xz yz): dempar's boxes are orthogonal")
+        elif key in ("atoms", "atom types") + _TOPOLOGY or key.endswith(" types"):
+            try:
+                counts[key] = int(nums[0])
+            except (ValueError, IndexError):
+                raise fail(k, f"{key}: expected a count, got {lines[k].strip()!r}") from None
+            if key in _TOPOLOGY and counts[key] != 0:
+                raise fail(k, f"{counts[key]} {key}: dempar reads spheres only")
+        else:
+            raise fail(k, f"unknown header line {lines[k].strip()!r}")
+        k += 1
+    if counts.get("atoms", 0) < 1:
+        raise ValueError(f"read_data: {name}: the header gives no atoms (an 'N atoms' line, N >= 1)")
+    for key in ("xlo xhi", "ylo yhi", "zlo zhi"):
+        if key not in bounds:
+            raise ValueError(f"read_data: {name}: no '{key}' line in the header")
+    n = counts["atoms"]
+
+    atoms = vel = None
+    while k < len(lines):
+        title, _, style = lines[k].partition("#")
+        title, style = title.strip(), style.strip()
+        if not title:
+            k += 1
+            continue
+        start = k + 1
+        while start < len(lines) and not lines[start].strip():
+            start += 1
+        end = start                          # a section: the non-blank lines after its title
+        while end < len(lines) and lines[end].strip():
+            end += 1
+        if title == "Atoms":
+            if style and style != "sphere":
+                raise fail(k, f"Atoms # {style}: dempar reads atom_style sphere")
+            atoms = _data_table(lines, start, end, (7, 10), "Atoms", fail)
+        elif title == "Velocities":
+            vel = _data_table(lines, start, end, (7,), "Velocities", fail)
+        elif title != "Masses":
+            raise fail(k, f"section {title!r}: dempar reads the Atoms and Velocities of spheres")
+        k = end
+    if atoms is None:
+        raise ValueError(f"read_data: {name}: no Atoms section")
+    if len(atoms) != n:
+        raise ValueError(f"read_data: {name}: the header gives {n} atoms, the Atoms section "
+                         f"holds {len(atoms)}")
+    atoms = atoms[np.argsort(atoms[:, 0], kind="stable")]
+    ids = atoms[:, 0].astype(np.int64)
+    twice = ids[1:][ids[1:] == ids[:-1]]
+    if twice.size:
+        raise ValueError(f"read_data: {name}: atom id {int(twice[0])} appears twice in Atoms")
+    diam, dens = atoms[:, 2], atoms[:, 3]
+    bad = np.flatnonzero((diam < 0) | (dens <= 0))
+    if bad.size:
+        b = int(bad[0])
+        raise ValueError(f"read_data: {name}: atom {ids[b]} has diameter {diam[b]:g} and "
+                         f"density {dens[b]:g}; expected diameter >= 0 and density > 0")
+    out = {
+        "ids": ids,
+        "types": atoms[:, 1].astype(np.int64),
+        "positions": atoms[:, 4:7].copy(),
+        "radii": 0.5 * diam,
+        "masses": np.where(diam > 0, dens * (math.pi / 6.0) * diam**3, dens),
+        "images": (atoms[:, 7:10].astype(np.int64) if atoms.shape[1] == 10
+                   else np.zeros((n, 3), dtype=np.int64)),
+        "velocities": np.zeros((n, 3)),
+        "omega": np.zeros((n, 3)),
+        "bounds": tuple(bounds[b] for b in ("xlo xhi", "ylo yhi", "zlo zhi")),
+        "ntypes": counts.get("atom types", int(atoms[:, 1].max())),
+    }
+    if vel is not None:
+        rows = np.searchsorted(ids, vel[:, 0].astype(np.int64))
+        rows = np.minimum(rows, n - 1)
+        unknown = np.flatnonzero(ids[rows] != vel[:, 0])
+        if unknown.size:
+            raise ValueError(f"read_data: {name}: Velocities names atom "
+                             f"{int(vel[unknown[0], 0])}, which Atoms does not hold")
+        out["velocities"][rows] = vel[:, 1:4]
+        out["omega"][rows] = vel[:, 4:7]
+    return out
+
+
+def _gzip_open(path, mode, encoding):
+    import gzip
+    return gzip.open(path, mode, encoding=encoding)
+
+
+def _data_table(lines: list[str], start: int, end: int, widths: tuple[int, ...], title: str,
+                fail) -> np.ndarray:
+    """Rows start..end-1 of a section as floats; a row of another width or a word that is no
+    number is refused with its line."""
+    rows = [ln.split("#", 1)[0].split() for ln in lines[start:end]]
+    width = len(rows[0]) if rows else widths[0]
+    if width not in widths:
+        raise fail(start, f"{title}: {width} columns, expected "
+                   + " or ".join(map(str, widths)) + " (atom_style sphere)")
+    for r, words in enumerate(rows):
+        if len(words) != width:
+            raise fail(start + r, f"{title}: {len(words)} columns, the rows before have {width}")
+    try:
+        table = np.array(rows, dtype=float).reshape(len(rows), width)
+    except ValueError:
+        for r, words in enumerate(rows):
+            try:
+                [float(w) for w in words]
+            except ValueError:
+                raise fail(start + r, f"{title}: not a number in {lines[start + r].strip()!r}") from None
+        raise
+    finite = np.all(np.isfinite(table), axis=1)
+    if not finite.all():
+        r = int(np.flatnonzero(~finite)[0])
+        raise fail(start + r, f"{title}: a value that is not finite in {lines[start + r].strip()!r}")
+    return table
