@@ -38,7 +38,7 @@ SECTIONS = [
         "read_series", "atomic_write", "SERIES_COLUMNS"]),
     ("dempar.schedule", "Race checking", [
         "check", "record", "find_conflicts", "naive_colouring", "speedup_bound", "speedup_bounds"]),
-    ("dempar.lammps", "LAMMPS side by side", ["find_lammps", "write_inputs", "run"]),
+    ("dempar.lammps", "LAMMPS side by side", ["find_lammps", "write_inputs", "run", "read_data"]),
 ]
 
 
