@@ -133,10 +133,17 @@ directives = {
 
 
 
+# the parts that _kernels.pyx includes, and the OpenMP header: an edit to any of
+# them rebuilds both modules
+KERNEL_DEPENDS = sorted(str(p.relative_to(HERE)) for p in Path(HERE, "src", "dempar").glob("_kernels*.pxi"))
+KERNEL_DEPENDS += ["src/dempar/_kernels.pyx", "src/dempar/_omp.h"]
+
+
 def kernels(name: str, args: list[str]) -> Extension:
     return Extension(
         f"dempar.{name}",
         sources=[f"src/dempar/{name}.pyx"],
+        depends=KERNEL_DEPENDS,
         include_dirs=[np.get_include(), "src/dempar"],
         extra_compile_args=args,
         extra_link_args=link_args,

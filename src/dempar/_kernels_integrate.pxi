@@ -1,0 +1,307 @@
+# Included by _kernels.pyx.
+
+# ---------------------------------------------------------------- integration
+
+cdef inline void thread_range(Py_ssize_t n, int tid, int nth, Py_ssize_t* lo,
+                              Py_ssize_t* hi) noexcept nogil:
+    """Static block of 0..n for thread tid of nth (plain loops, no prange bookkeeping)."""
+    cdef Py_ssize_t chunk = (n + nth - 1) // nth
+    lo[0] = tid * chunk if tid * chunk < n else n
+    hi[0] = lo[0] + chunk if lo[0] + chunk < n else n
+
+
+cdef inline void team_range(const State* st, int tid, int nth, Py_ssize_t* lo,
+                            Py_ssize_t* hi) noexcept nogil:
+    """Thread tid's particles in the per-particle phases of a step (see balance_step)."""
+    if st.ib_n == nth:
+        lo[0] = st.ib[tid]
+        hi[0] = st.ib[tid + 1]
+    else:
+        thread_range(st.n, tid, nth, lo, hi)
+
+
+cdef enum:
+    BALANCE_EVERY = 16   # steps between two moves of the per-particle split
+
+
+cdef void balance_step(State* st, int nth) noexcept nogil:
+    """Move the per-particle split toward equal time per thread, every BALANCE_EVERY steps.
+
+    Thread 0 calls it between barriers, once per step.  Equal particle counts do
+    not take equal time: the rows next to another thread's chunk are read by both
+    cores every step, and writing them costs their owner cache misses (at 2 threads
+    on settle small, thread 1 took 2.5x thread 0's time for the same drift).  The
+    new share of each thread is proportional to its measured particles per second,
+    half-way from the old one.  Results do not depend on the split: each particle's
+    update is its own.
+    """
+    cdef int t
+    cdef double sp[1024]
+    cdef double total = 0.0, c, acc = 0.0
+    cdef Py_ssize_t lo, hi
+    if st.ib_n != nth:
+        # start from team_range's equal split
+        for t in range(nth):
+            thread_range(st.n, t, nth, &lo, &hi)
+            st.ib[t] = <int>lo
+        st.ib[nth] = st.n
+        st.ib_n = nth
+        st.ib_steps = 0
+        for t in range(nth):
+            st.itime[8 * t] = 0.0
+        return
+    st.ib_steps += 1
+    if st.ib_steps < BALANCE_EVERY:
+        return
+    st.ib_steps = 0
+    for t in range(nth):
+        c = st.ib[t + 1] - st.ib[t]
+        if c < 1.0 or not (st.itime[8 * t] > 0.0):
+            # a thread without particles or time gives no speed: keep the split
+            for t in range(nth):
+                st.itime[8 * t] = 0.0
+            return
+        sp[t] = c / st.itime[8 * t]
+        total += sp[t]
+    for t in range(nth):
+        acc += 0.5 * (st.ib[t + 1] - st.ib[t]) + 0.5 * st.n * sp[t] / total
+        st.itime[8 * t] = 0.0
+        if t + 1 < nth:
+            # whole cache lines of positions (8 particles: 3 lines) to each thread
+            st.ib[t + 1] = (<int>(acc + 0.5) + 4) // 8 * 8
+            if st.ib[t + 1] <= st.ib[t]:
+                st.ib[t + 1] = st.ib[t] + 1
+    st.ib[nth] = st.n
+    for t in range(nth - 1, 0, -1):
+        if st.ib[t] >= st.ib[t + 1]:
+            st.ib[t] = st.ib[t + 1] - 1
+
+
+cdef enum:
+    # particles per block of the per-particle phases: a block's positions, velocities,
+    # forces and reference positions (24 KB) stay in L1 between the sweeps over it, so
+    # beds larger than the caches read them from memory once per phase, not per sweep
+    IBLOCK = 256
+
+
+cdef inline void kick_factors(const State* st, double* dtfm, double* dti) noexcept nogil:
+    """The kicks' dt/(2m) and rotational factor of particle 0, for uniform systems.
+
+    The same expressions as per particle, so a uniform system's results do not
+    depend on which path computed them.
+    """
+    cdef double dtf = 0.5 * st.dt
+    dtfm[0] = dtf / st.mass[0]
+    dti[0] = (dtf / 0.4) / (st.rad[0] * st.rad[0] * st.mass[0])
+
+
+cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
+    """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick.
+
+    Also notes in moved[tid] whether a particle of this thread moved more than half
+    the skin since the last list build (one sweep instead of a second pass), and
+    reports a centre that crossed a wall plane: the wall law would push it further
+    out, so it has left the box.
+    """
+    cdef Py_ssize_t i, k, lo, hi, b0, b1
+    cdef int w, a, out, moved = 0
+    cdef double wlo, whi
+    cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double dtf = 0.5 * st.dt, dt = st.dt, dtfm, dti
+    cdef double lim = 0.25 * st.skin * st.skin
+    # a drift of at most the smallest diameter per sphere cannot carry two spheres
+    # through each other head-on between two steps' contact tests (that needs a
+    # relative drift of 2 (r_i + r_j) >= 2 dmin), nor would it go unnoticed
+    cdef double fast2 = (st.dmin / dt) * (st.dmin / dt)
+    cdef double dtfm0, dti0
+    cdef int fast = 0
+    cdef double* x = st.x
+    cdef double* v = st.v
+    cdef double* om = st.om
+    cdef double* f = st.f
+    cdef double* tq = st.tq
+    cdef const double* x0 = st.x0
+    cdef const double* m = st.kmass
+    cdef const double* r = st.rad
+    team_range(st, tid, nth, &lo, &hi)
+    if hi <= lo:
+        st.moved[tid] = 0
+        return
+    kick_factors(st, &dtfm0, &dti0)
+    b0 = lo
+    while b0 < hi:
+        b1 = b0 + IBLOCK if b0 + IBLOCK < hi else hi
+        # component by component: with uniform masses (the test is hoisted out of
+        # the loop) the compiler vectorises these sweeps
+        # the forces are zeroed here, once read, for the pair loop to accumulate
+        # into (no separate pass over them)
+        for k in range(3 * b0, 3 * b1):
+            dtfm = dtfm0 if uniform else dtf / m[k // 3]
+            v[k] += dtfm * f[k]
+            f[k] = 0.0
+            x[k] += dt * v[k]
+        if model_t is Frictional:
+            for k in range(3 * b0, 3 * b1):
+                dti = dti0 if uniform_rot else (dtf / 0.4) / (r[k // 3] * r[k // 3] * m[k // 3])
+                om[k] += dti * tq[k]
+                tq[k] = 0.0
+        for i in range(b0, b1):
+            moved |= moved_far(x + 3 * i, x0 + 3 * i, lim)
+            fast |= v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2
+        if fast:
+            # rare: report each (the lowest id is kept, on any team)
+            for i in range(b0, b1):
+                if v[3*i] * v[3*i] + v[3*i+1] * v[3*i+1] + v[3*i+2] * v[3*i+2] > fast2:
+                    set_err(st, E_FAST, <int>i, 0, dt * norm3(v + 3 * i))
+            fast = 0
+        for w in range(st.nwall):
+            a = st.wall_axis[w]
+            wlo = st.lo[a] if st.has_lo[a] else -INFINITY
+            whi = st.hi[a] if st.has_hi[a] else INFINITY
+            out = 0
+            for i in range(b0, b1):
+                out |= (x[3*i+a] < wlo) | (x[3*i+a] > whi)
+            if out:
+                # rare: name the particle
+                for i in range(b0, b1):
+                    if x[3*i+a] < wlo or x[3*i+a] > whi:
+                        set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
+        b0 = b1
+    st.moved[tid] = moved
+
+
+cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:
+    """Walls (LAMMPS fix wall/gran hooke, one per walled axis, nearer side), gravity,
+    then (kick) LAMMPS final_integrate with a check for non-finite velocities.
+
+    One sweep per wall, then one for gravity, then the kick component by component:
+    each particle gets its forces in the same order as in LAMMPS (walls by axis,
+    then gravity).
+    """
+    cdef Py_ssize_t i, lo, hi, b0, b1
+    cdef int w, a, bad = 0
+    cdef bint haslo, hashi, uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double* f = st.f
+    cdef double* v = st.v
+    cdef double* om = st.om
+    cdef double d, del1, del2, wlo, whi, m, r, sv, dtfm0, dti0, m0, r0
+    cdef double e[3]
+    cdef double gx = st.grav[0], gy = st.grav[1], gz = st.grav[2]
+    cdef double* fi
+    cdef double* vi
+    cdef double* wi
+    cdef double* ti
+    cdef Pair p
+    cdef Ctx cx
+    make_ctx(st, &cx)
+    team_range(st, tid, nth, &lo, &hi)
+    if hi <= lo:
+        return
+    kick_factors(st, &dtfm0, &dti0)
+    # uniform systems read no per-particle mass or radius
+    m0 = st.mass[0]
+    r0 = st.rad[0]
+    b0 = lo
+    while b0 < hi:
+        b1 = b0 + IBLOCK if b0 + IBLOCK < hi else hi
+        for w in range(st.nwall):
+            a = st.wall_axis[w]
+            haslo = st.has_lo[a]
+            hashi = st.has_hi[a]
+            wlo = st.lo[a]
+            whi = st.hi[a]
+            for i in range(b0, b1):
+                r = r0 if uniform_rot else st.rad[i]
+                del1 = st.x[3*i+a] - wlo if haslo else 1e300
+                del2 = whi - st.x[3*i+a] if hashi else 1e300
+                d = del1 if del1 < del2 else -del2
+                if d*d > r*r:
+                    continue
+                if d*d < 0.25*r*r:
+                    # deeper than half the radius, as a pair's overlap test; at d = 0
+                    # the wall's normal is undefined (and the force left out)
+                    set_err(st, E_WALL, <int>i, a, r - fabs(d))
+                    if d == 0.0:
+                        continue
+                # the wall is a body of infinite mass at rest: m_eff = m, no spin
+                m = m0 if uniform else st.mass[i]
+                vi = st.v + 3 * i
+                fi = st.f + 3 * i
+                e[0] = 0.0; e[1] = 0.0; e[2] = 0.0
+                e[a] = d
+                if model_t is Frictionless:
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
+                          vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, cx.hertz, &p)
+                else:
+                    wi = st.om + 3 * i
+                    ti = st.tq + 3 * i
+                    hooke(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
+                          vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], cx.hertz, &p)
+                    ti[0] -= r * p.tx
+                    ti[1] -= r * p.ty
+                    ti[2] -= r * p.tz
+                fi[0] += p.fx
+                fi[1] += p.fy
+                fi[2] += p.fz
+        for i in range(b0, b1):
+            m = m0 if uniform else st.mass[i]
+            fi = f + 3 * i
+            fi[0] += m * gx
+            fi[1] += m * gy
+            fi[2] += m * gz
+        if kick:
+            bad |= final_kick(tag, st, b0, b1, dtfm0, dti0)
+        b0 = b1
+    if bad:
+        # rare: report each non-finite particle of this thread (the lowest id is kept)
+        for i in range(lo, hi):
+            bad = not_finite3(v + 3 * i)
+            sv = fabs(v[3*i]) + fabs(v[3*i+1]) + fabs(v[3*i+2])
+            if model_t is Frictional:
+                bad = bad or not_finite3(om + 3 * i)
+                sv = sv + fabs(om[3*i]) + fabs(om[3*i+1]) + fabs(om[3*i+2])
+            if bad:
+                set_err(st, E_NONFINITE, <int>i, 0, sv)
+
+
+cdef inline int final_kick(model_t* tag, State* st, Py_ssize_t b0, Py_ssize_t b1,
+                           double dtfm0, double dti0) noexcept nogil:
+    """LAMMPS final_integrate for particles b0..b1; nonzero if a velocity is not finite.
+
+    Component sweeps, as in kick_drift: with uniform masses they vectorise, and so
+    does the test as a double blend (an int flag made gcc give up on the loop).
+    """
+    cdef Py_ssize_t k
+    cdef double bad = 0.0
+    cdef bint uniform = st.uniform_mass, uniform_rot = st.uniform_inertia
+    cdef double dtf = 0.5 * st.dt, dtfm, dti, r
+    cdef double* v = st.v
+    cdef double* om = st.om
+    cdef const double* f = st.f
+    cdef const double* tq = st.tq
+    cdef const double* mass = st.kmass
+    cdef const double* rad = st.rad
+    for k in range(3 * b0, 3 * b1):
+        dtfm = dtfm0 if uniform else dtf / mass[k // 3]
+        v[k] += dtfm * f[k]
+        bad = bad if fabs(v[k]) < 1e300 else 1.0
+    if model_t is Frictional:
+        for k in range(3 * b0, 3 * b1):
+            r = rad[0] if uniform_rot else rad[k // 3]
+            dti = dti0 if uniform_rot else (dtf / 0.4) / (r * r * mass[k // 3])
+            om[k] += dti * tq[k]
+            bad = bad if fabs(om[k]) < 1e300 else 1.0
+    return bad != 0.0
+
+
+cdef inline double norm3(const double* a) noexcept nogil:
+    """|a[0:3]| without overflow of the squares (a speed of 1e200 is reported as such)."""
+    cdef double s = fmax(fabs(a[0]), fmax(fabs(a[1]), fabs(a[2])))
+    if s == 0.0 or s != s:
+        return s
+    return s * sqrt((a[0] / s) * (a[0] / s) + (a[1] / s) * (a[1] / s) + (a[2] / s) * (a[2] / s))
+
+
+cdef inline bint not_finite3(const double* a) noexcept nogil:
+    """Whether a component of a[0:3] is NaN or beyond +-1e300 (the kick's test)."""
+    return not (fabs(a[0]) < 1e300 and fabs(a[1]) < 1e300 and fabs(a[2]) < 1e300)

@@ -1,0 +1,96 @@
+# Included by _kernels.pyx.
+
+# ---------------------------------------------------------------- sinks
+
+cdef struct Direct:
+    # particles lo..hi go to the shared force (torque) arrays F, TQ; the others to
+    # the chunk's private buffers BF, BTQ (private only; elsewhere lo..hi is all)
+    double *F
+    double *TQ
+    double *BF
+    double *BTQ
+    int lo, hi
+
+
+cdef struct Recorder:
+    int64_t *loc
+    int *chunk
+    int *phase
+    unsigned char *mode
+    Py_ssize_t len, cap
+    int cur_chunk, cur_phase, buf, n
+    int lo, hi           # as Direct: particles lo..hi are recorded as shared writes
+    int err
+    bint store           # keep the writes (schedule) or only count the work (work_counts)
+    # the work walked since replay's last tally: entries, touching ones, touching
+    # ones whose writes take the lock
+    Py_ssize_t entries, touching, locked
+
+ctypedef fused sink_t:
+    Direct
+    Recorder
+
+
+cdef inline void record(Recorder* s, int k, int mode) noexcept nogil:
+    if not s.store:
+        return
+    if s.len == s.cap:
+        s.cap = 2 * s.cap + 1024
+        s.loc = <int64_t*>grow(s.loc, s.cap * sizeof(int64_t), &s.err)
+        s.chunk = <int*>grow(s.chunk, s.cap * sizeof(int), &s.err)
+        s.phase = <int*>grow(s.phase, s.cap * sizeof(int), &s.err)
+        s.mode = <unsigned char*>grow(s.mode, s.cap, &s.err)
+        if s.err:
+            s.len = 0
+            return
+    s.loc[s.len] = <int64_t>(0 if s.lo <= k < s.hi else s.buf) * s.n + k
+    s.chunk[s.len] = s.cur_chunk
+    s.phase[s.len] = s.cur_phase
+    s.mode[s.len] = mode
+    s.len += 1
+
+
+cdef inline void put(model_t* tag, sink_t* s, int k, double sgn, const Pair* p,
+                     double rad, int mode, bint check) noexcept nogil:
+    """F[k] += sgn * f and torque[k] -= rad * t, with the given protection.
+
+    check: k may lie outside the sink's shared range lo..hi (private's partners).
+    """
+    cdef double* F
+    cdef double* TQ
+    cdef bint shared = not check or <unsigned>(k - s.lo) < <unsigned>(s.hi - s.lo)
+    if sink_t is Recorder:
+        record(s, k, mode)
+    else:
+        F = (s.F if shared else s.BF) + 3 * <Py_ssize_t>k
+        if mode == PLAIN:
+            F[0] += sgn * p.fx
+            F[1] += sgn * p.fy
+            F[2] += sgn * p.fz
+        elif mode == ATOM:
+            dp_atomic_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
+        else:
+            dp_critical_add3(F, sgn * p.fx, sgn * p.fy, sgn * p.fz)
+        if model_t is Frictional:
+            TQ = (s.TQ if shared else s.BTQ) + 3 * <Py_ssize_t>k
+            if mode == PLAIN:
+                TQ[0] -= rad * p.tx
+                TQ[1] -= rad * p.ty
+                TQ[2] -= rad * p.tz
+            elif mode == ATOM:
+                dp_atomic_add3(TQ, -rad * p.tx, -rad * p.ty, -rad * p.tz)
+            else:
+                dp_critical_add3(TQ, -rad * p.tx, -rad * p.ty, -rad * p.tz)
+
+
+cdef inline void put_pair_locked(model_t* tag, sink_t* s, int i, int j, const Pair* p,
+                                 double ri, double rj) noexcept nogil:
+    """Both updates of one pair inside one critical section."""
+    if sink_t is Recorder:
+        record(s, i, LOCK)
+        record(s, j, LOCK)
+    else:
+        dp_critical_pair3(&s.F[3*i], &s.F[3*j], p.fx, p.fy, p.fz)
+        if model_t is Frictional:
+            dp_critical_add3(&s.TQ[3*i], -ri * p.tx, -ri * p.ty, -ri * p.tz)
+            dp_critical_add3(&s.TQ[3*j], -rj * p.tx, -rj * p.ty, -rj * p.tz)

@@ -1,0 +1,219 @@
+# The compiled state and its helpers (included by _kernels.pyx).
+
+cdef struct EntryBuf:
+    entry_t *p
+    Py_ssize_t len, cap
+    # a cell's candidate partners during the list build (scan_cells): 8 columns of
+    # ccap doubles, 2 of entries, one of block offsets
+    double *cd
+    entry_t *ci
+    unsigned char *co
+    Py_ssize_t ccap
+    # this chunk's scan ran out of memory: its own flag, because the shared st.err
+    # is written meanwhile by other threads' overlap reports (a plain write or read
+    # of it there was a data race that ThreadSanitizer found, .ci/tsan)
+    int nomem
+    # to 128 bytes: each thread writes its own buffer's len at every entry, and with
+    # 56-byte buffers two threads' fields shared a cache line wherever malloc put the
+    # array (rebuilds at 2 threads on large took 8.5 or 9.7 ms by that placement)
+    char pad[68]
+
+
+# the largest team: _enter's thread limit, and tbusy's 8 slots per thread
+cdef enum:
+    MAX_TEAM = 1024
+
+
+cdef struct State:
+    int n
+    int friction
+    # per-particle arrays, cell-sorted order, (n, 3) row-major where 3-wide
+    double *x
+    double *v
+    double *f
+    double *om
+    double *tq
+    double *x0
+    double *rad
+    double *mass
+    # the mass the kicks divide by: mass itself, or with fixed spheres a copy holding
+    # inf for those (dt / inf = 0: they keep their velocity, zero, and position)
+    double *kmass
+    int has_fixed
+    int64_t *ids
+    # box crossings per periodic axis (x + img L is the unwrapped position); NULL
+    # without a periodic axis, where nothing wraps
+    int *img
+    # contact law and integration
+    double kn, gn, xmu, gt, dt
+    int hertz            # Hertz: the law's forces times sqrt(overlap R_eff) (gran/hertz)
+    int uniform_mass     # all masses equal: m_eff of every pair is meff0 (no division)
+    int uniform_inertia  # all masses and radii equal: one rotational kick factor
+    double meff0
+    double grav[3]
+    # box: per axis periodic, or walls on either side (has_lo/has_hi)
+    int periodic[3]
+    int has_lo[3]
+    int has_hi[3]
+    double lo[3]
+    double hi[3]
+    double L[3]
+    int nwall            # walled axes, in x, y, z order (LAMMPS applies one fix per axis)
+    int wall_axis[3]
+    int moved[1024]      # per-thread displacement flags (threads <= 1024)
+    # the per-particle phases' split (balance_step): thread t integrates ib[t]..ib[t+1]
+    int ib[1025]
+    int ib_n             # team size ib is for (0: none yet, an equal split is used)
+    int ib_steps         # steps timed since the last rebalance
+    double itime[8 * MAX_TEAM]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
+    # thread t's busy seconds since reset_timings, barrier waits left out: tbusy[8 t]
+    # in the force phase, tbusy[8 t + 1] in the per-particle phases (a line each)
+    double tbusy[8 * MAX_TEAM]
+    double skin
+    double dmin          # smallest diameter (inf for no particles)
+    double edge          # minimum cell edge: largest contact distance + skin
+    double max_cells     # cap on cell count for open axes
+    # cell grid
+    int nc[3]
+    # cell (q0, q1, q2) has index q0 cs[0] + q1 cs[1] + q2 cs[2]; the axis with the
+    # largest stride, outer, cuts the rows into the layers that chunks are made of
+    int cs[3]
+    int outer
+    int forced_outer     # -1: the axis with the most cells; else that axis (experiments)
+    int ncell
+    int ccap
+    double clo[3]
+    double cw[3]
+    int *cell_start      # ncell + 1
+    int *cell_next       # ncell (scratch)
+    int *hist            # nth * ncell: each thread's count, then next slot, per cell (the sort)
+    Py_ssize_t hist_cap
+    Py_ssize_t *tsum     # 2 (T + 1): per-thread or per-chunk sums of a rebuild's prefix sums
+    int *cell_of         # n
+    int *perm            # n
+    double *tmp          # 3n scratch for permutation
+    double *ext          # 6 (T + 1) per-thread extents during a rebuild
+    int64_t *tmpi        # n scratch
+    double shift[81]
+    # half list: seg[8 i + o] .. seg[8 i + o + 1] are i's pairs of block offset o
+    int *seg
+    entry_t *hent
+    int *hrow            # row particle of each half-list entry (chunks are flat entry ranges)
+    int *touch           # n + 1: touching half-list entries of rows 0..i at the last build
+    int *ftouch          # n + 1: the same for the full list
+    Py_ssize_t hcap
+    # full list (built on demand)
+    int *foff
+    entry_t *fent
+    int *frow
+    Py_ssize_t fcap
+    int full_version
+    EntryBuf *bufs       # per-chunk scratch of the list build
+    int *lchunk          # nbuf + 1 cell chunks of the list build
+    int nbuf
+    int halt             # team decision, written by thread 0 between barriers
+    int steps_done
+    int list_version
+    int nbuild
+    # thread plan (per chunk count T)
+    int pT
+    int plan_version[8]
+    int *pc              # T + 1 half-list particle chunks
+    int *fc              # T + 1 full-list particle chunks
+    unsigned char *flag  # n
+    int *roff            # n + 1, hybrid reverse cross-chunk entries
+    entry_t *rent
+    int *rrow
+    Py_ssize_t rcap
+    int *band            # 4 T: chunk t buffers rows band[4t]..band[4t+1] and band[4t+2]..band[4t+3]
+    double *pbuf         # T * 3n
+    double *ptq          # T * 3n (friction)
+    Py_ssize_t pcap
+    int ncol
+    int *blk             # ncell block cells sorted by colour
+    int *coff            # ncol + 1
+    int *cchunk          # ncol * (PIECES T + 1), the pieces' bounds in the colour sweep
+    int *ctake           # ncol * T * 16: next piece of chunk t in colour k (a cache line each)
+    int *mrow            # colour sweep: half-list entries block by block in colour order,
+    entry_t *ment        # mrow their row particle
+    Py_ssize_t mcap
+    int bcap
+    # errors (first one wins)
+    int err
+    int err_a
+    int err_b
+    double err_val
+    # timings (s)
+    double t_integrate, t_neigh, t_force
+    int threads_used
+    int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
+    Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
+    int pfill            # forces_team: plan_start's result (1, 2: the team finishes the plan)
+    int stale            # the lists are unusable (an allocation failed): rebuild before forces
+
+
+# ---------------------------------------------------------------- helpers
+
+# tests only (fail_allocations): growths allowed (-1: all) and growths counted since
+cdef int ALLOC_BUDGET = -1
+cdef int ALLOC_USED = 0
+cdef bint ALLOC_ONLY = False
+
+
+cdef inline void* try_realloc(void* p, Py_ssize_t nbytes) noexcept nogil:
+    """realloc, or NULL for the growths that fail_allocations picks (tests)."""
+    # threads of a list build grow their buffers at once: count atomically
+    cdef int k
+    if ALLOC_BUDGET >= 0:
+        k = dp_fetch_inc(&ALLOC_USED)
+        if k == ALLOC_BUDGET or (k > ALLOC_BUDGET and not ALLOC_ONLY):
+            return NULL
+    return realloc(p, nbytes if nbytes > 0 else 8)
+
+
+cdef inline void* grow(void* p, Py_ssize_t nbytes, int* err) noexcept nogil:
+    """realloc that records an out-of-memory error instead of losing the pointer.
+
+    The caller may already have raised the array's capacity: forget_capacities
+    sets every capacity back before the state is used again.
+    """
+    cdef void* q = try_realloc(p, nbytes)
+    if q == NULL:
+        err[0] = E_NOMEM
+        return p
+    return q
+
+
+cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept nogil:
+    """Report an error found at internal row a (and row b for an overlap).
+
+    The rows are named by caller id at once: a rebuild later in the same step
+    reorders them (an escape found by the drift named the wrong particle).  Of the
+    errors of one step the smallest (code, a, b) is kept, so the report does not
+    depend on which thread found its error first.
+    """
+    cdef int ia = <int>st.ids[a] if 0 <= a < st.n else a
+    cdef int ib = (<int>st.ids[b] if 0 <= b < st.n else b) if code == E_OVERLAP else b
+    # several threads may detect errors at once: dp_set_error keeps one report whole
+    dp_set_error(&st.err, &st.err_a, &st.err_b, &st.err_val, code, ia, ib, val)
+
+
+cdef void balanced_chunks(const int* off, int stride, const int* extra, double wextra, int n,
+                          int T, int* out) noexcept nogil:
+    """Cut rows 0..n into T contiguous chunks of near-equal cost.
+
+    Rows 0..i cost their list entries (off[stride*i] - off[0]) plus wextra times
+    extra[i], a prefix count (NULL: one per row).
+    """
+    cdef int t = 1, i
+    cdef double total = <double>(off[stride * n] - off[0]) + wextra * (extra[n] if extra != NULL else n)
+    out[0] = 0
+    for i in range(n):
+        while t < T and ((off[stride * (i + 1)] - off[0])
+                         + wextra * (extra[i + 1] if extra != NULL else i + 1)) >= total * t / T:
+            out[t] = i + 1
+            t += 1
+    while t <= T:
+        out[t] = n
+        t += 1
+    out[T] = n
