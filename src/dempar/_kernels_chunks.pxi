@@ -363,7 +363,7 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
     """One chunk of a particle-chunked method: the unit a thread executes."""
     cdef int a, b
     cdef Py_ssize_t e0, e1
-    if method == FULL:
+    if method == FULL_LIST:
         walk(tag, s, st, st.frow, st.fent, st.foff[st.fc[ch]], st.foff[st.fc[ch + 1]],
              W_OWN, PLAIN, 0)
         return
@@ -374,7 +374,7 @@ cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int c
     e1 = st.seg[8*b]
     if method == CRITICAL:
         walk(tag, s, st, st.hrow, st.hent, e0, e1, W_LOCKED, LOCK, 0)
-    elif method == BOUNDARY:
+    elif method == CRITICAL_BOUNDARY:
         walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BOUNDARY, PLAIN, 0)
     elif method == HYBRID:
         walk(tag, s, st, st.hrow, st.hent, e0, e1, W_SPLIT, PLAIN, b)
@@ -423,7 +423,7 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     d.BTQ = NULL
     d.lo = 0
     d.hi = st.n
-    if method == COLOUR:
+    if method == MULTICOLOUR:
         for k in range(st.ncol):
             # this thread's chunks first, then the others' from the next one on:
             # a thread delayed by the machine leaves its pieces to the others

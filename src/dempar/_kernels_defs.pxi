@@ -16,43 +16,27 @@ cdef extern from "_omp.h" nogil:
     double dp_now()
     void dp_set_error(int *err, int *ea, int *eb, double *ev, int code, int a, int b, double v)
 
-# method codes; the Python layer maps names to these
-M_CRITICAL = 0
-M_FULL = 1
-M_BOUNDARY = 2
-M_HYBRID = 3
-M_COLOUR = 4
-M_ATOMIC = 5
-M_PRIVATE = 6
-M_UNPROTECTED = 7
-
-cdef enum:
+# The codes C and Python share, one definition each: a cpdef enum is a C enum here
+# and a Python IntEnum on the module.  A method's user name is its member's name in
+# lower case with '-' for '_' (Method.FULL_LIST is "full-list").
+cpdef enum Method:
     CRITICAL = 0
-    FULL = 1
-    BOUNDARY = 2
+    FULL_LIST = 1
+    CRITICAL_BOUNDARY = 2
     HYBRID = 3
-    COLOUR = 4
+    MULTICOLOUR = 4
     ATOMIC = 5
     PRIVATE = 6
-    UNPROTECTED = 7
+    UNPROTECTED = 7      # action-reaction with plain writes: races on purpose (tests only)
 
-# write modes, as recorded in schedules
-cdef enum:
+# a force write's protection, as schedules record it (dempar.schedule reads these)
+cpdef enum WriteMode:
     PLAIN = 0
     ATOM = 1
     LOCK = 2
 
-# error codes reported by run()
-ERR_NONE = 0
-ERR_OVERLAP = 1
-ERR_ESCAPED = 2
-ERR_NONFINITE = 3
-ERR_NOMEM = 4
-ERR_LISTSIZE = 5
-ERR_FAST = 6
-ERR_WALL = 7
-
-cdef enum:
+# errors a run reports (pop_error)
+cpdef enum Error:
     E_NONE = 0
     E_OVERLAP = 1
     E_ESCAPED = 2
@@ -61,6 +45,25 @@ cdef enum:
     E_LISTSIZE = 5
     E_FAST = 6       # a sphere moved more than the smallest diameter in one drift
     E_WALL = 7       # a sphere overlaps a wall by more than half its radius
+
+# the module-level spellings of the codes that the Python layer reads (ERR_OVERLAP,
+# M_PRIVATE): the enums' values, not a second list of numbers
+M_CRITICAL = int(Method.CRITICAL)
+M_FULL = int(Method.FULL_LIST)
+M_BOUNDARY = int(Method.CRITICAL_BOUNDARY)
+M_HYBRID = int(Method.HYBRID)
+M_COLOUR = int(Method.MULTICOLOUR)
+M_ATOMIC = int(Method.ATOMIC)
+M_PRIVATE = int(Method.PRIVATE)
+M_UNPROTECTED = int(Method.UNPROTECTED)
+ERR_NONE = int(Error.E_NONE)
+ERR_OVERLAP = int(Error.E_OVERLAP)
+ERR_ESCAPED = int(Error.E_ESCAPED)
+ERR_NONFINITE = int(Error.E_NONFINITE)
+ERR_NOMEM = int(Error.E_NOMEM)
+ERR_LISTSIZE = int(Error.E_LISTSIZE)
+ERR_FAST = int(Error.E_FAST)
+ERR_WALL = int(Error.E_WALL)
 
 ctypedef uint32_t entry_t   # (j << 5) | image-shift code (0..26)
 

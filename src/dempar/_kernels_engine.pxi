@@ -22,7 +22,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         rebuild_now |= st.moved[t]
     rebuild_now |= st.stale
     current = (not rebuild_now and st.pT == T and st.plan_version[method] == st.list_version
-               and (method != FULL or st.full_version == st.list_version))
+               and (method != FULL_LIST or st.full_version == st.list_version))
     if tid == 0:
         t1 = dp_now()
         st.threads_used = nth
@@ -33,7 +33,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         if rebuild_now:
             rebuild_team(st, T, tid, nth)
             dp_barrier()
-        if method == FULL and not fatal(st.err) and st.full_version != st.list_version:
+        if method == FULL_LIST and not fatal(st.err) and st.full_version != st.list_version:
             build_list_team(st, T, False, tid, nth)
             dp_barrier()
             if tid == 0:
@@ -157,7 +157,7 @@ cdef void replay(State* st, int method, int T, Recorder* r, int64_t* work) noexc
     r.hi = st.n
     if plan(st, method, T) != 0:
         return
-    if method == COLOUR:
+    if method == MULTICOLOUR:
         slots = <Py_ssize_t>st.ncol * T
         # pieces, not chunks: any thread may run any piece of a colour
         for k in range(st.ncol):
@@ -1154,7 +1154,7 @@ cdef class Engine:
         cdef Recorder r
         cdef int64_t[:, :, ::1] w
         self._plan(method, T)
-        out = np.zeros((3, self.st.ncol if method == COLOUR else 1, T), dtype=np.int64)
+        out = np.zeros((3, self.st.ncol if method == MULTICOLOUR else 1, T), dtype=np.int64)
         if out.size == 0:
             return out
         w = out

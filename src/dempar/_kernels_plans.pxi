@@ -28,14 +28,14 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
     # an entry costs its distance test, a touching one also the contact law and
     # its writes, about twice as much (callgrind: ~46 and ~90 instructions); rows
     # cost nothing apart (the walk runs over flat entry ranges)
-    if method == FULL:
+    if method == FULL_LIST:
         if build_full(st, T) < 0:
             return -1
         balanced_chunks(st.foff, 1, st.ftouch, 2.0, n, T, st.fc)
         st.plan_version[method] = st.list_version
         return 0
     balanced_chunks(st.seg, 8, st.touch, 2.0, n, T, st.pc)
-    if method == BOUNDARY:
+    if method == CRITICAL_BOUNDARY:
         # flag particles that receive writes from more than one chunk
         memset(st.flag, 0, n)
         for t in range(T):
@@ -83,7 +83,7 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             if st.err == E_NOMEM:
                 return -1
         return 2
-    elif method == COLOUR:
+    elif method == MULTICOLOUR:
         return -1 if colour_prepare(st, T) < 0 else 1
     st.plan_version[method] = st.list_version
     return 0

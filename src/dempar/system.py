@@ -44,17 +44,9 @@ _FIRST_BATCH = 16
 _BATCH_SECONDS = 0.1
 _MAX_BATCH = 1 << 30
 
-_CODES = {
-    "critical": _kernels.M_CRITICAL,
-    "full-list": _kernels.M_FULL,
-    "critical-boundary": _kernels.M_BOUNDARY,
-    "hybrid": _kernels.M_HYBRID,
-    "multicolour": _kernels.M_COLOUR,
-    "atomic": _kernels.M_ATOMIC,
-    "private": _kernels.M_PRIVATE,
-    # hidden: action-reaction without protection; races on purpose (tests only)
-    "unprotected": _kernels.M_UNPROTECTED,
-}
+# the kernels' Method enum by user name ("full-list" for FULL_LIST); "unprotected",
+# action-reaction without protection, races on purpose (tests only) and is hidden
+_CODES = {m.name.lower().replace("_", "-"): int(m) for m in _kernels.Method}
 _ALIASES = {"1": "critical", "2": "full-list", "3": "critical-boundary", "4": "hybrid",
             "5": "multicolour", "multicolor": "multicolour"}
 
