@@ -358,36 +358,6 @@ cdef void reduce_private(model_t* tag, sink_t* s, const State* st, int a, int b,
                         s.TQ[k] += B[k]
 
 
-cdef void chunk_work(model_t* tag, sink_t* s, const State* st, int method, int ch,
-                     int T) noexcept nogil:
-    """One chunk of a particle-chunked method: the unit a thread executes."""
-    cdef int a, b
-    cdef Py_ssize_t e0, e1
-    if method == FULL_LIST:
-        walk(tag, s, st, st.frow, st.fent, st.foff[st.fc[ch]], st.foff[st.fc[ch + 1]],
-             W_OWN, PLAIN, 0)
-        return
-    # the half-list methods: chunk ch holds rows pc[ch]..pc[ch + 1]
-    a = st.pc[ch]
-    b = st.pc[ch + 1]
-    e0 = st.seg[8*a]
-    e1 = st.seg[8*b]
-    if method == CRITICAL:
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_LOCKED, LOCK, 0)
-    elif method == CRITICAL_BOUNDARY:
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BOUNDARY, PLAIN, 0)
-    elif method == HYBRID:
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_SPLIT, PLAIN, b)
-        walk(tag, s, st, st.rrow, st.rent, st.roff[a], st.roff[b], W_OWN, PLAIN, 0)
-    elif method == ATOMIC:
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, ATOM, 0)
-    elif method == PRIVATE:
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BUFFERED, PLAIN, 0)
-    else:
-        # the unprotected test variant
-        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, PLAIN, 0)
-
-
 # ---------------------------------------------------------------- force phase
 
 cdef void zero_private_bands(model_t* tag, State* st, int ch) noexcept nogil:
@@ -409,11 +379,7 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     Runs as a function so that every local is private to the calling thread
     (Cython does not privatise structs or variables written through pointers).
     """
-    cdef int ch, k, u, p
-    cdef int* take
     cdef Direct d
-    cdef Py_ssize_t lo, hi
-    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
     # busy time without the waits at this phase's inner barriers (LAMMPS's thread
     # timing breakdown measures the same): what a thread's imbalance is made of
     cdef double t0 = dp_now(), busy = 0.0
@@ -423,51 +389,5 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     d.BTQ = NULL
     d.lo = 0
     d.hi = st.n
-    if method == MULTICOLOUR:
-        for k in range(st.ncol):
-            # this thread's chunks first, then the others' from the next one on:
-            # a thread delayed by the machine leaves its pieces to the others
-            for u in range(T):
-                ch = (tid + u) % T
-                take = st.ctake + 16 * (<Py_ssize_t>k * T + ch)
-                while True:
-                    p = dp_fetch_inc(take)
-                    if p >= PIECES:
-                        break
-                    colour_piece(tag, &d, st, k, ch * PIECES + p, T)
-            busy += dp_now() - t0
-            dp_barrier()
-            t0 = dp_now()
-            # nobody takes colour k's pieces again before the next step's barriers
-            ch = tid
-            while ch < T:
-                st.ctake[16 * (<Py_ssize_t>k * T + ch)] = 0
-                ch = ch + nth
-    elif method == PRIVATE:
-        ch = tid
-        while ch < T:
-            if st.pbuf != NULL:
-                zero_private_bands(tag, st, ch)
-                d.BF = st.pbuf + <Py_ssize_t>ch * n3
-                if model_t is Frictional:
-                    d.BTQ = st.ptq + <Py_ssize_t>ch * n3
-            d.lo = st.pc[ch]
-            d.hi = st.pc[ch + 1]
-            chunk_work(tag, &d, st, method, ch, T)
-            ch = ch + nth
-        if T > 1:
-            busy += dp_now() - t0
-            dp_barrier()
-            t0 = dp_now()
-            d.lo = 0
-            d.hi = st.n
-            ch = tid
-            while ch < T:
-                reduce_private(tag, &d, st, st.pc[ch], st.pc[ch + 1], T)
-                ch = ch + nth
-    else:
-        ch = tid
-        while ch < T:
-            chunk_work(tag, &d, st, method, ch, T)
-            ch = ch + nth
+    method_forces(tag, &d, st, method, T, tid, nth, &busy, &t0)
     st.tbusy[8 * tid] += busy + (dp_now() - t0)

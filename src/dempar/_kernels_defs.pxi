@@ -29,6 +29,9 @@ cpdef enum Method:
     PRIVATE = 6
     UNPROTECTED = 7      # action-reaction with plain writes: races on purpose (tests only)
 
+cdef enum:
+    N_METHODS = 8        # plan_version's slots, one per Method
+
 # a force write's protection, as schedules record it (dempar.schedule reads these)
 cpdef enum WriteMode:
     PLAIN = 0

@@ -22,7 +22,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         rebuild_now |= st.moved[t]
     rebuild_now |= st.stale
     current = (not rebuild_now and st.pT == T and st.plan_version[method] == st.list_version
-               and (method != FULL_LIST or st.full_version == st.list_version))
+               and (not method_full_list(method) or st.full_version == st.list_version))
     if tid == 0:
         t1 = dp_now()
         st.threads_used = nth
@@ -33,7 +33,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         if rebuild_now:
             rebuild_team(st, T, tid, nth)
             dp_barrier()
-        if method == FULL_LIST and not fatal(st.err) and st.full_version != st.list_version:
+        if method_full_list(method) and not fatal(st.err) and st.full_version != st.list_version:
             build_list_team(st, T, False, tid, nth)
             dp_barrier()
             if tid == 0:
@@ -50,7 +50,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
             return 1
         if st.pfill > 0:
             # the O(entries) part of the plan by the whole team
-            plan_finish(st, method, T, st.pfill, tid, nth)
+            plan_finish(st, method, T, tid, nth)
             dp_barrier()
     if tid == 0:
         t2 = dp_now()
@@ -150,39 +150,12 @@ cdef void replay(State* st, int method, int T, Recorder* r, int64_t* work) noexc
     Private's reduction is recorded as phase 1 and walks no entries.
     """
     cdef Frictionless* tag = NULL
-    cdef int ch, k
-    cdef Py_ssize_t slots
     r.n = st.n
     r.lo = 0
     r.hi = st.n
     if plan(st, method, T) != 0:
         return
-    if method == MULTICOLOUR:
-        slots = <Py_ssize_t>st.ncol * T
-        # pieces, not chunks: any thread may run any piece of a colour
-        for k in range(st.ncol):
-            r.cur_phase = k
-            for ch in range(PIECES * T):
-                r.cur_chunk = ch
-                colour_piece(tag, r, st, k, ch, T)
-                tally(r, work, k * T + ch // PIECES, slots)
-        return
-    for ch in range(T):
-        r.cur_chunk = ch
-        if method == PRIVATE:
-            r.buf = 1 + ch
-            r.lo = st.pc[ch]
-            r.hi = st.pc[ch + 1]
-        chunk_work(tag, r, st, method, ch, T)
-        tally(r, work, ch, T)
-    r.lo = 0
-    r.hi = st.n
-    if method == PRIVATE and T > 1:
-        r.cur_phase = 1
-        r.buf = 0
-        for ch in range(T):
-            r.cur_chunk = ch
-            reduce_private(tag, r, st, st.pc[ch], st.pc[ch + 1], T)
+    method_replay(tag, st, method, T, r, work)
 
 
 def _int_arg(name, value):
@@ -1154,7 +1127,7 @@ cdef class Engine:
         cdef Recorder r
         cdef int64_t[:, :, ::1] w
         self._plan(method, T)
-        out = np.zeros((3, self.st.ncol if method == MULTICOLOUR else 1, T), dtype=np.int64)
+        out = np.zeros((3, method_phases(&self.st, method), T), dtype=np.int64)
         if out.size == 0:
             return out
         w = out

@@ -1,22 +1,359 @@
 # Included by _kernels.pyx.
 
+# ---------------------------------------------------------------- methods
+#
+# Each method is the functions under its name, in one place: its plan (serial,
+# on the lists of the current build: its chunks and what it adds to them;
+# returns -1 on error, 0 when ready, 1 when a team part, <method>_plan_team, is
+# left) and, where the force phase is more than each thread taking its chunks
+# round-robin, that phase (<method>_forces) and its replay into the schedule
+# recorder (<method>_replay), which cuts the work exactly as the phase does.
+# The dispatch section below is the one place that looks a method code up: a
+# new method is its functions here plus its line in each dispatch function.
+# Chunk work, the walks of one chunk under the write rule that makes the method
+# race-free (see the head of _kernels.pyx), is each method's line of
+# method_chunk: one function holding every method's walk is what gcc clones per
+# write rule, with the rule's branches folded out of the pair loop (wrappers per
+# method, inlined, leave them in: 7% more instructions, 38% with friction).
+
+cdef inline int row_chunks(State* st, int T) noexcept nogil:
+    """The half-list methods' chunks: chunk ch holds rows pc[ch]..pc[ch + 1]."""
+    # an entry costs its distance test, a touching one also the contact law and
+    # its writes, about twice as much (callgrind: ~46 and ~90 instructions); rows
+    # cost nothing apart (the walk runs over flat entry ranges)
+    balanced_chunks(st.seg, 8, st.touch, 2.0, st.n, T, st.pc)
+    return 0
+
+
+cdef inline void rows_forces(model_t* tag, Direct* d, const State* st, int method, int T,
+                             int tid, int nth) noexcept nogil:
+    """The force phase of a method without its own: chunk ch to thread ch mod nth."""
+    cdef int ch = tid
+    while ch < T:
+        method_chunk(tag, d, st, method, ch)
+        ch = ch + nth
+
+
+cdef inline void rows_replay(Frictionless* tag, const State* st, int method, int T, Recorder* r,
+                             int64_t* work) noexcept nogil:
+    """rows_forces into the recorder, chunk by chunk."""
+    cdef int ch
+    for ch in range(T):
+        r.cur_chunk = ch
+        method_chunk(tag, r, st, method, ch)
+        tally(r, work, ch, T)
+
+
+cdef inline void wait_team(double* busy, double* t0) noexcept nogil:
+    """A barrier of the force phase, its wait left out of the thread's busy time."""
+    busy[0] += dp_now() - t0[0]
+    dp_barrier()
+    t0[0] = dp_now()
+
+
+# critical: both writes of every pair inside the one critical section
+
+cdef int critical_plan(State* st, int T) noexcept nogil:
+    return row_chunks(st, T)
+
+
+# full-list: each pair under both particles, a row writes its own particle only
+
+cdef int full_list_plan(State* st, int T) noexcept nogil:
+    if build_full(st, T) < 0:
+        return -1
+    balanced_chunks(st.foff, 1, st.ftouch, 2.0, st.n, T, st.fc)
+    return 0
+
+
+# critical-boundary: pairs touching a particle written from two chunks take the lock
+
+cdef int critical_boundary_plan(State* st, int T) noexcept nogil:
+    """Flag the particles that receive writes from more than one chunk."""
+    cdef int t, i, j
+    cdef Py_ssize_t e
+    row_chunks(st, T)
+    memset(st.flag, 0, st.n)
+    for t in range(T):
+        for i in range(st.pc[t], st.pc[t + 1]):
+            for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                j = st.hent[e] >> 5
+                if j >= st.pc[t + 1]:
+                    st.flag[j] = 1
+    return 0
+
+
+# hybrid: action-reaction inside a chunk, cross-chunk pairs from both sides
+
+cdef int hybrid_plan(State* st, int T) noexcept nogil:
+    """The transposed list of cross-chunk pairs: (i, j) with j in a later chunk -> row j."""
+    cdef int n = st.n, t, i, j
+    cdef Py_ssize_t e, total
+    row_chunks(st, T)
+    memset(st.roff, 0, (n + 1) * sizeof(int))
+    for t in range(T):
+        for i in range(st.pc[t], st.pc[t + 1]):
+            for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                j = st.hent[e] >> 5
+                if j >= st.pc[t + 1]:
+                    st.roff[j + 1] += 1
+    for i in range(n):
+        st.roff[i + 1] += st.roff[i]
+    total = st.roff[n]
+    if total > st.rcap:
+        st.rcap = total + total // 2 + 64
+        st.rent = <entry_t*>grow(st.rent, st.rcap * sizeof(entry_t), &st.err)
+        st.rrow = <int*>grow(st.rrow, st.rcap * sizeof(int), &st.err)
+        if st.err == E_NOMEM:
+            return -1
+    # fill in row order of i so each reverse row is in a fixed order
+    for t in range(T):
+        for i in range(st.pc[t], st.pc[t + 1]):
+            for e in range(st.seg[8*i], st.seg[8*i + 8]):
+                j = st.hent[e] >> 5
+                if j >= st.pc[t + 1]:
+                    st.rent[st.roff[j]] = (<entry_t>i << 5) | (26 - (st.hent[e] & 31))
+                    st.rrow[st.roff[j]] = j
+                    st.roff[j] += 1
+    for i in range(n, 0, -1):
+        st.roff[i] = st.roff[i - 1]
+    st.roff[0] = 0
+    return 0
+
+
+# multicolour: blocks of one colour write disjoint cells; colours apart by barriers
+
+cdef int multicolour_plan(State* st, int T) noexcept nogil:
+    row_chunks(st, T)
+    return -1 if colour_prepare(st, T) < 0 else 1
+
+
+cdef inline void multicolour_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
+    colour_plan_team(st, T, tid, nth)
+    if tid == 0:
+        colour_finish(st, T)
+
+
+cdef inline void multicolour_forces(model_t* tag, Direct* d, State* st, int T, int tid, int nth,
+                                    double* busy, double* t0) noexcept nogil:
+    cdef int ch, k, u, p
+    cdef int* take
+    for k in range(st.ncol):
+        # this thread's chunks first, then the others' from the next one on:
+        # a thread delayed by the machine leaves its pieces to the others
+        for u in range(T):
+            ch = (tid + u) % T
+            take = st.ctake + 16 * (<Py_ssize_t>k * T + ch)
+            while True:
+                p = dp_fetch_inc(take)
+                if p >= PIECES:
+                    break
+                colour_piece(tag, d, st, k, ch * PIECES + p, T)
+        wait_team(busy, t0)
+        # nobody takes colour k's pieces again before the next step's barriers
+        ch = tid
+        while ch < T:
+            st.ctake[16 * (<Py_ssize_t>k * T + ch)] = 0
+            ch = ch + nth
+
+
+cdef inline void multicolour_replay(Frictionless* tag, const State* st, int T, Recorder* r,
+                                    int64_t* work) noexcept nogil:
+    """Pieces, not chunks, are the unit: any thread may run any piece of a colour."""
+    cdef int ch, k
+    cdef Py_ssize_t slots = <Py_ssize_t>st.ncol * T
+    for k in range(st.ncol):
+        r.cur_phase = k
+        for ch in range(PIECES * T):
+            r.cur_chunk = ch
+            colour_piece(tag, r, st, k, ch, T)
+            tally(r, work, k * T + ch // PIECES, slots)
+
+
+# atomic: both writes of every pair are omp atomic
+
+cdef int atomic_plan(State* st, int T) noexcept nogil:
+    return row_chunks(st, T)
+
+
+# private: own rows directly, partners beyond them into the chunk's buffer, then a reduction
+
+cdef int private_plan(State* st, int T) noexcept nogil:
+    """Chunks and buffers; the bands are the team part (private_band per chunk)."""
+    cdef int n = st.n
+    row_chunks(st, T)
+    if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
+        st.pcap = <Py_ssize_t>T * 3 * n
+        st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
+        if st.friction:
+            st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
+        if st.err == E_NOMEM:
+            return -1
+    return 1
+
+
+cdef inline void private_plan_team(State* st, int T, int tid, int nth) noexcept nogil:
+    cdef int t = tid
+    while t < T:
+        private_band(st, t)
+        t = t + nth
+
+
+cdef inline void private_forces(model_t* tag, Direct* d, State* st, int T, int tid, int nth,
+                                double* busy, double* t0) noexcept nogil:
+    cdef int ch = tid
+    cdef Py_ssize_t n3 = 3 * <Py_ssize_t>st.n
+    while ch < T:
+        if st.pbuf != NULL:
+            zero_private_bands(tag, st, ch)
+            d.BF = st.pbuf + <Py_ssize_t>ch * n3
+            if model_t is Frictional:
+                d.BTQ = st.ptq + <Py_ssize_t>ch * n3
+        d.lo = st.pc[ch]
+        d.hi = st.pc[ch + 1]
+        method_chunk(tag, d, st, PRIVATE, ch)
+        ch = ch + nth
+    if T > 1:
+        wait_team(busy, t0)
+        d.lo = 0
+        d.hi = st.n
+        ch = tid
+        while ch < T:
+            reduce_private(tag, d, st, st.pc[ch], st.pc[ch + 1], T)
+            ch = ch + nth
+
+
+cdef inline void private_replay(Frictionless* tag, const State* st, int T, Recorder* r,
+                                int64_t* work) noexcept nogil:
+    """The accumulation as phase 0, each chunk into its buffer 1 + ch; the reduction as phase 1."""
+    cdef int ch
+    for ch in range(T):
+        r.cur_chunk = ch
+        r.buf = 1 + ch
+        r.lo = st.pc[ch]
+        r.hi = st.pc[ch + 1]
+        method_chunk(tag, r, st, PRIVATE, ch)
+        tally(r, work, ch, T)
+    r.lo = 0
+    r.hi = st.n
+    if T > 1:
+        r.cur_phase = 1
+        r.buf = 0
+        for ch in range(T):
+            r.cur_chunk = ch
+            reduce_private(tag, r, st, st.pc[ch], st.pc[ch + 1], T)
+
+
+# unprotected (tests only): action-reaction with plain writes; it races
+
+cdef int unprotected_plan(State* st, int T) noexcept nogil:
+    return row_chunks(st, T)
+
+
+# ---------------------------------------------------------------- method dispatch
+
+cdef int method_plan(State* st, int method, int T) noexcept nogil:
+    """The method's plan (see the methods above for the result)."""
+    if method == CRITICAL:
+        return critical_plan(st, T)
+    elif method == FULL_LIST:
+        return full_list_plan(st, T)
+    elif method == CRITICAL_BOUNDARY:
+        return critical_boundary_plan(st, T)
+    elif method == HYBRID:
+        return hybrid_plan(st, T)
+    elif method == MULTICOLOUR:
+        return multicolour_plan(st, T)
+    elif method == ATOMIC:
+        return atomic_plan(st, T)
+    elif method == PRIVATE:
+        return private_plan(st, T)
+    return unprotected_plan(st, T)
+
+
+cdef void method_plan_team(State* st, int method, int T, int tid, int nth) noexcept nogil:
+    """Thread tid's share of the team part of the plan, for the methods that have one."""
+    if method == MULTICOLOUR:
+        multicolour_plan_team(st, T, tid, nth)
+    elif method == PRIVATE:
+        private_plan_team(st, T, tid, nth)
+
+
+cdef inline bint method_full_list(int method) noexcept nogil:
+    """Whether the method walks the full list (built on demand) instead of the half list."""
+    return method == FULL_LIST
+
+
+cdef inline int method_phases(const State* st, int method) noexcept nogil:
+    """The phases of the force loop that work_counts reports: the colours, or one."""
+    return st.ncol if method == MULTICOLOUR else 1
+
+
+cdef void method_chunk(model_t* tag, sink_t* s, const State* st, int method, int ch) noexcept nogil:
+    """Chunk ch's work for a particle-chunked method (all but multicolour): each
+    method's walks, under the write rule and protection that make it race-free."""
+    cdef int a, b
+    cdef Py_ssize_t e0, e1
+    if method == FULL_LIST:
+        walk(tag, s, st, st.frow, st.fent, st.foff[st.fc[ch]], st.foff[st.fc[ch + 1]],
+             W_OWN, PLAIN, 0)
+        return
+    # the half-list methods: chunk ch holds rows pc[ch]..pc[ch + 1]
+    a = st.pc[ch]
+    b = st.pc[ch + 1]
+    e0 = st.seg[8*a]
+    e1 = st.seg[8*b]
+    if method == CRITICAL:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_LOCKED, LOCK, 0)
+    elif method == CRITICAL_BOUNDARY:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BOUNDARY, PLAIN, 0)
+    elif method == HYBRID:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_SPLIT, PLAIN, b)
+        walk(tag, s, st, st.rrow, st.rent, st.roff[a], st.roff[b], W_OWN, PLAIN, 0)
+    elif method == ATOMIC:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, ATOM, 0)
+    elif method == PRIVATE:
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_BUFFERED, PLAIN, 0)
+    else:
+        # the unprotected test variant
+        walk(tag, s, st, st.hrow, st.hent, e0, e1, W_REACT, PLAIN, 0)
+
+
+cdef inline void method_forces(model_t* tag, Direct* d, State* st, int method, int T, int tid,
+                               int nth, double* busy, double* t0) noexcept nogil:
+    """Thread tid's share of the method's force phase (the barriers inside leave their
+    waits out of busy)."""
+    if method == MULTICOLOUR:
+        multicolour_forces(tag, d, st, T, tid, nth, busy, t0)
+    elif method == PRIVATE:
+        private_forces(tag, d, st, T, tid, nth, busy, t0)
+    else:
+        rows_forces(tag, d, st, method, T, tid, nth)
+
+
+cdef void method_replay(Frictionless* tag, const State* st, int method, int T, Recorder* r,
+                        int64_t* work) noexcept nogil:
+    """The method's force phase into the recorder, in chunk order (see replay)."""
+    if method == MULTICOLOUR:
+        multicolour_replay(tag, st, T, r, work)
+    elif method == PRIVATE:
+        private_replay(tag, st, T, r, work)
+    else:
+        rows_replay(tag, st, method, T, r, work)
+
+
 # ---------------------------------------------------------------- thread plans
 
 cdef int plan_start(State* st, int method, int T) noexcept nogil:
-    """Chunks, flags, transposed cross lists or bands for method on T chunks.
+    """The serial part of method's plan on T chunks.
 
-    Returns -1 on error, 0 when the plan is ready, 1 when multicolour's sweep is
-    still to be built (colour_plan_team or plan's serial steps, then colour_finish),
-    2 when private's bands are (private_band for every chunk).
+    Returns -1 on error, 0 when the plan is ready, 1 when the team part is left
+    (plan_finish by every thread of the team, or by one in plan).
     """
-    cdef int n = st.n, i, j, t, k
-    cdef Py_ssize_t e, total
-    cdef double w
-    cdef int colours[3]
-    cdef int* wt
+    cdef int k, r
     if st.pT != T:
         st.pT = T
-        for k in range(8):
+        for k in range(N_METHODS):
             st.plan_version[k] = -1
         st.pc = <int*>grow(st.pc, (T + 1) * sizeof(int), &st.err)
         st.fc = <int*>grow(st.fc, (T + 1) * sizeof(int), &st.err)
@@ -25,68 +362,30 @@ cdef int plan_start(State* st, int method, int T) noexcept nogil:
             return -1
     if st.plan_version[method] == st.list_version:
         return 0
-    # an entry costs its distance test, a touching one also the contact law and
-    # its writes, about twice as much (callgrind: ~46 and ~90 instructions); rows
-    # cost nothing apart (the walk runs over flat entry ranges)
-    if method == FULL_LIST:
-        if build_full(st, T) < 0:
-            return -1
-        balanced_chunks(st.foff, 1, st.ftouch, 2.0, n, T, st.fc)
+    r = method_plan(st, method, T)
+    if r == 0:
         st.plan_version[method] = st.list_version
-        return 0
-    balanced_chunks(st.seg, 8, st.touch, 2.0, n, T, st.pc)
-    if method == CRITICAL_BOUNDARY:
-        # flag particles that receive writes from more than one chunk
-        memset(st.flag, 0, n)
-        for t in range(T):
-            for i in range(st.pc[t], st.pc[t + 1]):
-                for e in range(st.seg[8*i], st.seg[8*i + 8]):
-                    j = st.hent[e] >> 5
-                    if j >= st.pc[t + 1]:
-                        st.flag[j] = 1
-    elif method == HYBRID:
-        # transposed list of cross-chunk pairs: (i, j) with j in a later chunk -> row j
-        memset(st.roff, 0, (n + 1) * sizeof(int))
-        for t in range(T):
-            for i in range(st.pc[t], st.pc[t + 1]):
-                for e in range(st.seg[8*i], st.seg[8*i + 8]):
-                    j = st.hent[e] >> 5
-                    if j >= st.pc[t + 1]:
-                        st.roff[j + 1] += 1
-        for i in range(n):
-            st.roff[i + 1] += st.roff[i]
-        total = st.roff[n]
-        if total > st.rcap:
-            st.rcap = total + total // 2 + 64
-            st.rent = <entry_t*>grow(st.rent, st.rcap * sizeof(entry_t), &st.err)
-            st.rrow = <int*>grow(st.rrow, st.rcap * sizeof(int), &st.err)
-            if st.err == E_NOMEM:
-                return -1
-        # fill in row order of i so each reverse row is in a fixed order
-        for t in range(T):
-            for i in range(st.pc[t], st.pc[t + 1]):
-                for e in range(st.seg[8*i], st.seg[8*i + 8]):
-                    j = st.hent[e] >> 5
-                    if j >= st.pc[t + 1]:
-                        st.rent[st.roff[j]] = (<entry_t>i << 5) | (26 - (st.hent[e] & 31))
-                        st.rrow[st.roff[j]] = j
-                        st.roff[j] += 1
-        for i in range(n, 0, -1):
-            st.roff[i] = st.roff[i - 1]
-        st.roff[0] = 0
-    elif method == PRIVATE:
-        if T > 1 and <Py_ssize_t>T * 3 * n > st.pcap:
-            st.pcap = <Py_ssize_t>T * 3 * n
-            st.pbuf = <double*>grow(st.pbuf, st.pcap * sizeof(double), &st.err)
-            if st.friction:
-                st.ptq = <double*>grow(st.ptq, st.pcap * sizeof(double), &st.err)
-            if st.err == E_NOMEM:
-                return -1
-        return 2
-    elif method == MULTICOLOUR:
-        return -1 if colour_prepare(st, T) < 0 else 1
-    st.plan_version[method] = st.list_version
-    return 0
+    return r
+
+
+cdef void plan_finish(State* st, int method, int T, int tid, int nth) noexcept nogil:
+    """Thread tid's share (of nth) of the team part of the plan (plan_start gave 1).
+
+    The O(entries) part of a plan; thread 0 then marks the plan current.  The
+    caller puts a barrier after it before the plan is used.
+    """
+    method_plan_team(st, method, T, tid, nth)
+    if tid == 0:
+        st.plan_version[method] = st.list_version
+
+
+cdef int plan(State* st, int method, int T) noexcept nogil:
+    """The whole plan of method on T chunks, by the calling thread alone."""
+    cdef int r = plan_start(st, method, T)
+    if r > 0:
+        plan_finish(st, method, T, 0, 1)
+        r = 0
+    return r
 
 
 cdef void private_band(State* st, int t) noexcept nogil:
@@ -132,35 +431,6 @@ cdef void private_band(State* st, int t) noexcept nogil:
     st.band[4 * t + 1] = end
     st.band[4 * t + 2] = lo2
     st.band[4 * t + 3] = hi2
-
-
-cdef void plan_finish(State* st, int method, int T, int r, int tid, int nth) noexcept nogil:
-    """Thread tid's share (of nth) of what plan_start left (its result r: 1 or 2).
-
-    The O(entries) part of a plan; thread 0 then marks the plan current.  The
-    caller puts a barrier after it before the plan is used.
-    """
-    cdef int t
-    if r == 1:
-        colour_plan_team(st, T, tid, nth)
-        if tid == 0:
-            colour_finish(st, T)
-    elif r == 2:
-        t = tid
-        while t < T:
-            private_band(st, t)
-            t = t + nth
-    if tid == 0:
-        st.plan_version[method] = st.list_version
-
-
-cdef int plan(State* st, int method, int T) noexcept nogil:
-    """The whole plan of method on T chunks, by the calling thread alone."""
-    cdef int r = plan_start(st, method, T)
-    if r > 0:
-        plan_finish(st, method, T, r, 0, 1)
-        r = 0
-    return r
 
 
 cdef int colour_prepare(State* st, int T) noexcept nogil:

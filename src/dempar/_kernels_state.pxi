@@ -117,7 +117,7 @@ cdef struct State:
     int nbuild
     # thread plan (per chunk count T)
     int pT
-    int plan_version[8]
+    int plan_version[N_METHODS]
     int *pc              # T + 1 half-list particle chunks
     int *fc              # T + 1 full-list particle chunks
     unsigned char *flag  # n
@@ -148,7 +148,7 @@ cdef struct State:
     int threads_used
     int *bstart          # ncell + 1: where each sorted block's entries start in the sweep
     Py_ssize_t *bw       # ncell + 1: the blocks' weights (touching entries 3), prefix summed
-    int pfill            # forces_team: plan_start's result (1, 2: the team finishes the plan)
+    int pfill            # forces_team: plan_start's result (1: the team finishes the plan)
     int stale            # the lists are unusable (an allocation failed): rebuild before forces
 
 
