@@ -46,11 +46,13 @@ in ``dempar.schedule`` sees the schedule the kernels execute.
 * ``unprotected`` (hidden, tests only): action-reaction with plain writes.  It races
   across chunk boundaries and exists to prove that the race tests can fail.
 
-Friction is a compile-time switch (fused tag types): a frictionless system has no
-angular arrays and its pair loop contains no tangential terms.  The Hertz law is
-a constant of the pair walk (a copy of its slab loop per law, as per uniform
-radii): it multiplies the same spring and dashpots by one factor, and a Hooke
-pair pays nothing for it (a wall contact, one predicted branch).
+The contact law is composed of stateless sub-models (_kernels_contact.pxi) that
+fused tag types choose at compile time: the tangential one by friction (a
+frictionless system has no angular arrays and its pair loop contains no
+tangential terms), the normal one by the law (Hooke, or Hertz's factor on the
+same spring and dashpots).  The pair walk has a copy of its slab loop per law,
+as per uniform radii, so a Hooke pair pays nothing for Hertz (a wall contact,
+one predicted branch).
 """
 
 cimport cython

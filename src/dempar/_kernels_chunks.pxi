@@ -108,8 +108,8 @@ cdef inline double pair_meff(const Ctx* c, Py_ssize_t i, Py_ssize_t j) noexcept 
     return c.mass[i] * c.mass[j] / (c.mass[i] + c.mass[j])
 
 
-cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
-                             bint uniform, bint hertz) noexcept nogil:
+cdef inline void slab_gather(model_t* tag, normal_t* law, const Ctx* c, Slab* b, int k0, int k1,
+                             bint uniform) noexcept nogil:
     """Copy what the contact law reads of kept pairs k0..k1 into the slab's columns.
 
     The indirect loads stay in this scalar loop, so that slab_law is plain
@@ -134,7 +134,7 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             rj = c.rad[j]
             b.rs[k] = ri + rj
             b.meff[k] = c.meff0 if c.uniform_mass else pair_meff(c, i, j)
-            if hertz:
+            if normal_t is Hertz:
                 b.rp[k] = ri * rj
         vi = c.v + 3 * i
         vj = c.v + 3 * j
@@ -149,8 +149,8 @@ cdef inline void slab_gather(model_t* tag, const Ctx* c, Slab* b, int k0, int k1
             b.wz[k] = ri * wi[2] + rj * wj[2]
 
 
-cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
-                          bint uniform, bint hertz) noexcept nogil:
+cdef inline void slab_law(model_t* tag, normal_t* law, const Ctx* c, Slab* b, int k0, int k1,
+                          bint uniform) noexcept nogil:
     """The contact law for kept pairs k0..k1, column by column (vectorised; no branch).
 
     Coincident centres (rsq = 0) give non-finite values here; slab_pair reports
@@ -163,14 +163,14 @@ cdef inline void slab_law(model_t* tag, const Ctx* c, Slab* b, int k0, int k1,
         r = sqrt(b.rsq[k])
         rs = c.rs0 if uniform else b.rs[k]
         meff = c.meff0 if uniform else b.meff[k]
-        if hertz:
+        if normal_t is Hertz:
             reff = (c.r0 * c.r0 if uniform else b.rp[k]) / rs
         if model_t is Frictional:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                  b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], hertz, &p)
+            contact_force(tag, law, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
+                          b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
         else:
-            hooke(tag, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                  b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, hertz, &p)
+            contact_force(tag, law, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
+                          b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
         b.fx[k] = p.fx
         b.fy[k] = p.fy
         b.fz[k] = p.fz
@@ -208,9 +208,9 @@ cdef inline void slab_pair(model_t* tag, const Ctx* c, const Slab* b, int k, int
         p.tz = b.tz[k]
 
 
-cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State* st,
-                             Slab* b, int rule, int mode, int bound, bint uniform,
-                             bint hertz) noexcept nogil:
+cdef inline void slab_forces(model_t* tag, normal_t* law, sink_t* s, const Ctx* c,
+                             const State* st, Slab* b, int rule, int mode, int bound,
+                             bint uniform) noexcept nogil:
     """Contact law and force writes for the kept entries of a slab, under `rule`."""
     cdef int k, i, j
     cdef double ri, rj
@@ -219,8 +219,8 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
     # The frictional law is long enough to pay for its columns; the frictionless
     # one runs faster evaluated entry by entry, inside the write loop.
     if sink_t is Direct and model_t is Frictional:
-        slab_gather(tag, c, b, 0, b.n, uniform, hertz)
-        slab_law(tag, c, b, 0, b.n, uniform, hertz)
+        slab_gather(tag, law, c, b, 0, b.n, uniform)
+        slab_law(tag, law, c, b, 0, b.n, uniform)
     for k in range(b.n):
         i = b.i[k]
         j = b.e[k] >> 5
@@ -228,8 +228,8 @@ cdef inline void slab_forces(model_t* tag, sink_t* s, const Ctx* c, const State*
         rj = c.r0 if uniform else c.rad[j]
         if sink_t is Direct:
             if model_t is Frictionless:
-                slab_gather(tag, c, b, k, k + 1, uniform, hertz)
-                slab_law(tag, c, b, k, k + 1, uniform, hertz)
+                slab_gather(tag, law, c, b, k, k + 1, uniform)
+                slab_law(tag, law, c, b, k, k + 1, uniform)
             slab_pair(tag, c, b, k, i, j, ri, rj, uniform, &p)
         else:
             # the recorder keeps every entry; count the ones the kernel would keep
@@ -252,25 +252,27 @@ cdef inline void walk(model_t* tag, sink_t* s, const State* st, const int* row, 
     """Evaluate list entries e0..e1 (row[e] their row particle) under a write rule."""
     cdef Ctx cx
     cdef Slab b
+    cdef Hooke* hooke = NULL
+    cdef Hertz* hertz = NULL
     make_ctx(st, &cx)
-    # a copy of the slab loop per pair of constants: uniform systems (every
+    # a copy of the slab loop per uniformity and normal law: uniform systems (every
     # reference scene) read no radius or mass per pair, and a Hooke law pays no
     # branch for Hertz's factor (the recorder evaluates no law)
     if sink_t is Recorder or not cx.hertz:
         if cx.uniform:
-            walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True, False)
+            walk_slabs(tag, hooke, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True)
         else:
-            walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False, False)
+            walk_slabs(tag, hooke, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False)
     elif cx.uniform:
-        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True, True)
+        walk_slabs(tag, hertz, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, True)
     else:
-        walk_slabs(tag, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False, True)
+        walk_slabs(tag, hertz, s, st, &cx, &b, row, ent, e0, e1, rule, mode, bound, False)
 
 
-cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx* cx, Slab* b,
-                            const int* row, const entry_t* ent, Py_ssize_t e0, Py_ssize_t e1,
-                            int rule, int mode, int bound, bint uniform,
-                            bint hertz) noexcept nogil:
+cdef inline void walk_slabs(model_t* tag, normal_t* law, sink_t* s, const State* st,
+                            const Ctx* cx, Slab* b, const int* row, const entry_t* ent,
+                            Py_ssize_t e0, Py_ssize_t e1, int rule, int mode, int bound,
+                            bint uniform) noexcept nogil:
     """walk's slab loop, on walk's slab."""
     cdef Py_ssize_t e = e0, stop
     if sink_t is Recorder:
@@ -278,7 +280,7 @@ cdef inline void walk_slabs(model_t* tag, sink_t* s, const State* st, const Ctx*
     while e < e1:
         stop = e + SLAB if e + SLAB < e1 else e1
         slab_fill(s, cx, row, ent, e, stop, b, uniform)
-        slab_forces(tag, s, cx, st, b, rule, mode, bound, uniform, hertz)
+        slab_forces(tag, law, s, cx, st, b, rule, mode, bound, uniform)
         e = stop
 
 

@@ -1,6 +1,42 @@
 # Included by _kernels.pyx.
 
-# ---------------------------------------------------------------- pair law
+# ---------------------------------------------------------------- contact law
+#
+# The contact law is composed of stateless sub-models, as LAMMPS GRANULAR's
+# GranularModel composes normal, damping, tangential and rolling ones: each is a
+# `cdef inline ... noexcept nogil` function of one contact's geometry and
+# velocities, and contact_force puts them together.  Which sub-models a scene
+# uses is decided at compile time by fused tags, so a loop specialised for a
+# scene contains only their terms:
+#
+#   normal      normal_t   Hooke: kn overlap;  Hertz: Hooke times the contact
+#                          radius sqrt(overlap R_eff) (LAMMPS gran/hertz)
+#   damping                velocity dashpot gamma_n m_eff v_n (times Hertz's factor)
+#   tangential  model_t    Frictionless: none;  Frictional: dashpot gamma_t m_eff
+#                          |v_t| (times Hertz's factor) capped by Coulomb, mu |F_n|
+#   rolling                none (torque slot in contact_force)
+#
+# A sub-model with history (a tangential spring) or a rolling one is a new tag
+# of model_t and a new function here; contact_force calls it where the comment
+# says.  The order of floating-point operations is LAMMPS's; the trajectories'
+# bits depend on it.
+
+cdef struct Frictionless:
+    char unused
+cdef struct Frictional:
+    char unused
+ctypedef fused model_t:
+    Frictionless
+    Frictional
+
+cdef struct Hooke:
+    char unused
+cdef struct Hertz:
+    char unused
+ctypedef fused normal_t:
+    Hooke
+    Hertz
+
 
 cdef struct Pair:
     double fx, fy, fz      # force on i (j gets the opposite)
@@ -40,70 +76,119 @@ cdef inline void make_ctx(const State* st, Ctx* c) noexcept nogil:
     memcpy(c.shift, st.shift, sizeof(c.shift))
 
 
-cdef inline void hooke(model_t* tag, const Ctx* c, double delx, double dely, double delz,
-                       double rsq, double r, double radsum, double meff, double reff,
-                       double vr1, double vr2, double vr3,
-                       double sw1, double sw2, double sw3, bint hertz, Pair* p) noexcept nogil:
+cdef struct Vec3:
+    double x, y, z
+
+
+cdef inline double normal_spring(const Ctx* c, double radsum, double r, double rinv) noexcept nogil:
+    """Hooke's spring force over r: kn (radsum - r) / r (Hertz scales it, hertz_factor)."""
+    return c.kn * (radsum - r) * rinv
+
+
+cdef inline double hertz_factor(double radsum, double r, double reff) noexcept nogil:
+    """The Hertzian contact radius sqrt(overlap R_eff) that gran/hertz multiplies the
+    spring and both dashpots by."""
+    return sqrt((radsum - r) * reff)
+
+
+cdef inline double normal_damping(const Ctx* c, double meff, double vnnr,
+                                  double rsqinv) noexcept nogil:
+    """The normal velocity dashpot over r: m_eff gamma_n (v . del) / r^2."""
+    return meff * c.gn * vnnr * rsqinv
+
+
+cdef inline Vec3 tangential_dashpot(normal_t* law, const Ctx* c, double delx, double dely,
+                                    double delz, double vr1, double vr2, double vr3,
+                                    double sw1, double sw2, double sw3, double vnnr,
+                                    double rsqinv, double rinv, double r, double meff,
+                                    double ccel, double ph) noexcept nogil:
+    """The tangential force of gran/hooke (Kt = 0): a dashpot on the sliding velocity
+    at the contact point, capped by Coulomb friction mu |F_n| (ccel r = |F_n|)."""
+    cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
+    cdef double vrel2, fn, ft
+    cdef Vec3 fs
+    vn1 = delx * vnnr * rsqinv
+    vn2 = dely * vnnr * rsqinv
+    vn3 = delz * vnnr * rsqinv
+    # tangential component
+    vt1 = vr1 - vn1
+    vt2 = vr2 - vn2
+    vt3 = vr3 - vn3
+    # relative rotational velocity
+    wr1 = sw1 * rinv
+    wr2 = sw2 * rinv
+    wr3 = sw3 * rinv
+    # relative velocity at the contact point
+    vtr1 = vt1 - (delz*wr2 - dely*wr3)
+    vtr2 = vt2 - (delx*wr3 - delz*wr1)
+    vtr3 = vt3 - (dely*wr1 - delx*wr2)
+    vrel2 = vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3
+    # tangential damping (meff gt |vtr|) capped by Coulomb friction (fn).  LAMMPS
+    # writes min(fn, fs) / |vtr|; a sticking contact needs neither the square root
+    # nor the division (same force to round-off), a sliding one has |vtr| > 0.
+    fn = c.xmu * fabs(ccel * r)
+    ft = meff * c.gt
+    if normal_t is Hertz:
+        ft = ft * ph
+    if ft * ft * vrel2 > fn * fn:
+        ft = fn / sqrt(vrel2)
+    fs.x = -ft * vtr1
+    fs.y = -ft * vtr2
+    fs.z = -ft * vtr3
+    return fs
+
+
+cdef inline void contact_force(model_t* tag, normal_t* law, const Ctx* c, double delx,
+                               double dely, double delz, double rsq, double r, double radsum,
+                               double meff, double reff, double vr1, double vr2, double vr3,
+                               double sw1, double sw2, double sw3, Pair* p) noexcept nogil:
     """The contact law, LAMMPS gran/hooke (or gran/hertz), for a touching pair or a
-    wall contact.
+    wall contact: the sub-models of the tags, composed.
 
     del: centre-to-centre vector (wall to centre for a wall), r = |del|, radsum the
     contact distance, reff the effective radius r_i r_j / (r_i + r_j) (the radius
     for a wall; read with Hertz only), vr the relative velocity, sw = r_i w_i + r_j
-    w_j (friction only), hertz the law (c.hertz; the pair walk passes it as a
-    constant).  Writes the force on the first body and the torque factor into p.
+    w_j (friction only).  Writes the force on the first body and the torque factor
+    into p.
     """
-    cdef double rinv, rsqinv, vnnr, damp, ccel
-    cdef double vn1, vn2, vn3, vt1, vt2, vt3, wr1, wr2, wr3, vtr1, vtr2, vtr3
-    cdef double vrel2, fn, ft, fs1, fs2, fs3, ph = 1.0
+    cdef double rinv, rsqinv, vnnr, ccel, ph = 1.0
+    cdef Vec3 fs
     rinv = 1.0 / r
     rsqinv = 1.0 / rsq
     # normal component
     vnnr = vr1*delx + vr2*dely + vr3*delz
-    # normal force = Hookean spring + normal velocity damping
-    damp = meff * c.gn * vnnr * rsqinv
-    ccel = c.kn * (radsum - r) * rinv - damp
-    if hertz:
-        # LAMMPS gran/hertz: spring, dashpot and tangential dashpot times
-        # sqrt(overlap R_eff), the Hertzian contact radius
-        ph = sqrt((radsum - r) * reff)
+    # normal force = spring + normal velocity damping
+    ccel = normal_spring(c, radsum, r, rinv) - normal_damping(c, meff, vnnr, rsqinv)
+    if normal_t is Hertz:
+        ph = hertz_factor(radsum, r, reff)
         ccel = ccel * ph
     if model_t is Frictionless:
         p.fx = delx * ccel
         p.fy = dely * ccel
         p.fz = delz * ccel
     else:
-        vn1 = delx * vnnr * rsqinv
-        vn2 = dely * vnnr * rsqinv
-        vn3 = delz * vnnr * rsqinv
-        # tangential component
-        vt1 = vr1 - vn1
-        vt2 = vr2 - vn2
-        vt3 = vr3 - vn3
-        # relative rotational velocity
-        wr1 = sw1 * rinv
-        wr2 = sw2 * rinv
-        wr3 = sw3 * rinv
-        # relative velocity at the contact point
-        vtr1 = vt1 - (delz*wr2 - dely*wr3)
-        vtr2 = vt2 - (delx*wr3 - delz*wr1)
-        vtr3 = vt3 - (dely*wr1 - delx*wr2)
-        vrel2 = vtr1*vtr1 + vtr2*vtr2 + vtr3*vtr3
-        # tangential damping (meff gt |vtr|) capped by Coulomb friction (fn).  LAMMPS
-        # writes min(fn, fs) / |vtr|; a sticking contact needs neither the square root
-        # nor the division (same force to round-off), a sliding one has |vtr| > 0.
-        fn = c.xmu * fabs(ccel * r)
-        ft = meff * c.gt
-        if hertz:
-            ft = ft * ph
-        if ft * ft * vrel2 > fn * fn:
-            ft = fn / sqrt(vrel2)
-        fs1 = -ft * vtr1
-        fs2 = -ft * vtr2
-        fs3 = -ft * vtr3
-        p.fx = delx * ccel + fs1
-        p.fy = dely * ccel + fs2
-        p.fz = delz * ccel + fs3
-        p.tx = rinv * (dely*fs3 - delz*fs2)
-        p.ty = rinv * (delz*fs1 - delx*fs3)
-        p.tz = rinv * (delx*fs2 - dely*fs1)
+        fs = tangential_dashpot(law, c, delx, dely, delz, vr1, vr2, vr3, sw1, sw2, sw3,
+                                vnnr, rsqinv, rinv, r, meff, ccel, ph)
+        p.fx = delx * ccel + fs.x
+        p.fy = dely * ccel + fs.y
+        p.fz = delz * ccel + fs.z
+        p.tx = rinv * (dely*fs.z - delz*fs.y)
+        p.ty = rinv * (delz*fs.x - delx*fs.z)
+        p.tz = rinv * (delx*fs.y - dely*fs.x)
+    # a rolling sub-model adds its torque factor to p.t here
+
+
+cdef inline void contact_force_of(model_t* tag, const Ctx* c, double delx, double dely,
+                                  double delz, double rsq, double r, double radsum, double meff,
+                                  double reff, double vr1, double vr2, double vr3, double sw1,
+                                  double sw2, double sw3, Pair* p) noexcept nogil:
+    """contact_force under the system's normal law (c.hertz), chosen per call: for
+    the wall contacts and the contact queries, where one predicted branch is cheap."""
+    cdef Hooke* hooke = NULL
+    cdef Hertz* hertz = NULL
+    if c.hertz:
+        contact_force(tag, hertz, c, delx, dely, delz, rsq, r, radsum, meff, reff,
+                      vr1, vr2, vr3, sw1, sw2, sw3, p)
+    else:
+        contact_force(tag, hooke, c, delx, dely, delz, rsq, r, radsum, meff, reff,
+                      vr1, vr2, vr3, sw1, sw2, sw3, p)

@@ -70,15 +70,6 @@ ERR_WALL = int(Error.E_WALL)
 
 ctypedef uint32_t entry_t   # (j << 5) | image-shift code (0..26)
 
-cdef struct Frictionless:
-    char unused
-cdef struct Frictional:
-    char unused
-ctypedef fused model_t:
-    Frictionless
-    Frictional
-
-
 
 # ---------------------------------------------------------------- fork
 
