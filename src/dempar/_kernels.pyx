@@ -71,7 +71,7 @@ cnp.import_array()
 # One extension module and one translation unit, so that gcc inlines the contact
 # law into every chunk loop; its source is cut into these parts.
 include "_kernels_defs.pxi"          # method, error and write-mode codes, _omp.h, fork hook
-include "_kernels_state.pxi"         # State and its allocation and error helpers
+include "_kernels_state.pxi"         # State, per-thread and per-chunk slots, helpers
 include "_kernels_contact.pxi"       # the contact law
 include "_kernels_sinks.pxi"         # where a pair's force goes: arrays or schedule recorder
 include "_kernels_chunks.pxi"        # the slab walk over list entries, chunk work, force phase

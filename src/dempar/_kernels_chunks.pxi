@@ -392,4 +392,4 @@ cdef void pair_worker(model_t* tag, State* st, int method, int T, int tid, int n
     d.lo = 0
     d.hi = st.n
     method_forces(tag, &d, st, method, T, tid, nth, &busy, &t0)
-    st.tbusy[8 * tid] += busy + (dp_now() - t0)
+    thread_data(st, tid).busy_force += busy + (dp_now() - t0)

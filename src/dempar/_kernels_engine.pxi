@@ -7,7 +7,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     """One thread's share of a step after the drift: rebuild if a particle moved far, the
     method's plan, pair forces, walls and gravity, and (kick) the final half kick.
 
-    Call it past a barrier, with moved[] set for every thread.  Thread 0 does the
+    Call it past a barrier, with every thread's moved flag set.  Thread 0 does the
     serial decisions between barriers; every thread returns the same code: 0 go
     on, 1 stopped before the forces (lists unusable), 2 forces done but an error
     was raised.  Ends with a barrier.
@@ -19,7 +19,7 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
     # same list and plan versions (changed only past the barrier below), so the team
     # agrees without a barrier on whether this step needs a rebuild or a new plan
     for t in range(nth):
-        rebuild_now |= st.moved[t]
+        rebuild_now |= thread_data(st, t).moved
     rebuild_now |= st.stale
     current = (not rebuild_now and st.pT == T and st.plan_version[method] == st.list_version
                and (not method_full_list(method) or st.full_version == st.list_version))
@@ -62,8 +62,8 @@ cdef int forces_team(model_t* tag, State* st, int method, int T, int tid, int nt
         st.t_force += t1 - t2
     external_kick(tag, st, tid, nth, kick)
     tk = dp_now() - t1
-    st.itime[8 * tid] += tk
-    st.tbusy[8 * tid + 1] += tk
+    thread_data(st, tid).itime += tk
+    thread_data(st, tid).busy_integrate += tk
     dp_barrier()
     if tid == 0:
         st.t_integrate += dp_now() - t1
@@ -86,8 +86,8 @@ cdef void step_team(model_t* tag, State* st, int nsteps, int method, int T, int 
         t0 = dp_now()
         kick_drift(tag, st, tid, nth)
         t1 = dp_now() - t0
-        st.itime[8 * tid] += t1
-        st.tbusy[8 * tid + 1] += t1
+        thread_data(st, tid).itime += t1
+        thread_data(st, tid).busy_integrate += t1
         dp_barrier()
         if tid == 0:
             st.t_integrate += dp_now() - t0
@@ -255,10 +255,10 @@ cdef class Engine:
         cdef State* s = &self.st
         cdef int t
         for t in range(s.nbuf):
-            free(s.bufs[t].p)
-            free(s.bufs[t].cd)
-            free(s.bufs[t].ci)
-            free(s.bufs[t].co)
+            free(entry_buf(s, t).p)
+            free(entry_buf(s, t).cd)
+            free(entry_buf(s, t).ci)
+            free(entry_buf(s, t).co)
         free(s.bufs)
         cdef object p
         for p in (<size_t>s.x, <size_t>s.v, <size_t>s.f, <size_t>s.om, <size_t>s.tq,
@@ -944,7 +944,10 @@ cdef class Engine:
         self.st.t_integrate = 0.0
         self.st.t_neigh = 0.0
         self.st.t_force = 0.0
-        memset(self.st.tbusy, 0, sizeof(self.st.tbusy))
+        cdef int t
+        for t in range(MAX_TEAM):
+            thread_data(&self.st, t).busy_force = 0.0
+            thread_data(&self.st, t).busy_integrate = 0.0
 
     def thread_timings(self):
         """Busy seconds per thread of the last team since reset_timings(), barrier waits left out.
@@ -954,8 +957,8 @@ cdef class Engine:
         """
         self._enter()
         cdef int t, T = min(max(self.st.threads_used, 1), MAX_TEAM)
-        return {"force": np.array([self.st.tbusy[8 * t] for t in range(T)]),
-                "integrate": np.array([self.st.tbusy[8 * t + 1] for t in range(T)])}
+        return {"force": np.array([thread_data(&self.st, t).busy_force for t in range(T)]),
+                "integrate": np.array([thread_data(&self.st, t).busy_integrate for t in range(T)])}
 
     @property
     def threads_used(self):
@@ -995,7 +998,7 @@ cdef class Engine:
         """The rebuild count, phase timings and per-thread busy times, for set_counters."""
         self._enter()
         return (self.st.nbuild, self.st.threads_used, self.st.t_integrate, self.st.t_neigh,
-                self.st.t_force, bytes((<char*>self.st.tbusy)[:sizeof(self.st.tbusy)]))
+                self.st.t_force, self._busy_times().tobytes())
 
     def set_counters(self, c):
         """Put back counters() (a system restored after a refused change keeps them)."""
@@ -1004,16 +1007,30 @@ cdef class Engine:
         if len(c) != 6 or not isinstance(c[5], bytes):
             raise ValueError("counters: expected the 6-tuple that counters() returns")
         cdef bytes tb = c[5]
-        if len(tb) != sizeof(self.st.tbusy):
+        if len(tb) != 2 * MAX_TEAM * sizeof(double):
             raise ValueError(f"counters: thread times of {len(tb)} bytes, expected "
-                             f"{sizeof(self.st.tbusy)}")
+                             f"{2 * MAX_TEAM * sizeof(double)}")
         cdef int nbuild = c[0], used = c[1]
         cdef double ti = c[2], tn = c[3], tf = c[4]
         if nbuild < 0 or not 0 <= used <= MAX_TEAM:
             raise ValueError(f"counters: builds {nbuild} must be >= 0 and threads {used} in 0..{MAX_TEAM}")
         self.st.nbuild, self.st.threads_used = nbuild, used
         self.st.t_integrate, self.st.t_neigh, self.st.t_force = ti, tn, tf
-        memcpy(self.st.tbusy, <char*>tb, sizeof(self.st.tbusy))
+        cdef const double[:, ::1] busy = np.frombuffer(tb, dtype=np.float64).reshape(MAX_TEAM, 2)
+        cdef int t
+        for t in range(MAX_TEAM):
+            thread_data(&self.st, t).busy_force = busy[t, 0]
+            thread_data(&self.st, t).busy_integrate = busy[t, 1]
+
+    cdef object _busy_times(self):
+        """(MAX_TEAM, 2) float64: each thread's busy seconds, force and per-particle phases."""
+        out = np.empty((MAX_TEAM, 2))
+        cdef double[:, ::1] o = out
+        cdef int t
+        for t in range(MAX_TEAM):
+            o[t, 0] = thread_data(&self.st, t).busy_force
+            o[t, 1] = thread_data(&self.st, t).busy_integrate
+        return out
 
     def force_outer_axis(self, axis_):
         """Cut the rows across ``axis`` (0, 1, 2) from the next rebuild on, or -1: the

@@ -48,7 +48,7 @@ cdef void balance_step(State* st, int nth) noexcept nogil:
         st.ib_n = nth
         st.ib_steps = 0
         for t in range(nth):
-            st.itime[8 * t] = 0.0
+            thread_data(st, t).itime = 0.0
         return
     st.ib_steps += 1
     if st.ib_steps < BALANCE_EVERY:
@@ -56,16 +56,16 @@ cdef void balance_step(State* st, int nth) noexcept nogil:
     st.ib_steps = 0
     for t in range(nth):
         c = st.ib[t + 1] - st.ib[t]
-        if c < 1.0 or not (st.itime[8 * t] > 0.0):
+        if c < 1.0 or not (thread_data(st, t).itime > 0.0):
             # a thread without particles or time gives no speed: keep the split
             for t in range(nth):
-                st.itime[8 * t] = 0.0
+                thread_data(st, t).itime = 0.0
             return
-        sp[t] = c / st.itime[8 * t]
+        sp[t] = c / thread_data(st, t).itime
         total += sp[t]
     for t in range(nth):
         acc += 0.5 * (st.ib[t + 1] - st.ib[t]) + 0.5 * st.n * sp[t] / total
-        st.itime[8 * t] = 0.0
+        thread_data(st, t).itime = 0.0
         if t + 1 < nth:
             # whole cache lines of positions (8 particles: 3 lines) to each thread
             st.ib[t + 1] = (<int>(acc + 0.5) + 4) // 8 * 8
@@ -98,7 +98,7 @@ cdef inline void kick_factors(const State* st, double* dtfm, double* dti) noexce
 cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     """LAMMPS fix nve/sphere initial_integrate: half kick, drift, rotational half kick.
 
-    Also notes in moved[tid] whether a particle of this thread moved more than half
+    Also notes in its thread's moved flag whether a particle of this thread moved more than half
     the skin since the last list build (one sweep instead of a second pass), and
     reports a centre that crossed a wall plane: the wall law would push it further
     out, so it has left the box.
@@ -125,7 +125,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
     cdef const double* r = st.rad
     team_range(st, tid, nth, &lo, &hi)
     if hi <= lo:
-        st.moved[tid] = 0
+        thread_data(st, tid).moved = 0
         return
     kick_factors(st, &dtfm0, &dti0)
     b0 = lo
@@ -167,7 +167,7 @@ cdef void kick_drift(model_t* tag, State* st, int tid, int nth) noexcept nogil:
                     if x[3*i+a] < wlo or x[3*i+a] > whi:
                         set_err(st, E_ESCAPED, <int>i, a, x[3*i+a])
         b0 = b1
-    st.moved[tid] = moved
+    thread_data(st, tid).moved = moved
 
 
 cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) noexcept nogil:

@@ -231,9 +231,9 @@ cdef void forget_capacities(State* st) noexcept nogil:
     st.bcap = 0
     st.pT = -1
     for t in range(st.nbuf):
-        st.bufs[t].cap = 0
-        st.bufs[t].len = 0
-        st.bufs[t].ccap = 0
+        entry_buf(st, t).cap = 0
+        entry_buf(st, t).len = 0
+        entry_buf(st, t).ccap = 0
     memset(st.seg, 0, (8 * <Py_ssize_t>st.n + 1) * sizeof(int))
     memset(st.foff, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
     memset(st.touch, 0, (<Py_ssize_t>st.n + 1) * sizeof(int))
@@ -255,10 +255,10 @@ cdef int team_prepare(State* st, int T) noexcept nogil:
     st.ext = <double*>grow(st.ext, 6 * (T + 1) * sizeof(double), &st.err)
     st.tsum = <Py_ssize_t*>grow(st.tsum, 2 * (T + 1) * sizeof(Py_ssize_t), &st.err)
     if st.err != E_NOMEM and T > st.nbuf:
-        st.bufs = <EntryBuf*>grow(st.bufs, T * sizeof(EntryBuf), &st.err)
+        st.bufs = <EntryBufSlot*>grow(st.bufs, T * sizeof(EntryBufSlot), &st.err)
         st.lchunk = <int*>grow(st.lchunk, (T + 1) * sizeof(int), &st.err)
         if st.err != E_NOMEM:
-            memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBuf))
+            memset(st.bufs + st.nbuf, 0, (T - st.nbuf) * sizeof(EntryBufSlot))
             st.nbuf = T
     return -1 if st.err == E_NOMEM else 0
 
@@ -294,14 +294,14 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
         list_chunk_rows(st, ch, &i0, &i1)
         memset(off + stride * i0 + 1, 0, stride * (i1 - i0) * sizeof(int))
         memset(tch + i0 + 1, 0, (i1 - i0) * sizeof(int))
-        st.bufs[ch].len = 0
-        st.bufs[ch].nomem = 0
-        scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, &st.bufs[ch],
-                   &st.bufs[ch].nomem)
+        entry_buf(st, ch).len = 0
+        entry_buf(st, ch).nomem = 0
+        scan_cells(st, st.lchunk[ch], st.lchunk[ch + 1], half, off, entry_buf(st, ch),
+                   &entry_buf(st, ch).nomem)
         ch = ch + nth
     dp_barrier()
     for c in range(T):
-        if st.bufs[c].nomem:
+        if entry_buf(st, c).nomem:
             # every thread reads the same flags and returns; only thread 0 writes
             if tid == 0:
                 st.err = E_NOMEM
@@ -309,7 +309,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     ch = tid
     while ch < T:
         list_chunk_rows(st, ch, &i0, &i1)
-        tsum[2 * ch] = st.bufs[ch].len
+        tsum[2 * ch] = entry_buf(st, ch).len
         tsum[2 * ch + 1] = 0
         for e in range(i0, i1):
             tsum[2 * ch + 1] += tch[e + 1]
@@ -355,7 +355,7 @@ cdef void build_list_team(State* st, int T, bint half, int tid, int nth) noexcep
     ch = tid
     while ch < T:
         list_chunk_rows(st, ch, &i0, &i1)
-        place_entries(st, half, <int>i0, <int>i1, &st.bufs[ch])
+        place_entries(st, half, <int>i0, <int>i1, entry_buf(st, ch))
         ch = ch + nth
 
 
@@ -705,7 +705,7 @@ cdef inline bint moved_far(const double* x, const double* x0, double lim) noexce
 
 
 cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
-    """What kick_drift leaves for forces_team, without moving anything: moved[tid],
+    """What kick_drift leaves for forces_team, without moving anything: the moved flag,
     whether a particle of this thread moved more than half the skin, and its forces
     (and torques) zeroed."""
     cdef Py_ssize_t i, lo, hi
@@ -718,4 +718,4 @@ cdef void moved_worker(State* st, int tid, int nth) noexcept nogil:
             memset(st.tq + 3 * lo, 0, 3 * (hi - lo) * sizeof(double))
     for i in range(lo, hi):
         moved |= moved_far(st.x + 3 * i, st.x0 + 3 * i, lim)
-    st.moved[tid] = moved
+    thread_data(st, tid).moved = moved

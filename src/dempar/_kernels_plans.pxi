@@ -143,7 +143,7 @@ cdef inline void multicolour_forces(model_t* tag, Direct* d, State* st, int T, i
         # a thread delayed by the machine leaves its pieces to the others
         for u in range(T):
             ch = (tid + u) % T
-            take = st.ctake + 16 * (<Py_ssize_t>k * T + ch)
+            take = &st.ctake[<Py_ssize_t>k * T + ch].d.next
             while True:
                 p = dp_fetch_inc(take)
                 if p >= PIECES:
@@ -153,7 +153,7 @@ cdef inline void multicolour_forces(model_t* tag, Direct* d, State* st, int T, i
         # nobody takes colour k's pieces again before the next step's barriers
         ch = tid
         while ch < T:
-            st.ctake[16 * (<Py_ssize_t>k * T + ch)] = 0
+            st.ctake[<Py_ssize_t>k * T + ch].d.next = 0
             ch = ch + nth
 
 
@@ -447,14 +447,14 @@ cdef int colour_prepare(State* st, int T) noexcept nogil:
         st.bw = <Py_ssize_t*>grow(st.bw, st.bcap * sizeof(Py_ssize_t), &st.err)
     st.coff = <int*>grow(st.coff, (st.ncol + 1) * sizeof(int), &st.err)
     st.cchunk = <int*>grow(st.cchunk, st.ncol * (PIECES * T + 1) * sizeof(int), &st.err)
-    st.ctake = <int*>grow(st.ctake, 16 * st.ncol * T * sizeof(int), &st.err)
+    st.ctake = <ChunkTakeSlot*>grow(st.ctake, st.ncol * T * sizeof(ChunkTakeSlot), &st.err)
     if st.seg[8 * st.n] + 1 > st.mcap:
         st.mcap = st.seg[8 * st.n] + st.seg[8 * st.n] // 2 + 64
         st.mrow = <int*>grow(st.mrow, st.mcap * sizeof(int), &st.err)
         st.ment = <entry_t*>grow(st.ment, st.mcap * sizeof(entry_t), &st.err)
     if st.err == E_NOMEM:
         return -1
-    memset(st.ctake, 0, 16 * st.ncol * T * sizeof(int))
+    memset(st.ctake, 0, st.ncol * T * sizeof(ChunkTakeSlot))
     memset(st.coff, 0, (st.ncol + 1) * sizeof(int))
     for c in range(st.ncell):
         st.coff[block_colour(st, c, nca) + 1] += 1

@@ -11,17 +11,58 @@ cdef struct EntryBuf:
     Py_ssize_t ccap
     # this chunk's scan ran out of memory: its own flag, because the shared st.err
     # is written meanwhile by other threads' overlap reports (a plain write or read
-    # of it there was a data race that ThreadSanitizer found, .ci/tsan)
+    # of it, a data race, is what ThreadSanitizer reports, .ci/tsan)
     int nomem
-    # to 128 bytes: each thread writes its own buffer's len at every entry, and with
-    # 56-byte buffers two threads' fields shared a cache line wherever malloc put the
-    # array (rebuilds at 2 threads on large took 8.5 or 9.7 ms by that placement)
-    char pad[68]
 
 
-# the largest team: _enter's thread limit, and tbusy's 8 slots per thread
+# Data that one thread (or the thread running one chunk) writes while the others
+# write theirs, as LAMMPS OPENMP's ThrData: each in a slot of two cache lines, the
+# fields in the first.  Whatever the array's alignment (malloc's, or an offset
+# in State), no line then holds two slots' fields, so one thread's stores never
+# invalidate a line another is using (with 56-byte list buffers side by side, a
+# rebuild at 2 threads on large took 8.5 or 9.7 ms by where malloc put them).
+# The unions give the slot its size; check_slots() refuses fields beyond a line.
 cdef enum:
+    CACHE_LINE = 64
+    SLOT = 2 * CACHE_LINE
+    # the largest team: _enter's thread limit, and the thread slots in State
     MAX_TEAM = 1024
+
+
+cdef struct ThreadData:
+    # busy seconds since reset_timings, barrier waits left out: in the force phase
+    # and in the per-particle phases (drift, walls, gravity, kicks)
+    double busy_force
+    double busy_integrate
+    # seconds in the per-particle phases since the last rebalance (balance_step)
+    double itime
+    # a particle of this thread moved more than half the skin (kick_drift)
+    int moved
+
+cdef union ThreadSlot:
+    ThreadData d
+    char slot[SLOT]
+
+
+cdef struct ChunkTake:
+    int next             # the next piece of a chunk in a colour (multicolour_forces)
+
+cdef union ChunkTakeSlot:
+    ChunkTake d
+    char slot[SLOT]
+
+
+cdef union EntryBufSlot:
+    EntryBuf d
+    char slot[SLOT]
+
+
+def _check_slots():
+    """Refuse, at import, per-thread or per-chunk fields that outgrow their slot's first line."""
+    if max(sizeof(ThreadData), sizeof(ChunkTake), sizeof(EntryBuf)) > CACHE_LINE:
+        raise ImportError("dempar._kernels: a per-thread or per-chunk struct exceeds a cache line")
+
+_check_slots()
 
 
 cdef struct State:
@@ -60,15 +101,11 @@ cdef struct State:
     double L[3]
     int nwall            # walled axes, in x, y, z order (LAMMPS applies one fix per axis)
     int wall_axis[3]
-    int moved[1024]      # per-thread displacement flags (threads <= 1024)
     # the per-particle phases' split (balance_step): thread t integrates ib[t]..ib[t+1]
     int ib[1025]
     int ib_n             # team size ib is for (0: none yet, an equal split is used)
     int ib_steps         # steps timed since the last rebalance
-    double itime[8 * MAX_TEAM]   # itime[8 t]: thread t's seconds in those phases (a cache line each)
-    # thread t's busy seconds since reset_timings, barrier waits left out: tbusy[8 t]
-    # in the force phase, tbusy[8 t + 1] in the per-particle phases (a line each)
-    double tbusy[8 * MAX_TEAM]
+    ThreadSlot thr[MAX_TEAM]   # per-thread data of the team (thread_data)
     double skin
     double dmin          # smallest diameter (inf for no particles)
     double edge          # minimum cell edge: largest contact distance + skin
@@ -108,7 +145,7 @@ cdef struct State:
     int *frow
     Py_ssize_t fcap
     int full_version
-    EntryBuf *bufs       # per-chunk scratch of the list build
+    EntryBufSlot *bufs   # per-chunk scratch of the list build (entry_buf)
     int *lchunk          # nbuf + 1 cell chunks of the list build
     int nbuf
     int halt             # team decision, written by thread 0 between barriers
@@ -133,7 +170,7 @@ cdef struct State:
     int *blk             # ncell block cells sorted by colour
     int *coff            # ncol + 1
     int *cchunk          # ncol * (PIECES T + 1), the pieces' bounds in the colour sweep
-    int *ctake           # ncol * T * 16: next piece of chunk t in colour k (a cache line each)
+    ChunkTakeSlot *ctake # ncol * T: the next piece of chunk t in colour k at [k T + t]
     int *mrow            # colour sweep: half-list entries block by block in colour order,
     entry_t *ment        # mrow their row particle
     Py_ssize_t mcap
@@ -153,6 +190,16 @@ cdef struct State:
 
 
 # ---------------------------------------------------------------- helpers
+
+cdef inline ThreadData* thread_data(State* st, int t) noexcept nogil:
+    """Thread t's slot (LAMMPS's fix->get_thr(tid))."""
+    return &st.thr[t].d
+
+
+cdef inline EntryBuf* entry_buf(State* st, int ch) noexcept nogil:
+    """Chunk ch's scratch of the list build."""
+    return &st.bufs[ch].d
+
 
 # tests only (fail_allocations): growths allowed (-1: all) and growths counted since
 cdef int ALLOC_BUDGET = -1
