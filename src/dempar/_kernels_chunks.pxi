@@ -167,10 +167,10 @@ cdef inline void slab_law(model_t* tag, normal_t* law, const Ctx* c, Slab* b, in
             reff = (c.r0 * c.r0 if uniform else b.rp[k]) / rs
         if model_t is Frictional:
             contact_force(tag, law, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                          b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p)
+                          b.vx[k], b.vy[k], b.vz[k], b.wx[k], b.wy[k], b.wz[k], &p, NULL)
         else:
             contact_force(tag, law, c, b.dx[k], b.dy[k], b.dz[k], b.rsq[k], r, rs, meff, reff,
-                          b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p)
+                          b.vx[k], b.vy[k], b.vz[k], 0.0, 0.0, 0.0, &p, NULL)
         b.fx[k] = p.fx
         b.fy[k] = p.fy
         b.fz[k] = p.fz

@@ -141,7 +141,8 @@ cdef inline Vec3 tangential_dashpot(normal_t* law, const Ctx* c, double delx, do
 cdef inline void contact_force(model_t* tag, normal_t* law, const Ctx* c, double delx,
                                double dely, double delz, double rsq, double r, double radsum,
                                double meff, double reff, double vr1, double vr2, double vr3,
-                               double sw1, double sw2, double sw3, Pair* p) noexcept nogil:
+                               double sw1, double sw2, double sw3, Pair* p,
+                               Vec3* tangential) noexcept nogil:
     """The contact law, LAMMPS gran/hooke (or gran/hertz), for a touching pair or a
     wall contact: the sub-models of the tags, composed.
 
@@ -149,7 +150,8 @@ cdef inline void contact_force(model_t* tag, normal_t* law, const Ctx* c, double
     contact distance, reff the effective radius r_i r_j / (r_i + r_j) (the radius
     for a wall; read with Hertz only), vr the relative velocity, sw = r_i w_i + r_j
     w_j (friction only).  Writes the force on the first body and the torque factor
-    into p.
+    into p, and its tangential part into `tangential` unless NULL (the contact
+    queries; the loops pass NULL, which gcc folds away).
     """
     cdef double rinv, rsqinv, vnnr, ccel, ph = 1.0
     cdef Vec3 fs
@@ -166,6 +168,10 @@ cdef inline void contact_force(model_t* tag, normal_t* law, const Ctx* c, double
         p.fx = delx * ccel
         p.fy = dely * ccel
         p.fz = delz * ccel
+        if tangential != NULL:
+            tangential.x = 0.0
+            tangential.y = 0.0
+            tangential.z = 0.0
     else:
         fs = tangential_dashpot(law, c, delx, dely, delz, vr1, vr2, vr3, sw1, sw2, sw3,
                                 vnnr, rsqinv, rinv, r, meff, ccel, ph)
@@ -175,20 +181,22 @@ cdef inline void contact_force(model_t* tag, normal_t* law, const Ctx* c, double
         p.tx = rinv * (dely*fs.z - delz*fs.y)
         p.ty = rinv * (delz*fs.x - delx*fs.z)
         p.tz = rinv * (delx*fs.y - dely*fs.x)
+        if tangential != NULL:
+            tangential[0] = fs
     # a rolling sub-model adds its torque factor to p.t here
 
 
 cdef inline void contact_force_of(model_t* tag, const Ctx* c, double delx, double dely,
                                   double delz, double rsq, double r, double radsum, double meff,
                                   double reff, double vr1, double vr2, double vr3, double sw1,
-                                  double sw2, double sw3, Pair* p) noexcept nogil:
+                                  double sw2, double sw3, Pair* p, Vec3* tangential) noexcept nogil:
     """contact_force under the system's normal law (c.hertz), chosen per call: for
     the wall contacts and the contact queries, where one predicted branch is cheap."""
     cdef Hooke* hooke = NULL
     cdef Hertz* hertz = NULL
     if c.hertz:
         contact_force(tag, hertz, c, delx, dely, delz, rsq, r, radsum, meff, reff,
-                      vr1, vr2, vr3, sw1, sw2, sw3, p)
+                      vr1, vr2, vr3, sw1, sw2, sw3, p, tangential)
     else:
         contact_force(tag, hooke, c, delx, dely, delz, rsq, r, radsum, meff, reff,
-                      vr1, vr2, vr3, sw1, sw2, sw3, p)
+                      vr1, vr2, vr3, sw1, sw2, sw3, p, tangential)

@@ -194,6 +194,114 @@ cdef inline double entry_branch(const State* s, int i, Py_ssize_t e, int* j,
     return br[0]*br[0] + br[1]*br[1] + br[2]*br[2]
 
 
+cdef struct ContactRows:
+    # contact_query's output, C arrays of the caller's numpy arrays: m pair rows
+    # and mw wall rows of room, k and q of them filled
+    int64_t* ids         # (m, 2) caller ids of (i, j)
+    double* branch       # (m, 3) x_i - x_j across the image
+    double* overlap      # (m,)
+    double* force        # (m, 3) on i (j gets minus it)
+    double* tangential   # (m, 3) its tangential part
+    double* torque       # (m, 2, 3) on i and on j
+    Py_ssize_t m, k
+    int64_t* wids        # (mw,) caller id of the sphere
+    int64_t* waxes       # (mw,) the wall's axis
+    double* wgap         # (mw,) signed gap (wall_gap)
+    double* wforce       # (mw, 3) on the sphere
+    double* wtangential  # (mw, 3)
+    double* wtorque      # (mw, 3)
+    Py_ssize_t mw, q
+
+
+cdef void contact_query(model_t* tag, const State* s, ContactRows* o) noexcept nogil:
+    """Every touching pair and wall contact of the current state with its force, as
+    LAMMPS's pair single(): contact_force, the law the steps evaluate, once per
+    contact at the stored positions and velocities, with the inputs the pair walk
+    and the wall sweep give it (the same expressions, so the same bits).
+
+    Pairs are those of contacts() (the half list, overlap > 0), walls those of
+    contact_list() (the nearer wall of each walled axis, touching included), both
+    in contact_list()'s order.
+    """
+    cdef Ctx c
+    cdef Pair p
+    cdef Vec3 ft
+    cdef int i, j, a
+    cdef Py_ssize_t e
+    cdef double rs, rsq, d, r, ri, rj, meff
+    cdef double br[3]
+    cdef double del_[3]
+    cdef double sw[3]
+    cdef const double* vi
+    cdef const double* vj
+    cdef const double* wi
+    cdef const double* wj
+    make_ctx(s, &c)
+    sw[0] = 0.0; sw[1] = 0.0; sw[2] = 0.0
+    for i in range(s.n):
+        ri = s.rad[i]
+        vi = s.v + 3 * i
+        for a in range(3):
+            if s.has_lo[a] or s.has_hi[a]:
+                d = wall_gap(s, i, a)
+                if d * d <= ri * ri and o.q < o.mw:
+                    # the wall is a body of infinite mass at rest: m_eff = m, no spin
+                    del_[0] = 0.0; del_[1] = 0.0; del_[2] = 0.0
+                    del_[a] = d
+                    if model_t is Frictional:
+                        wi = s.om + 3 * i
+                        sw[0] = ri * wi[0]; sw[1] = ri * wi[1]; sw[2] = ri * wi[2]
+                    contact_force_of(tag, &c, del_[0], del_[1], del_[2], d*d, fabs(d), ri,
+                                     s.mass[i], ri, vi[0], vi[1], vi[2], sw[0], sw[1], sw[2],
+                                     &p, &ft)
+                    o.wids[o.q] = s.ids[i]
+                    o.waxes[o.q] = a
+                    o.wgap[o.q] = d
+                    put_row(o.wforce + 3 * o.q, p.fx, p.fy, p.fz)
+                    put_row(o.wtangential + 3 * o.q, ft.x, ft.y, ft.z)
+                    if model_t is Frictional:
+                        put_row(o.wtorque + 3 * o.q, -ri * p.tx, -ri * p.ty, -ri * p.tz)
+                    else:
+                        put_row(o.wtorque + 3 * o.q, 0.0, 0.0, 0.0)
+                    o.q += 1
+        for e in range(s.seg[8*i], s.seg[8*i + 8]):
+            rsq = entry_branch(s, i, e, &j, br)
+            rj = s.rad[j]
+            rs = ri + rj
+            if rsq < rs * rs and o.k < o.m:
+                r = sqrt(rsq)
+                vj = s.v + 3 * j
+                meff = c.meff0 if c.uniform_mass else pair_meff(&c, i, j)
+                if model_t is Frictional:
+                    wi = s.om + 3 * i
+                    wj = s.om + 3 * j
+                    sw[0] = ri * wi[0] + rj * wj[0]
+                    sw[1] = ri * wi[1] + rj * wj[1]
+                    sw[2] = ri * wi[2] + rj * wj[2]
+                contact_force_of(tag, &c, br[0], br[1], br[2], rsq, r, rs, meff, ri * rj / rs,
+                                 vi[0] - vj[0], vi[1] - vj[1], vi[2] - vj[2],
+                                 sw[0], sw[1], sw[2], &p, &ft)
+                o.ids[2 * o.k] = s.ids[i]
+                o.ids[2 * o.k + 1] = s.ids[j]
+                put_row(o.branch + 3 * o.k, br[0], br[1], br[2])
+                o.overlap[o.k] = rs - r
+                put_row(o.force + 3 * o.k, p.fx, p.fy, p.fz)
+                put_row(o.tangential + 3 * o.k, ft.x, ft.y, ft.z)
+                if model_t is Frictional:
+                    put_row(o.torque + 6 * o.k, -ri * p.tx, -ri * p.ty, -ri * p.tz)
+                    put_row(o.torque + 6 * o.k + 3, -rj * p.tx, -rj * p.ty, -rj * p.tz)
+                else:
+                    put_row(o.torque + 6 * o.k, 0.0, 0.0, 0.0)
+                    put_row(o.torque + 6 * o.k + 3, 0.0, 0.0, 0.0)
+                o.k += 1
+
+
+cdef inline void put_row(double* a, double x, double y, double z) noexcept nogil:
+    a[0] = x
+    a[1] = y
+    a[2] = z
+
+
 def _check_model(kn, gamma_n, friction, gamma_t, skin, gravity, dt) -> None:
     """The kernels' invariants on the contact law, skin, gravity and time step."""
     for name, val in (("kn", kn), ("gamma_n", gamma_n), ("friction", friction),
@@ -932,6 +1040,65 @@ cdef class Engine:
                     ov[k] = rs - sqrt(rsq)
                     k += 1
         return rows[:k], branch[:k], over[:k], wids[:q], waxes[:q], wgap[:q]
+
+    def contact_forces(self):
+        """The contacts of the current state with their forces from the kernels' contact
+        law (LAMMPS's pair ``single()``): the very function the steps evaluate, once per
+        contact, at the stored positions and velocities (a step's own dashpots saw
+        half-step velocities).
+
+        Returns a dict of arrays in :meth:`contact_list`'s order, pairs with the
+        touching test of :meth:`contacts`: ``pairs`` (M, 2) caller ids (first, second);
+        ``branch`` (M, 3) x_first - x_second across the periodic image; ``overlap``
+        (M,); ``force`` (M, 3) the whole force on the first sphere (the second gets
+        minus it); ``tangential`` (M, 3) its tangential part (zero without friction);
+        ``torque`` (M, 2, 3) the torques on the first and the second sphere (zero
+        without friction).  Walls, the nearer wall of each walled axis, touching
+        included: ``wall_particles`` (K,), ``wall_axes`` (K,), ``wall_gaps`` (K,)
+        (+ from lo, - from hi; the overlap is radius - |gap|), ``wall_force``,
+        ``wall_tangential`` and ``wall_torque`` (K, 3) on the sphere.
+        """
+        cdef State* s = &self.st
+        cdef ContactRows o
+        cdef Frictionless* frictionless = NULL
+        cdef Frictional* frictional = NULL
+        self._enter()
+        m, mw = self.contacts()[:2]
+        out = {"pairs": np.empty((m, 2), dtype=np.int64), "branch": np.empty((m, 3)),
+               "overlap": np.empty(m), "force": np.empty((m, 3)), "tangential": np.empty((m, 3)),
+               "torque": np.empty((m, 2, 3)),
+               "wall_particles": np.empty(mw, dtype=np.int64),
+               "wall_axes": np.empty(mw, dtype=np.int64), "wall_gaps": np.empty(mw),
+               "wall_force": np.empty((mw, 3)), "wall_tangential": np.empty((mw, 3)),
+               "wall_torque": np.empty((mw, 3))}
+        o.ids = <int64_t*>cnp.PyArray_DATA(out["pairs"])
+        o.branch = <double*>cnp.PyArray_DATA(out["branch"])
+        o.overlap = <double*>cnp.PyArray_DATA(out["overlap"])
+        o.force = <double*>cnp.PyArray_DATA(out["force"])
+        o.tangential = <double*>cnp.PyArray_DATA(out["tangential"])
+        o.torque = <double*>cnp.PyArray_DATA(out["torque"])
+        o.wids = <int64_t*>cnp.PyArray_DATA(out["wall_particles"])
+        o.waxes = <int64_t*>cnp.PyArray_DATA(out["wall_axes"])
+        o.wgap = <double*>cnp.PyArray_DATA(out["wall_gaps"])
+        o.wforce = <double*>cnp.PyArray_DATA(out["wall_force"])
+        o.wtangential = <double*>cnp.PyArray_DATA(out["wall_tangential"])
+        o.wtorque = <double*>cnp.PyArray_DATA(out["wall_torque"])
+        o.m = m
+        o.mw = mw
+        o.k = 0
+        o.q = 0
+        self._enter(True)
+        try:
+            with nogil:
+                if s.friction:
+                    contact_query(frictional, s, &o)
+                else:
+                    contact_query(frictionless, s, &o)
+        finally:
+            self.busy = 0
+        # the room is contacts()'s counts, by the same tests: every row is filled
+        k, q = o.k, o.q
+        return {key: a[:q] if key.startswith("wall_") else a[:k] for key, a in out.items()}
 
     def timings(self):
         """Accumulated seconds per phase since construction or reset_timings()."""

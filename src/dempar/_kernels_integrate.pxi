@@ -231,12 +231,12 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 e[a] = d
                 if model_t is Frictionless:
                     contact_force_of(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
-                                     vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p)
+                                     vi[0], vi[1], vi[2], 0.0, 0.0, 0.0, &p, NULL)
                 else:
                     wi = st.om + 3 * i
                     ti = st.tq + 3 * i
                     contact_force_of(tag, &cx, e[0], e[1], e[2], d*d, fabs(d), r, m, r,
-                                     vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p)
+                                     vi[0], vi[1], vi[2], r * wi[0], r * wi[1], r * wi[2], &p, NULL)
                     ti[0] -= r * p.tx
                     ti[1] -= r * p.ty
                     ti[2] -= r * p.tz
