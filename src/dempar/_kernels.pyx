@@ -74,8 +74,8 @@ include "_kernels_defs.pxi"          # method, error and write-mode codes, _omp.
 include "_kernels_state.pxi"         # State, per-thread and per-chunk slots, helpers
 include "_kernels_contact.pxi"       # the contact law
 include "_kernels_sinks.pxi"         # where a pair's force goes: arrays or schedule recorder
-include "_kernels_chunks.pxi"        # the slab walk over list entries, chunk work, force phase
+include "_kernels_chunks.pxi"        # the slab walk over list entries, the force phase
 include "_kernels_integrate.pxi"     # velocity-Verlet, walls, gravity, per-particle split
 include "_kernels_neighbours.pxi"    # cell grid, sort, half and full lists
-include "_kernels_plans.pxi"         # per-method thread plans
+include "_kernels_plans.pxi"         # each method: plan, force phase, replay; the dispatch
 include "_kernels_engine.pxi"        # team driver, schedule replay, the Engine class
