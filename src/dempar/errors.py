@@ -61,22 +61,22 @@ def kernel_error(err: tuple, step: int, smallest_radius: float) -> SimulationErr
     ``"too fast"`` message."""
     code, a, b, val = err
     s = step
-    if code == _kernels.ERR_OVERLAP:
+    if code == _kernels.Error.E_OVERLAP:
         # lower id first: which of the two a method's loop saw first is not news
         a, b = min(a, b), max(a, b)
         return SimulationError(
             f"step {s}: particles {a} and {b} overlap by {val:.4g}, more than half the "
             "smaller radius; reduce dt or the impact speed, or raise kn", s, (a, b), "overlap")
-    if code == _kernels.ERR_ESCAPED:
+    if code == _kernels.Error.E_ESCAPED:
         axis = "xyz"[b]
         return SimulationError(
             f"step {s}: particle {a} crossed the {axis} wall (coordinate {val:.6g}); "
             "reduce dt or the impact speed", s, (a,), "escaped")
-    if code == _kernels.ERR_WALL:
+    if code == _kernels.Error.E_WALL:
         return SimulationError(
             f"step {s}: particle {a} overlaps the {'xyz'[b]} wall by {val:.4g}, more than half "
             "its radius; reduce dt or the impact speed, or raise kn", s, (a,), "wall overlap")
-    if code == _kernels.ERR_FAST:
+    if code == _kernels.Error.E_FAST:
         return SimulationError(
             f"step {s}: particle {a} moved {val:.4g} in one step, more than the smallest "
             f"diameter {2.0 * smallest_radius:.4g}: spheres could pass through each "

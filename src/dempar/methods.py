@@ -19,18 +19,10 @@ METHODS: tuple[str, ...] = (
 
 
 def _kernel_codes() -> dict[str, int]:
-    """Each method's code in the kernels, by name (the one place that reads them)."""
-    return {
-        "critical": _kernels.M_CRITICAL,
-        "full-list": _kernels.M_FULL,
-        "critical-boundary": _kernels.M_BOUNDARY,
-        "hybrid": _kernels.M_HYBRID,
-        "multicolour": _kernels.M_COLOUR,
-        "atomic": _kernels.M_ATOMIC,
-        "private": _kernels.M_PRIVATE,
-        # hidden: action-reaction without protection; races on purpose (tests only)
-        "unprotected": _kernels.M_UNPROTECTED,
-    }
+    """Each method's code in the kernels, by name: the kernels' ``Method`` enum, whose
+    member ``FULL_LIST`` is "full-list".  "unprotected" (action-reaction without
+    protection) races on purpose and exists for the tests only."""
+    return {m.name.lower().replace("_", "-"): int(m) for m in _kernels.Method}
 
 
 _CODES = _kernel_codes()

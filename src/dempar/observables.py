@@ -15,8 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._checks import real
-from .model import Periodic, Walls, pair_meff
-from .reference import contact_law
+from .model import Periodic, Walls
 
 if TYPE_CHECKING:
     from .system import ParticleSystem
@@ -186,31 +185,27 @@ def contact_details(system: ParticleSystem) -> dict:
     x_second (M, 3) and lengths ``dist``, and the contact law's forces at the
     current velocities: ``force`` and ``tangential`` on the first of each pair,
     ``wall_force`` on each walled sphere (``wp``, ``wa``, signed ``gap``), and the
-    pairs' effective radii ``reff``."""
-    rows, d, overlap, wp, wa, gap = system.engine.contact_list()
-    worder = np.lexsort((wa, wp))
-    wp, wa, gap = wp[worder], wa[worder], gap[worder]
-    # d = x_a - x_b for the kernels' (a, b): the pair's lower id goes first
-    d[rows[:, 0] > rows[:, 1]] *= -1.0
+    pairs' effective radii ``reff``.  The forces come from the kernels' own law
+    (:meth:`Engine.contact_forces`, LAMMPS's ``single()``), so what is reported is
+    what the steps evaluate."""
+    k = system.engine.contact_forces()
+    rows, d, overlap = k["pairs"], k["branch"], k["overlap"]
+    force, tangential = k["force"], k["tangential"]
+    # the pair's lower id goes first; the force on it is minus the other's
+    flip = rows[:, 0] > rows[:, 1]
+    for a in (d, force, tangential):
+        a[flip] *= -1.0
     rows = np.sort(rows, axis=1)
     order = np.lexsort((rows[:, 1], rows[:, 0]))
-    rows, d, overlap = rows[order], d[order], overlap[order]
-    dist = np.linalg.norm(d, axis=1)
-    v, w = system.engine.velocities(), system.engine.angular_velocities()
-    r, m, held = system.radii, system.masses, system.fixed
+    rows, d, overlap, force, tangential = (a[order] for a in (rows, d, overlap, force, tangential))
+    worder = np.lexsort((k["wall_axes"], k["wall_particles"]))
+    wp, wa, gap, wall_force = (k[key][worder] for key in
+                               ("wall_particles", "wall_axes", "wall_gaps", "wall_force"))
+    r = system.radii
     i, j = rows[:, 0], rows[:, 1]
-    wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
-    reff = r[i] * r[j] / (r[i] + r[j])
-    force, tangential = contact_law(system.contact, d, r[i] + r[j], v[i] - v[j],
-                                     pair_meff(m, held if held.any() else None, i, j), wr, reff)
-    # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
-    e = np.zeros((wp.size, 3))
-    e[np.arange(wp.size), wa] = gap
-    ww = None if w is None else r[wp, None] * w[wp] / np.abs(gap)[:, None]
-    wall_force, _ = contact_law(system.contact, e, r[wp], v[wp], m[wp], ww, r[wp])
-    return {"pairs": rows, "d": d, "dist": dist, "overlap": overlap, "force": force,
-            "tangential": tangential, "wp": wp, "wa": wa, "gap": gap,
-            "wall_force": wall_force, "reff": reff}
+    return {"pairs": rows, "d": d, "dist": np.linalg.norm(d, axis=1), "overlap": overlap,
+            "force": force, "tangential": tangential, "wp": wp, "wa": wa, "gap": gap,
+            "wall_force": wall_force, "reff": r[i] * r[j] / (r[i] + r[j])}
 
 
 def wall_contacts(system: ParticleSystem) -> int:

@@ -103,3 +103,29 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         f[k] += fw
     f += m[:, None] * system.gravity[None, :]
     return f, tq
+
+
+def contact_forces(system: ParticleSystem, pairs: np.ndarray, d: np.ndarray, wp: np.ndarray,
+                   wa: np.ndarray, gap: np.ndarray) -> dict:
+    """The numpy law's forces on given contacts, at the system's current velocities.
+
+    ``pairs`` (M, 2) ids with ``d`` (M, 3) = x_first - x_second, and walls as
+    ``wp`` (K,) spheres, ``wa`` (K,) axes and ``gap`` (K,) signed gaps (+ from lo,
+    - from hi), as :meth:`ParticleSystem.contact_list` reports them.  Returns
+    ``force`` and ``tangential`` (M, 3) on the first sphere of each pair and
+    ``wall_force`` (K, 3): what the kernels' ``Engine.contact_forces`` must match.
+    """
+    v, w = system.velocities, system.angular_velocities
+    r, m, held = system.radii, system.masses, system.fixed
+    i, j = pairs[:, 0], pairs[:, 1]
+    dist = np.linalg.norm(d, axis=1)
+    wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
+    force, tangential = contact_law(system.contact, d, r[i] + r[j], v[i] - v[j],
+                                    pair_meff(m, held if held.any() else None, i, j), wr,
+                                    r[i] * r[j] / (r[i] + r[j]))
+    # a wall: a partner at rest, radius 0, infinite mass, the gap its branch
+    e = np.zeros((wp.size, 3))
+    e[np.arange(wp.size), wa] = gap
+    ww = None if w is None else r[wp, None] * w[wp] / np.abs(gap)[:, None]
+    wall_force, _ = contact_law(system.contact, e, r[wp], v[wp], m[wp], ww, r[wp])
+    return {"force": force, "tangential": tangential, "wall_force": wall_force}

@@ -17,10 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import is_int, real
+from .build import kernels as _kernels
 from .methods import method_code
 from .system import ParticleSystem
 
-PLAIN, ATOMIC, LOCKED = 0, 1, 2
+#: a recorded write's protection: the kernels' WriteMode codes
+PLAIN, ATOMIC, LOCKED = (int(_kernels.WriteMode.PLAIN), int(_kernels.WriteMode.ATOM),
+                         int(_kernels.WriteMode.LOCK))
 
 
 @dataclass

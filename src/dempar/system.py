@@ -178,9 +178,9 @@ def _run_batches(engine, steps: int, code: int, threads: int) -> tuple:
     microseconds).  An interruption between batches is raised unless the last batch
     failed, whose record would otherwise stay pending for the next call.
     """
-    left, batch, err = steps, _FIRST_BATCH, (_kernels.ERR_NONE,)
+    left, batch, err = steps, _FIRST_BATCH, (_kernels.Error.E_NONE,)
     try:
-        while left > 0 and err[0] == _kernels.ERR_NONE:
+        while left > 0 and err[0] == _kernels.Error.E_NONE:
             batch = min(left, batch)
             t0 = time.perf_counter()
             engine.run(batch, code, threads)
@@ -193,7 +193,7 @@ def _run_batches(engine, steps: int, code: int, threads: int) -> tuple:
     except BaseException:
         # the state and steps_done agree between batches
         err = engine.pop_error()
-        if err[0] == _kernels.ERR_NONE:
+        if err[0] == _kernels.Error.E_NONE:
             raise
     return err
 
@@ -319,7 +319,7 @@ class ParticleSystem:
             float(contact.kn), float(contact.gamma_n), float(contact.friction),
             contact.tangential_damping, g, dt, self._skin, held, contact.hertz)
         code, a, b, val = self._engine.pop_error()
-        if code == _kernels.ERR_OVERLAP:
+        if code == _kernels.Error.E_OVERLAP:
             raise OverlapError.of("positions", a, b, val, "move them apart (or make them "
                                   "smaller)" + _across_faces(x, a, b, periodic, lo, hi))
         self._forces_valid = False
@@ -495,7 +495,7 @@ class ParticleSystem:
             # out of memory, or Ctrl-C as the build returned: nothing half set
             self._undo(before, counters, shown)
             raise
-        if code == _kernels.ERR_OVERLAP:
+        if code == _kernels.Error.E_OVERLAP:
             self._undo(before, counters, shown)
             raise OverlapError.of("positions", a, b, val, "the positions were not changed")
         self._forces_valid, self._kept, self._failure = False, None, None
@@ -740,7 +740,7 @@ class ParticleSystem:
             self._kept = (self._engine.forces(), self._engine.torques())
         self._engine.compute_forces(code, t)
         err = self._engine.pop_error()
-        if err[0] != _kernels.ERR_NONE:
+        if err[0] != _kernels.Error.E_NONE:
             raise self._failed(err)
         f = self._engine.forces()
         bad = np.flatnonzero(~np.isfinite(f).all(axis=1))
@@ -799,7 +799,7 @@ class ParticleSystem:
                 f"step {s + 1}: {exc} (the step stopped after its drift, half done)",
                 s + 1, (), "out of memory")
             raise
-        if err[0] != _kernels.ERR_NONE:
+        if err[0] != _kernels.Error.E_NONE:
             raise self._failed(err)
         return self
 
