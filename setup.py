@@ -7,7 +7,7 @@ Environment switches (read at build time):
 * ``DEMPAR_BOUNDSCHECK=1`` compile the kernels with Cython bounds checks (debugging).
 * ``DEMPAR_SANITIZE=address,undefined`` compile and link the kernels with these
   gcc/clang sanitizers (debugging; .ci/sanitize builds and runs the tests so, see
-  docs/accuracy.md "Sanitizer and memcheck runs").  ``DEMPAR_SANITIZE=thread`` needs
+  docs/development.md "Sanitizers").  ``DEMPAR_SANITIZE=thread`` needs
   clang (``CC=clang``) and LLVM's OpenMP runtime, whose archer tool tells
   ThreadSanitizer what OpenMP synchronises; .ci/tsan builds and runs it so.
 * ``DEMPAR_ALLOW_SERIAL=1`` build without OpenMP when the compiler has none; the

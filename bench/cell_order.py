@@ -1,6 +1,6 @@
 """Rows cut across the axis with the most cells (the default) against across z, in one run.
 
-    python bench/cell_order.py --out docs/results/<machine>/cell-order [--size small]
+    python bench/cell_order.py --out docs/results/<machine>/cell-order/cell-order-small [--size small]
 
 The row methods' chunks are runs of layers of the cell index's outermost axis,
 the axis with the most cells; the alternative is z, the height of a ``settle``

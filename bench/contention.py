@@ -1,6 +1,6 @@
 """What another busy OpenMP process costs a dempar run, by libgomp wait policy.
 
-    python bench/contention.py --out docs/results/<machine>/contention [--threads 2]
+    python bench/contention.py --out docs/results/<machine>/contention/contention [--threads 2]
 
 Each sample is a fresh interpreter that steps a 1,000-sphere settle bed
 (``--steps`` after 200 warm-up steps) on ``--threads`` threads, under one of

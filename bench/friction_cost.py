@@ -1,6 +1,6 @@
 """What friction costs: the friction variant of settle against the frictionless scene, in one run.
 
-    python bench/friction_cost.py --out docs/results/<machine>/friction-cost [--size small]
+    python bench/friction_cost.py --out docs/results/<machine>/friction-cost/friction-cost [--size small]
 
 Both beds (scenes.md ``settle`` and its friction variant) are built and warmed up
 once in this process; then every sample times the same methods and thread counts

@@ -1,6 +1,6 @@
 """What a critical section costs one pair update, in the schedule model's entry-units.
 
-    python bench/lock_cost.py --out docs/results/<machine>/lock-cost [--size small]
+    python bench/lock_cost.py --out docs/results/<machine>/lock-cost/lock-cost-small [--size small]
 
 The settle bed is built and warmed up once; then each repeat times ``--evals``
 force evaluations at 1 thread of ``critical`` (every touching pair's two

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Build dempar and run the full scaling table (all seven methods, 1-16 threads) at
-# size large (64,000 spheres) into docs/results/<machine-slug>/.
+# size large (64,000 spheres) into docs/results/<machine-slug>/paper-large/.
 #
 # Meant for a machine with 16 physical cores; on fewer, the rows above the core
 # count are run but marked oversubscribed.  About 2-4 minutes on 16 cores
@@ -10,7 +10,7 @@
 # side by side at the same thread counts, another warm-up and ~1 minute; then
 # bench/lock_cost.py, the critical section's cost for the schedule model, ~1 minute).
 #
-#   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/
+#   bench/run_scaling.sh                 # build, run, write docs/results/<slug>/paper-large/
 #   PEER=lammps bench/run_scaling.sh     # also LAMMPS at 1 and 2 threads (+3 min)
 #   SKIP_BUILD=1 STEPS=100 bench/run_scaling.sh
 #
@@ -50,7 +50,7 @@ export OMP_PLACES=${OMP_PLACES:-cores}
 unset OMP_NUM_THREADS   # the bench sets threads per call
 
 SLUG=$("$PY" -c 'from dempar.bench.machine import machine_slug; print(machine_slug())')
-OUT=${OUT:-docs/results/$SLUG}
+OUT=${OUT:-docs/results/$SLUG/paper-$SIZE}
 CORES=$("$PY" -c 'import dempar.threads as t; print(t.physical_cores())')
 MAXT=${THREADS##*,}
 if (( CORES < MAXT )); then
@@ -71,7 +71,7 @@ mkdir -p "$OUT"
 start=$(date +%s)
 "$PY" -m dempar.bench "${ARGS[@]}" | tee "$OUT/stdout.md"
 # the two cell orders side by side at every thread count: rows cut across the
-# axis with the most cells (the default since 7087c8d) against across z
+# axis with the most cells (the default) against across z
 CO=(--size "$SIZE" --threads "$THREADS" --chunks "$THREADS" --steps "$STEPS"
     --repeats "$REPEATS" --out "$OUT/cell-order")
 if [[ -n "${WARMUP:-}" ]]; then

@@ -1,6 +1,6 @@
 """Each thread's busy time in the force phase, repeat by repeat: where a 2-thread run loses.
 
-    python bench/thread_balance.py --out docs/results/<machine>/thread-balance-large --size large
+    python bench/thread_balance.py --out docs/results/<machine>/thread-balance/thread-balance-large --size large
 
 One ``settle`` bed is warmed up; then every repeat times each method and thread
 count on a copy of it (interleaved, as the other side-by-side scripts) and keeps,

@@ -13,7 +13,7 @@ all of them alike.  Medians and min-max are reported in ns per particle-step
 ``settle``; with ``--rebuild``: ns per particle of one neighbour-list rebuild, sort and list
 build, of the warmed bed; with ``--phase P``: only the kernels' own clock of phase
 P of the steps, ``neighbour``, ``force`` or ``integrate``, per particle-step).  The default commits are the optimisation steps of the
-kernels (see docs/performance.md for what each one changed).  The builds fetch
+kernels (see CHANGELOG.md for what each one changed).  The builds fetch
 their build requirements (setuptools, Cython, numpy) from the package index or
 pip's cache.
 """

@@ -33,10 +33,10 @@ ns_per_particle_step.csv, model_speedup_bound.csv, lammps.csv (--peer),
 paper_comparison.md (--paper), fig7_time, fig8_speedup, fig9_model (.png, .svg).
 
 examples:
-  python -m dempar.bench --size small --peer lammps --paper --out docs/results/my-machine
+  python -m dempar.bench --size small --peer lammps --paper --out docs/results/my-machine/paper-small
   python -m dempar.bench --n 2000 --methods multicolour,atomic --threads 1,2 --steps 200
-  python -m dempar.bench --paper --from-json docs/results/my-machine/scaling.json
-  python -m dempar.bench plot docs/results/my-machine/scaling.json
+  python -m dempar.bench --paper --from-json docs/results/my-machine/paper-small/scaling.json
+  python -m dempar.bench plot docs/results/my-machine/paper-small/scaling.json
 """
 
 
