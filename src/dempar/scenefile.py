@@ -99,6 +99,7 @@ from .errors import OverlapError
 from .methods import step_method
 from .model import LAWS, Box, ContactModel, Periodic, Walls, lightest_moving, stable_dt
 from .output import RunSettings, check_file_name, is_folder_name
+from .placement import Jammed, place_random
 from .system import ParticleSystem
 from .threads import MAX_THREADS
 
@@ -598,107 +599,33 @@ def _random(t: _Table, box: Box, before: tuple[np.ndarray, np.ndarray]):
     refuse_fill(float(4.0 / 3.0 * math.pi * count * mean_r3 / math.prod(room.tolist())))
     rng = np.random.default_rng(seed)
     radii = rng.uniform(rmin, rmax, size=count) if rmax > rmin else np.full(count, rmin)
-    # the earlier groups' spheres that can touch one placed in the region: on walled or
-    # open axes within their radius + rmax + gap of it
     bx, br = before
-    near = np.ones(len(bx), dtype=bool)
-    for d in range(3):
-        if not periodic[d]:
-            near &= (bx[:, d] > lo[d] - br - rmax - gap) & (bx[:, d] < hi[d] + br + rmax + gap)
-    bx, br = bx[near], br[near]
-    # earlier spheres larger than this group's are tested against every candidate
-    # (cells sized for them held thousands of small ones each: 3 spheres of radius 3
-    # made 3,000 of 0.15 take 34 s); the rest go in the grid, whose cells a candidate
-    # and any sphere it can touch are at most one apart
-    big = br > rmax
-    big_x, big_r = bx[big], br[big]
-    cell = 2.0 * rmax + gap
     room = np.where(periodic, ext, ext - float(np.mean(radii)) - 0.5 * gap)
     inside = np.all((bx >= lo) & (bx <= hi), axis=1) if len(bx) else np.zeros(0, dtype=bool)
     refuse_fill(4.0 / 3.0 * math.pi * float(np.sum((radii + 0.5 * gap) ** 3)
                                             + np.sum((br[inside] + 0.5 * gap) ** 3))
                 / math.prod(room.tolist()))
-    bx, br = bx[~big], br[~big]
-    # in floats first: a huge region's cell count overflows an int
-    ncell_f = np.maximum(1.0, np.floor(ext / cell))
-    csize = ext / ncell_f
+    # the placement grid's cells are 2 rmax + gap wide; in floats first: a huge
+    # region's cell count overflows an int
+    ncell_f = np.maximum(1.0, np.floor(ext / (2.0 * rmax + gap)))
     # a cell of side c holds at most this many centres 2 rmin apart (packing bound)
-    ratio = (float(np.max(csize)) + 2 * rmin) / rmin
+    ratio = (float(np.max(ext / ncell_f)) + 2 * rmin) / rmin
     cap_f = 0.7405 * ratio**3 / (4.0 / 3.0 * math.pi) + 1 if ratio < 1e100 else math.inf
     if not math.prod(ncell_f.tolist()) * cap_f <= 50_000_000:
         # cells are sized by the largest sphere, their capacity by the smallest
         raise t.err("hi", f"the region is too large for the random generator's grid, or "
                     f"the radii too unequal (largest / smallest {rmax / rmin:.3g}; the "
                     "groups of a scene can hold one size each)")
-    cap = math.ceil(cap_f)
-    ncell = ncell_f.astype(int)
-    # the earlier spheres are entries 0..m-1, kept in their cells (clamped at the
-    # region's faces; wrapped on periodic axes), the new ones follow
-    m = len(bx)
-    if m:
-        per = np.asarray(periodic)
-        wrapped = np.where(per, lo + np.mod(bx - lo, np.where(per, ext, 1.0)), bx)
-        bci = np.clip(np.floor((wrapped - lo) / csize), 0, ncell - 1).astype(np.int64)
-        flat = np.ravel_multi_index(bci.T, tuple(ncell))
-        cap += int(np.bincount(flat).max())
-    occ = np.full(tuple(ncell) + (cap,), -1, dtype=np.int64)
-    fill = np.zeros(tuple(ncell), dtype=np.int64)
-    for k in range(m):
-        cell_k = tuple(int(q) for q in bci[k])
-        occ[cell_k + (int(fill[cell_k]),)] = k
-        fill[cell_k] += 1
-    offs = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
-    batch = 32
-    pos = np.empty((m + count, 3))
-    pos[:m] = bx
-    all_r = np.concatenate([br, radii])
-    placed, batches, max_batches = 0, 0, 50 * count + 200
-    per = np.asarray(periodic)
-    while placed < count:
-        batches += 1
-        if batches > max_batches:
-            raise t.err("count", f"placed only {placed} of {count} spheres in the region "
-                        f"(random sequential placement jams near a volume fraction of "
-                        f"{RANDOM_FILL_LIMIT} of the room the region gives); enlarge the "
-                        "region or use a lattice")
-        r = radii[placed]
-        margin = np.where(per, 0.0, r)
-        c = lo + margin + rng.random((batch, 3)) * (ext - 2 * margin)
-        ci = np.minimum(((c - lo) // csize).astype(np.int64), ncell - 1)
-        nb = ci[:, None, :] + offs[None, :, :]
-        valid = np.ones(nb.shape[:2], dtype=bool)
-        for d in range(3):
-            if periodic[d]:
-                nb[..., d] %= ncell[d]
-            else:
-                valid &= (nb[..., d] >= 0) & (nb[..., d] < ncell[d])
-                np.clip(nb[..., d], 0, ncell[d] - 1, out=nb[..., d])
-        idx = occ[nb[..., 0], nb[..., 1], nb[..., 2]]
-        idx[~valid] = -1
-        cand = np.nonzero(idx >= 0)[0]
-        other = idx[idx >= 0]
-        dv = pos[other] - c[cand]
-        for d in range(3):
-            if periodic[d]:
-                dv[:, d] -= period[d] * np.round(dv[:, d] / period[d])
-        close = np.einsum("ij,ij->i", dv, dv) < (all_r[other] + r + gap) ** 2
-        ok = np.ones(batch, dtype=bool)
-        ok[cand[close]] = False
-        if len(big_x):
-            db = big_x[None, :, :] - c[:, None, :]
-            for d in range(3):
-                if periodic[d]:
-                    db[..., d] -= period[d] * np.round(db[..., d] / period[d])
-            ok &= ~(np.einsum("ijk,ijk->ij", db, db) < (big_r[None, :] + r + gap) ** 2).any(axis=1)
-        if not ok.any():
-            continue
-        k = int(np.argmax(ok))
-        pos[m + placed] = c[k]
-        cell_k = tuple(int(q) for q in ci[k])
-        occ[cell_k + (int(fill[cell_k]),)] = m + placed
-        fill[cell_k] += 1
-        placed += 1
-    return pos[m:], radii, None, None
+    try:
+        pos = place_random(rng, radii, lo, hi, [period[d] if periodic[d] else None
+                                                for d in range(3)],
+                           min_gap=gap, present=before, max_batches=50 * count + 200)
+    except Jammed as exc:
+        raise t.err("count", f"placed only {exc.placed} of {count} spheres in the region "
+                    f"(random sequential placement jams near a volume fraction of "
+                    f"{RANDOM_FILL_LIMIT} of the room the region gives); enlarge the "
+                    "region or use a lattice") from None
+    return pos, radii, None, None
 
 
 def _read_file(t: _Table):

@@ -8,6 +8,7 @@ import numpy as np
 
 from ._checks import LOST, integer, is_int, real
 from .model import Box, ContactModel, Periodic, Walls
+from .placement import BATCH, Jammed, place_random
 from .system import MAX_PARTICLES, ParticleSystem
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
@@ -73,45 +74,6 @@ def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0
                           gravity=(0.0, 0.0, -1.0), dt=dt, skin=skin)
 
 
-class _CellTable:
-    """Earlier spheres by cell of a cubic grid, m >= 3 cells per axis, for neighbour queries."""
-
-    def __init__(self, m: int, L: float, periodic):
-        self.m, self.L = m, L
-        # row id = x + m (y + m z) holds cell (x, y, z)
-        q = np.indices((m, m, m)).reshape(3, -1).T[:, ::-1]
-        d = np.indices((3, 3, 3)).reshape(3, -1).T - 1
-        nb = q[:, None, :] + d[None, :, :]
-        inside = np.ones(nb.shape[:2], dtype=bool)
-        for a in range(3):
-            if periodic[a]:
-                nb[..., a] %= m
-            else:
-                inside &= (nb[..., a] >= 0) & (nb[..., a] < m)
-        ids = nb[..., 0] + m * (nb[..., 1] + m * nb[..., 2])
-        # outside a wall: the empty row m^3
-        self.nbr = np.where(inside, ids, m ** 3)
-        self.slots = np.full((m ** 3 + 1, 8), -1, dtype=np.intp)
-        self.count = np.zeros(m ** 3 + 1, dtype=np.intp)
-
-    def cell(self, c: np.ndarray) -> int:
-        k = np.minimum((c * (self.m / self.L)).astype(np.intp), self.m - 1)
-        return int(k[0] + self.m * (k[1] + self.m * k[2]))
-
-    def near(self, cell: int) -> np.ndarray:
-        """Indices of the spheres in the 27 cells around cell."""
-        s = self.slots[self.nbr[cell]].ravel()
-        return s[s >= 0]
-
-    def add(self, cell: int, i: int) -> None:
-        if self.count[cell] == self.slots.shape[1]:
-            grown = np.full((self.slots.shape[0], 2 * self.slots.shape[1]), -1, dtype=np.intp)
-            grown[:, :self.slots.shape[1]] = self.slots
-            self.slots = grown
-        self.slots[cell, self.count[cell]] = i
-        self.count[cell] += 1
-
-
 def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
                  radius_range: tuple[float, float] = (0.3, 0.6), periodic=(True, True, True),
                  friction: float = 0.0, velocity_scale: float = 0.5, fill: float = 0.45,
@@ -119,11 +81,13 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     """Random polydisperse spheres with many contacts (overlaps kept below 50%).
 
     Used to compare every method with the serial reference.  Placement is
-    sequential: a candidate is rejected when it would overlap an earlier sphere by
-    more than a third of the smaller radius.  How dense that gets depends on the
-    radii: at n = 300, fill 0.48 places the default range and 0.5 equal radii,
-    while (0.1, 0.6) stops below 0.48; a fill it cannot reach is a ValueError
-    after 200 n + 1000 tries.  Masses are uniform in [0.5, 2],
+    random and sequential, as for scene files' random groups but with overlaps: a
+    candidate is rejected when it would overlap an earlier sphere by more than a
+    third of the smaller radius, and centres keep 0.6 r from a wall.  How dense that gets
+    depends on the radii: at n = 300, fill 0.48 places the default range and 0.55
+    equal radii, while (0.1, 0.6) stops between 0.45 and 0.5 as the seed goes; a
+    fill it cannot reach is a ValueError naming fill after 50 n + 200 batches of
+    32 candidates.  Masses are uniform in [0.5, 2],
     velocities (and with friction spins) normal with ``velocity_scale``, and
     gravity is tilted, (0.1, -0.2, -1), so that no symmetry hides an error: in a
     box periodic along a gravity component the momentum grows and
@@ -185,47 +149,19 @@ def random_dense(n: int, *, seed: int = 0, box_length: float | None = None,
     if frac > 0.6 * (1.0 + 1e-12):
         raise ValueError(f"random_dense: {n} spheres in a box of {L:g} would fill {frac:.3g} "
                          "of it, above the 0.6 that fill allows; enlarge box_length or lower n")
-    pos = np.empty((n, 3))
-    placed = 0
-    tries = 0
-    # earlier spheres by cell of edge >= 2 rmax: only those in the 27 cells around a
-    # candidate can overlap it, so the test below sees the same offenders as a test
-    # against all of them (same result, O(n) instead of O(n^2))
-    # (no more than ~8 cells per sphere: tiny spheres in a box set by the skin)
-    m = int(min(L // (2.0 * rmax), 2.0 * max(n, 1) ** (1.0 / 3.0) + 3))
-    grid = _CellTable(m, L, periodic) if m >= 3 else None
-    while placed < n:
-        tries += 1
-        if tries > 200 * n + 1000:
-            raise ValueError(f"random_dense: fill = {fill:g} is beyond what random "
-                             f"placement reaches for radius_range {radius_range!r}: "
-                             f"{placed} of {n} spheres placed in {tries - 1} tries; lower "
-                             "fill (0.45 is the default)")
-        c = rng.uniform(0.0, L, size=3)
-        if grid is not None:
-            cell = grid.cell(c)
-            near = grid.near(cell)
-        if placed and (grid is None or near.size):
-            idx = slice(0, placed) if grid is None else near
-            d = pos[idx] - c
-            for a in range(3):
-                if periodic[a]:
-                    d[:, a] -= L * np.round(d[:, a] / L)
-            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            ov = radii[idx] + radii[placed] - dist
-            if np.any(ov > np.minimum(radii[idx], radii[placed]) / 3.0):
-                continue
-        if not periodic[0] or not periodic[1] or not periodic[2]:
-            # a wall overlap of at most 0.4 radius: up to half of it (the kernels'
-            # limit), a sphere placed there and moving in failed in its first steps
-            m = radii[placed] * 0.6
-            ok = all(periodic[a] or (m < c[a] < L - m) for a in range(3))
-            if not ok:
-                continue
-        pos[placed] = c
-        if grid is not None:
-            grid.add(cell, placed)
-        placed += 1
+    # overlaps up to a third of the smaller radius give many contacts; a wall
+    # overlap of at most 0.4 radius is up to half of it (the kernels' limit), as a
+    # sphere placed there and moving in failed in its first steps
+    # (the grid capped at ~8 cells per sphere: tiny spheres in a box set by the skin)
+    try:
+        pos = place_random(rng, radii, np.zeros(3), np.full(3, L),
+                           [L if p else None for p in periodic], overlap=1.0 / 3.0,
+                           wall_margin=0.6, max_cells=int(2.0 * max(n, 1) ** (1.0 / 3.0) + 3))
+    except Jammed as exc:
+        raise ValueError(f"random_dense: fill = {fill:g} is beyond what random "
+                         f"placement reaches for radius_range {radius_range!r}: "
+                         f"{exc.placed} of {n} spheres placed in {exc.batches} batches of "
+                         f"{BATCH} candidates; lower fill (0.45 is the default)") from None
     axes = [Periodic(0.0, L) if p else Walls(0.0, L) for p in periodic]
     contact = ContactModel(kn=2000.0, gamma_n=50.0, friction=friction)
     vel = rng.normal(scale=velocity_scale, size=(n, 3))
