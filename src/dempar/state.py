@@ -1,8 +1,11 @@
 """The state format of a :class:`~dempar.ParticleSystem`: the dict that
 :meth:`~dempar.ParticleSystem.get_state` writes and
 :meth:`~dempar.ParticleSystem.from_state` reads (checkpoints and copies are made of
-it), the plain scene dict of :meth:`~dempar.ParticleSystem.to_scene`, and the
-refusal of a state that no system can hold.
+it), the plain scene dict of :meth:`~dempar.ParticleSystem.to_scene`, the
+refusal of a state that no system can hold, and the changes that replace a
+system's state whole: new positions (:attr:`~dempar.ParticleSystem.positions`,
+put back exactly when refused) and spheres removed
+(:meth:`~dempar.ParticleSystem.remove`).
 
 The format is the system's own: these functions read and set its fields, and only
 ``ParticleSystem`` calls them.
@@ -11,11 +14,13 @@ The format is the system's own: these functions read and set its fields, and onl
 from __future__ import annotations
 
 import math
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._checks import array, fixed_mask
+from .build import kernels as _kernels
 from .errors import OverlapError
 from .model import LAWS, Box, ContactModel, Periodic, Walls, check_inside
 
@@ -233,3 +238,107 @@ def scene_of(system: ParticleSystem) -> dict:
         # only where a sphere is held, as the scene files write it
         **({"fixed": fixed} if fixed.any() else {}),
     }
+
+
+# ---------------------------------------------------------------- changes of the whole state
+# ``cls`` is ParticleSystem, which the system module passes in: this module is below it.
+
+
+def take(system: ParticleSystem, new: ParticleSystem) -> None:
+    """Take ``new``'s engine state into ``system``'s engine (the object callers of
+    :attr:`ParticleSystem.engine` hold), keeping the step count and counters."""
+    new._engine.set_steps_total(system._engine.steps_total)
+    new._engine.set_counters(system._engine.counters())
+    system._engine.take_state(new._engine)
+
+
+def _put_back(cls: type, system: ParticleSystem, before: dict, counters: tuple,
+              shown: tuple | None) -> None:
+    """Put back ``system``'s state (a :func:`state_of` dict), its engine's counters
+    (rebuilds, timings) and the forces on show from before a refused change."""
+    # into the same engine object, which callers of .engine may hold
+    system._engine.take_state(from_state(cls, before)._engine)
+    system._engine.set_counters(counters)
+    if shown is not None:
+        system._engine.set_forces(*shown)
+
+
+def set_positions(cls: type, system: ParticleSystem, value) -> None:
+    """Set ``system``'s :attr:`ParticleSystem.positions` to ``value``, (N, 3); an
+    overlap or a sphere beyond a wall is refused with the system as it was."""
+    x = array("positions", value, (3,), system.n)
+    check_inside("positions", system._box, x, system._radii)
+    if system._failure is not None:
+        # a failed step's state (the new positions may be what fixes it) cannot be
+        # rebuilt to undo a refusal or an error below: build the new state on a
+        # new engine and swap it in whole, once it stands
+        try:
+            new = cls(x, system._radii, system._masses, system._engine.velocities(),
+                      system._engine.angular_velocities(), box=system._box,
+                      contact=system._contact, gravity=system._gravity, dt=system._dt,
+                      skin=system._skin, fixed=system._fixed)
+        except OverlapError as exc:
+            raise OverlapError.of("positions", *exc.particles, exc.depth,
+                                  "the positions were not changed") from None
+        take(system, new)
+        system._forces_valid, system._kept, system._failure = False, None, None
+        return
+    # an overlap is only found by the list build, after the copy: keep what
+    # puts the old state back exactly (the engine's arrays, list and order, and
+    # the forces on show if compute_forces replaced the stepping ones)
+    before, counters = state_of(system), system._engine.counters()
+    shown = (system._engine.forces(), system._engine.torques()) if system._kept else None
+    try:
+        system._engine.set_positions(x)
+        code, a, b, val = system._engine.pop_error()
+    except BaseException:
+        # out of memory, or Ctrl-C as the build returned: nothing half set
+        _put_back(cls, system, before, counters, shown)
+        raise
+    if code == _kernels.ERR_OVERLAP:
+        _put_back(cls, system, before, counters, shown)
+        raise OverlapError.of("positions", a, b, val, "the positions were not changed")
+    system._forces_valid, system._kept, system._failure = False, None, None
+
+
+def spheres_left(cls: type, system: ParticleSystem, kept: np.ndarray) -> ParticleSystem:
+    """A new ``cls`` system of ``system``'s spheres ``kept`` (indices, some sphere left
+    out) with their state and its settings, for :meth:`ParticleSystem.remove`; a rest
+    that no system can hold is refused naming the spheres by their numbers before."""
+    x_all = system._engine.positions()
+    if kept.size:
+        # a sphere left beyond a wall (a failed step's), named by its number now
+        try:
+            check_inside("positions", system._box, x_all[kept], system._radii[kept], kept)
+        except ValueError as exc:
+            raise ValueError(f"remove: the spheres left cannot make a system ({exc}); "
+                             "nothing was removed") from None
+    v = system._engine.velocities()[kept]
+    w = system._engine.angular_velocities()
+    with np.errstate(invalid="ignore"):    # a non-finite sphere's count, dropped here
+        images = system._engine.images()[kept]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            new = cls(x_all[kept], system._radii[kept], system._masses[kept], v,
+                      None if w is None else w[kept], box=system._box, contact=system._contact,
+                      gravity=system._gravity, dt=system._dt, skin=system._skin,
+                      fixed=None if system._fixed is None else system._fixed[kept])
+        except OverlapError as exc:
+            a, b = (int(kept[k]) for k in exc.particles)
+            raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
+                                  "nothing was removed") from None
+        except ValueError as exc:
+            # (a non-finite velocity a failed step left in a sphere kept)
+            raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
+                             "numbered among the spheres left); nothing was removed") from None
+    for c in caught:
+        # what the spheres left make of the settings (a skin now wide for them), at the
+        # line that called remove (past ParticleSystem.remove and its lock)
+        warnings.warn(f"remove: {c.message}", c.category, stacklevel=4)
+    if images.any():
+        # the new system counted none (its positions are wrapped): give it these
+        st = new._engine.state_arrays()
+        st["image"] = images[st["ids"]].astype(np.int32)
+        new._engine.load_state_arrays(st)
+    return new

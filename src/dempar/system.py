@@ -7,7 +7,8 @@ so a scene run in both codes is the same computation.
 
 :class:`ParticleSystem` holds the state and steps it; the model it runs is in
 :mod:`dempar.model`, its errors in :mod:`dempar.errors`, the method names in
-:mod:`dempar.methods`, its state format in :mod:`dempar.state` and what it reports
+:mod:`dempar.methods`, its state format and the changes that replace its state
+whole (new positions, spheres removed) in :mod:`dempar.state`, and what it reports
 (energies, contacts, pressure) in :mod:`dempar.observables`.  The names other code
 imports from here stay importable from here.
 """
@@ -196,49 +197,6 @@ def _run_batches(engine, steps: int, code: int, threads: int) -> tuple:
         if err[0] == _kernels.ERR_NONE:
             raise
     return err
-
-
-def _spheres_left(system: "ParticleSystem", kept: np.ndarray) -> "ParticleSystem":
-    """A new system of ``system``'s spheres ``kept`` (indices, some sphere left out) with
-    their state and its settings, for :meth:`ParticleSystem.remove`; a rest that no
-    system can hold is refused naming the spheres by their numbers before."""
-    x_all = system._engine.positions()
-    if kept.size:
-        # a sphere left beyond a wall (a failed step's), named by its number now
-        try:
-            check_inside("positions", system._box, x_all[kept], system._radii[kept], kept)
-        except ValueError as exc:
-            raise ValueError(f"remove: the spheres left cannot make a system ({exc}); "
-                             "nothing was removed") from None
-    v = system._engine.velocities()[kept]
-    w = system._engine.angular_velocities()
-    with np.errstate(invalid="ignore"):    # a non-finite sphere's count, dropped here
-        images = system._engine.images()[kept]
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            new = ParticleSystem(x_all[kept], system._radii[kept], system._masses[kept], v,
-                                 None if w is None else w[kept], box=system._box,
-                                 contact=system._contact, gravity=system._gravity, dt=system._dt,
-                                 skin=system._skin,
-                                 fixed=None if system._fixed is None else system._fixed[kept])
-        except OverlapError as exc:
-            a, b = (int(kept[k]) for k in exc.particles)
-            raise OverlapError.of("remove: the spheres left", a, b, exc.depth,
-                                  "nothing was removed") from None
-        except ValueError as exc:
-            # (a non-finite velocity a failed step left in a sphere kept)
-            raise ValueError(f"remove: the spheres left cannot make a system ({exc}, "
-                             "numbered among the spheres left); nothing was removed") from None
-    for c in caught:
-        # what the spheres left make of the settings (a skin now wide for them)
-        warnings.warn(f"remove: {c.message}", c.category, stacklevel=4)
-    if images.any():
-        # the new system counted none (its positions are wrapped): give it these
-        st = new._engine.state_arrays()
-        st["image"] = images[st["ids"]].astype(np.int32)
-        new._engine.load_state_arrays(st)
-    return new
 
 
 class ParticleSystem:
@@ -466,39 +424,7 @@ class ParticleSystem:
     @positions.setter
     @_serialised
     def positions(self, value) -> None:
-        x = array("positions", value, (3,), self.n)
-        check_inside("positions", self._box, x, self._radii)
-        if self._failure is not None:
-            # a failed step's state (the new positions may be what fixes it) cannot be
-            # rebuilt to undo a refusal or an error below: build the new state on a
-            # new engine and swap it in whole, once it stands
-            try:
-                new = ParticleSystem(x, self._radii, self._masses, self._engine.velocities(),
-                                     self._engine.angular_velocities(), box=self._box,
-                                     contact=self._contact, gravity=self._gravity, dt=self._dt,
-                                     skin=self._skin, fixed=self._fixed)
-            except OverlapError as exc:
-                raise OverlapError.of("positions", *exc.particles, exc.depth,
-                                      "the positions were not changed") from None
-            self._take(new)
-            self._forces_valid, self._kept, self._failure = False, None, None
-            return
-        # an overlap is only found by the list build, after the copy: keep what
-        # puts the old state back exactly (the engine's arrays, list and order, and
-        # the forces on show if compute_forces replaced the stepping ones)
-        before, counters = self._state(), self._engine.counters()
-        shown = (self._engine.forces(), self._engine.torques()) if self._kept else None
-        try:
-            self._engine.set_positions(x)
-            code, a, b, val = self._engine.pop_error()
-        except BaseException:
-            # out of memory, or Ctrl-C as the build returned: nothing half set
-            self._undo(before, counters, shown)
-            raise
-        if code == _kernels.ERR_OVERLAP:
-            self._undo(before, counters, shown)
-            raise OverlapError.of("positions", a, b, val, "the positions were not changed")
-        self._forces_valid, self._kept, self._failure = False, None, None
+        state_format.set_positions(ParticleSystem, self, value)
 
     @_serialised
     def remove(self, which) -> np.ndarray:
@@ -521,31 +447,11 @@ class ParticleSystem:
         kept = np.flatnonzero(~gone)
         if kept.size == n:
             return kept        # nothing to remove: the run goes on as it was
-        new = _spheres_left(self, kept)
-        self._take(new)
+        new = state_format.spheres_left(ParticleSystem, self, kept)
+        state_format.take(self, new)
         self._radii, self._masses, self._fixed = new._radii, new._masses, new._fixed
         self._forces_valid, self._kept, self._failure = False, None, None
         return kept
-
-    def _take(self, new: "ParticleSystem") -> None:
-        """Take ``new``'s engine state into this system's engine (the object callers of
-        :attr:`engine` hold), keeping the step count and counters."""
-        new._engine.set_steps_total(self._engine.steps_total)
-        new._engine.set_counters(self._engine.counters())
-        self._engine.take_state(new._engine)
-
-    def _undo(self, before: dict, counters: tuple, shown: tuple | None) -> None:
-        """Put back the state, counters and forces on show from before a refused change."""
-        self._restore(before, counters)
-        if shown is not None:
-            self._engine.set_forces(*shown)
-
-    def _restore(self, state: dict, counters: tuple) -> None:
-        """Put back a state of this system from :meth:`get_state` and its engine's
-        counters (rebuilds, timings) after a refused change."""
-        # into the same engine object, which callers of .engine may hold
-        self._engine.take_state(ParticleSystem.from_state(state)._engine)
-        self._engine.set_counters(counters)
 
     @property
     @_serialised
