@@ -88,6 +88,14 @@ if not openmp and not _flag("DEMPAR_ALLOW_SERIAL"):
     )
 
 compile_args = ["-O3", "-fno-math-errno", "-fno-trapping-math"]
+# The one translation unit holds a copy of the pair walk per friction tag, normal law,
+# write rule and uniformity; past gcc's default unit and large-function growth limits
+# the sink's write (put) stayed out of line in multicolour's frictional walk, +17.6%
+# instructions there (bench/callgrind.py --method multicolour --friction).  Results are
+# the same bits either way: inlining moves no rounding.
+INLINE_BUDGET = ["--param", "inline-unit-growth=100", "--param", "large-function-insns=10000"]
+if shutil.which(cc) is not None and not _is_clang(cc) and _accepts(cc, INLINE_BUDGET):
+    compile_args += INLINE_BUDGET
 if _flag("DEMPAR_NATIVE"):
     compile_args.append("-march=native")
 link_args = []
