@@ -69,6 +69,8 @@ def exercise(threads: list[int]) -> None:
         copy.step(10, "private", threads[-1])
         copy.positions = copy.positions
         copy.step(5)
+        # the per-contact entry (Engine.contact_forces) behind the observables
+        _ = copy.contact_list(), copy.wall_forces(), copy.observables()
         print("exercised", name, flush=True)
 
 
