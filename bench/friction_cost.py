@@ -2,7 +2,7 @@
 
     python bench/friction_cost.py --out docs/results/<machine>/friction-cost/friction-cost [--size small]
 
-Both beds (scenes.md ``settle`` and its friction variant) are built and warmed up
+Both beds (``settle`` and its friction variant, docs/benchmarks.md) are built and warmed up
 once in this process; then every sample times the same methods and thread counts
 on copies of both warmed states, frictionless and frictional interleaved (A B A B
 ...), so that machine noise hits both alike.  Reported: ns per particle-step

@@ -3,7 +3,7 @@
     python docs/gen_api.py          # rewrite docs/api.md
     python docs/gen_api.py --check  # exit 1 if docs/api.md is out of date
 
-tests/test_docs.py runs the check, so the page cannot drift from the code.
+tests/docs/test_docs.py runs the check, so the page cannot drift from the code.
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def _members(cls) -> list[tuple[str, object, str]]:
 def render() -> str:
     L = ["# API reference", "",
          "Generated from the docstrings by `python docs/gen_api.py`; "
-         "`tests/test_docs.py` fails when this page and the code disagree.", "",
+         "`tests/docs/test_docs.py` fails when this page and the code disagree.", "",
          "Contents: " + ", ".join(f"[{title}](#{mod.replace('.', '')})"
                                    for mod, title, _ in SECTIONS), ""]
     for modname, title, names in SECTIONS:

@@ -4,7 +4,7 @@
 
 The picture is the 2D analogue of dempar's 3D rule (blocks of 2x2 cells and 4
 colours in 2D; 2x2x2 cells and 8 colours in 3D).  The module also holds the
-brute-force checks that docs/methods.md quotes and tests/test_docs.py runs: the
+brute-force checks that docs/methods.md quotes and tests/docs/test_docs.py runs: the
 block rule covers every neighbouring cell pair exactly once with disjoint
 same-colour write sets, and the usual half stencil with the same colours does not.
 """

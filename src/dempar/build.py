@@ -7,7 +7,7 @@ the vectorised loops (the frictional contact law, the integration sweeps) four
 doubles per instruction instead of two.  Neither build lets the compiler fuse a
 multiply and an add or reorder a sum, and each operation used (add, multiply,
 divide, square root, floor) is rounded exactly by IEEE 754 whatever the vector
-width, so both give the same bits (``tests/test_build.py`` checks it on every
+width, so both give the same bits (``tests/kernels/test_build.py`` checks it on every
 method) and the choice is a matter of speed only.
 
 ``DEMPAR_KERNELS`` chooses: ``auto`` (default: AVX2 where the CPU and OS have

@@ -2,9 +2,9 @@
 counts and lists, wall forces, the pressure tensor.
 
 Functions of the system, which its methods of the same names call (their docstrings
-are these).  The counts and energy sums come from the kernels; the per-contact
-forces from the numpy contact law of :mod:`dempar.reference`, at the current
-positions and velocities.
+are these).  The counts, the energy sums and the per-contact forces all come from
+the kernels (the forces from ``Engine.contact_forces``, the law the steps
+evaluate), at the current positions and velocities.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def pressure_tensor(system: ParticleSystem, volume: float | None = None) -> dict
     the total's trace).  In a periodic box the contact part is LAMMPS's
     ``compute pressure NULL virial`` (its xy, xz, yz the upper triangle here)
     and the kinetic part's diagonal its ``ke`` tensor, to 1e-12 with and
-    without friction (tests/test_crosscheck_lammps.py).
+    without friction (tests/physics/test_crosscheck_lammps.py).
     """
     if volume is None:
         volume = 1.0

@@ -27,7 +27,7 @@ class Progress:
     ``update(done)`` and ``close()``.  On a terminal the line is redrawn in place,
     at most every 0.5 s; elsewhere it is silent, so logs and tests get no
     carriage-return noise, unless ``log_every`` asks for a line every so many
-    seconds.  ``tqdm=True`` uses tqdm's bar when it is installed.  Nothing at all
+    seconds.  ``tqdm=True`` uses tqdm's bar on a terminal when it is installed.  Nothing at all
     when ``enabled`` is false.  ``initial``: the count it starts from (a restarted
     run's step); ``unit`` names what is counted.
     """
@@ -44,7 +44,7 @@ class Progress:
         self.enabled = bool(enabled) and self.interval is not None
         self.shown = False
         self.bar = None
-        if self.enabled and tqdm:
+        if self.enabled and tqdm and self.tty:
             try:
                 from tqdm import tqdm as bar
             except ImportError:

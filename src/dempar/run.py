@@ -96,8 +96,8 @@ class RunResult:
 
 
 def run_progress(total: int, initial: int, quiet: bool, label: str) -> Progress:
-    """The run's meter from step ``initial`` to ``total``: tqdm when installed, else a
-    line (every 10 s off a terminal); nothing when ``quiet``."""
+    """The run's meter from step ``initial`` to ``total``: on a terminal tqdm's bar (or a
+    redrawn line without tqdm), off one a line every 10 s; nothing when ``quiet``."""
     return Progress(total, label, not quiet, initial=initial, log_every=10.0, tqdm=True)
 
 

@@ -1,4 +1,4 @@
-"""Reference scenes (../shared/scenes.md) and small verification set-ups."""
+"""Reference scenes (docs/benchmarks.md, "Reference scenes") and small verification set-ups."""
 
 from __future__ import annotations
 

@@ -12,8 +12,9 @@ from tests import helpers
 
 ROOT = helpers.ROOT
 DOCS = ROOT / "docs"
-#: pages other issues write; a link to one that has not landed yet is reported, not failed
-OTHERS = {"docs/benchmarks.md", "docs/accuracy.md", "docs/results"}
+#: every page whose links are checked
+PAGES = sorted(["README.md", "CHANGELOG.md", "docs/results/README.md"]
+               + [p.relative_to(ROOT).as_posix() for p in DOCS.glob("*.md")])
 
 
 def _load(path: Path, name: str):
@@ -50,30 +51,43 @@ def test_block_sweep_facts_and_figure():
     assert "figures/block_sweep.png" in (DOCS / "methods.md").read_text()
 
 
-def _links(md: Path):
-    text = md.read_text()
-    text = re.sub(r"```.*?```", "", text, flags=re.S)
+def _links(page: Path):
+    """(target file or '', anchor or '') of every relative link outside code blocks."""
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
     for target in re.findall(r"\]\(([^)\s]+)\)", text):
-        if re.match(r"[a-z]+:", target) or target.startswith("#"):
+        if re.match(r"[a-z]+:", target):
             continue
-        yield target.split("#")[0]
+        path, _, anchor = target.partition("#")
+        yield path, anchor
 
 
-@pytest.mark.parametrize("md", ["README.md", "docs/index.md", "docs/getting-started.md",
-                                "docs/methods.md"])
+def _anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation dropped,
+    spaces to hyphens, a repeated heading numbered."""
+    seen: dict[str, int] = {}
+    out = set()
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
+    for title in re.findall(r"^#{1,6}\s+(.*?)\s*$", text, flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", title.replace("`", "").lower()).replace(" ", "-")
+        k = seen.get(slug, 0)
+        seen[slug] = k + 1
+        out.add(slug if k == 0 else f"{slug}-{k}")
+    return out
+
+
+@pytest.mark.parametrize("md", PAGES)
 def test_links_resolve(md):
-    """Every relative link of the README and the docs resolves to a file."""
+    """Every relative link of the README, the changelog and the docs resolves to a file,
+    and a link to a heading of a Markdown page to a heading that exists."""
     page = ROOT / md
-    missing, pending = [], []
-    for target in _links(page):
-        path = (page.parent / target).resolve()
+    missing = []
+    for target, anchor in _links(page):
+        path = (page.parent / target).resolve() if target else page
         if not path.exists():
-            rel = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else target
-            (pending if rel in OTHERS else missing).append(rel)
+            missing.append(target)
+        elif anchor and path.suffix == ".md" and anchor not in _anchors(path):
+            missing.append(f"{target}#{anchor}")
     assert not missing, f"{md}: broken links {missing}"
-    if pending:
-        pytest.skip(f"{md}: pages from other issues not written yet: "
-                    f"{', '.join(sorted(set(pending)))}")
 
 
 def _python_blocks(page: Path) -> list[str]:

@@ -4,7 +4,7 @@ The scaling benchmark reproduces the study's Table 3 (seconds per method and
 thread count) and Table 4 (speed-up against each method's own 1-thread time) on
 the ``settle`` scene, under one protocol:
 
-1. Build the bed once and advance a warm-up so it is packed (scenes.md).
+1. Build the bed once and advance a warm-up so it is packed (docs/benchmarks.md).
 2. For every (repeat, method, thread count): copy the warmed state, evaluate its
    forces (untimed, so that every row starts from the same evaluated state and
    times exactly ``steps`` velocity-Verlet steps), then time ``ParticleSystem.step``

@@ -108,8 +108,8 @@ def scaling_parser() -> argparse.ArgumentParser:
                           "within 20..1000 steps: 1000 at small, 100 at large, 20 at huge)")
     run.add_argument("--warmup", type=_nonneg, default=None,
                      help="warm-up steps that pack the bed before any timing, done once "
-                          "(default: 500 per layer, at least 5000: 5000 at small as "
-                          "scenes.md, 20000 at large, 40000 at huge, whose beds still fall "
+                          "(default: 500 per layer, at least 5000: 5000 at small, as the "
+                          "reference scenes say, 20000 at large, 40000 at huge, whose beds still fall "
                           "after 5000)")
     run.add_argument("--repeats", type=_positive, default=3,
                      help="timings per method and thread count; the median is reported and "

@@ -29,7 +29,7 @@ OVER = "oversubscribed"
 
 # ---------------------------------------------------------------- the study's numbers
 # Transcribed from the study (IPSJ SIG Technical Report 2013-HPC-142) as restated
-# in the project's paper.md; tests/test_bench.py checks them against that file
+# in the project's paper.md; tests/bench/test_bench.py checks them against that file
 # when it is available.
 
 #: the study's methods 1-5 in dempar's names

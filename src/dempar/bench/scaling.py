@@ -66,7 +66,7 @@ PEER_RTOL = {"ke": SAME_WORK_KE_RTOL, "mean_z": SAME_WORK_KE_RTOL,
 def default_warmup(nz: int) -> int:
     """Warm-up steps that pack a settle bed of nz layers: 500 per layer, at least 5,000.
 
-    scenes.md's 5,000 steps pack ``small`` (10 layers); a taller bed falls further
+    The reference scenes' 5,000 steps pack ``small`` (10 layers); a taller bed falls further
     and bounces longer: ``large`` (40 layers) still falls at 5,000 steps (kinetic
     energy 3.5 per particle) and is packed at ~20,000 (0.003), so the default
     scales with the height.
