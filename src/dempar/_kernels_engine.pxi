@@ -168,7 +168,7 @@ def _int_arg(name, value):
 cdef inline double wall_gap(const State* s, Py_ssize_t i, int a) noexcept nogil:
     """Particle i's centre from the nearer wall of walled axis a, along the wall's
     normal into the box: + from lo, - from hi (the serial queries'; a sphere touches
-    it when gap^2 <= r^2, overlapping by r - |gap|)."""
+    it when gap^2 < r^2, overlapping by r - |gap| > 0, as the wall sweep has it)."""
     cdef double del1 = s.x[3*i+a] - s.lo[a] if s.has_lo[a] else 1e300
     cdef double del2 = s.hi[a] - s.x[3*i+a] if s.has_hi[a] else 1e300
     return del1 if del1 < del2 else -del2
@@ -220,7 +220,7 @@ cdef void contact_query(model_t* tag, const State* s, ContactRows* o) noexcept n
     and the wall sweep give it (the same expressions, so the same bits).
 
     Pairs are those of contacts() (the half list, overlap > 0), walls those of
-    contact_list() (the nearer wall of each walled axis, touching included), both
+    contact_list() (the nearer wall of each walled axis, overlap > 0), both
     in contact_list()'s order.
     """
     cdef Ctx c
@@ -244,7 +244,7 @@ cdef void contact_query(model_t* tag, const State* s, ContactRows* o) noexcept n
         for a in range(3):
             if s.has_lo[a] or s.has_hi[a]:
                 d = wall_gap(s, i, a)
-                if d * d <= ri * ri and o.q < o.mw:
+                if d * d < ri * ri and o.q < o.mw:
                     # the wall is a body of infinite mass at rest: m_eff = m, no spin
                     del_[0] = 0.0; del_[1] = 0.0; del_[2] = 0.0
                     del_[a] = d
@@ -958,7 +958,7 @@ cdef class Engine:
                     for a in range(3):
                         if s.has_lo[a] or s.has_hi[a]:
                             d = wall_gap(s, i, a)
-                            if d * d <= s.rad[i] * s.rad[i]:
+                            if d * d < s.rad[i] * s.rad[i]:
                                 nwall += 1
                                 sq_wall += spring_energy(s, s.rad[i] - fabs(d), s.rad[i])
         finally:
@@ -1022,7 +1022,7 @@ cdef class Engine:
             for a in range(3):
                 if s.has_lo[a] or s.has_hi[a]:
                     d = wall_gap(s, i, a)
-                    if d * d <= s.rad[i] * s.rad[i] and q < mw:
+                    if d * d < s.rad[i] * s.rad[i] and q < mw:
                         wv[q] = s.ids[i]
                         av[q] = a
                         gv[q] = d

@@ -215,7 +215,9 @@ cdef void external_kick(model_t* tag, State* st, int tid, int nth, bint kick) no
                 del1 = st.x[3*i+a] - wlo if haslo else 1e300
                 del2 = whi - st.x[3*i+a] if hashi else 1e300
                 d = del1 if del1 < del2 else -del2
-                if d*d > r*r:
+                # a contact begins at overlap > 0, as a pair's and LAMMPS's wall/gran:
+                # a sphere exactly touching feels no dashpot
+                if d*d >= r*r:
                     continue
                 if d*d < 0.25*r*r:
                     # deeper than half the radius, as a pair's overlap test; at d = 0

@@ -146,7 +146,7 @@ def contact_list(system: ParticleSystem) -> dict:
     without friction) and ``force`` (M, 3) the whole force on the first
     sphere (the second gets minus it).  The coordination number of each
     sphere is ``np.bincount(pairs.ravel(), minlength=n)``.  Wall contacts (the
-    nearer wall of each walled axis, touching included, as
+    nearer wall of each walled axis, overlapping it, as
     :meth:`wall_contacts` counts them): ``wall_particles`` (K,), ``wall_axes``
     (K,) 0, 1 or 2, ``wall_overlap`` (K,) and ``wall_force`` (K, 3) on the
     sphere, sorted by particle and axis.  With gravity these add up to
@@ -210,6 +210,6 @@ def contact_details(system: ParticleSystem) -> dict:
 
 def wall_contacts(system: ParticleSystem) -> int:
     """Number of sphere-wall contacts (a sphere in a corner touches, and counts,
-    once per wall; a sphere exactly touching counts, as in LAMMPS, where a pair
-    exactly touching does not)."""
+    once per wall; a sphere exactly touching a wall does not count, as a pair
+    exactly touching does not, and feels no force from it, as in LAMMPS)."""
     return system.engine.contacts()[1]

@@ -91,7 +91,7 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         del1 = x[:, a] - ax.lo if ax.lo is not None else np.full(n, np.inf)
         del2 = ax.hi - x[:, a] if ax.hi is not None else np.full(n, np.inf)
         dd = np.where(del1 < del2, del1, -del2)
-        k = np.flatnonzero((dd * dd <= r * r) & (dd != 0))
+        k = np.flatnonzero((dd * dd < r * r) & (dd != 0))
         dd = dd[k]
         e = np.zeros((k.size, 3))
         e[:, a] = dd

@@ -1136,3 +1136,30 @@ def test_hertz_spring_force_and_a_large_fixed_obstacle():
     assert with_big.max_stable_dt() == small.max_stable_dt()
     m = small.masses[0]
     assert small.max_stable_dt() == law.max_stable_dt(m, 0.1)
+
+
+@pytest.mark.parametrize("friction", [0.0, 0.5])
+@pytest.mark.parametrize("side", ["lo", "hi"])
+def test_a_sphere_exactly_touching_a_wall_feels_nothing_from_it(friction, side):
+    """A wall contact begins at overlap > 0, as a pair's does: a sphere exactly touching
+    a wall and moving into it gets no dashpot force, is no wall contact and has no
+    elastic energy there, in the steps' force sweep, contact_list() and wall_forces()
+    alike.  LAMMPS gives it no wall force either (tests/data/lammps/in.wall-touch and
+    wall-touch.dump, the granular wall form)."""
+    from tests.helpers import DATA
+    dump = np.loadtxt(DATA / "lammps" / "wall-touch.dump", skiprows=9)
+    assert dump[2:].tolist() == [0.0, 0.0, 0.0]         # LAMMPS: fx fy fz at z = r
+    z, vz = (0.5, -0.5) if side == "lo" else (3.5, 0.5)
+    s = dempar.ParticleSystem(
+        positions=[[2.0, 2.0, z]], radii=[0.5], masses=[1.0], velocities=[[0.3, 0.0, vz]],
+        angular_velocities=[[0.0, 1.0, 0.0]] if friction else None,
+        box=dempar.Box(dempar.Periodic(0, 4), dempar.Periodic(0, 4), dempar.Walls(0.0, 4.0)),
+        contact=dempar.ContactModel(2000.0, 50.0, friction), gravity=(0, 0, 0), dt=1e-4)
+    f = s.compute_forces("critical", 1)
+    assert f.tolist() == [[0.0, 0.0, 0.0]]
+    assert s.wall_contacts() == 0 and s.elastic_energy() == 0.0
+    assert s.contact_list()["wall_particles"].size == 0
+    assert np.abs(s.wall_forces()).max() == 0.0
+    # a hair inside, the dashpot acts
+    s.positions = [[2.0, 2.0, z - 1e-9 if side == "lo" else z + 1e-9]]
+    assert abs(s.compute_forces("critical", 1)[0, 2]) > 20.0 and s.wall_contacts() == 1
