@@ -23,6 +23,7 @@ import numpy as np
 import dempar
 from dempar import scenes, schedule
 from dempar.build import kernels
+from dempar.methods import method_code
 
 def _held_third() -> dempar.ParticleSystem:
     """A frictional bed whose lowest third is held in place (the fixed spheres' kick
@@ -79,7 +80,7 @@ def exercise_large(threads: list[int]) -> None:
     bed = scenes.random_dense(3000, seed=4, friction=0.5).get_state()
     # multicolour's pieces run concurrently only where a colour has work for every chunk
     s = dempar.ParticleSystem.from_state(bed)
-    w = s.engine.work_counts(dempar.system._method_code("multicolour"), max(threads))
+    w = s.engine.work_counts(method_code("multicolour"), max(threads))
     idle = int((w[0] == 0).sum())
     if idle:
         raise AssertionError(f"the large bed leaves {idle} multicolour chunks (colour x chunk) "

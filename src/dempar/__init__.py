@@ -19,17 +19,10 @@ from . import _affinity  # noqa: F401  (first: before the OpenMP runtime binds t
 from .build import build_info
 from .build import kernels as _kernels
 from .scenes import SIZES, random_dense, settle
-from .system import (
-    METHODS,
-    Box,
-    ContactModel,
-    OverlapError,
-    ParticleSystem,
-    Periodic,
-    SimulationError,
-    Walls,
-    method_name,
-)
+from .errors import OverlapError, SimulationError
+from .methods import METHODS, method_name
+from .model import Box, ContactModel, Periodic, Walls
+from .system import ParticleSystem
 from .threads import resolve_threads
 
 #: the submodules ``dempar.<name>`` gives without an import of its own (loaded on first use)

@@ -30,8 +30,6 @@ from .errors import SimulationError
 from .output import CheckpointError
 from .run import (CHECKPOINT_NAME, OWNER_NAME, CLIError, RunResult, atom_files,  # noqa: F401
                   export_lammps, plot_run, run_scene)
-from .run import run_progress as _Progress  # noqa: F401  (the run's meter, tests reach it here)
-from .run import snapshot_data as _snapshot_data  # noqa: F401  (likewise)
 from .scenefile import Scene, SceneError  # noqa: F401  (Scene: what run_scene takes)
 
 __all__ = ["main", "run_scene", "plot_run", "export_lammps", "RunResult"]

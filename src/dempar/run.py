@@ -166,7 +166,7 @@ def run_scene(scene: Scene | str | Path | None = None, *, restart: str | Path | 
     checkpoint's folder.  Raises :class:`~dempar.scenefile.SceneError`,
     :class:`~dempar.output.CheckpointError`, :class:`CLIError` (a ValueError: bad
     overrides, a checkpoint without run settings or already at its end step) or
-    :class:`~dempar.system.SimulationError` (after writing the series so far).
+    :class:`~dempar.errors.SimulationError` (after writing the series so far).
     """
     if scene is None and restart is None:
         raise CLIError("give a scene file, or --restart CHECKPOINT to continue a run")

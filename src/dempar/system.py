@@ -37,8 +37,6 @@ from .model import (LAWS, Axis, Box, ContactModel, Periodic, Walls, box_arrays, 
                     stable_dt)
 from .threads import resolve_threads
 
-# what tests and tools import from here, defined in the modules ParticleSystem is built on
-_method_code = method_code
 __all__ = ["LAWS", "LOST", "MAX_PARTICLES", "METHODS", "Axis", "Box", "ContactModel", "OverlapError",
            "ParticleSystem", "Periodic", "SimulationError", "Walls", "is_int", "method_name",
            "step_method"]

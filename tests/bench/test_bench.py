@@ -24,7 +24,7 @@ import dempar._buildinfo
 import dempar.build
 from dempar.bench import plots as bench_plots
 from dempar.bench import report, scaling
-from dempar.bench.progress import Progress
+from dempar.progress import Progress
 
 from tests import helpers
 

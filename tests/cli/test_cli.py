@@ -14,6 +14,7 @@ import pytest
 import dempar
 from dempar import cli, lammps
 from dempar.output import CheckpointError, load_checkpoint, read_pvd, read_series, read_vtp
+from dempar.run import run_progress, snapshot_data
 from dempar.scenefile import load_scene
 
 from tests import helpers
@@ -113,7 +114,7 @@ def test_progress_fallback_meter(monkeypatch, capsys):
         return real(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_tqdm)
-    p = cli._Progress(1000, 0, False, "x")
+    p = run_progress(1000, 0, False, "x")
     p.last -= 100  # pretend the interval has passed
     p.update(500, "KE 1")
     p.update(1000, "KE 2")
@@ -737,7 +738,7 @@ def test_plot_draws_fixed_spheres_apart(tmp_path):
     out = tmp_path / "chute"
     assert cli.main(["run", str(EXAMPLES / "chute.toml"), "--steps", "20", "--out", str(out),
                      "--quiet", "--threads", "1"]) == 0
-    title, x, r, speed, held, series = cli._snapshot_data(out)
+    title, x, r, speed, held, series = snapshot_data(out)
     assert "(98 fixed, grey)" in title and held.sum() == 98 and len(series)
     assert cli.plot_run(out).exists()
     import dempar

@@ -6,6 +6,7 @@ import pytest
 import dempar
 import dempar.reference
 from dempar import schedule
+from dempar.methods import method_code
 from dempar.system import Box, ContactModel, ParticleSystem, Periodic, Walls
 
 CHUNKS = [2, 3, 4, 8, 16, 64]
@@ -174,7 +175,7 @@ def test_multicolour_sweep_visits_every_list_entry_once(scene):
     """multicolour's sweep visits each half-list entry once at any thread count."""
     total = scene.engine.half_list()[0].size
     for t in (1, 5, 64):
-        code = dempar.system._method_code("multicolour")
+        code = method_code("multicolour")
         assert scene.engine.work_counts(code, t)[0].sum() == total
 
 
@@ -182,7 +183,7 @@ def test_multicolour_sweep_visits_every_list_entry_once(scene):
 def test_work_counts_are_the_entries_and_contacts_each_chunk_walks(scene, method):
     """The replay counts what the force loop walks: every entry once (hybrid: its
     cross-chunk pairs once more), the touching ones among them, and the locked ones."""
-    code = dempar.system._method_code(method)
+    code = method_code(method)
     total = scene.engine.half_list()[0].size
     pairs = scene.engine.contacts()[0]
     if method == "full-list":
@@ -222,7 +223,7 @@ def test_model_weighs_touching_entries():
     """With touch_cost 0 the model counts entries alone; touching entries add touch_cost each."""
     s = dempar.settle(12, 6)
     s.step(3000)
-    code = dempar.system._method_code("private")
+    code = method_code("private")
     w = s.engine.work_counts(code, 8)
     assert schedule.speedup_bound(s, "private", 8, touch_cost=0) == pytest.approx(
         w[0].sum() / w[0].max(axis=1).sum())
@@ -346,7 +347,7 @@ def test_row_chunks_are_balanced_by_the_models_weight(method):
     per_row = np.bincount(i, minlength=s.n) + (np.bincount(j, minlength=s.n)
                                                if method == "full-list" else 0)
     row_max = (1 + schedule.TOUCH_COST) * per_row.max()
-    code = dempar.system._method_code(method)
+    code = method_code(method)
     for t in (4, 16):
         w = s.engine.work_counts(code, t)[:, 0, :]
         cost = w[0] + schedule.TOUCH_COST * w[1]

@@ -10,6 +10,7 @@ import pytest
 
 import dempar
 from dempar import reference
+from dempar.methods import method_code
 
 from tests.helpers import max_rel_err
 
@@ -103,7 +104,7 @@ def test_rebuild_is_the_same_on_any_team(scene, request):
     the stable sort or the offsets would show here as a different list.
     """
     base = request.getfixturevalue(scene)
-    code = dempar.system._method_code("private")
+    code = method_code("private")
     runs = []
     for t in (1, 2, 3, 8):
         s = base.copy()
@@ -861,7 +862,7 @@ def _forked_child_steps(_):
         w.simplefilter("always")
         s = dempar.settle(6, 3)
         s.step(40, "private", 2)
-        engine_run = s.engine.run(10, dempar.system._method_code("hybrid"), 2)
+        engine_run = s.engine.run(10, method_code("hybrid"), 2)
     return (s.threads_used, engine_run, s.engine.threads_used,
             [str(c.message) for c in caught if issubclass(c.category, RuntimeWarning)])
 

@@ -45,11 +45,11 @@ from typing import Callable
 import dempar
 from dempar import schedule, threads as _threads
 from dempar._checks import is_int, real
+from dempar.progress import Progress
 from dempar.threads import MAX_THREADS
 from dempar.scenes import SIZES
 
 from . import machine
-from .progress import Progress
 from .timing import step_seconds, summary
 
 SCHEMA = "dempar-bench-scaling/1"
