@@ -25,6 +25,28 @@ import numpy as np
 BATCH = 32
 
 
+def lattice(counts, spacing, origin=None, jitter: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Jittered simple-cubic lattice of ``counts = (nx, ny, nz)`` sites, (nx*ny*nz, 3).
+
+    Row ``ix + nx * (iy + ny * iz)`` sits at ``origin + spacing * (ix, iy, iz)``
+    (``spacing`` a number or three; ``origin`` by default half a spacing) plus a
+    uniform jitter in ``[-jitter, jitter)`` per coordinate from
+    ``numpy.random.default_rng(seed)``.  Raises ValueError (message without the
+    key's name) for a jitter over 10^6 half-spacings: the lattice would be lost, and
+    the uniform draw's width ``2 jitter`` could overflow.
+    """
+    if jitter > 0.5 * float(np.min(spacing)) * 1e6:
+        raise ValueError(f"{jitter:g} is over 10^6 half-spacings: the lattice would be lost")
+    nx, ny, nz = counts
+    if origin is None:
+        origin = 0.5 * np.asarray(spacing, dtype=float) * np.ones(3)
+    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+    idx = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1)
+    pos = idx * np.asarray(spacing) + origin
+    rng = np.random.default_rng(seed)
+    return pos + rng.uniform(-jitter, jitter, size=pos.shape)
+
+
 class Jammed(Exception):
     """The search ran out of candidates: ``placed`` of the spheres were placed, in
     ``batches`` batches of :data:`BATCH` candidates."""

@@ -21,7 +21,8 @@ import numpy as np
 
 from ._checks import positive
 from .model import Box, Periodic
-from .placement import Jammed, place_random
+from .placement import Jammed, lattice, place_random
+from .system import MAX_PARTICLES
 
 if TYPE_CHECKING:
     from .scenefile import Table
@@ -62,20 +63,12 @@ def _lattice(t: Table):
     jitter = t.number("jitter", 0.0, lo=0)
     seed = t.integer("seed", 0, lo=0)
     nx, ny, nz = counts
-    if nx * ny * nz >= 2**27:
+    if nx * ny * nz > MAX_PARTICLES:
         raise t.err("counts", f"{nx * ny * nz} particles is more than dempar supports")
-    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
-    idx = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1)
-    if isinstance(spacing, float) and np.all(origin == half):
-        # exactly the arithmetic of dempar.scenes.settle_positions
-        pos = idx * spacing + 0.5 * spacing
-    else:
-        pos = idx * np.asarray(spacing) + origin
-    if jitter > 0.5 * float(np.min(spacing)) * 1e6:
-        # also keeps the uniform draw's width 2 jitter finite
-        raise t.err("jitter", f"{jitter:g} is over 10^6 half-spacings: the lattice would be lost")
-    rng = np.random.default_rng(seed)
-    pos = pos + rng.uniform(-jitter, jitter, size=pos.shape)
+    try:
+        pos = lattice(counts, spacing, origin, jitter, seed)
+    except ValueError as exc:
+        raise t.err("jitter", str(exc)) from None
     return pos, np.full(len(pos), radius), None, None
 
 

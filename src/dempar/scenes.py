@@ -8,7 +8,7 @@ import numpy as np
 
 from ._checks import LOST, integer, is_int, real
 from .model import Box, ContactModel, Periodic, Walls
-from .placement import BATCH, Jammed, place_random
+from .placement import BATCH, Jammed, lattice, place_random
 from .system import MAX_PARTICLES, ParticleSystem
 
 #: settle sizes: name -> (nx, nz); N = nx * nx * nz
@@ -37,14 +37,10 @@ def settle_positions(nx: int, nz: int, seed: int = 0, spacing: float = 1.1,
         raise ValueError(f"settle: spacing must be a finite number > 0, got {spacing!r}")
     if not real("settle: jitter", jitter) >= 0:
         raise ValueError(f"settle: jitter must be a finite number >= 0, got {jitter!r}")
-    if jitter > 0.5 * spacing * 1e6:
-        # as scene files' lattices; also keeps the uniform draw's width 2 jitter finite
-        raise ValueError(f"settle: jitter = {jitter:g} is over 10^6 half-spacings: the "
-                         "lattice would be lost")
-    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(nx), np.arange(nx), indexing="ij")
-    lattice = np.stack([ix.ravel(), iy.ravel(), iz.ravel()], axis=1) * spacing + 0.5 * spacing
-    rng = np.random.default_rng(seed)
-    return lattice + rng.uniform(-jitter, jitter, size=lattice.shape)
+    try:
+        return lattice((nx, nx, nz), spacing, jitter=jitter, seed=seed)
+    except ValueError as exc:
+        raise ValueError(f"settle: jitter = {exc}") from None
 
 
 def settle(nx: int = 25, nz: int = 10, *, size: str | None = None, seed: int = 0,

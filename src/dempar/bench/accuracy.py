@@ -43,6 +43,8 @@ import dempar
 from dempar import Box, ContactModel, ParticleSystem, Periodic, Walls
 from dempar.scenes import SETTLE_CONTACT
 from dempar.bench import args as argtypes
+from dempar.bench import report
+from dempar.bench.timing import ns_per_particle_step, step_seconds
 
 SCHEMA = "dempar-bench-accuracy/1"
 
@@ -107,9 +109,7 @@ def _time_once(system, steps, method, threads):
     untimed (a copy of a stepped system carries them; step(0) computes missing ones)."""
     c = system.copy()
     c.step(0, method, threads)
-    t0 = time.perf_counter()
-    c.step(steps, method, threads)
-    return time.perf_counter() - t0
+    return step_seconds(c, steps, method, threads)
 
 
 def time_rows(rows, repeats, log=lambda msg: None) -> None:
@@ -129,7 +129,7 @@ def time_rows(rows, repeats, log=lambda msg: None) -> None:
         wall = min(ts)
         r.update(wall_s=wall, wall_s_median=statistics.median(ts), wall_s_all=ts,
                  sec_per_time=wall / (steps * system.dt),
-                 ns_per_particle_step=wall / (steps * max(system.n, 1)) * 1e9)
+                 ns_per_particle_step=ns_per_particle_step(wall, steps, max(system.n, 1)))
 
 
 # ----------------------------------------------------------------------------- collisions
@@ -534,12 +534,8 @@ def _f(v, fmt="{:.3g}"):
 
 
 def md_table(header, rows) -> str:
-    def cell(text: str) -> str:
-        return text.replace("|", "\\|")      # "|dx|" would split the cell
-    lines = ["| " + " | ".join(cell(h) for h in header) + " |",
-             "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(cell(_f(c)) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
+    """A Markdown table of the accuracy report: cells written by ``_f``, unpadded."""
+    return report.md_table(header, rows, cell=_f, align=False)
 
 
 def markdown(res: dict) -> str:
@@ -765,7 +761,6 @@ def write_outputs(res: dict, outdir) -> list[Path]:
 
 # ----------------------------------------------------------------------------- command line
 
-_int_list = argtypes.int_list
 _float_list = argtypes.float_list
 _methods = argtypes.methods
 _pos_int = argtypes.positive_int

@@ -37,7 +37,6 @@ STUDY_METHODS = ("critical", "full-list", "critical-boundary", "hybrid", "multic
 STUDY_LABELS = {m: f"M{i + 1}" for i, m in enumerate(STUDY_METHODS)}
 STUDY_MACHINE = ("Fujitsu PRIMEHPC FX10 node, 16-core SPARC64 IXfx 1.848 GHz, Fujitsu Fortran "
                  "+ OpenMP, about 6,250 particles, dt 0.002, mean of 5 runs")
-STUDY_CORES = 16
 #: Table 3: seconds, threads -> (M1..M5)
 STUDY_TABLE3 = {
     1: (81.46, 58.24, 34.13, 56.00, 36.38),
@@ -145,8 +144,18 @@ def _fmt(v, fmt: str = SECONDS) -> str:
     return fmt.format(v)
 
 
-def md_table(header: list[str], rows: list[list]) -> str:
-    cells = [[str(h) for h in header]] + [[_fmt(c) for c in r] for r in rows]
+def md_table(header: list[str], rows: list[list], cell=_fmt, align: bool = True) -> str:
+    """A Markdown table: ``header`` (column titles) over ``rows`` (lists of values, each
+    written by ``cell``), with ``|`` in a cell escaped.  With ``align`` every column is
+    padded to its widest cell (the first left-aligned, the others right-aligned); without,
+    cells are written as they are."""
+    def escaped(text: str) -> str:
+        return text.replace("|", "\\|")      # "|dx|" would split the cell
+    cells = [[escaped(str(h)) for h in header]] + [[escaped(cell(c)) for c in r] for r in rows]
+    if not align:
+        return "\n".join(["| " + " | ".join(cells[0]) + " |",
+                          "|" + "|".join("---" for _ in header) + "|"]
+                         + ["| " + " | ".join(r) + " |" for r in cells[1:]])
     width = [max(len(r[i]) for r in cells) for i in range(len(header))]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(cells[0], width)) + " |",
              "|" + "|".join("-" * (w + 2) for w in width) + "|"]
