@@ -1373,6 +1373,10 @@ def max_threads():
     return omp_get_max_threads()
 
 
+#: the most threads a kernel call takes (MAX_TEAM: the per-thread slots of the state)
+MAX_THREADS = MAX_TEAM
+
+
 def cpu_has_avx2():
     """Whether the CPU running this process (and its OS) supports AVX2."""
     return bool(dp_cpu_has_avx2())

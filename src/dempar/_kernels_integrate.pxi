@@ -36,7 +36,7 @@ cdef void balance_step(State* st, int nth) noexcept nogil:
     update is its own.
     """
     cdef int t
-    cdef double sp[1024]
+    cdef double sp[MAX_TEAM]
     cdef double total = 0.0, c, acc = 0.0
     cdef Py_ssize_t lo, hi
     if st.ib_n != nth:

@@ -25,7 +25,8 @@ cdef struct EntryBuf:
 cdef enum:
     CACHE_LINE = 64
     SLOT = 2 * CACHE_LINE
-    # the largest team: _enter's thread limit, and the thread slots in State
+    # the largest team: _enter's thread limit, and the thread slots in State;
+    # Python reads it as MAX_THREADS (here and in dempar.threads)
     MAX_TEAM = 1024
 
 
@@ -102,7 +103,7 @@ cdef struct State:
     int nwall            # walled axes, in x, y, z order (LAMMPS applies one fix per axis)
     int wall_axis[3]
     # the per-particle phases' split (balance_step): thread t integrates ib[t]..ib[t+1]
-    int ib[1025]
+    int ib[MAX_TEAM + 1]
     int ib_n             # team size ib is for (0: none yet, an equal split is used)
     int ib_steps         # steps timed since the last rebalance
     ThreadSlot thr[MAX_TEAM]   # per-thread data of the team (thread_data)

@@ -19,6 +19,7 @@ import numpy as np
 from ._checks import is_int, real
 from .build import kernels as _kernels
 from .methods import method_code
+from .threads import MAX_THREADS
 from .system import ParticleSystem
 
 #: a recorded write's protection: the kernels' WriteMode codes
@@ -42,8 +43,8 @@ class Conflicts:
 
 
 def _count(name: str, value) -> int:
-    if not is_int(value) or not 1 <= value <= 1024:
-        raise ValueError(f"{name} must be an integer in 1..1024, got {value!r}")
+    if not is_int(value) or not 1 <= value <= MAX_THREADS:
+        raise ValueError(f"{name} must be an integer in 1..{MAX_THREADS}, got {value!r}")
     return int(value)
 
 

@@ -48,8 +48,8 @@ def physical_cores() -> int:
     return usable_cores()
 
 
-#: the most threads a kernel call takes (the kernels' per-thread tables)
-MAX_THREADS = 1024
+#: the most threads a kernel call takes (the kernels' per-thread tables, MAX_TEAM)
+MAX_THREADS = _kernels.MAX_THREADS
 
 
 def resolve_threads(threads: int | None) -> int:
