@@ -1,20 +1,21 @@
 """``python -m dempar``: a small default simulation that shows the package works.
 
-Sub-commands added by other modules (``run``, ``plot``, ``export-lammps``) are
-dispatched from here when present.
+With a command first (``run``, ``plot``, ``export-lammps``) it hands the command
+line to :mod:`dempar.cli`; a word that is no command is refused with the nearest.
 """
 
 from __future__ import annotations
 
 import argparse
 import difflib
-import importlib
 import sys
 import time
 
 import dempar
+from dempar import cli
 
-_SUBCOMMANDS = {"run": "dempar.cli", "plot": "dempar.cli", "export-lammps": "dempar.cli"}
+#: the commands of :func:`dempar.cli.main`
+_COMMANDS = ("run", "plot", "export-lammps")
 
 
 def demo(argv: list[str] | None = None) -> int:
@@ -70,21 +71,16 @@ def demo(argv: list[str] | None = None) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m dempar [COMMAND]``: a sub-command, or with none (only options) the demo."""
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    if argv and not argv[0].startswith("-") and argv[0] not in _SUBCOMMANDS:
+    if argv and not argv[0].startswith("-") and argv[0] not in _COMMANDS:
         # the demo takes no positional arguments: a word first is a mistyped command
-        near = difflib.get_close_matches(argv[0], list(_SUBCOMMANDS), n=1)
+        near = difflib.get_close_matches(argv[0], list(_COMMANDS), n=1)
         print(f"python -m dempar: unknown command {argv[0]!r}"
               + (f" (did you mean {near[0]!r}?)" if near else "")
-              + f"; commands: {', '.join(_SUBCOMMANDS)}, or none for the demo (see --help)",
+              + f"; commands: {', '.join(_COMMANDS)}, or none for the demo (see --help)",
               file=sys.stderr)
         return 2
-    if argv and argv[0] in _SUBCOMMANDS:
-        try:
-            mod = importlib.import_module(_SUBCOMMANDS[argv[0]])
-        except ImportError:
-            print(f"python -m dempar {argv[0]}: not available in this build", file=sys.stderr)
-            return 2
-        return mod.main(argv)
+    if argv and argv[0] in _COMMANDS:
+        return cli.main(argv)
     return demo(argv)
 
 
