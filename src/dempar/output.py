@@ -2,8 +2,11 @@
 
 * ParaView particle frames: VTK XML PolyData (``.vtp``), one vertex per sphere,
   with point arrays ``id``, ``radius``, ``mass``, ``velocity``, ``speed``,
-  ``force`` (and ``angular_velocity`` with friction), collected in a ``.pvd``
-  index that carries each frame's time.  The writer is the small XML format
+  ``force``, and ``angular_velocity`` with friction, ``image`` (net crossings of
+  the periodic faces) with a periodic axis and ``fixed`` when a sphere is fixed
+  (:func:`frame_arrays`), collected in a ``.pvd`` index that carries each
+  frame's time.  :func:`write_contacts_vtp` writes the touching pairs as line
+  cells beside them, for force chains.  The writer is the small XML format
   itself (no VTK needed to write): appended raw binary data with UInt64 block
   headers, or ASCII.  :func:`read_vtp` / :func:`read_pvd` read them back.
   In ParaView: open the ``.pvd``, apply *Glyph* with glyph type *Sphere*,
