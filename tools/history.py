@@ -1,6 +1,6 @@
 """What each optimisation bought: build several commits side by side and time them in one run.
 
-    python tools/history.py --out docs/results/<machine>/history [--size small] [--friction]
+    python tools/history.py --out /tmp/history [--size small] [--friction]
                             [--rebuild | --phase neighbour] [--commits A B ...]
                             [--dense --size N]
 

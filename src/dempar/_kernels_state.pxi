@@ -19,9 +19,10 @@ cdef struct EntryBuf:
 # write theirs, as LAMMPS OPENMP's ThrData: each in a slot of two cache lines, the
 # fields in the first.  Whatever the array's alignment (malloc's, or an offset
 # in State), no line then holds two slots' fields, so one thread's stores never
-# invalidate a line another is using (with 56-byte list buffers side by side, a
-# rebuild at 2 threads on large took 8.5 or 9.7 ms by where malloc put them).
-# The unions give the slot its size; check_slots() refuses fields beyond a line.
+# invalidate a line another is using (two threads' list buffers in one line would
+# pass it between their cores on every store, at a cost that depended on where
+# malloc put the array).  The unions give the slot its size; _check_slots()
+# refuses fields beyond a line.
 cdef enum:
     CACHE_LINE = 64
     SLOT = 2 * CACHE_LINE
@@ -236,7 +237,7 @@ cdef inline void set_err(State* st, int code, int a, int b, double val) noexcept
     """Report an error found at internal row a (and row b for an overlap).
 
     The rows are named by caller id at once: a rebuild later in the same step
-    reorders them (an escape found by the drift named the wrong particle).  Of the
+    reorders them, and the row would then name another particle.  Of the
     errors of one step the smallest (code, a, b) is kept, so the report does not
     depend on which thread found its error first.
     """
