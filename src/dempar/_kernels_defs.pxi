@@ -20,6 +20,7 @@ cdef extern from "_omp.h" nogil:
 # and a Python IntEnum on the module.  A method's user name is its member's name in
 # lower case with '-' for '_' (Method.FULL_LIST is "full-list").
 cpdef enum Method:
+    """How a force phase handles the write races of action-reaction (dempar.METHODS)."""
     CRITICAL = 0
     FULL_LIST = 1
     CRITICAL_BOUNDARY = 2
@@ -37,12 +38,14 @@ if N_METHODS != len(Method):
 
 # a force write's protection, as schedules record it (dempar.schedule reads these)
 cpdef enum WriteMode:
+    """A recorded force write's protection: plain store, atomic update, or under a lock."""
     PLAIN = 0
     ATOM = 1
     LOCK = 2
 
 # errors a run reports (pop_error)
 cpdef enum Error:
+    """An error a run reports through pop_error (dempar.errors.kernel_error names it)."""
     E_NONE = 0
     E_OVERLAP = 1
     E_ESCAPED = 2

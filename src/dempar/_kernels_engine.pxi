@@ -350,6 +350,7 @@ cdef class Engine:
     # steps done by run() since construction (or as set): counted here, where no
     # KeyboardInterrupt can fall between a run's return and the count
     cdef readonly long long steps_total
+    """Steps run() has done since construction, or since set_steps_total() (int)."""
     # set once __init__ has built the state: Engine.__new__(Engine) gives an engine
     # whose arrays are NULL, and a second __init__ would leak and mix two states
     cdef bint ready
@@ -585,10 +586,12 @@ cdef class Engine:
 
     @property
     def n(self):
+        """Number of particles (int)."""
         return self.st.n
 
     @property
     def friction(self):
+        """Whether the state carries rotation and tangential forces (bool)."""
         return bool(self.st.friction)
 
     def positions(self):
@@ -643,6 +646,7 @@ cdef class Engine:
         return out
 
     def velocities(self):
+        """(n, 3) velocities in caller order, a copy."""
         self._enter()
         return self._get3(self.st.v)
 
@@ -723,14 +727,18 @@ cdef class Engine:
         return 0
 
     def forces(self):
+        """(n, 3) forces of the last force evaluation in caller order, a copy."""
         self._enter()
         return self._get3(self.st.f)
 
     def angular_velocities(self):
+        """(n, 3) angular velocities in caller order, a copy; None without friction."""
         self._enter()
         return self._get3(self.st.om) if self.st.friction else None
 
     def torques(self):
+        """(n, 3) torques of the last force evaluation in caller order, a copy; None
+        without friction."""
         self._enter()
         return self._get3(self.st.tq) if self.st.friction else None
 
@@ -749,12 +757,14 @@ cdef class Engine:
         self._set3(self.st.f, f)
 
     def set_velocities(self, double[:, ::1] v):
+        """Overwrite the velocities with ``v`` (n, 3), caller order; fixed spheres' must be zero."""
         self._enter()
         self._check3("velocities", v)
         self._refuse_moving_fixed("velocities", v)
         self._set3(self.st.v, v)
 
     def set_angular_velocities(self, double[:, ::1] w):
+        """Overwrite the angular velocities with ``w`` (n, 3), caller order (friction only)."""
         self._enter()
         if self.st.om == NULL:
             raise ValueError("angular velocities: a frictionless system carries no rotation")
@@ -763,6 +773,8 @@ cdef class Engine:
         self._set3(self.st.om, w)
 
     def set_positions(self, double[:, ::1] x):
+        """Move the spheres to ``x`` (n, 3), caller order, unwrapped from here on, and
+        rebuild the neighbour list."""
         self._enter()
         self._check3("positions", x)
         _check_reach(x, self.st.periodic, self.st.lo, self.st.L)
@@ -1107,6 +1119,7 @@ cdef class Engine:
                 "force": self.st.t_force}
 
     def reset_timings(self):
+        """Zero the phase clocks of timings() and every thread's busy seconds."""
         self._enter()
         self.st.t_integrate = 0.0
         self.st.t_neigh = 0.0

@@ -255,6 +255,8 @@ def settle_row(nx, nz, t_end, dt_target, skin, method, threads, reference=None,
 
 
 def run_sweep(cfg, log) -> dict:
+    """The sweep: rows of error and cost per dt, skin and method,
+    ``{"collisions": {scenario: rows}, "settle": {...}}``."""
     out = {"collisions": {}, "settle": {}}
     t_c_pair = SETTLE_CONTACT.contact_time(0.5)
     for scen, kind, contact in (("pair-damped", "pair", SETTLE_CONTACT),
@@ -323,6 +325,7 @@ def run_sweep(cfg, log) -> dict:
 
 
 def scenario_rows(sweep: dict, scen: str) -> list[dict]:
+    """The sweep's rows of scenario ``scen`` (a collision scenario or "settle")."""
     return sweep["settle"]["rows"] if scen == "settle" else sweep["collisions"][scen]
 
 
@@ -339,6 +342,7 @@ def dt_rules(sweep: dict) -> dict:
 
 
 def mark_pareto(sweep: dict) -> None:
+    """Set every sweep row's ``pareto`` flag: on its scenario's cost-error front (in place)."""
     for scen, (_, key, _) in SCENARIOS.items():
         rows = scenario_rows(sweep, scen)
         flags = pareto([r["sec_per_time"] for r in rows],
@@ -505,6 +509,8 @@ def crosscheck(name: str, method: str = "multicolour", threads: int = 1, workdir
 
 
 def run_lammps(cfg, log) -> dict:
+    """The LAMMPS cross-check: per scene, dempar's and LAMMPS's trajectories compared
+    (``available`` False, with the reason, without LAMMPS)."""
     from dempar import lammps
 
     ok, why = lammps.find_lammps()
@@ -627,6 +633,7 @@ SWEEP_COLUMNS = ["scenario", "knob", "dt", "dt_frac", "skin", "method", "threads
 
 
 def sweep_csv(res) -> str:
+    """``accuracy_sweep.csv``: one row per sweep row of every scenario."""
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(SWEEP_COLUMNS)
@@ -638,6 +645,8 @@ def sweep_csv(res) -> str:
 
 
 def determinism_csv(res) -> str:
+    """``determinism.csv``: per method, bitwise run-to-run and across thread counts, and
+    the largest difference."""
     det = res["determinism"]
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -652,6 +661,7 @@ def determinism_csv(res) -> str:
 
 
 def lammps_csv(res) -> str:
+    """``lammps.csv``: per cross-check scene, the largest differences from LAMMPS."""
     cols = ["name", "n", "steps", "frames", "max_rel_dx", "max_rel_dv", "max_abs_dx",
             "max_abs_dv", "final_max_abs_dx", "ke_dempar", "ke_lammps", "ke_rel_diff",
             "mean_z_dempar", "mean_z_lammps", "mean_z_diff", "contacts_dempar",
@@ -775,6 +785,7 @@ def _dt_fracs(text):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m dempar.bench accuracy``."""
     p = argparse.ArgumentParser(
         # full option names only: --quick's guard checks them (--det-thr slipped past)
         allow_abbrev=False,
@@ -849,6 +860,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(cfg, log=lambda msg: None) -> dict:
+    """Run the parts ``cfg`` asks for; returns the results (what ``accuracy.json`` holds)."""
     res = {"schema": SCHEMA,
            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
            "command": "python -m dempar.bench accuracy " + " ".join(cfg.argv),
@@ -884,6 +896,7 @@ def run(cfg, log=lambda msg: None) -> dict:
 
 
 def main(argv=None) -> int:
+    """``python -m dempar.bench accuracy``: run, write the outputs; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "accuracy":
         argv = argv[1:]

@@ -58,6 +58,7 @@ GAIN = 0.05
 
 
 def study_seconds() -> dict[str, dict[int, float]]:
+    """The study's Table 3 as method -> {threads: seconds}."""
     return {m: {t: row[i] for t, row in STUDY_TABLE3.items()} for i, m in enumerate(STUDY_METHODS)}
 
 
@@ -113,6 +114,7 @@ def speedups(result) -> dict[str, dict[int, float | None]]:
 
 
 def physical_cores(result) -> int:
+    """The physical cores of the machine the results were taken on."""
     return int(result["machine"]["physical_cores"])
 
 
@@ -123,6 +125,7 @@ def real_threads(result) -> list[int]:
 
 
 def thread_label(t: int, physical: int) -> str:
+    """A thread count as a table row names it, marked when beyond the physical cores."""
     return f"{t} ({OVER})" if t > physical else str(t)
 
 
@@ -194,6 +197,7 @@ def method_table(result, values: dict[str, dict[int, float]], methods=None, thre
 
 
 def contended_note(result) -> str | None:
+    """The note on cells marked `!` (kept contended samples), None when there are none."""
     if not contended(result):
         return None
     lim = result["run"].get("contention", {}).get("max_foreign_load")
@@ -210,6 +214,8 @@ def _spread(result) -> dict[str, dict[int, float]]:
 
 
 def model_rows(result) -> list[int]:
+    """Thread counts of the model table: those measured and powers of two, up to the
+    model's; [] without a model."""
     model = result.get("model")
     if not model:
         return []
@@ -245,6 +251,7 @@ def model_table(result) -> str:
 
 
 def header_lines(result) -> list[str]:
+    """The report's provenance block (machine, build, software, scene) as Markdown lines."""
     m, b, s, sc = result["machine"], result["build"], result["software"], result["scene"]
     omp = m["openmp"]
     commit = s.get("git_commit")
@@ -325,6 +332,7 @@ def superlinear_note(result) -> str | None:
 
 
 def oversub_note(result) -> str | None:
+    """The note on oversubscribed rows, None when every row fits the physical cores."""
     phys = physical_cores(result)
     over = [t for t in result["run"]["threads"] if t > phys]
     if not over:
@@ -335,6 +343,7 @@ def oversub_note(result) -> str | None:
 
 
 def markdown(result) -> str:
+    """The whole scaling report (``scaling.md``) as Markdown."""
     run = result["run"]
     sec = medians(result)
     base = run["baseline_threads"]
@@ -383,6 +392,7 @@ def _ns_medians(result):
 
 
 def peer_markdown(result) -> list[str]:
+    """The report's LAMMPS section as Markdown lines (why it is missing, if LAMMPS was not run)."""
     peer = result["peer"]
     out = ["## LAMMPS beside dempar (same scene, from the same warmed bed, same measured steps)", ""]
     if not peer.get("available"):
@@ -438,6 +448,7 @@ def peer_markdown(result) -> list[str]:
 
 
 def memory_markdown(result) -> list[str]:
+    """The report's memory section as Markdown lines (peak RSS per method)."""
     mem = result["memory"]
     out = ["## Memory", "", mem["description"] + f"; {mem['threads']} threads, {mem['steps']} steps.", ""]
     rows = []
@@ -556,6 +567,7 @@ def study_checks(seconds: dict[str, dict[int, float]], real: list[int]) -> list[
 
 
 def checks_markdown(checks: list[dict]) -> str:
+    """The study's questions and their answers as a Markdown list."""
     return "\n".join(f"- {c['question']} **{c['answer']}** (study: {c['study']}). {c['detail']}."
                      for c in checks)
 
@@ -615,6 +627,7 @@ def _csv(rows: list[list], header: list[str]) -> str:
 
 
 def long_csv(result) -> str:
+    """One CSV row per (method, threads) with every measured quantity."""
     header = ["method", "threads", "oversubscribed", "threads_used", "repeats",
               "seconds_median", "seconds_min", "seconds_max", "ns_per_particle_step",
               "speedup", "force_seconds_median", "neighbour_seconds_median",
@@ -639,6 +652,8 @@ def long_csv(result) -> str:
 
 
 def wide_csv(result, values) -> str:
+    """A CSV of ``values`` (method -> {threads: value}): a row per thread count, a column
+    per method."""
     methods = result["run"]["methods"]
     phys = physical_cores(result)
     rows = [[t, int(t > phys)] + [values.get(m, {}).get(t, "") for m in methods]
@@ -647,6 +662,7 @@ def wide_csv(result, values) -> str:
 
 
 def model_csv(result) -> str:
+    """A CSV of the schedule model's speed-up bound: a row per thread count, a column per method."""
     model = result["model"]
     methods = result["run"]["methods"]
     phys = physical_cores(result)
@@ -660,6 +676,8 @@ def _peer_contended(peer) -> set[int]:
 
 
 def peer_csv(result) -> str:
+    """A CSV of LAMMPS beside dempar: per thread count, LAMMPS's ns per particle-step and
+    each method's ns and ratio to it."""
     peer = result["peer"]
     methods = result["run"]["methods"]
     busy = contended(result)
