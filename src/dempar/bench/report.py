@@ -37,7 +37,6 @@ STUDY_METHODS = ("critical", "full-list", "critical-boundary", "hybrid", "multic
 STUDY_LABELS = {m: f"M{i + 1}" for i, m in enumerate(STUDY_METHODS)}
 STUDY_MACHINE = ("Fujitsu PRIMEHPC FX10 node, 16-core SPARC64 IXfx 1.848 GHz, Fujitsu Fortran "
                  "+ OpenMP, about 6,250 particles, dt 0.002, mean of 5 runs")
-STUDY_CORES = 16
 #: Table 3: seconds, threads -> (M1..M5)
 STUDY_TABLE3 = {
     1: (81.46, 58.24, 34.13, 56.00, 36.38),
@@ -59,6 +58,7 @@ GAIN = 0.05
 
 
 def study_seconds() -> dict[str, dict[int, float]]:
+    """The study's Table 3 as method -> {threads: seconds}."""
     return {m: {t: row[i] for t, row in STUDY_TABLE3.items()} for i, m in enumerate(STUDY_METHODS)}
 
 
@@ -114,6 +114,7 @@ def speedups(result) -> dict[str, dict[int, float | None]]:
 
 
 def physical_cores(result) -> int:
+    """The physical cores of the machine the results were taken on."""
     return int(result["machine"]["physical_cores"])
 
 
@@ -124,6 +125,7 @@ def real_threads(result) -> list[int]:
 
 
 def thread_label(t: int, physical: int) -> str:
+    """A thread count as a table row names it, marked when beyond the physical cores."""
     return f"{t} ({OVER})" if t > physical else str(t)
 
 
@@ -145,8 +147,18 @@ def _fmt(v, fmt: str = SECONDS) -> str:
     return fmt.format(v)
 
 
-def md_table(header: list[str], rows: list[list]) -> str:
-    cells = [[str(h) for h in header]] + [[_fmt(c) for c in r] for r in rows]
+def md_table(header: list[str], rows: list[list], cell=_fmt, align: bool = True) -> str:
+    """A Markdown table: ``header`` (column titles) over ``rows`` (lists of values, each
+    written by ``cell``), with ``|`` in a cell escaped.  With ``align`` every column is
+    padded to its widest cell (the first left-aligned, the others right-aligned); without,
+    cells are written as they are."""
+    def escaped(text: str) -> str:
+        return text.replace("|", "\\|")      # "|dx|" would split the cell
+    cells = [[escaped(str(h)) for h in header]] + [[escaped(cell(c)) for c in r] for r in rows]
+    if not align:
+        return "\n".join(["| " + " | ".join(cells[0]) + " |",
+                          "|" + "|".join("---" for _ in header) + "|"]
+                         + ["| " + " | ".join(r) + " |" for r in cells[1:]])
     width = [max(len(r[i]) for r in cells) for i in range(len(header))]
     lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(cells[0], width)) + " |",
              "|" + "|".join("-" * (w + 2) for w in width) + "|"]
@@ -185,6 +197,7 @@ def method_table(result, values: dict[str, dict[int, float]], methods=None, thre
 
 
 def contended_note(result) -> str | None:
+    """The note on cells marked `!` (kept contended samples), None when there are none."""
     if not contended(result):
         return None
     lim = result["run"].get("contention", {}).get("max_foreign_load")
@@ -201,6 +214,8 @@ def _spread(result) -> dict[str, dict[int, float]]:
 
 
 def model_rows(result) -> list[int]:
+    """Thread counts of the model table: those measured and powers of two, up to the
+    model's; [] without a model."""
     model = result.get("model")
     if not model:
         return []
@@ -236,6 +251,7 @@ def model_table(result) -> str:
 
 
 def header_lines(result) -> list[str]:
+    """The report's provenance block (machine, build, software, scene) as Markdown lines."""
     m, b, s, sc = result["machine"], result["build"], result["software"], result["scene"]
     omp = m["openmp"]
     commit = s.get("git_commit")
@@ -316,6 +332,7 @@ def superlinear_note(result) -> str | None:
 
 
 def oversub_note(result) -> str | None:
+    """The note on oversubscribed rows, None when every row fits the physical cores."""
     phys = physical_cores(result)
     over = [t for t in result["run"]["threads"] if t > phys]
     if not over:
@@ -326,6 +343,7 @@ def oversub_note(result) -> str | None:
 
 
 def markdown(result) -> str:
+    """The whole scaling report (``scaling.md``) as Markdown."""
     run = result["run"]
     sec = medians(result)
     base = run["baseline_threads"]
@@ -374,6 +392,7 @@ def _ns_medians(result):
 
 
 def peer_markdown(result) -> list[str]:
+    """The report's LAMMPS section as Markdown lines (why it is missing, if LAMMPS was not run)."""
     peer = result["peer"]
     out = ["## LAMMPS beside dempar (same scene, from the same warmed bed, same measured steps)", ""]
     if not peer.get("available"):
@@ -429,6 +448,7 @@ def peer_markdown(result) -> list[str]:
 
 
 def memory_markdown(result) -> list[str]:
+    """The report's memory section as Markdown lines (peak RSS per method)."""
     mem = result["memory"]
     out = ["## Memory", "", mem["description"] + f"; {mem['threads']} threads, {mem['steps']} steps.", ""]
     rows = []
@@ -547,6 +567,7 @@ def study_checks(seconds: dict[str, dict[int, float]], real: list[int]) -> list[
 
 
 def checks_markdown(checks: list[dict]) -> str:
+    """The study's questions and their answers as a Markdown list."""
     return "\n".join(f"- {c['question']} **{c['answer']}** (study: {c['study']}). {c['detail']}."
                      for c in checks)
 
@@ -606,6 +627,7 @@ def _csv(rows: list[list], header: list[str]) -> str:
 
 
 def long_csv(result) -> str:
+    """One CSV row per (method, threads) with every measured quantity."""
     header = ["method", "threads", "oversubscribed", "threads_used", "repeats",
               "seconds_median", "seconds_min", "seconds_max", "ns_per_particle_step",
               "speedup", "force_seconds_median", "neighbour_seconds_median",
@@ -630,6 +652,8 @@ def long_csv(result) -> str:
 
 
 def wide_csv(result, values) -> str:
+    """A CSV of ``values`` (method -> {threads: value}): a row per thread count, a column
+    per method."""
     methods = result["run"]["methods"]
     phys = physical_cores(result)
     rows = [[t, int(t > phys)] + [values.get(m, {}).get(t, "") for m in methods]
@@ -638,6 +662,7 @@ def wide_csv(result, values) -> str:
 
 
 def model_csv(result) -> str:
+    """A CSV of the schedule model's speed-up bound: a row per thread count, a column per method."""
     model = result["model"]
     methods = result["run"]["methods"]
     phys = physical_cores(result)
@@ -651,6 +676,8 @@ def _peer_contended(peer) -> set[int]:
 
 
 def peer_csv(result) -> str:
+    """A CSV of LAMMPS beside dempar: per thread count, LAMMPS's ns per particle-step and
+    each method's ns and ratio to it."""
     peer = result["peer"]
     methods = result["run"]["methods"]
     busy = contended(result)
