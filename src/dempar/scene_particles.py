@@ -3,7 +3,7 @@ several ``[[particles]]`` groups) made into spheres.
 
 A group is a simple cubic lattice, a random sequential placement (through
 :func:`dempar.placement.place_random`, clear of the groups above it), a particle
-file (``.npz`` or ``.csv``) or a list given in the table, with masses from
+file (``.npz``, ``.csv`` or a LAMMPS data file) or a list given in the table, with masses from
 ``mass`` or ``density`` where the source gives none, and a ``velocity`` and a
 ``fixed`` flag for the whole group.  Each reads its keys through the checked
 table of :mod:`dempar.scenefile`, so that a bad value is named with its file, line
@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._checks import positive
+from .lammps import read_data
 from .model import Box, Periodic
 from .placement import Jammed, lattice, place_random
 from .system import MAX_PARTICLES
@@ -252,9 +253,18 @@ def _read_file(t: Table):
                 raise t.err("path", f"{p}:{lines[1 + bad[0]]}: column 'fixed' must hold 0 or "
                             f"1, got {col['fixed'][bad[0]]:g}")
             held = col["fixed"] == 1.0
+    elif _lammps_data(p):
+        try:
+            data = read_data(p)
+        except ValueError as exc:
+            raise t.err("path", str(exc)) from None
+        pos, rad, mass, vel = data["positions"], data["radii"], data["masses"], data["velocities"]
+        if t.has("fixed_types"):
+            held = _fixed_types(t, p, data["types"])
     else:
         what = "a folder" if p.is_dir() else str(p)
-        raise t.err("path", f"expected a .npz or .csv file, got {what}")
+        raise t.err("path", f"expected a .npz, .csv or LAMMPS data (.data, .data.gz) file, got "
+                    f"{what}")
     n = len(pos) if pos.ndim == 2 else 0
     if pos.ndim != 2 or pos.shape[1] != 3 or n == 0:
         raise t.err("path", f"{p}: positions must be (N, 3) with N >= 1, got {pos.shape}")
@@ -267,7 +277,9 @@ def _read_file(t: Table):
     if not np.all(np.isfinite(pos)):
         raise t.err("path", f"{p}: positions has non-finite values")
     def where(k: int) -> str:
-        return f"{p}:{lines[1 + k]}" if p.suffix.lower() == ".csv" else f"{p}: row {k}"
+        if p.suffix.lower() == ".csv":
+            return f"{p}:{lines[1 + k]}"
+        return f"{p}: atom {data['ids'][k]}" if _lammps_data(p) else f"{p}: row {k}"
 
     for label, arr in (("radius", rad), ("mass", mass)):
         if arr is not None and np.any(arr <= 0):
@@ -281,6 +293,27 @@ def _read_file(t: Table):
         raise t.err("fixed", f"{p} gives each row's fixed flag: drop this key (or the "
                     "file's fixed flags)")
     return pos, rad, mass, vel, held
+
+
+def _lammps_data(p: Path) -> bool:
+    """Whether ``p`` is named as a LAMMPS data file: ``*.data``, ``*.data.gz`` or, as
+    LAMMPS's own examples name theirs, ``data.*``."""
+    name = p.name.lower()
+    return name.endswith((".data", ".data.gz")) or name.startswith("data.")
+
+
+def _fixed_types(t: Table, p: Path, types: np.ndarray) -> np.ndarray:
+    """The per-atom fixed flags of a data file's ``fixed_types = [..]`` (LAMMPS's frozen
+    base is often one atom type, as type 2 of LAMMPS's chute benchmark)."""
+    given = t.get("fixed_types")
+    if not (isinstance(given, list) and given
+            and all(isinstance(c, int) and not isinstance(c, bool) for c in given)):
+        raise t.err("fixed_types", f"expected a list of atom types (integers), got {given!r}")
+    absent = sorted(set(given) - set(types.tolist()))
+    if absent:
+        raise t.err("fixed_types", f"{p} has no atom of type {absent[0]} (its types: "
+                    f"{', '.join(map(str, sorted(set(types.tolist()))))})")
+    return np.isin(types, given)
 
 
 def _listed(t: Table):

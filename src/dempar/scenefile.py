@@ -35,7 +35,10 @@ Layout (every key shown; ``#`` marks the default or an alternative)::
     min_gap = 0.0                   # smallest surface gap between spheres
     # file: .npz (positions, radii, optional masses, velocities, fixed) or .csv
     # with a header row x,y,z,radius[,mass][,vx,vy,vz][,fixed]; path relative to
-    # the scene file; a fixed array or 0/1 column holds those rows in place
+    # the scene file; a fixed array or 0/1 column holds those rows in place; or a
+    # LAMMPS data file of atom_style sphere (*.data, *.data.gz, data.*; positions,
+    # diameters, densities, velocities), with fixed_types = [2] holding its atoms of
+    # those types (spins and shear history are not carried)
     path = "bed.npz"
     # list: positions = [[x, y, z], ...], radii = [...] (or radius),
     # optional velocities = [[...], ...] and masses = [...]

@@ -624,7 +624,7 @@ def test_a_file_group_naming_a_folder_says_so(tmp_path):
     """path = "." is refused as a folder where a .npz or .csv file is expected."""
     text = BASE.replace('kind = "lattice"', 'kind = "file"\npath = "."').replace(
         "counts = [4, 4, 3]\nspacing = 1.1\njitter = 0.01\nradius = 0.5\n", "")
-    with pytest.raises(SceneError, match="expected a .npz or .csv file, got a folder"):
+    with pytest.raises(SceneError, match=r"expected a .npz, .csv or LAMMPS data \(.data, .data.gz\) file, got a folder"):
         parse(text, base_dir=tmp_path)
 
 
@@ -641,3 +641,80 @@ def test_a_hertz_scene_needs_its_dt():
         parse(hertz.replace("dt = 0.001", "dt = 0.05"))
     with pytest.raises(SceneError, match="unknown value 'jkr'; choose one of 'hooke', 'hertz'"):
         parse(BASE.replace("gamma_n = 50.0\n", 'gamma_n = 50.0\nlaw = "jkr"\n'))
+
+
+_LAMMPS_SCENE = """
+[particles]
+kind = "file"
+path = "{path}"
+{extra}
+[contact]
+kn = 2000.0
+gamma_n = 50.0
+[box]
+x = {{ kind = "periodic", lo = 0.0, hi = 6.0 }}
+y = {{ kind = "periodic", lo = 0.0, hi = 6.0 }}
+z = {{ kind = "walls", lo = 0.0, hi = 12.0 }}
+[run]
+steps = 5
+"""
+
+
+def test_a_lammps_data_file_is_a_particle_source(tmp_path):
+    """A group read from a LAMMPS data file (tests/data/lammps/lammps-written.data, which
+    LAMMPS wrote) has its spheres in atom-id order as dempar.lammps.read_data gives
+    them, and ``fixed_types`` holds the atoms of those types."""
+    from dempar import lammps
+    src = helpers.DATA / "lammps" / "lammps-written.data"
+    d = lammps.read_data(src)
+    held_ids = set(d["ids"][d["types"] == 2].tolist())
+    # the held atoms at rest (a fixed sphere must be), the file otherwise as LAMMPS wrote it
+    lines, section = [], ""
+    for line in src.read_text().splitlines():
+        words = line.split()
+        section = line.strip() if line[:1].isalpha() else section
+        if section == "Velocities" and len(words) == 7 and int(words[0]) in held_ids:
+            line = f"{words[0]} 0 0 0 0 0 0"
+        lines.append(line)
+    (tmp_path / "bed.data").write_text("\n".join(lines) + "\n")
+    sc = parse_scene(_LAMMPS_SCENE.format(path="bed.data", extra="fixed_types = [2]"),
+                     str(tmp_path / "s.toml"))
+    assert np.array_equal(sc.positions, d["positions"])
+    assert np.array_equal(sc.radii, d["radii"]) and np.array_equal(sc.masses, d["masses"])
+    s = sc.build()
+    assert np.array_equal(s.fixed, d["types"] == 2) and s.fixed.sum() == 10
+    assert np.array_equal(s.velocities[~s.fixed], d["velocities"][~s.fixed])
+    assert not s.velocities[s.fixed].any()
+    s.step(5)
+    # a held atom that the file gives a velocity is refused, naming it
+    (tmp_path / "moving.data").write_bytes(src.read_bytes())
+    with pytest.raises(SceneError, match="moving.data: atom 31: a fixed sphere must be at rest"):
+        parse_scene(_LAMMPS_SCENE.format(path="moving.data", extra="fixed_types = [2]"),
+                    str(tmp_path / "s.toml"))
+
+
+@pytest.mark.parametrize("extra, words", [
+    ("fixed_types = [3]", "has no atom of type 3 (its types: 1, 2)"),
+    ("fixed_types = 2", "fixed_types: expected a list of atom types (integers), got 2"),
+    ("fixed_types = [true]", "expected a list of atom types"),
+])
+def test_a_lammps_data_group_refuses_bad_fixed_types(tmp_path, extra, words):
+    """fixed_types names atom types the file holds, as a list of integers."""
+    src = helpers.DATA / "lammps" / "lammps-written.data"
+    (tmp_path / "bed.data").write_bytes(src.read_bytes())
+    with pytest.raises(SceneError, match="fixed_types") as e:
+        parse_scene(_LAMMPS_SCENE.format(path="bed.data", extra=extra), str(tmp_path / "s.toml"))
+    assert words in str(e.value)
+
+
+def test_a_broken_lammps_data_file_is_named_with_its_line(tmp_path):
+    """read_data's refusal (file and line) comes back as the group's path error; a
+    ``fixed_types`` key on a .csv group is an unknown key."""
+    (tmp_path / "bed.data").write_text("x\n\n1 atoms\n0 1 xlo xhi\n0 1 ylo yhi\n0 1 zlo zhi\n\n"
+                                       "Atoms # bond\n\n1 1 1 1 0.5 0.5 0.5\n")
+    with pytest.raises(SceneError, match=r"path: read_data: bed.data line 8: Atoms # bond"):
+        parse_scene(_LAMMPS_SCENE.format(path="bed.data", extra=""), str(tmp_path / "s.toml"))
+    (tmp_path / "bed.csv").write_text("x,y,z,radius\n1,1,1,0.5\n")
+    with pytest.raises(SceneError, match="unknown key 'fixed_types'"):
+        parse_scene(_LAMMPS_SCENE.format(path="bed.csv", extra="fixed_types = [1]\nmass = 1.0"),
+                    str(tmp_path / "s.toml"))
