@@ -216,6 +216,41 @@ class ContactModel:
             return 0.0
         return math.exp(-math.pi * 0.5 * self.gamma_n / wd)
 
+    @classmethod
+    def from_restitution(cls, restitution: float, contact_time: float, m_eff: float, *,
+                         friction: float = 0.0, gamma_t: float | None = None) -> "ContactModel":
+        """The Hooke model whose head-on contact of effective mass ``m_eff`` lasts
+        ``contact_time`` and rebounds with coefficient of restitution ``restitution``.
+
+        The contact is the damped oscillator ``m_eff x'' = -kn x - m_eff gamma_n x'``:
+        it lasts half a damped period, ``t_c = pi / omega_d``, and ends with
+        ``e = exp(-gamma_n t_c / 2)``, so that
+
+            gamma_n = -2 ln(e) / t_c,    kn = m_eff (pi^2 + ln(e)^2) / t_c^2.
+
+        ``restitution`` in (0, 1] (1: no damping); ``contact_time`` > 0; for pairs of
+        one kind of sphere of mass m, ``m_eff = m / 2`` (against a wall: m).  Other
+        masses get other times and the same ``e`` only where the damping rate
+        ``gamma_n`` is mass-independent, as here (LAMMPS's convention).  A Hertz
+        contact's restitution depends on the impact speed, so there is no Hertz twin.
+        ``friction`` and ``gamma_t`` pass through.
+        """
+        e, t_c, m = (real(k, v) for k, v in (("from_restitution: restitution", restitution),
+                                             ("from_restitution: contact_time", contact_time),
+                                             ("from_restitution: m_eff", m_eff)))
+        if not 0.0 < e <= 1.0:
+            raise ValueError(f"from_restitution: restitution must be in (0, 1], got {restitution!r}"
+                             + (" (0 is a contact damped past oscillating: it has no "
+                                "contact time)" if e == 0.0 else ""))
+        if not (0.0 < t_c < math.inf):
+            raise ValueError(f"from_restitution: contact_time must be a finite number > 0, "
+                             f"got {contact_time!r}")
+        if not (0.0 < m < math.inf):
+            raise ValueError(f"from_restitution: m_eff must be a finite number > 0, got {m_eff!r}")
+        log_e = math.log(e)
+        return cls(kn=m * (math.pi ** 2 + log_e ** 2) / (t_c * t_c), gamma_n=-2.0 * log_e / t_c,
+                   friction=friction, gamma_t=gamma_t)
+
 
 def stable_dt(contact: ContactModel, masses: np.ndarray, radii: np.ndarray,
               fixed: np.ndarray | None) -> float:

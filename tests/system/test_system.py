@@ -1164,3 +1164,50 @@ def test_a_sphere_exactly_touching_a_wall_feels_nothing_from_it(friction, side):
     # a hair inside, the dashpot acts
     s.positions = [[2.0, 2.0, z - 1e-9 if side == "lo" else z + 1e-9]]
     assert abs(s.compute_forces("critical", 1)[0, 2]) > 20.0 and s.wall_contacts() == 1
+
+
+@pytest.mark.parametrize("e, t_c, m_eff", [(0.26, 0.054, 0.5), (0.9, 1e-3, 2.0), (1.0, 0.01, 0.5),
+                                           (0.05, 0.2, 1e-6)])
+def test_from_restitution_gives_the_asked_time_and_restitution(e, t_c, m_eff):
+    """ContactModel.from_restitution(e, t_c, m_eff) is the Hooke model whose
+    restitution() and contact_time() at that m_eff are e and t_c (to rounding)."""
+    mu = 0.5 if e < 1 else 0.0      # undamped: gamma_t = gamma_n / 2 = 0 takes no friction
+    c = dempar.ContactModel.from_restitution(e, t_c, m_eff, friction=mu)
+    assert c.restitution(m_eff) == pytest.approx(e, rel=1e-12)
+    assert c.contact_time(m_eff) == pytest.approx(t_c, rel=1e-12)
+    assert c.friction == mu and c.gamma_t is None and c.law == "hooke"
+
+
+def test_from_restitution_collision_rebounds_as_asked():
+    """Two unit spheres (m_eff = 1/2) built from e = 0.6, t_c = 0.05 meet head on and
+    part at 0.6 of their approach speed after a contact of 0.05 (dt = t_c / 500)."""
+    c = dempar.ContactModel.from_restitution(0.6, 0.05, 0.5)
+    s = dempar.ParticleSystem(positions=[[0.0, 0, 0], [1.001, 0, 0]], radii=[0.5, 0.5],
+                              masses=[1.0, 1.0], velocities=[[0.5, 0, 0], [-0.5, 0, 0]],
+                              box=dempar.Box(), contact=c, gravity=(0, 0, 0), dt=1e-4)
+    steps = 0
+    while s.contacts() == 0:
+        s.step(1)
+        steps += 1
+    touching = 0
+    while s.contacts() > 0:
+        s.step(1)
+        touching += 1
+    v = s.velocities[:, 0]
+    assert (v[1] - v[0]) / 1.0 == pytest.approx(0.6, rel=5e-3)
+    assert touching * 1e-4 == pytest.approx(0.05, abs=2e-4)
+
+
+@pytest.mark.parametrize("args, words", [
+    ((0.0, 0.05, 0.5), "restitution must be in (0, 1], got 0.0 (0 is a contact damped past"),
+    ((1.2, 0.05, 0.5), "restitution must be in (0, 1], got 1.2"),
+    ((float("nan"), 0.05, 0.5), "restitution must be a finite number"),
+    ((True, 0.05, 0.5), "restitution must be a number, got True"),
+    ((0.5, 0.0, 0.5), "contact_time must be a finite number > 0, got 0.0"),
+    ((0.5, 0.05, -1.0), "m_eff must be a finite number > 0, got -1.0"),
+])
+def test_from_restitution_refuses_what_has_no_model(args, words):
+    """Each refusal names the argument and its value."""
+    with pytest.raises(ValueError) as e:
+        dempar.ContactModel.from_restitution(*args)
+    assert words in str(e.value)
