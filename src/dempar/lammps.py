@@ -70,6 +70,7 @@ Functions
 from __future__ import annotations
 
 import functools
+import gzip
 import math
 import os
 import re
@@ -673,7 +674,7 @@ def read_data(path) -> dict:
     Shear history is not part of a data file: contacts start fresh.
     """
     path = Path(path)
-    opener = _gzip_open if path.name.endswith(".gz") else open
+    opener = gzip.open if path.name.endswith(".gz") else open
     try:
         with opener(path, "rt", encoding="utf-8") as fh:
             lines = fh.read().splitlines()
@@ -784,11 +785,6 @@ def read_data(path) -> dict:
         out["velocities"][rows] = vel[:, 1:4]
         out["omega"][rows] = vel[:, 4:7]
     return out
-
-
-def _gzip_open(path, mode, encoding):
-    import gzip
-    return gzip.open(path, mode, encoding=encoding)
 
 
 def _data_table(lines: list[str], start: int, end: int, widths: tuple[int, ...], title: str,

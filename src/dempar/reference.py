@@ -52,39 +52,33 @@ def contact_law(contact: ContactModel, d: np.ndarray, radsum: np.ndarray, vr: np
     return f + ft, ft
 
 
+def pair_branches(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair ``i < j`` of the system: (i (P,), j (P,), d (P, 3) = x_i - x_j across
+    the nearest periodic image)."""
+    x = system.positions
+    i, j = np.triu_indices(x.shape[0], 1)
+    d = x[i] - x[j]
+    for a, ax in enumerate(system.box.axes):
+        if isinstance(ax, Periodic):
+            L = ax.hi - ax.lo
+            d[:, a] -= L * np.round(d[:, a] / L)
+    return i, j, d
+
+
 def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
     """(forces (N, 3), torques (N, 3) or None) of the current state, caller order.
 
     Same law as the kernels (LAMMPS gran/hooke or gran/hertz, fix wall/gran, gravity,
     fixed spheres as fix freeze's m_eff).
     """
-    x, v, r, m = system.positions, system.velocities, system.radii, system.masses
-    c = system.contact
-    w = system.angular_velocities
+    x, r, m = system.positions, system.radii, system.masses
     n = x.shape[0]
-    f = np.zeros((n, 3))
-    tq = np.zeros((n, 3)) if w is not None else None
-    if n >= 2:
-        i, j = np.triu_indices(n, 1)
-        d = x[i] - x[j]
-        for a, ax in enumerate(system.box.axes):
-            if isinstance(ax, Periodic):
-                L = ax.hi - ax.lo
-                d[:, a] -= L * np.round(d[:, a] / L)
-        rsq = np.einsum("ij,ij->i", d, d)
-        radsum = r[i] + r[j]
-        touch = (rsq < radsum**2) & (rsq > 0)
-        i, j, d, rsq, radsum = i[touch], j[touch], d[touch], rsq[touch], radsum[touch]
-        rr = np.sqrt(rsq)
-        meff = pair_meff(m, system.fixed if system.fixed.any() else None, i, j)
-        wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / rr[:, None]
-        fp, fsv = contact_law(c, d, radsum, v[i] - v[j], meff, wr, r[i] * r[j] / radsum)
-        if w is not None:
-            tor = np.cross(d, fsv) / rr[:, None]
-            np.add.at(tq, i, -r[i, None] * tor)
-            np.add.at(tq, j, -r[j, None] * tor)
-        np.add.at(f, i, fp)
-        np.add.at(f, j, -fp)
+    i, j, d = pair_branches(system)
+    rsq = np.einsum("ij,ij->i", d, d)
+    touch = (rsq < (r[i] + r[j]) ** 2) & (rsq > 0)
+    pairs, d = np.column_stack([i[touch], j[touch]]), d[touch]
+    # each sphere against the nearer wall of every walled axis, overlap > 0
+    wp, wa, gap = [], [], []
     for a, ax in enumerate(system.box.axes):
         if isinstance(ax, Periodic) or (ax.lo is None and ax.hi is None):
             continue
@@ -92,15 +86,26 @@ def forces(system: ParticleSystem) -> tuple[np.ndarray, np.ndarray | None]:
         del2 = ax.hi - x[:, a] if ax.hi is not None else np.full(n, np.inf)
         dd = np.where(del1 < del2, del1, -del2)
         k = np.flatnonzero((dd * dd < r * r) & (dd != 0))
-        dd = dd[k]
-        e = np.zeros((k.size, 3))
-        e[:, a] = dd
-        rr = np.abs(dd)
-        wr = None if w is None else r[k, None] * w[k] / rr[:, None]
-        fw, fsv = contact_law(c, e, r[k], v[k], m[k], wr, r[k])
-        if w is not None:
-            tq[k] -= r[k, None] * np.cross(e, fsv) / rr[:, None]
-        f[k] += fw
+        wp.append(k)
+        wa.append(np.full(k.size, a))
+        gap.append(dd[k])
+    wp, wa, gap = (np.concatenate(q) if q else np.zeros(0, dtype=t)
+                   for q, t in ((wp, np.intp), (wa, np.intp), (gap, float)))
+    c = contact_forces(system, pairs, d, wp, wa, gap)
+    f = np.zeros((n, 3))
+    np.add.at(f, pairs[:, 0], c["force"])
+    np.add.at(f, pairs[:, 1], -c["force"])
+    np.add.at(f, wp, c["wall_force"])
+    tq = None
+    if system.angular_velocities is not None:
+        tq = np.zeros((n, 3))
+        i, j = pairs[:, 0], pairs[:, 1]
+        tor = np.cross(d, c["tangential"]) / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+        np.add.at(tq, i, -r[i, None] * tor)
+        np.add.at(tq, j, -r[j, None] * tor)
+        e = np.zeros((wp.size, 3))
+        e[np.arange(wp.size), wa] = gap
+        np.add.at(tq, wp, -r[wp, None] * np.cross(e, c["wall_tangential"]) / np.abs(gap)[:, None])
     f += m[:, None] * system.gravity[None, :]
     return f, tq
 
@@ -112,13 +117,14 @@ def contact_forces(system: ParticleSystem, pairs: np.ndarray, d: np.ndarray, wp:
     ``pairs`` (M, 2) ids with ``d`` (M, 3) = x_first - x_second, and walls as
     ``wp`` (K,) spheres, ``wa`` (K,) axes and ``gap`` (K,) signed gaps (+ from lo,
     - from hi), as :meth:`ParticleSystem.contact_list` reports them.  Returns
-    ``force`` and ``tangential`` (M, 3) on the first sphere of each pair and
-    ``wall_force`` (K, 3): what the kernels' ``Engine.contact_forces`` must match.
+    ``force`` and ``tangential`` (M, 3) on the first sphere of each pair,
+    ``wall_force`` and ``wall_tangential`` (K, 3): what the kernels'
+    ``Engine.contact_forces`` must match.
     """
     v, w = system.velocities, system.angular_velocities
     r, m, held = system.radii, system.masses, system.fixed
     i, j = pairs[:, 0], pairs[:, 1]
-    dist = np.linalg.norm(d, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     wr = None if w is None else (r[i, None] * w[i] + r[j, None] * w[j]) / dist[:, None]
     force, tangential = contact_law(system.contact, d, r[i] + r[j], v[i] - v[j],
                                     pair_meff(m, held if held.any() else None, i, j), wr,
@@ -127,5 +133,6 @@ def contact_forces(system: ParticleSystem, pairs: np.ndarray, d: np.ndarray, wp:
     e = np.zeros((wp.size, 3))
     e[np.arange(wp.size), wa] = gap
     ww = None if w is None else r[wp, None] * w[wp] / np.abs(gap)[:, None]
-    wall_force, _ = contact_law(system.contact, e, r[wp], v[wp], m[wp], ww, r[wp])
-    return {"force": force, "tangential": tangential, "wall_force": wall_force}
+    wall_force, wall_tangential = contact_law(system.contact, e, r[wp], v[wp], m[wp], ww, r[wp])
+    return {"force": force, "tangential": tangential, "wall_force": wall_force,
+            "wall_tangential": wall_tangential}

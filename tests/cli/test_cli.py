@@ -378,7 +378,7 @@ def test_odd_arguments_of_the_python_api(tmp_path):
     with pytest.raises(cli.CLIError, match="races on purpose"):
         cli.run_scene(scene, method="unprotected", out_dir=tmp_path / "u")
     assert not (tmp_path / "u").exists()
-    for kw in (dict(steps=2.5), dict(steps="5"), dict(threads=2.5)):   # 'run 2.5' in the deck
+    for kw in (dict(steps=2.5), dict(steps="5"), dict(threads=2.5)):   # a run of 2.5 steps in the deck
         with pytest.raises(cli.CLIError, match="expected an integer"):
             cli.export_lammps(scene, tmp_path / "L", **kw)
     with pytest.raises(cli.CLIError, match="max_points"):

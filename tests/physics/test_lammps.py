@@ -178,7 +178,8 @@ def test_a_scene_dempar_would_refuse_is_refused(tmp_path, change, words):
                                 dict(warmup_steps=None), dict(dump=0)])
 def test_deck_counts_are_integers(tmp_path, kw):
     """Thread and step counts must be integers: threads=True and steps=2.5 are
-    refused rather than written as 'package omp True' or 'run 2.5'."""
+    refused rather than written into the deck as an OpenMP package of True
+    threads or a run of 2.5 steps."""
     args = dict(warmup_steps=0, measured_steps=1)
     args.update(kw)
     with pytest.raises(ValueError, match="expected an integer"):

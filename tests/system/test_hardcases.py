@@ -52,16 +52,8 @@ def place(radii, lengths, periodic, seed=0, max_overlap=0.2, lo=None):
 
 def brute_contacts(s):
     """Touching pairs (overlap > 0) by all pairs, minimum image."""
-    x, r = s.positions, s.radii
-    n = len(x)
-    if n < 2:
-        return 0
-    i, j = np.triu_indices(n, 1)
-    d = x[i] - x[j]
-    for a, ax in enumerate(s.box.axes):
-        if isinstance(ax, Periodic):
-            L = ax.hi - ax.lo
-            d[:, a] -= L * np.round(d[:, a] / L)
+    r = s.radii
+    i, j, d = reference.pair_branches(s)
     return int(np.count_nonzero((d * d).sum(axis=1) < (r[i] + r[j]) ** 2))
 
 
@@ -69,16 +61,9 @@ def mechanical_energy(s):
     """Kinetic + rotational + gravitational + spring energy (pairs and walls)."""
     x, r, m, kn = s.positions, s.radii, s.masses, s.contact.kn
     e = s.kinetic_energy() + s.rotational_energy() - float((m[:, None] * x * s.gravity).sum())
-    n = len(x)
-    if n >= 2:
-        i, j = np.triu_indices(n, 1)
-        d = x[i] - x[j]
-        for a, ax in enumerate(s.box.axes):
-            if isinstance(ax, Periodic):
-                L = ax.hi - ax.lo
-                d[:, a] -= L * np.round(d[:, a] / L)
-        ov = np.clip(r[i] + r[j] - np.sqrt((d * d).sum(axis=1)), 0, None)
-        e += 0.5 * kn * float((ov**2).sum())
+    i, j, d = reference.pair_branches(s)
+    ov = np.clip(r[i] + r[j] - np.sqrt((d * d).sum(axis=1)), 0, None)
+    e += 0.5 * kn * float((ov**2).sum())
     for a, ax in enumerate(s.box.axes):
         if isinstance(ax, Walls):
             if ax.lo is not None:
